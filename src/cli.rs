@@ -1,0 +1,328 @@
+//! The command line: `softq list | check | plan | run | reproduce | report | clean`.
+
+use std::path::{Path, PathBuf};
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::error::{InputError, IoContext, Result};
+use crate::plan::Plan;
+use crate::report::{self, Paths, ReportEntry};
+use crate::runner::{self, Lock, Outcome, RunOptions, Store};
+use crate::spec::{self, Experiment, Profile};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "softq",
+    version,
+    about = "Reproduce the SoftQ MBRL gait-control paper, deterministically"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+    /// Results folder: the artifact cache, per-experiment tables and REPORT.md.
+    #[arg(long, global = true, default_value = "results")]
+    pub results: PathBuf,
+    /// Figures folder.
+    #[arg(long, global = true, default_value = "figures")]
+    pub figures: PathBuf,
+    /// Folder of experiment specs used by `list`, `reproduce` and `report`.
+    #[arg(long, global = true, default_value = "experiments")]
+    pub experiments: PathBuf,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct SpecArgs {
+    /// Profile: paper, standard or quick.
+    #[arg(long, default_value = "standard")]
+    pub profile: String,
+    /// Override a spec value, e.g. `--set stage.gait.periods=3` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct ExecArgs {
+    /// Stages run in parallel (default: number of cores).
+    #[arg(long, short)]
+    pub jobs: Option<usize>,
+    /// After a stage fails, finish every stage that does not depend on it.
+    #[arg(long)]
+    pub keep_going: bool,
+    /// Testing aid: abort after this many stages were computed, as a kill would.
+    #[arg(long, hide = true)]
+    pub halt_after: Option<usize>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// List the experiments and the paper artifacts they reproduce.
+    List,
+    /// Validate spec files without running anything.
+    Check {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[command(flatten)]
+        spec: SpecArgs,
+    },
+    /// Print the stage DAG of a spec: each stage, its hash prefix, cached or to run.
+    Plan {
+        file: PathBuf,
+        #[command(flatten)]
+        spec: SpecArgs,
+    },
+    /// Run experiments and render their tables and figures.
+    Run {
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        #[command(flatten)]
+        spec: SpecArgs,
+        #[command(flatten)]
+        exec: ExecArgs,
+    },
+    /// Run every experiment in the experiments folder, then write the report.
+    Reproduce {
+        /// Profile: paper, standard or quick.
+        #[arg(long, default_value = "standard")]
+        profile: String,
+        #[command(flatten)]
+        exec: ExecArgs,
+    },
+    /// Render tables, figures and REPORT.md from what is already computed.
+    Report {
+        /// Profile: paper, standard or quick.
+        #[arg(long, default_value = "standard")]
+        profile: String,
+    },
+    /// Delete the artifact cache (with --all also rendered tables, figures and REPORT.md).
+    Clean {
+        #[arg(long)]
+        all: bool,
+    },
+}
+
+fn load_all(files: &[PathBuf], profile: &str, sets: &[String]) -> Result<Vec<Experiment>> {
+    let profile: Profile = profile.parse()?;
+    let mut experiments: Vec<Experiment> = Vec::new();
+    for file in files {
+        let exp = spec::load(file, profile, sets)?;
+        if let Some(other) = experiments.iter().find(|e| e.name == exp.name) {
+            return Err(InputError::at_path(
+                file,
+                format!(
+                    "experiment name `{}` is also used by {}, expected unique names",
+                    exp.name,
+                    other.path.display()
+                ),
+            )
+            .into());
+        }
+        experiments.push(exp);
+    }
+    Ok(experiments)
+}
+
+/// Spec files of the experiments folder, sorted by name.
+pub fn spec_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| InputError::at_path(dir, format!("cannot read experiments folder: {e}")))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+fn options(exec: &ExecArgs) -> RunOptions {
+    let mut opts = RunOptions {
+        keep_going: exec.keep_going,
+        halt_after: exec.halt_after,
+        ..RunOptions::default()
+    };
+    if let Some(j) = exec.jobs {
+        opts.jobs = j.max(1);
+    }
+    opts
+}
+
+/// Runs the plan of `experiments`, renders each complete experiment, optionally REPORT.md.
+fn run_and_render(
+    cli: &Cli,
+    experiments: Vec<Experiment>,
+    exec: &ExecArgs,
+    write_report: bool,
+) -> Result<()> {
+    let plan = Plan::build(&experiments);
+    let store = Store::new(&cli.results);
+    let _lock = Lock::acquire(&cli.results)?;
+    let summary = runner::run(&plan, &store, &options(exec));
+    let computed = summary.count(|o| matches!(o, Outcome::Computed { .. }));
+    let cached = summary.count(|o| *o == Outcome::Cached);
+    println!(
+        "{} stage(s): {computed} computed, {cached} cached",
+        plan.nodes.len()
+    );
+    let paths = Paths {
+        results: cli.results.clone(),
+        figures: cli.figures.clone(),
+    };
+    let mut entries = Vec::new();
+    for (exp, eplan) in experiments.into_iter().zip(&plan.experiments) {
+        let rendered = if report::complete(eplan, &plan, &store) {
+            let r = report::render_experiment(&exp, eplan, &plan, &store, &paths)?;
+            for path in r.tables.iter().chain(&r.figures) {
+                println!("wrote {}", path.display());
+            }
+            Some(r)
+        } else {
+            None
+        };
+        entries.push(ReportEntry {
+            experiment: exp,
+            rendered,
+        });
+    }
+    if write_report {
+        println!(
+            "wrote {}",
+            report::write_report(&entries, &paths)?.display()
+        );
+    }
+    match summary.error {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+pub fn execute(cli: &Cli) -> Result<()> {
+    match &cli.command {
+        Command::List => {
+            for file in spec_files(&cli.experiments)? {
+                let exp = spec::load(&file, Profile::Standard, &[])?;
+                println!(
+                    "{:<28} {:<40} {}",
+                    exp.name,
+                    exp.reproduces.join(", "),
+                    exp.title
+                );
+            }
+            Ok(())
+        }
+        Command::Check { files, spec } => {
+            for exp in load_all(files, &spec.profile, &spec.sets)? {
+                let stages: usize = exp.points.iter().map(|p| p.stages.len()).sum();
+                println!(
+                    "{}: ok ({} grid point(s), {stages} stage instance(s))",
+                    exp.path.display(),
+                    exp.points.len()
+                );
+            }
+            Ok(())
+        }
+        Command::Plan { file, spec } => {
+            let experiments = load_all(std::slice::from_ref(file), &spec.profile, &spec.sets)?;
+            let plan = Plan::build(&experiments);
+            let store = Store::new(&cli.results);
+            let to_run = plan.nodes.iter().filter(|n| !store.has(n)).count();
+            println!(
+                "{} (profile {}): {} stage(s), {to_run} to run, {} cached",
+                experiments[0].name,
+                experiments[0].profile,
+                plan.nodes.len(),
+                plan.nodes.len() - to_run
+            );
+            for node in &plan.nodes {
+                let state = if store.has(node) { "cached" } else { "to run" };
+                let inputs: Vec<String> = node
+                    .inputs
+                    .iter()
+                    .map(|(r, h)| format!("{r}={}", &h[..12]))
+                    .collect();
+                let inputs = if inputs.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ← {}", inputs.join(", "))
+                };
+                println!(
+                    "  {:<12} {}  {:<7} {}{inputs}",
+                    node.kind(),
+                    node.short(),
+                    state,
+                    node.users.join("; ")
+                );
+            }
+            Ok(())
+        }
+        Command::Run { files, spec, exec } => {
+            let experiments = load_all(files, &spec.profile, &spec.sets)?;
+            run_and_render(cli, experiments, exec, false)
+        }
+        Command::Reproduce { profile, exec } => {
+            let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+            run_and_render(cli, experiments, exec, true)
+        }
+        Command::Report { profile } => {
+            let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+            let plan = Plan::build(&experiments);
+            let store = Store::new(&cli.results);
+            let _lock = Lock::acquire(&cli.results)?;
+            let paths = Paths {
+                results: cli.results.clone(),
+                figures: cli.figures.clone(),
+            };
+            let mut entries = Vec::new();
+            for (exp, eplan) in experiments.into_iter().zip(&plan.experiments) {
+                let rendered = if report::complete(eplan, &plan, &store) {
+                    for node in eplan
+                        .points
+                        .iter()
+                        .flat_map(|p| p.values())
+                        .filter_map(|h| plan.node(h))
+                    {
+                        store.verify(node)?;
+                    }
+                    Some(report::render_experiment(
+                        &exp, eplan, &plan, &store, &paths,
+                    )?)
+                } else {
+                    None
+                };
+                entries.push(ReportEntry {
+                    experiment: exp,
+                    rendered,
+                });
+            }
+            println!(
+                "wrote {}",
+                report::write_report(&entries, &paths)?.display()
+            );
+            Ok(())
+        }
+        Command::Clean { all } => {
+            let _lock = Lock::acquire(&cli.results)?;
+            let cache = Store::new(&cli.results).cache();
+            if cache.exists() {
+                std::fs::remove_dir_all(&cache).ctx(|| format!("removing {}", cache.display()))?;
+                println!("removed {}", cache.display());
+            }
+            if *all {
+                for file in spec_files(&cli.experiments).unwrap_or_default() {
+                    if let Ok(exp) = spec::load(&file, Profile::Standard, &[]) {
+                        for dir in [cli.results.join(&exp.name), cli.figures.join(&exp.name)] {
+                            if dir.exists() {
+                                std::fs::remove_dir_all(&dir)
+                                    .ctx(|| format!("removing {}", dir.display()))?;
+                                println!("removed {}", dir.display());
+                            }
+                        }
+                    }
+                }
+                let report = cli.results.join("REPORT.md");
+                if report.exists() {
+                    std::fs::remove_file(&report)
+                        .ctx(|| format!("removing {}", report.display()))?;
+                }
+            }
+            Ok(())
+        }
+    }
+}

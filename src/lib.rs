@@ -1,0 +1,21 @@
+//! softq: a deterministic harness that reproduces "Optimal Gait Control for a Tendon-driven Soft
+//! Quadruped Robot by Model-based Reinforcement Learning" (Niu, Tan, Feng).
+//!
+//! The pipeline reads top to bottom in the module tree:
+//! [`spec`] (TOML experiments) → [`plan`] (stage DAG with content hashes) → [`runner`] (cached,
+//! parallel execution) → stages ([`gait`], [`kinematics`], later `sim`, `surrogate`, `rl`) →
+//! [`report`] (tables, figures, REPORT.md).
+
+pub mod cli;
+pub mod error;
+pub mod gait;
+pub mod kinematics;
+pub mod plan;
+pub mod report;
+pub mod rng;
+pub mod robot;
+pub mod runner;
+pub mod spec;
+pub mod stage;
+
+pub use error::{Error, InputError, Result};

@@ -1,0 +1,147 @@
+//! Line figures with plotters: stacked panels sharing an x axis, solid or dashed series,
+//! SVG and PNG. Text uses an embedded DejaVu Sans, so no system fonts are needed.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::spec::{FigureSpec, LineStyle};
+
+/// Colour-blind-friendly palette (Okabe–Ito).
+const PALETTE: [RGBColor; 8] = [
+    RGBColor(0, 114, 178),
+    RGBColor(213, 94, 0),
+    RGBColor(0, 158, 115),
+    RGBColor(204, 121, 167),
+    RGBColor(230, 159, 0),
+    RGBColor(86, 180, 233),
+    RGBColor(240, 228, 66),
+    RGBColor(0, 0, 0),
+];
+
+const WIDTH: u32 = 900;
+const PANEL_HEIGHT: u32 = 260;
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())
+            .unwrap_or_else(|_| panic!("embedded DejaVu Sans is a valid font"));
+    });
+}
+
+/// One line to draw.
+pub struct Line {
+    pub label: String,
+    pub points: Vec<(f64, f64)>,
+    pub style: LineStyle,
+    pub color: usize,
+}
+
+/// Panels of lines, in the order of the figure's panels.
+pub struct Panels {
+    pub panels: Vec<(String, Vec<Line>)>,
+}
+
+fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::io(
+        format!("drawing {}", path.display()),
+        std::io::Error::other(e.to_string()),
+    )
+}
+
+/// Renders `spec` to `<stem>.svg` and `<stem>.png` (each written atomically).
+pub fn render(spec: &FigureSpec, panels: &Panels, stem: &Path) -> Result<()> {
+    register_font();
+    let height = PANEL_HEIGHT * panels.panels.len() as u32 + 50;
+    let svg_path = stem.with_extension("svg");
+    let mut svg = String::new();
+    {
+        let root = SVGBackend::with_string(&mut svg, (WIDTH, height)).into_drawing_area();
+        draw(root, spec, panels).map_err(|e| plot_error(&svg_path, e))?;
+    }
+    crate::runner::write_atomic(&svg_path, svg.as_bytes())?;
+
+    let png_path = stem.with_extension("png");
+    let tmp = stem.with_extension("tmp.png");
+    {
+        let root = BitMapBackend::new(&tmp, (WIDTH, height)).into_drawing_area();
+        draw(root, spec, panels).map_err(|e| plot_error(&png_path, e))?;
+    }
+    std::fs::rename(&tmp, &png_path)
+        .map_err(|e| Error::io(format!("renaming {}", tmp.display()), e))
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    spec: &FigureSpec,
+    panels: &Panels,
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    root.fill(&WHITE)?;
+    let root = root.titled(&spec.title, ("sans-serif", 20))?;
+    let areas = root.split_evenly((panels.panels.len(), 1));
+    for (area, (y_label, lines)) in areas.iter().zip(&panels.panels) {
+        let all = lines.iter().flat_map(|l| l.points.iter());
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for &(x, y) in all {
+            x0 = x0.min(x);
+            x1 = x1.max(x);
+            y0 = y0.min(y);
+            y1 = y1.max(y);
+        }
+        if x0 > x1 {
+            (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
+        }
+        let pad = ((y1 - y0) * 0.08).max(1e-9);
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
+        chart
+            .configure_mesh()
+            .x_desc(spec.x.label.as_str())
+            .y_desc(y_label.as_str())
+            .label_style(("sans-serif", 13))
+            .axis_desc_style(("sans-serif", 14))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        for line in lines {
+            let color = PALETTE[line.color % PALETTE.len()];
+            let style = color.stroke_width(2);
+            let anno = match line.style {
+                LineStyle::Solid => {
+                    chart.draw_series(LineSeries::new(line.points.iter().copied(), style))?
+                }
+                LineStyle::Dashed => chart.draw_series(DashedLineSeries::new(
+                    line.points.iter().copied(),
+                    7,
+                    5,
+                    style,
+                ))?,
+            };
+            // Two segments, touching for a solid line and apart for a dashed one.
+            let gap = if line.style == LineStyle::Dashed {
+                5
+            } else {
+                0
+            };
+            anno.label(line.label.as_str()).legend(move |(x, y)| {
+                EmptyElement::at((x, y))
+                    + PathElement::new(vec![(0, 0), (8, 0)], style)
+                    + PathElement::new(vec![(8 + gap, 0), (20, 0)], style)
+            });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .label_font(("sans-serif", 12))
+            .draw()?;
+    }
+    root.present()
+}

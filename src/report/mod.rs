@@ -1,0 +1,245 @@
+//! Reports: an experiment's tables (CSV + Markdown) and figures (SVG + PNG) rendered from the
+//! artifact store, its summary, and `results/REPORT.md` over every experiment.
+
+mod figure;
+pub mod frame;
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+
+use frame::{Frame, Values};
+
+use crate::error::{IoContext, Result};
+use crate::plan::{ExperimentPlan, Plan};
+use crate::runner::{write_atomic, Store};
+use crate::spec::Experiment;
+
+/// Where reports go: `results/<experiment>/` and `figures/<experiment>/`.
+#[derive(Debug, Clone)]
+pub struct Paths {
+    pub results: PathBuf,
+    pub figures: PathBuf,
+}
+
+/// What was rendered for one experiment.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    pub tables: Vec<PathBuf>,
+    pub figures: Vec<PathBuf>,
+    pub summary: PathBuf,
+}
+
+/// The table of stage `stage` for every grid point of an experiment, grid columns in front
+/// (only when the experiment has a grid).
+fn stage_frame(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    stage: &str,
+) -> Result<Vec<Frame>> {
+    let mut frames = Vec::new();
+    for (point, hashes) in exp.points.iter().zip(&eplan.points) {
+        let node = plan.node(&hashes[stage]).expect("planned");
+        let mut frame = Frame::read_parquet(&store.dir_of(node).join("table.parquet"))?;
+        if !point.label.is_empty() {
+            let rows = frame.n_rows();
+            let mut with_grid = Frame::new();
+            for (axis, value) in &point.label {
+                with_grid.push(axis, Values::Str(vec![value.clone(); rows]));
+            }
+            with_grid.columns.extend(frame.columns);
+            frame = with_grid;
+        }
+        frames.push(frame);
+    }
+    Ok(frames)
+}
+
+fn point_suffix(exp: &Experiment, i: usize) -> String {
+    if exp.points.len() == 1 {
+        return String::new();
+    }
+    let label: Vec<String> = exp.points[i]
+        .label
+        .iter()
+        .map(|(k, v)| format!("{k}={v}"))
+        .collect();
+    format!(" [{}]", label.join(", "))
+}
+
+/// Renders every table and figure of `exp`. All its stages must be in the store.
+pub fn render_experiment(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    paths: &Paths,
+) -> Result<Rendered> {
+    let results_dir = paths.results.join(&exp.name);
+    let figures_dir = paths.figures.join(&exp.name);
+    std::fs::create_dir_all(&results_dir).ctx(|| format!("creating {}", results_dir.display()))?;
+    std::fs::create_dir_all(&figures_dir).ctx(|| format!("creating {}", figures_dir.display()))?;
+    let mut rendered = Rendered {
+        tables: Vec::new(),
+        figures: Vec::new(),
+        summary: results_dir.join("summary.md"),
+    };
+    let mut md = String::new();
+
+    for spec in &exp.tables {
+        let mut all = Frame::new();
+        for f in stage_frame(exp, eplan, plan, store, spec.stage.get_ref())? {
+            all.append(&f);
+        }
+        if let Some(columns) = &spec.columns {
+            let grid: Vec<String> = exp.points[0].label.iter().map(|(k, _)| k.clone()).collect();
+            let mut keep = Frame::new();
+            for name in grid.iter().chain(columns.iter().map(|c| c.get_ref())) {
+                keep.push(name, all.get(name).expect("validated column").clone());
+            }
+            all = keep;
+        }
+        let csv = results_dir.join(format!("{}.csv", spec.name.0));
+        let tmp = results_dir.join(format!(".{}.csv.tmp", spec.name.0));
+        all.write_csv(&tmp)?;
+        std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
+        let table_md = all.to_markdown();
+        write_atomic(
+            &results_dir.join(format!("{}.md", spec.name.0)),
+            table_md.as_bytes(),
+        )?;
+        writeln!(md, "\n### Table `{}`\n\n{table_md}", spec.name.0).expect("string");
+        rendered.tables.push(csv);
+    }
+
+    for spec in &exp.figures {
+        let frames = stage_frame(exp, eplan, plan, store, spec.stage.get_ref())?;
+        let mut panels = figure::Panels { panels: Vec::new() };
+        for panel in &spec.panel {
+            let mut lines = Vec::new();
+            for (i, frame) in frames.iter().enumerate() {
+                let x = frame
+                    .f64(spec.x.column.get_ref())
+                    .expect("validated column");
+                for (k, series) in panel.series.iter().enumerate() {
+                    let y = frame
+                        .f64(series.column.get_ref())
+                        .expect("validated column");
+                    lines.push(figure::Line {
+                        label: format!("{}{}", series.label, point_suffix(exp, i)),
+                        points: x.iter().copied().zip(y.iter().copied()).collect(),
+                        style: series.line,
+                        color: series.color.unwrap_or(k) + i * panel.series.len(),
+                    });
+                }
+            }
+            panels.panels.push((panel.y_label.clone(), lines));
+        }
+        let stem = figures_dir.join(&spec.name.0);
+        figure::render(spec, &panels, &stem)?;
+        writeln!(
+            md,
+            "\n### Figure `{}`\n\n![{}](../../figures/{}/{}.svg)",
+            spec.name.0, spec.title, exp.name, spec.name.0
+        )
+        .expect("string");
+        rendered.figures.push(stem.with_extension("svg"));
+    }
+
+    let summary = summary_text(exp, eplan, plan, store, &md)?;
+    write_atomic(&rendered.summary, summary.as_bytes())?;
+    Ok(rendered)
+}
+
+fn summary_text(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    body: &str,
+) -> Result<String> {
+    let mut s = String::new();
+    writeln!(s, "# {}\n", exp.title).expect("string");
+    writeln!(s, "- experiment: `{}` ({})", exp.name, exp.path.display()).expect("string");
+    writeln!(s, "- reproduces: {}", exp.reproduces.join(", ")).expect("string");
+    writeln!(s, "- profile: `{}`", exp.profile).expect("string");
+    if !exp.description.is_empty() {
+        writeln!(s, "\n{}", exp.description.trim()).expect("string");
+    }
+    writeln!(s, "\n## Stages\n\n| stage | grid point | kind | hash | result digest |\n|---|---|---|---|---|").expect("string");
+    for (i, hashes) in eplan.points.iter().enumerate() {
+        for (name, hash) in hashes {
+            let node = plan.node(hash).expect("planned");
+            let manifest = store.manifest(node)?;
+            let point = point_suffix(exp, i);
+            writeln!(
+                s,
+                "| {name} | {} | {} | `{}` | `{}` |",
+                point.trim(),
+                node.kind(),
+                node.short(),
+                &manifest.digest[..16]
+            )
+            .expect("string");
+        }
+    }
+    s.push_str(body);
+    Ok(s)
+}
+
+/// One line of REPORT.md per experiment.
+pub struct ReportEntry {
+    pub experiment: Experiment,
+    /// `None` when some stage is not computed yet.
+    pub rendered: Option<Rendered>,
+}
+
+/// Writes `results/REPORT.md`: every experiment, what it reproduces, and its outputs.
+pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
+    let mut s = String::from(
+        "# softq reproduction report\n\nGenerated by `softq report`. Each experiment's summary holds its stage hashes,\n\
+         result digests, tables and figures.\n\n| experiment | reproduces | profile | status |\n|---|---|---|---|\n",
+    );
+    for e in entries {
+        let exp = &e.experiment;
+        let status = match &e.rendered {
+            Some(r) => format!(
+                "[summary]({}/summary.md): {} table(s), {} figure(s)",
+                exp.name,
+                r.tables.len(),
+                r.figures.len()
+            ),
+            None => "not run yet".to_string(),
+        };
+        writeln!(
+            s,
+            "| `{}` | {} | `{}` | {status} |",
+            exp.name,
+            exp.reproduces.join(", "),
+            exp.profile
+        )
+        .expect("string");
+    }
+    for e in entries {
+        if let Some(r) = &e.rendered {
+            let summary = std::fs::read_to_string(&r.summary)
+                .ctx(|| format!("reading {}", r.summary.display()))?;
+            // Figure links in a summary are relative to results/<experiment>/.
+            let summary = summary.replace("](../../figures/", "](../figures/");
+            writeln!(s, "\n---\n\n{}", summary.replacen("# ", "## ", 1)).expect("string");
+        }
+    }
+    let path = paths.results.join("REPORT.md");
+    write_atomic(&path, s.as_bytes())?;
+    Ok(path)
+}
+
+/// Whether every stage of an experiment is committed.
+pub fn complete(eplan: &ExperimentPlan, plan: &Plan, store: &Store) -> bool {
+    eplan
+        .points
+        .iter()
+        .flat_map(|p| p.values())
+        .all(|h| plan.node(h).is_some_and(|n| store.has(n)))
+}

@@ -1,0 +1,232 @@
+//! The content-addressed artifact store `results/cache/<stage-kind>/<hash>/`, its manifests,
+//! atomic commits and the lock that keeps two processes from writing one results folder.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::error::{Error, InputError, IoContext, Result};
+use crate::plan::{Node, CODE_VERSION};
+
+pub const MANIFEST: &str = "manifest.toml";
+
+/// What `manifest.toml` records about one artifact.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    pub kind: String,
+    pub hash: String,
+    pub code_version: String,
+    pub seed: Option<u64>,
+    /// Wall time of the stage in seconds (not part of any digest).
+    pub wall_time_s: f64,
+    /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files`.
+    pub digest: String,
+    pub inputs: BTreeMap<String, String>,
+    /// SHA-256 of every artifact file.
+    pub files: BTreeMap<String, String>,
+    /// The stage's resolved config.
+    pub config: toml::Value,
+}
+
+pub struct Store {
+    /// The results folder (default `results/`).
+    pub results: PathBuf,
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+pub fn file_sha256(path: &Path) -> Result<String> {
+    let mut file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = file
+            .read(&mut buf)
+            .ctx(|| format!("reading {}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+fn combined_digest(files: &BTreeMap<String, String>) -> String {
+    let mut h = Sha256::new();
+    for (name, sha) in files {
+        h.update(name.as_bytes());
+        h.update([0]);
+        h.update(sha.as_bytes());
+        h.update(b"\n");
+    }
+    hex(&h.finalize())
+}
+
+/// Artifact files of a folder (everything but the manifest), sorted; artifacts are flat.
+fn artifact_files(dir: &Path) -> Result<Vec<String>> {
+    let mut names = Vec::new();
+    for entry in fs::read_dir(dir).ctx(|| format!("listing {}", dir.display()))? {
+        let entry = entry.ctx(|| format!("listing {}", dir.display()))?;
+        let name = entry.file_name().to_string_lossy().to_string();
+        if name != MANIFEST {
+            names.push(name);
+        }
+    }
+    names.sort();
+    Ok(names)
+}
+
+impl Store {
+    pub fn new(results: &Path) -> Store {
+        Store {
+            results: results.to_path_buf(),
+        }
+    }
+
+    pub fn cache(&self) -> PathBuf {
+        self.results.join("cache")
+    }
+
+    pub fn dir(&self, kind: &str, hash: &str) -> PathBuf {
+        self.cache().join(kind).join(hash)
+    }
+
+    pub fn dir_of(&self, node: &Node) -> PathBuf {
+        self.dir(node.kind(), &node.hash)
+    }
+
+    /// Whether a committed artifact exists (its folder is only ever created by a rename).
+    pub fn has(&self, node: &Node) -> bool {
+        self.dir_of(node).join(MANIFEST).is_file()
+    }
+
+    pub fn manifest(&self, node: &Node) -> Result<Manifest> {
+        let path = self.dir_of(node).join(MANIFEST);
+        let text = fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+        toml::from_str(&text).map_err(|e| {
+            InputError::at_path(&path, format!("corrupt manifest: {}", e.message().trim())).into()
+        })
+    }
+
+    /// Checks every file of a committed artifact against its manifest. A mismatch (an edited,
+    /// truncated, added or removed file) is an input error naming the file.
+    pub fn verify(&self, node: &Node) -> Result<Manifest> {
+        let dir = self.dir_of(node);
+        let manifest = self.manifest(node)?;
+        let hint = format!(
+            "remove {} (or run `softq clean`) to recompute it",
+            dir.display()
+        );
+        let present = artifact_files(&dir)?;
+        let listed: Vec<String> = manifest.files.keys().cloned().collect();
+        if present != listed {
+            return Err(InputError::at_path(
+                &dir,
+                format!("artifact files {present:?} differ from the manifest's {listed:?}; {hint}"),
+            )
+            .into());
+        }
+        for (name, sha) in &manifest.files {
+            let path = dir.join(name);
+            if &file_sha256(&path)? != sha {
+                return Err(InputError::at_path(
+                    &path,
+                    format!(
+                        "artifact does not match its manifest digest (edited or truncated); {hint}"
+                    ),
+                )
+                .into());
+            }
+        }
+        if combined_digest(&manifest.files) != manifest.digest {
+            return Err(InputError::at_path(
+                &dir.join(MANIFEST),
+                format!("manifest digest is inconsistent; {hint}"),
+            )
+            .into());
+        }
+        Ok(manifest)
+    }
+
+    /// A fresh temporary folder for `node`, next to where it will be committed. A leftover of an
+    /// interrupted run is removed first (safe: we hold the results lock).
+    pub fn temp_dir(&self, node: &Node) -> Result<PathBuf> {
+        let tmp = self
+            .cache()
+            .join(node.kind())
+            .join(format!(".tmp-{}", node.hash));
+        if tmp.exists() {
+            fs::remove_dir_all(&tmp).ctx(|| format!("removing stale {}", tmp.display()))?;
+        }
+        fs::create_dir_all(&tmp).ctx(|| format!("creating {}", tmp.display()))?;
+        Ok(tmp)
+    }
+
+    /// Writes the manifest into `tmp` and renames it into place.
+    pub fn commit(&self, node: &Node, tmp: &Path, wall_time_s: f64) -> Result<Manifest> {
+        let mut files = BTreeMap::new();
+        for name in artifact_files(tmp)? {
+            files.insert(name.clone(), file_sha256(&tmp.join(&name))?);
+        }
+        let manifest = Manifest {
+            kind: node.kind().to_string(),
+            hash: node.hash.clone(),
+            code_version: CODE_VERSION.to_string(),
+            seed: node.seed,
+            wall_time_s,
+            digest: combined_digest(&files),
+            inputs: node.inputs.iter().cloned().collect(),
+            files,
+            config: toml::Value::try_from(&node.config).expect("stage configs serialise to TOML"),
+        };
+        let text = toml::to_string(&manifest).expect("manifests serialise");
+        let path = tmp.join(MANIFEST);
+        fs::write(&path, text).ctx(|| format!("writing {}", path.display()))?;
+        let dest = self.dir_of(node);
+        fs::rename(tmp, &dest).ctx(|| format!("committing {}", dest.display()))?;
+        Ok(manifest)
+    }
+}
+
+/// An exclusive lock on a results folder, held while a run writes into it.
+pub struct Lock {
+    _file: File,
+}
+
+impl Lock {
+    pub fn acquire(results: &Path) -> Result<Lock> {
+        fs::create_dir_all(results).ctx(|| format!("creating {}", results.display()))?;
+        let path = results.join(".lock");
+        let file = File::create(&path).ctx(|| format!("creating {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => Ok(Lock { _file: file }),
+            Err(fs::TryLockError::WouldBlock) => Err(InputError::at_path(
+                results,
+                "results folder is locked by another softq run, expected it to be free (wait for that run or pick another --results)",
+            )
+            .into()),
+            Err(fs::TryLockError::Error(e)) => Err(Error::io(format!("locking {}", path.display()), e)),
+        }
+    }
+}
+
+/// Writes a file atomically: into `<path>.tmp`, then renamed over `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        fs::create_dir_all(parent).ctx(|| format!("creating {}", parent.display()))?;
+    }
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension()
+            .map(|e| e.to_string_lossy().to_string())
+            .unwrap_or_default()
+    ));
+    fs::write(&tmp, bytes).ctx(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
+}

@@ -1,0 +1,552 @@
+//! The experiment spec: raw serde mirror of the file, and its resolution into an [`Experiment`].
+
+use std::collections::BTreeMap;
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+
+use serde::de::IgnoredAny;
+use serde::Deserialize;
+use toml::de::{DeTable, DeValue};
+use toml::Spanned;
+
+use super::source::{did_you_mean, Source, SET_TABLE};
+use super::value::Name;
+use super::Profile;
+use crate::error::InputError;
+use crate::stage::{self, StageConfig};
+
+type Val<'i> = Spanned<DeValue<'i>>;
+
+/// A resolved, validated experiment: every grid point with its stage configs.
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    /// Folder name under `results/` and `figures/`.
+    pub name: String,
+    pub title: String,
+    /// Paper artifacts reproduced, e.g. `["Fig. expert"]`.
+    pub reproduces: Vec<String>,
+    pub description: String,
+    pub path: PathBuf,
+    pub profile: Profile,
+    /// Grid points in a fixed order (axes sorted by name, the last axis varying fastest).
+    pub points: Vec<GridPoint>,
+    pub figures: Vec<FigureSpec>,
+    pub tables: Vec<TableSpec>,
+}
+
+#[derive(Debug, Clone)]
+pub struct GridPoint {
+    /// `(axis, value)` for every grid axis, `seed` included.
+    pub label: Vec<(String, String)>,
+    /// The trial seed every rng stream of this point derives from (default 0).
+    pub seed: u64,
+    /// Stages in dependency order (ties broken by name).
+    pub stages: Vec<StageInstance>,
+}
+
+#[derive(Debug, Clone)]
+pub struct StageInstance {
+    /// Name in the spec (`[stage.<name>]`).
+    pub name: String,
+    pub config: StageConfig,
+    /// `(role, stage name)` for every input.
+    pub inputs: Vec<(String, String)>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawExperiment {
+    name: Name,
+    title: String,
+    reproduces: Vec<String>,
+    #[serde(default)]
+    description: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDoc {
+    experiment: RawExperiment,
+    #[allow(dead_code)]
+    stage: IgnoredAny,
+    #[serde(default)]
+    figure: Vec<FigureSpec>,
+    #[serde(default)]
+    table: Vec<TableSpec>,
+}
+
+/// A line figure: panels stacked vertically sharing the x axis, each with a list of series.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FigureSpec {
+    /// File name under `figures/<experiment>/` (`.svg` and `.png`).
+    pub name: Name,
+    /// Stage whose table is plotted.
+    pub stage: Spanned<String>,
+    pub title: String,
+    pub x: AxisSpec,
+    pub panel: Vec<PanelSpec>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AxisSpec {
+    pub column: Spanned<String>,
+    /// Axis label, with its unit.
+    pub label: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PanelSpec {
+    /// y-axis label, with its unit.
+    pub y_label: String,
+    pub series: Vec<SeriesSpec>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SeriesSpec {
+    pub column: Spanned<String>,
+    pub label: String,
+    #[serde(default)]
+    pub line: LineStyle,
+    /// Index into the report palette (default: the series' position in its panel).
+    pub color: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LineStyle {
+    #[default]
+    Solid,
+    Dashed,
+}
+
+/// A table output: the stage's table, one block of rows per grid point (grid columns added),
+/// written as `results/<experiment>/<name>.csv` and `.md`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TableSpec {
+    pub name: Name,
+    pub stage: Spanned<String>,
+    /// Columns to keep, in this order (default: all).
+    pub columns: Option<Vec<Spanned<String>>>,
+}
+
+/// Reads, overrides, expands and validates one spec file.
+pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment, InputError> {
+    let mut src = Source::read(path)?;
+    DeTable::parse(src.file_text()).map_err(|e| src.toml_error(&e))?;
+    src.append_sets(sets)?;
+    let text = src.text.clone();
+    let doc = DeTable::parse(&text).map_err(|e| src.toml_error(&e))?;
+    let doc_span = doc.span();
+    let mut root = doc.into_inner();
+
+    let set_values = root.remove(SET_TABLE).map(|v| v.into_inner());
+    let profiles = root.remove("profile");
+    let grid = root.remove("grid");
+
+    // 2. profile overrides, then --set overrides.
+    if let Some(profiles) = profiles {
+        let DeValue::Table(profiles) = profiles.into_inner() else {
+            return Err(src.error(None, "`profile` must be a table of profiles"));
+        };
+        for (name, table) in profiles.iter() {
+            if name.get_ref().parse::<Profile>().is_err() {
+                return Err(src.error(
+                    Some(name.span()),
+                    format!(
+                        "unknown profile `{}`, expected one of paper, standard, quick",
+                        name.get_ref()
+                    ),
+                ));
+            }
+            if name.get_ref() != profile.as_str() {
+                continue;
+            }
+            let DeValue::Table(table) = table.get_ref() else {
+                return Err(src.error(Some(table.span()), "expected a table of overrides"));
+            };
+            let mut leaves = Vec::new();
+            flatten("", table, &mut leaves);
+            for (key, key_span, value) in leaves {
+                set_path(&src, &mut root, &key, key_span, value)?;
+            }
+        }
+    }
+    if let Some(DeValue::Table(sets)) = set_values {
+        for (index, value) in sets.iter() {
+            let i: usize = index
+                .get_ref()
+                .parse()
+                .expect("virtual --set keys are indices");
+            let key = src.set_key(i).to_string();
+            set_path(&src, &mut root, &key, value.span(), value.clone())?;
+        }
+    }
+
+    // 3. the grid.
+    let axes = grid_axes(&src, grid)?;
+    for (axis, axis_span, _) in &axes {
+        if axis != "seed" {
+            check_path_prefix(&src, &root, axis, axis_span.clone())?;
+        }
+    }
+
+    // 4. typed tables.
+    let stages_table = match root.get("stage") {
+        Some(v) => match v.get_ref() {
+            DeValue::Table(t) => t.clone(),
+            _ => return Err(src.error(Some(v.span()), "`stage` must be a table of stages")),
+        },
+        None => {
+            return Err(src.error(
+                None,
+                "missing `[stage.<name>]` tables, expected at least one stage",
+            ))
+        }
+    };
+    if stages_table.is_empty() {
+        return Err(src.error(
+            None,
+            "no stages, expected at least one `[stage.<name>]` table",
+        ));
+    }
+    let raw: RawDoc = RawDoc::deserialize(toml::de::Deserializer::from(Spanned::new(
+        doc_span,
+        root.clone(),
+    )))
+    .map_err(|e| src.toml_error(&e))?;
+
+    let mut points = Vec::new();
+    for assignment in cartesian(&axes) {
+        let mut tree = root.clone();
+        let mut seed = 0u64;
+        let mut label = Vec::new();
+        for (axis, key_span, value) in &assignment {
+            label.push((axis.clone(), value_label(value.get_ref())));
+            if axis == "seed" {
+                seed = match value
+                    .get_ref()
+                    .as_integer()
+                    .and_then(|i| i.as_str().parse::<u64>().ok())
+                {
+                    Some(s) => s,
+                    None => {
+                        return Err(
+                            src.error(Some(value.span()), "expected a seed: a whole number ≥ 0")
+                        )
+                    }
+                };
+            } else {
+                set_path(&src, &mut tree, axis, key_span.clone(), value.clone())?;
+            }
+        }
+        let Some(DeValue::Table(stage_tables)) = tree.get("stage").map(|v| v.get_ref()) else {
+            unreachable!("checked above")
+        };
+        let mut stages = Vec::new();
+        let mut refs: Vec<(String, Spanned<String>)> = Vec::new();
+        for (name, table) in stage_tables.iter() {
+            let parsed = stage::parse(&src, name.get_ref(), table.clone())?;
+            for (_, input) in &parsed.inputs {
+                refs.push((name.get_ref().to_string(), input.clone()));
+            }
+            stages.push((name.get_ref().to_string(), parsed));
+        }
+        let names: Vec<&str> = stages.iter().map(|(n, _)| n.as_str()).collect();
+        for (_, input) in &refs {
+            if !names.contains(&input.get_ref().as_str()) {
+                let hint = did_you_mean(input.get_ref(), names.iter().copied())
+                    .map(|s| format!(" (did you mean `{s}`?)"))
+                    .unwrap_or_default();
+                return Err(src.error(
+                    Some(input.span()),
+                    format!(
+                        "unknown stage `{}`{hint}, expected one of {}",
+                        input.get_ref(),
+                        quoted(&names)
+                    ),
+                ));
+            }
+        }
+        let ordered = order_stages(&src, stages)?;
+        points.push(GridPoint {
+            label,
+            seed,
+            stages: ordered,
+        });
+    }
+
+    // Outputs refer to stages and their columns.
+    let first = &points[0];
+    let stage_columns = |s: &Spanned<String>| -> Result<Vec<String>, InputError> {
+        match first.stages.iter().find(|st| &st.name == s.get_ref()) {
+            Some(st) => Ok(st.config.columns()),
+            None => {
+                let names: Vec<&str> = first.stages.iter().map(|s| s.name.as_str()).collect();
+                Err(src.error(
+                    Some(s.span()),
+                    format!(
+                        "unknown stage `{}`, expected one of {}",
+                        s.get_ref(),
+                        quoted(&names)
+                    ),
+                ))
+            }
+        }
+    };
+    let check_column = |columns: &[String], c: &Spanned<String>| -> Result<(), InputError> {
+        if columns.iter().any(|k| k == c.get_ref()) {
+            return Ok(());
+        }
+        let hint = did_you_mean(c.get_ref(), columns.iter().map(String::as_str))
+            .map(|s| format!(" (did you mean `{s}`?)"))
+            .unwrap_or_default();
+        Err(src.error(
+            Some(c.span()),
+            format!("unknown column `{}`{hint}", c.get_ref()),
+        ))
+    };
+    for fig in &raw.figure {
+        let columns = stage_columns(&fig.stage)?;
+        check_column(&columns, &fig.x.column)?;
+        for series in fig.panel.iter().flat_map(|p| &p.series) {
+            check_column(&columns, &series.column)?;
+        }
+    }
+    for table in &raw.table {
+        let columns = stage_columns(&table.stage)?;
+        for c in table.columns.iter().flatten() {
+            check_column(&columns, c)?;
+        }
+    }
+
+    Ok(Experiment {
+        name: raw.experiment.name.0,
+        title: raw.experiment.title,
+        reproduces: raw.experiment.reproduces,
+        description: raw.experiment.description,
+        path: path.to_path_buf(),
+        profile,
+        points,
+        figures: raw.figure,
+        tables: raw.table,
+    })
+}
+
+fn quoted(names: &[&str]) -> String {
+    names
+        .iter()
+        .map(|n| format!("`{n}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Leaf values of a nested override table as `(dotted.path, key span, value)`.
+fn flatten<'i>(prefix: &str, table: &DeTable<'i>, out: &mut Vec<(String, Range<usize>, Val<'i>)>) {
+    for (key, value) in table.iter() {
+        let path = format!("{prefix}{}", key.get_ref());
+        match value.get_ref() {
+            DeValue::Table(inner) => flatten(&format!("{path}."), inner, out),
+            _ => out.push((path, key.span(), value.clone())),
+        }
+    }
+}
+
+/// Sets `path` (dotted) in `root`. Every table on the way must exist; the leaf may be new, in
+/// which case typed deserialisation decides whether it is a known key.
+fn set_path<'i>(
+    src: &Source,
+    root: &mut DeTable<'i>,
+    path: &str,
+    key_span: Range<usize>,
+    value: Val<'i>,
+) -> Result<(), InputError> {
+    let segments: Vec<&str> = path.split('.').collect();
+    let (leaf, parents) = segments.split_last().expect("split yields one segment");
+    let mut table = root;
+    for (depth, segment) in parents.iter().enumerate() {
+        let so_far = segments[..=depth].join(".");
+        let keys: Vec<String> = table.keys().map(|k| k.get_ref().to_string()).collect();
+        match table.get_mut(*segment).map(|v| v.get_mut()) {
+            Some(DeValue::Table(inner)) => table = inner,
+            Some(_) => {
+                return Err(src.error(
+                    Some(key_span),
+                    format!("cannot set `{path}`: `{so_far}` is not a table"),
+                ))
+            }
+            None => {
+                let hint = did_you_mean(segment, keys.iter().map(String::as_str))
+                    .map(|s| format!(" (did you mean `{s}`?)"))
+                    .unwrap_or_default();
+                return Err(src.error(
+                    Some(key_span),
+                    format!("cannot set `{path}`: there is no key `{so_far}`{hint}"),
+                ));
+            }
+        }
+    }
+    table.insert(
+        Spanned::new(key_span, std::borrow::Cow::Owned(leaf.to_string())),
+        value,
+    );
+    Ok(())
+}
+
+/// Checks that a grid axis points into an existing table (its leaf is checked by the stage).
+fn check_path_prefix(
+    src: &Source,
+    root: &DeTable<'_>,
+    path: &str,
+    span: Range<usize>,
+) -> Result<(), InputError> {
+    let segments: Vec<&str> = path.split('.').collect();
+    if segments.len() < 3 || segments[0] != "stage" {
+        return Err(src.error(
+            Some(span),
+            format!(
+                "grid axis `{path}` must be `seed` or a stage key such as `stage.<name>.<key>`"
+            ),
+        ));
+    }
+    let mut scratch = root.clone();
+    set_path(
+        src,
+        &mut scratch,
+        path,
+        span,
+        Spanned::new(0..0, DeValue::Boolean(false)),
+    )
+}
+
+type Axis<'i> = (String, Range<usize>, Vec<Val<'i>>);
+
+fn grid_axes<'i>(src: &Source, grid: Option<Val<'i>>) -> Result<Vec<Axis<'i>>, InputError> {
+    let Some(grid) = grid else {
+        return Ok(Vec::new());
+    };
+    let DeValue::Table(table) = grid.get_ref() else {
+        return Err(src.error(Some(grid.span()), "`grid` must be a table of arrays"));
+    };
+    let mut leaves = Vec::new();
+    flatten("", table, &mut leaves);
+    let mut axes = Vec::new();
+    for (key, key_span, value) in leaves {
+        let DeValue::Array(values) = value.get_ref() else {
+            return Err(src.error(
+                Some(value.span()),
+                format!("grid axis `{key}`: expected an array of values"),
+            ));
+        };
+        if values.is_empty() {
+            return Err(src.error(
+                Some(value.span()),
+                format!("grid axis `{key}` is empty, expected at least one value"),
+            ));
+        }
+        axes.push((key, key_span, values.iter().cloned().collect()));
+    }
+    Ok(axes)
+}
+
+/// Every combination of axis values; the last axis varies fastest.
+fn cartesian<'i>(axes: &[Axis<'i>]) -> Vec<Vec<(String, Range<usize>, Val<'i>)>> {
+    let mut points = vec![Vec::new()];
+    for (name, span, values) in axes {
+        let mut next = Vec::new();
+        for point in &points {
+            for v in values {
+                let mut p = point.clone();
+                p.push((name.clone(), span.clone(), v.clone()));
+                next.push(p);
+            }
+        }
+        points = next;
+    }
+    points
+}
+
+fn value_label(v: &DeValue<'_>) -> String {
+    match v {
+        DeValue::String(s) => s.to_string(),
+        DeValue::Integer(i) => i.as_str().to_string(),
+        DeValue::Float(f) => f.as_str().to_string(),
+        DeValue::Boolean(b) => b.to_string(),
+        other => other.type_str().to_string(),
+    }
+}
+
+/// Kahn's algorithm, smallest name first among ready stages; a cycle is an error at the input
+/// reference that closes it.
+fn order_stages(
+    src: &Source,
+    stages: Vec<(String, stage::Parsed)>,
+) -> Result<Vec<StageInstance>, InputError> {
+    let mut pending: BTreeMap<String, stage::Parsed> = stages.into_iter().collect();
+    let mut done: Vec<StageInstance> = Vec::new();
+    while !pending.is_empty() {
+        let ready = pending
+            .iter()
+            .find(|(_, p)| {
+                p.inputs
+                    .iter()
+                    .all(|(_, i)| done.iter().any(|d| &d.name == i.get_ref()))
+            })
+            .map(|(n, _)| n.clone());
+        match ready {
+            Some(name) => {
+                let parsed = pending.remove(&name).expect("found above");
+                done.push(StageInstance {
+                    name,
+                    config: parsed.config,
+                    inputs: parsed
+                        .inputs
+                        .into_iter()
+                        .map(|(r, i)| (r, i.into_inner()))
+                        .collect(),
+                });
+            }
+            None => {
+                let (name, parsed) = pending.iter().next().expect("non-empty");
+                let chain = cycle_from(&pending, name);
+                let (_, input) = parsed
+                    .inputs
+                    .iter()
+                    .find(|(_, i)| pending.contains_key(i.get_ref()))
+                    .expect("a blocked stage waits on a pending one");
+                return Err(src.error(
+                    Some(input.span()),
+                    format!(
+                        "cycle between stages: {}, expected stages to form a DAG",
+                        chain.join(" → ")
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(done)
+}
+
+fn cycle_from(pending: &BTreeMap<String, stage::Parsed>, start: &str) -> Vec<String> {
+    let mut chain = vec![start.to_string()];
+    let mut current = start.to_string();
+    loop {
+        let next = pending[&current]
+            .inputs
+            .iter()
+            .map(|(_, i)| i.get_ref().clone())
+            .find(|i| pending.contains_key(i))
+            .expect("blocked");
+        if let Some(pos) = chain.iter().position(|c| c == &next) {
+            let mut cycle = chain[pos..].to_vec();
+            cycle.push(next);
+            return cycle;
+        }
+        chain.push(next.clone());
+        current = next;
+    }
+}

@@ -1,0 +1,21 @@
+//! Experiment specs: the TOML format, its profiles and `--set` overrides, resolved once into
+//! validated configs ([`Experiment`]). Nothing downstream re-validates.
+//!
+//! Resolution order, each step keeping every value's position for error messages:
+//! 1. parse the file (syntax errors with line and column);
+//! 2. apply the chosen profile's overrides (`[profile.quick]`), then `--set key.path=value`;
+//! 3. expand `[grid]` (cartesian product, seeds included) and apply each point's values;
+//! 4. deserialise every table into its raw serde struct (unknown keys rejected) and resolve it
+//!    into a stage config (robot files loaded, defaults filled, ranges checked).
+
+mod experiment;
+mod profile;
+mod source;
+pub mod value;
+
+pub use experiment::{
+    load, AxisSpec, Experiment, FigureSpec, GridPoint, LineStyle, PanelSpec, SeriesSpec,
+    StageInstance, TableSpec,
+};
+pub use profile::Profile;
+pub use source::{did_you_mean, Source};

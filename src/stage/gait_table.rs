@@ -1,0 +1,146 @@
+//! `gait_table`: the expert trot gait sampled at T_s, as normalised actions, physical leg poses
+//! (α_b in rad, z_l in mm) and tendon displacements d_A, d_B, d_C of every leg (eq. 2) —
+//! the data of paper Fig. expert.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Parsed, StageContext};
+use crate::error::{InputError, Result};
+use crate::gait::{expert_trot, Leg, EXPERT_PERIOD_S};
+use crate::kinematics::tendon_displacements;
+use crate::report::frame::Frame;
+use crate::robot::{ActionGains, LegGeometry, Robot};
+use crate::spec::value::{Count, Positive};
+use crate::spec::Source;
+
+pub const VERSION: u32 = 1;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Raw {
+    #[allow(dead_code)]
+    kind: String,
+    /// Robot file, relative to the working directory.
+    robot: String,
+    /// Which gait; only the expert trot exists so far.
+    #[serde(default)]
+    gait: Gait,
+    /// Gait period in s (default 0.8 [P]).
+    period: Option<Positive>,
+    /// Number of periods sampled (default 2, as paper Fig. expert).
+    periods: Option<Count>,
+    /// Sampling time in s (default: the robot's T_s, 0.05 [P]).
+    ts: Option<Positive>,
+    /// Which action gains map the normalised actions: RL training (default) or data collection.
+    #[serde(default)]
+    gains: GainSet,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Gait {
+    #[default]
+    ExpertTrot,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GainSet {
+    #[default]
+    Training,
+    Collection,
+}
+
+/// Resolved config. Only the robot values this stage uses are part of it (and of its hash).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GaitTableConfig {
+    pub gait: Gait,
+    /// Gait period in seconds.
+    pub period_s: f64,
+    pub periods: u64,
+    /// Sampling time in seconds.
+    pub ts_s: f64,
+    pub gains: ActionGains,
+    pub leg: LegGeometry,
+}
+
+pub(super) fn parse(
+    src: &Source,
+    de: toml::de::ValueDeserializer<'_>,
+) -> Result<Parsed, InputError> {
+    let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
+    let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+    let config = GaitTableConfig {
+        gait: raw.gait,
+        period_s: raw.period.map_or(EXPERT_PERIOD_S, |p| p.0),
+        periods: raw.periods.map_or(2, |c| c.0),
+        ts_s: raw.ts.map_or(robot.ts, |t| t.0),
+        gains: match raw.gains {
+            GainSet::Training => robot.actions,
+            GainSet::Collection => robot.collect_actions,
+        },
+        leg: robot.leg,
+    };
+    Ok(Parsed {
+        config: super::StageConfig::GaitTable(config),
+        inputs: Vec::new(),
+    })
+}
+
+pub(super) fn columns() -> Vec<String> {
+    let mut c: Vec<String> = [
+        "t_s",
+        "a_alpha_b1",
+        "a_z_l1",
+        "a_alpha_b2",
+        "a_z_l2",
+        "alpha_b1_rad",
+        "z_l1_mm",
+        "alpha_b2_rad",
+        "z_l2_mm",
+    ]
+    .map(String::from)
+    .to_vec();
+    for leg in Leg::ALL {
+        for tendon in ["a", "b", "c"] {
+            c.push(format!("d_{tendon}_{}_mm", leg.name().to_lowercase()));
+        }
+    }
+    c
+}
+
+/// The table itself (also used by tests and the report).
+pub fn table(config: &GaitTableConfig) -> Frame {
+    // Control steps k = 0..=n with t_k = k·T_s (not accumulated), n = ⌊periods·T / T_s⌋.
+    let n = ((config.periods as f64 * config.period_s) / config.ts_s + 1e-9).floor() as usize;
+    let mut cols: Vec<Vec<f64>> = vec![Vec::with_capacity(n + 1); columns().len()];
+    for k in 0..=n {
+        let t = k as f64 * config.ts_s;
+        let action = expert_trot(t, config.period_s);
+        let poses = action.leg_poses(&config.gains, &config.leg);
+        let mut row = vec![t];
+        row.extend_from_slice(&action.0);
+        // Pair 1 is FL (index 0), pair 2 is FR (index 1).
+        for pose in [poses[0], poses[1]] {
+            row.push(pose.alpha_b);
+            row.push(pose.z_l * 1000.0);
+        }
+        for pose in poses {
+            row.extend(tendon_displacements(pose, &config.leg).map(|d| d * 1000.0));
+        }
+        for (col, v) in cols.iter_mut().zip(row) {
+            col.push(v);
+        }
+    }
+    let mut frame = Frame::new();
+    for (name, values) in columns().iter().zip(cols) {
+        frame.push_f64(name, values);
+    }
+    frame
+}
+
+pub(super) fn run(config: &GaitTableConfig, ctx: &StageContext) -> Result<()> {
+    table(config).write(ctx.out_dir, "table")
+}

@@ -1,0 +1,138 @@
+//! Stage kinds: what each stage of the pipeline is configured with and how it runs. A stage is a
+//! pure function of (resolved config, input artifacts, trial seed) that writes files into its
+//! output folder; the runner takes care of caching, hashing and atomic commits.
+//!
+//! Adding a kind: a module with its raw serde struct, its resolved config (`Serialize`: the
+//! JSON of it is hashed) and its `run`; a variant in [`StageConfig`]; a line in [`parse`].
+
+mod gait_table;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use toml::de::DeValue;
+use toml::Spanned;
+
+pub use gait_table::GaitTableConfig;
+
+use crate::error::{InputError, Result};
+use crate::spec::{did_you_mean, Source};
+
+/// Every stage kind, with its resolved config.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StageConfig {
+    /// The expert gait as actions, poses and tendon displacements (paper Fig. expert).
+    GaitTable(GaitTableConfig),
+}
+
+/// Names of the stage kinds, as written in specs.
+pub const KINDS: &[&str] = &["gait_table"];
+
+/// A parsed stage: its config and its input references `(role, stage name)`.
+pub struct Parsed {
+    pub config: StageConfig,
+    pub inputs: Vec<(String, Spanned<String>)>,
+}
+
+/// Parses `[stage.<name>]` into its kind's config.
+pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Parsed, InputError> {
+    if !matches!(table.get_ref(), DeValue::Table(_)) {
+        return Err(src.error(
+            Some(table.span()),
+            format!("stage `{name}` must be a table"),
+        ));
+    }
+    let span = table.span();
+    let kind = match table.get_ref().get("kind") {
+        Some(_) => {
+            KindOnly::deserialize(toml::de::ValueDeserializer::from(table.clone()))
+                .map_err(|e| src.toml_error(&e))?
+                .kind
+        }
+        None => {
+            return Err(src.error(
+                Some(span),
+                format!(
+                    "stage `{name}` has no `kind`, expected one of {}",
+                    KINDS.join(", ")
+                ),
+            ))
+        }
+    };
+    let de = toml::de::ValueDeserializer::from(table);
+    match kind.get_ref().as_str() {
+        "gait_table" => gait_table::parse(src, de),
+        other => {
+            let hint = did_you_mean(other, KINDS.iter().copied())
+                .map(|s| format!(" (did you mean `{s}`?)"))
+                .unwrap_or_default();
+            Err(src.error(
+                Some(kind.span()),
+                format!(
+                    "unknown stage kind `{other}`{hint}, expected one of {}",
+                    KINDS.join(", ")
+                ),
+            ))
+        }
+    }
+}
+
+/// Reads only `kind`, ignoring the other keys (the kind's own struct rejects unknown ones).
+#[derive(Deserialize)]
+struct KindOnly {
+    kind: Spanned<String>,
+}
+
+/// What a running stage sees.
+pub struct StageContext<'a> {
+    /// Empty folder to write artifacts into (renamed into the cache when the stage succeeds).
+    pub out_dir: &'a Path,
+    /// Trial seed for [`crate::rng::Stream`]s (only meaningful if the kind uses randomness).
+    pub seed: u64,
+    /// Artifact folder of every input, by role.
+    pub inputs: BTreeMap<String, PathBuf>,
+}
+
+impl StageConfig {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            StageConfig::GaitTable(_) => "gait_table",
+        }
+    }
+
+    /// Version of the kind's algorithm and output format. Bump it when a change to the code
+    /// changes the stage's results: it goes into the stage hash, so old artifacts are not reused.
+    pub fn version(&self) -> u32 {
+        match self {
+            StageConfig::GaitTable(_) => gait_table::VERSION,
+        }
+    }
+
+    /// Whether the trial seed affects the result. Deterministic stages leave the seed out of
+    /// their hash, so every grid seed shares one artifact.
+    pub fn uses_seed(&self) -> bool {
+        match self {
+            StageConfig::GaitTable(_) => false,
+        }
+    }
+
+    /// Columns of the stage's `table.parquet`, for validating outputs before anything runs.
+    pub fn columns(&self) -> Vec<String> {
+        match self {
+            StageConfig::GaitTable(_) => gait_table::columns(),
+        }
+    }
+
+    /// Rough relative cost (for progress ETA): 1 is a fraction of a second.
+    pub fn cost(&self) -> f64 {
+        1.0
+    }
+
+    pub fn run(&self, ctx: &StageContext) -> Result<()> {
+        match self {
+            StageConfig::GaitTable(c) => gait_table::run(c, ctx),
+        }
+    }
+}
