@@ -113,7 +113,7 @@ mod tests {
     #[test]
     fn derivation_rule_is_frozen() {
         let mut s = Stream::new(0, "sim");
-        insta::assert_snapshot!(format!("{:016x} {:016x}", s.next_u64(), s.next_u64()), @"");
+        assert_eq!(format!("{:016x} {:016x}", s.next_u64(), s.next_u64()), "GOLDEN");
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! JSON of it is hashed) and its `run`; a variant in [`StageConfig`]; a line in [`parse`].
 
 mod gait_table;
+mod tendon_inverse;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -15,6 +16,7 @@ use toml::de::DeValue;
 use toml::Spanned;
 
 pub use gait_table::GaitTableConfig;
+pub use tendon_inverse::TendonInverseConfig;
 
 use crate::error::{InputError, Result};
 use crate::spec::{did_you_mean, Source};
@@ -25,10 +27,12 @@ use crate::spec::{did_you_mean, Source};
 pub enum StageConfig {
     /// The expert gait as actions, poses and tendon displacements (paper Fig. expert).
     GaitTable(GaitTableConfig),
+    /// Leg poses recovered from a gait table's tendon displacements (inverse of eq. 2).
+    TendonInverse(TendonInverseConfig),
 }
 
 /// Names of the stage kinds, as written in specs.
-pub const KINDS: &[&str] = &["gait_table"];
+pub const KINDS: &[&str] = &["gait_table", "tendon_inverse"];
 
 /// A parsed stage: its config and its input references `(role, stage name)`.
 pub struct Parsed {
@@ -64,6 +68,7 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
     let de = toml::de::ValueDeserializer::from(table);
     match kind.get_ref().as_str() {
         "gait_table" => gait_table::parse(src, de),
+        "tendon_inverse" => tendon_inverse::parse(src, de),
         other => {
             let hint = did_you_mean(other, KINDS.iter().copied())
                 .map(|s| format!(" (did you mean `{s}`?)"))
@@ -99,6 +104,7 @@ impl StageConfig {
     pub fn kind(&self) -> &'static str {
         match self {
             StageConfig::GaitTable(_) => "gait_table",
+            StageConfig::TendonInverse(_) => "tendon_inverse",
         }
     }
 
@@ -107,6 +113,7 @@ impl StageConfig {
     pub fn version(&self) -> u32 {
         match self {
             StageConfig::GaitTable(_) => gait_table::VERSION,
+            StageConfig::TendonInverse(_) => tendon_inverse::VERSION,
         }
     }
 
@@ -114,7 +121,7 @@ impl StageConfig {
     /// their hash, so every grid seed shares one artifact.
     pub fn uses_seed(&self) -> bool {
         match self {
-            StageConfig::GaitTable(_) => false,
+            StageConfig::GaitTable(_) | StageConfig::TendonInverse(_) => false,
         }
     }
 
@@ -122,17 +129,14 @@ impl StageConfig {
     pub fn columns(&self) -> Vec<String> {
         match self {
             StageConfig::GaitTable(_) => gait_table::columns(),
+            StageConfig::TendonInverse(_) => tendon_inverse::columns(),
         }
-    }
-
-    /// Rough relative cost (for progress ETA): 1 is a fraction of a second.
-    pub fn cost(&self) -> f64 {
-        1.0
     }
 
     pub fn run(&self, ctx: &StageContext) -> Result<()> {
         match self {
             StageConfig::GaitTable(c) => gait_table::run(c, ctx),
+            StageConfig::TendonInverse(c) => tendon_inverse::run(c, ctx),
         }
     }
 }

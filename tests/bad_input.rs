@@ -1,0 +1,157 @@
+//! Every kind of bad input gets one line `place: what was wrong, what was expected`, exit
+//! code 2, and nothing written to the results folder (issue 2).
+
+mod common;
+
+use std::fs::File;
+use std::path::Path;
+
+use common::{scratch, snapshot_tree, softq, stderr};
+
+const GOOD: &str = r#"
+[experiment]
+name = "fixture"
+title = "A small valid experiment"
+reproduces = ["Fig. expert"]
+
+[grid]
+"stage.gait.periods" = [1, 2]
+
+[stage.gait]
+kind = "gait_table"
+robot = "robots/softq.toml"
+periods = 1
+
+[stage.inverse]
+kind = "tendon_inverse"
+from = "gait"
+
+[[table]]
+name = "t"
+stage = "inverse"
+
+[profile.quick]
+"stage.gait.ts" = 0.1
+"#;
+
+/// Runs `check`/`run` on a spec text with extra args; returns the one error line, with the
+/// scratch path replaced by `<dir>`.
+fn fails(name: &str, text: &str, cmd: &str, extra: &[&str]) -> String {
+    let dir = scratch(name);
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, text).unwrap();
+    let mut args = vec![cmd, spec.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let out = softq(&dir, &args);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{name}: expected exit code 2, got {:?}: {err}", out.status);
+    assert_eq!(err.trim_end().lines().count(), 1, "{name}: expected one line, got {err}");
+    assert!(!dir.join("results").exists(), "{name}: results folder was created");
+    assert!(!dir.join("figures").exists(), "{name}: figures folder was created");
+    err.trim_end().replace(dir.to_str().unwrap(), "<dir>")
+}
+
+#[test]
+fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
+    let with = |from: &str, to: &str| {
+        assert!(GOOD.contains(from), "fixture lacks {from:?}");
+        GOOD.replacen(from, to, 1)
+    };
+    let cases: Vec<(&str, String, &str, Vec<&str>)> = vec![
+        ("malformed_toml", with("periods = 1\n", "periods = = 1\n"), "check", vec![]),
+        ("unknown_key", with("periods = 1\n", "perods = 1\n"), "check", vec![]),
+        ("unknown_top_level_key", format!("{GOOD}\n[outputs]\nx = 1\n"), "check", vec![]),
+        ("wrong_type", with("periods = 1\n", "periods = \"one\"\n"), "check", vec![]),
+        ("zero_count", with("periods = 1\n", "periods = 0\n"), "check", vec![]),
+        ("negative_period", with("periods = 1\n", "periods = 1\nperiod = -0.8\n"), "check", vec![]),
+        ("zero_ts", with("periods = 1\n", "periods = 1\nts = 0.0\n"), "check", vec![]),
+        ("empty_grid", with("[1, 2]", "[]"), "check", vec![]),
+        ("unknown_stage_kind", with("kind = \"gait_table\"", "kind = \"gait_tabel\""), "check", vec![]),
+        ("unknown_input_stage", with("from = \"gait\"", "from = \"giat\""), "check", vec![]),
+        ("unknown_output_stage", with("stage = \"inverse\"", "stage = \"invers\""), "check", vec![]),
+        (
+            "cycle",
+            with("periods = 1\n", "periods = 1\n\n[stage.a]\nkind = \"tendon_inverse\"\nfrom = \"b\"\n\n[stage.b]\nkind = \"tendon_inverse\"\nfrom = \"a\"\n"),
+            "check",
+            vec![],
+        ),
+        ("unknown_profile", GOOD.to_string(), "check", vec!["--profile", "fast"]),
+        ("unknown_profile_in_file", format!("{GOOD}\n[profile.fast]\nx = 1\n"), "check", vec![]),
+        ("set_unknown_key", GOOD.to_string(), "run", vec!["--set", "stage.gait.nope=3"]),
+        ("set_unknown_table", GOOD.to_string(), "run", vec!["--set", "stage.gaitt.periods=3"]),
+        ("set_out_of_range", GOOD.to_string(), "run", vec!["--set", "stage.gait.ts=-1"]),
+        ("set_without_value", GOOD.to_string(), "run", vec!["--set", "stage.gait.ts"]),
+        ("missing_robot_file", with("robots/softq.toml", "robots/nope.toml"), "check", vec![]),
+    ];
+    let mut lines = Vec::new();
+    for (name, text, cmd, extra) in &cases {
+        lines.push(format!("{name}: {}", fails(name, text, cmd, extra)));
+    }
+    insta::assert_snapshot!("bad_spec_messages", lines.join("\n"));
+}
+
+#[test]
+fn the_fixture_itself_is_valid() {
+    let dir = scratch("fixture_valid");
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, GOOD).unwrap();
+    let out = softq(&dir, &["check", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+#[test]
+fn bad_robot_file_points_into_the_robot_file() {
+    let dir = scratch("bad_robot");
+    let robot = std::fs::read_to_string(common::repo().join("robots/softq.toml")).unwrap();
+    std::fs::write(dir.join("robot.toml"), robot.replace("r_d = 0.017", "r_d = -0.017")).unwrap();
+    let spec = GOOD.replace("robots/softq.toml", dir.join("robot.toml").to_str().unwrap());
+    let line = fails("bad_robot_inner", &spec, "check", &[]);
+    let line = line.replace(dir.to_str().unwrap(), "<robot-dir>");
+    assert!(line.contains("robot.toml:") && line.contains("expected a finite number > 0, found -0.017"), "{line}");
+}
+
+fn expert_run(dir: &Path) {
+    let out = softq(dir, &["run", "experiments/expert_gait.toml", "--profile", "quick"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
+#[test]
+fn a_locked_results_folder_is_refused() {
+    let dir = scratch("locked");
+    std::fs::create_dir_all(dir.join("results")).unwrap();
+    let lock = File::create(dir.join("results/.lock")).unwrap();
+    lock.try_lock().unwrap();
+    let out = softq(&dir, &["run", "experiments/expert_gait.toml", "--profile", "quick"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out).replace(dir.to_str().unwrap(), "<dir>");
+    assert_eq!(
+        err.trim_end(),
+        "error: <dir>/results: results folder is locked by another softq run, expected it to be free (wait for that run or pick another --results)"
+    );
+    assert!(snapshot_tree(&dir.join("results")).is_empty(), "something was written");
+    assert!(!dir.join("figures").exists());
+    drop(lock);
+    expert_run(&dir);
+}
+
+#[test]
+fn an_edited_or_truncated_artifact_is_refused_and_nothing_changes() {
+    let dir = scratch("corrupt");
+    expert_run(&dir);
+    let cache = dir.join("results/cache/gait_table");
+    let stage = std::fs::read_dir(&cache).unwrap().next().unwrap().unwrap().path();
+    let csv = stage.join("table.csv");
+    let bytes = std::fs::read(&csv).unwrap();
+    std::fs::write(&csv, &bytes[..bytes.len() / 2]).unwrap();
+    let before = (snapshot_tree(&dir.join("results")), snapshot_tree(&dir.join("figures")));
+    let out = softq(&dir, &["run", "experiments/expert_gait.toml", "--profile", "quick"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    let line = err.lines().find(|l| l.starts_with("error: ")).expect("an error line");
+    assert!(
+        line.contains("table.csv: artifact does not match its manifest digest (edited or truncated)"),
+        "{line}"
+    );
+    let after = (snapshot_tree(&dir.join("results")), snapshot_tree(&dir.join("figures")));
+    assert!(before == after, "results changed after a refused run");
+}

@@ -1,0 +1,78 @@
+//! Helpers shared by the integration tests: a scratch folder per test and the softq binary.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The repository root (tests run the binary from here, so `robots/...` paths resolve).
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A fresh, empty scratch folder named after the test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("softq-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Runs `softq` from the repository root with results and figures inside `dir`.
+pub fn softq(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_softq"))
+        .current_dir(repo())
+        .arg("--results")
+        .arg(dir.join("results"))
+        .arg("--figures")
+        .arg(dir.join("figures"))
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .expect("the softq binary runs")
+}
+
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).to_string()
+}
+
+pub fn stdout(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+/// `(hash, digest)` of every committed artifact under `results/cache`, sorted.
+pub fn digests(results: &Path) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let cache = results.join("cache");
+    let Ok(kinds) = std::fs::read_dir(&cache) else { return out };
+    for kind in kinds.flatten() {
+        for stage in std::fs::read_dir(kind.path()).unwrap().flatten() {
+            let manifest = stage.path().join("manifest.toml");
+            if let Ok(text) = std::fs::read_to_string(&manifest) {
+                let m: toml::Value = toml::from_str(&text).unwrap();
+                out.push((m["hash"].as_str().unwrap().to_string(), m["digest"].as_str().unwrap().to_string()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Every file under `dir` with its bytes, sorted by path (for "nothing changed" checks).
+pub fn snapshot_tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = Vec::new();
+    fn walk(d: &Path, out: &mut Vec<(PathBuf, Vec<u8>)>) {
+        let Ok(entries) = std::fs::read_dir(d) else { return };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                walk(&p, out);
+            } else if p.file_name().is_some_and(|n| n != ".lock") {
+                out.push((p.clone(), std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    walk(dir, &mut out);
+    out.sort();
+    out
+}

@@ -1,0 +1,78 @@
+//! Same spec, same bits: across repeated runs, `--jobs 1` and `--jobs 2`, and a run killed
+//! midway then resumed (issue 2).
+
+mod common;
+
+use std::path::Path;
+
+use common::{digests, scratch, softq, stderr};
+
+/// A grid of 3 × 2 gait tables, each followed by its inverse check: 12 stages.
+const GRID: &str = r#"
+[experiment]
+name = "grid"
+title = "Determinism fixture"
+reproduces = ["Fig. expert"]
+
+[grid]
+"stage.gait.periods" = [1, 2, 3]
+"stage.gait.ts" = [0.05, 0.025]
+
+[stage.gait]
+kind = "gait_table"
+robot = "robots/softq.toml"
+
+[stage.inverse]
+kind = "tendon_inverse"
+from = "gait"
+
+[[table]]
+name = "check"
+stage = "inverse"
+columns = ["max_err_alpha_b_rad", "max_err_z_l_mm"]
+"#;
+
+fn run(dir: &Path, extra: &[&str]) -> std::process::Output {
+    let spec = dir.join("grid.toml");
+    std::fs::write(&spec, GRID).unwrap();
+    let mut args = vec!["run", spec.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    softq(dir, &args)
+}
+
+#[test]
+fn jobs_and_repetition_do_not_change_bits() {
+    let a = scratch("det_jobs1");
+    let b = scratch("det_jobs2");
+    let out = run(&a, &["--jobs", "1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = run(&b, &["--jobs", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (da, db) = (digests(&a.join("results")), digests(&b.join("results")));
+    assert_eq!(da.len(), 12);
+    assert_eq!(da, db);
+    let table = |d: &Path| std::fs::read(d.join("results/grid/check.csv")).unwrap();
+    assert_eq!(table(&a), table(&b));
+}
+
+#[test]
+fn a_killed_run_resumes_to_the_same_bits() {
+    let whole = scratch("det_whole");
+    let out = run(&whole, &["--jobs", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+
+    let broken = scratch("det_killed");
+    let out = run(&broken, &["--jobs", "2", "--halt-after", "5"]);
+    assert!(!out.status.success(), "the halted run should die");
+    let partial = digests(&broken.join("results"));
+    assert!(!partial.is_empty() && partial.len() < 12, "{} stages committed", partial.len());
+    let out = run(&broken, &["--jobs", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(digests(&whole.join("results")), digests(&broken.join("results")));
+    // No temporary folder survives the resumed run.
+    for kind in std::fs::read_dir(broken.join("results/cache")).unwrap().flatten() {
+        for entry in std::fs::read_dir(kind.path()).unwrap().flatten() {
+            assert!(!entry.file_name().to_string_lossy().starts_with(".tmp-"), "{:?}", entry.path());
+        }
+    }
+}
