@@ -113,7 +113,10 @@ mod tests {
     #[test]
     fn derivation_rule_is_frozen() {
         let mut s = Stream::new(0, "sim");
-        assert_eq!(format!("{:016x} {:016x}", s.next_u64(), s.next_u64()), "GOLDEN");
+        assert_eq!(
+            format!("{:016x} {:016x}", s.next_u64(), s.next_u64()),
+            "d522a46fcb2b95ae 340cfbb4b2cb95ce"
+        );
     }
 
     #[test]

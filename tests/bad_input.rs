@@ -15,7 +15,7 @@ title = "A small valid experiment"
 reproduces = ["Fig. expert"]
 
 [grid]
-"stage.gait.periods" = [1, 2]
+"stage.gait.gains" = ["training", "collection"]
 
 [stage.gait]
 kind = "gait_table"
@@ -44,10 +44,25 @@ fn fails(name: &str, text: &str, cmd: &str, extra: &[&str]) -> String {
     args.extend_from_slice(extra);
     let out = softq(&dir, &args);
     let err = stderr(&out);
-    assert_eq!(out.status.code(), Some(2), "{name}: expected exit code 2, got {:?}: {err}", out.status);
-    assert_eq!(err.trim_end().lines().count(), 1, "{name}: expected one line, got {err}");
-    assert!(!dir.join("results").exists(), "{name}: results folder was created");
-    assert!(!dir.join("figures").exists(), "{name}: figures folder was created");
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{name}: expected exit code 2, got {:?}: {err}",
+        out.status
+    );
+    assert_eq!(
+        err.trim_end().lines().count(),
+        1,
+        "{name}: expected one line, got {err}"
+    );
+    assert!(
+        !dir.join("results").exists(),
+        "{name}: results folder was created"
+    );
+    assert!(
+        !dir.join("figures").exists(),
+        "{name}: figures folder was created"
+    );
     err.trim_end().replace(dir.to_str().unwrap(), "<dir>")
 }
 
@@ -62,10 +77,11 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("unknown_key", with("periods = 1\n", "perods = 1\n"), "check", vec![]),
         ("unknown_top_level_key", format!("{GOOD}\n[outputs]\nx = 1\n"), "check", vec![]),
         ("wrong_type", with("periods = 1\n", "periods = \"one\"\n"), "check", vec![]),
+        ("unknown_enum_value", with("[\"training\", \"collection\"]", "[\"training\", \"colection\"]"), "check", vec![]),
         ("zero_count", with("periods = 1\n", "periods = 0\n"), "check", vec![]),
         ("negative_period", with("periods = 1\n", "periods = 1\nperiod = -0.8\n"), "check", vec![]),
         ("zero_ts", with("periods = 1\n", "periods = 1\nts = 0.0\n"), "check", vec![]),
-        ("empty_grid", with("[1, 2]", "[]"), "check", vec![]),
+        ("empty_grid", with("[\"training\", \"collection\"]", "[]"), "check", vec![]),
         ("unknown_stage_kind", with("kind = \"gait_table\"", "kind = \"gait_tabel\""), "check", vec![]),
         ("unknown_input_stage", with("from = \"gait\"", "from = \"giat\""), "check", vec![]),
         ("unknown_output_stage", with("stage = \"inverse\"", "stage = \"invers\""), "check", vec![]),
@@ -103,15 +119,28 @@ fn the_fixture_itself_is_valid() {
 fn bad_robot_file_points_into_the_robot_file() {
     let dir = scratch("bad_robot");
     let robot = std::fs::read_to_string(common::repo().join("robots/softq.toml")).unwrap();
-    std::fs::write(dir.join("robot.toml"), robot.replace("r_d = 0.017", "r_d = -0.017")).unwrap();
-    let spec = GOOD.replace("robots/softq.toml", dir.join("robot.toml").to_str().unwrap());
+    std::fs::write(
+        dir.join("robot.toml"),
+        robot.replace("r_d = 0.017", "r_d = -0.017"),
+    )
+    .unwrap();
+    let spec = GOOD.replace(
+        "robots/softq.toml",
+        dir.join("robot.toml").to_str().unwrap(),
+    );
     let line = fails("bad_robot_inner", &spec, "check", &[]);
     let line = line.replace(dir.to_str().unwrap(), "<robot-dir>");
-    assert!(line.contains("robot.toml:") && line.contains("expected a finite number > 0, found -0.017"), "{line}");
+    assert!(
+        line.contains("robot.toml:") && line.contains("expected a finite number > 0, found -0.017"),
+        "{line}"
+    );
 }
 
 fn expert_run(dir: &Path) {
-    let out = softq(dir, &["run", "experiments/expert_gait.toml", "--profile", "quick"]);
+    let out = softq(
+        dir,
+        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
+    );
     assert!(out.status.success(), "{}", stderr(&out));
 }
 
@@ -121,14 +150,20 @@ fn a_locked_results_folder_is_refused() {
     std::fs::create_dir_all(dir.join("results")).unwrap();
     let lock = File::create(dir.join("results/.lock")).unwrap();
     lock.try_lock().unwrap();
-    let out = softq(&dir, &["run", "experiments/expert_gait.toml", "--profile", "quick"]);
+    let out = softq(
+        &dir,
+        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out).replace(dir.to_str().unwrap(), "<dir>");
     assert_eq!(
         err.trim_end(),
         "error: <dir>/results: results folder is locked by another softq run, expected it to be free (wait for that run or pick another --results)"
     );
-    assert!(snapshot_tree(&dir.join("results")).is_empty(), "something was written");
+    assert!(
+        snapshot_tree(&dir.join("results")).is_empty(),
+        "something was written"
+    );
     assert!(!dir.join("figures").exists());
     drop(lock);
     expert_run(&dir);
@@ -139,19 +174,38 @@ fn an_edited_or_truncated_artifact_is_refused_and_nothing_changes() {
     let dir = scratch("corrupt");
     expert_run(&dir);
     let cache = dir.join("results/cache/gait_table");
-    let stage = std::fs::read_dir(&cache).unwrap().next().unwrap().unwrap().path();
+    let stage = std::fs::read_dir(&cache)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     let csv = stage.join("table.csv");
     let bytes = std::fs::read(&csv).unwrap();
     std::fs::write(&csv, &bytes[..bytes.len() / 2]).unwrap();
-    let before = (snapshot_tree(&dir.join("results")), snapshot_tree(&dir.join("figures")));
-    let out = softq(&dir, &["run", "experiments/expert_gait.toml", "--profile", "quick"]);
+    let before = (
+        snapshot_tree(&dir.join("results")),
+        snapshot_tree(&dir.join("figures")),
+    );
+    let out = softq(
+        &dir,
+        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out);
-    let line = err.lines().find(|l| l.starts_with("error: ")).expect("an error line");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("error: "))
+        .expect("an error line");
     assert!(
-        line.contains("table.csv: artifact does not match its manifest digest (edited or truncated)"),
+        line.contains(
+            "table.csv: artifact does not match its manifest digest (edited or truncated)"
+        ),
         "{line}"
     );
-    let after = (snapshot_tree(&dir.join("results")), snapshot_tree(&dir.join("figures")));
+    let after = (
+        snapshot_tree(&dir.join("results")),
+        snapshot_tree(&dir.join("figures")),
+    );
     assert!(before == after, "results changed after a refused run");
 }

@@ -65,14 +65,28 @@ fn a_killed_run_resumes_to_the_same_bits() {
     let out = run(&broken, &["--jobs", "2", "--halt-after", "5"]);
     assert!(!out.status.success(), "the halted run should die");
     let partial = digests(&broken.join("results"));
-    assert!(!partial.is_empty() && partial.len() < 12, "{} stages committed", partial.len());
+    assert!(
+        !partial.is_empty() && partial.len() < 12,
+        "{} stages committed",
+        partial.len()
+    );
     let out = run(&broken, &["--jobs", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
-    assert_eq!(digests(&whole.join("results")), digests(&broken.join("results")));
+    assert_eq!(
+        digests(&whole.join("results")),
+        digests(&broken.join("results"))
+    );
     // No temporary folder survives the resumed run.
-    for kind in std::fs::read_dir(broken.join("results/cache")).unwrap().flatten() {
+    for kind in std::fs::read_dir(broken.join("results/cache"))
+        .unwrap()
+        .flatten()
+    {
         for entry in std::fs::read_dir(kind.path()).unwrap().flatten() {
-            assert!(!entry.file_name().to_string_lossy().starts_with(".tmp-"), "{:?}", entry.path());
+            assert!(
+                !entry.file_name().to_string_lossy().starts_with(".tmp-"),
+                "{:?}",
+                entry.path()
+            );
         }
     }
 }

@@ -16,10 +16,17 @@ const Z_L2: [f64; 5] = [1.0, 1.0, 0.0, 1.0, 1.0];
 /// between the knots [S], repeating every period.
 pub fn expert_trot(t: f64, period: f64) -> Trot4 {
     let quarter = period / 4.0;
-    // Phase in [0, period); floor keeps this exact and free of transcendental functions.
-    let phase = t - period * (t / period).floor();
-    let segment = ((phase / quarter).floor() as usize).min(3);
-    let frac = (phase - segment as f64 * quarter) / quarter;
+    // Position in quarters, in [0, 4). Knot times like 0.6 s are not exact multiples of 0.2 in
+    // binary (0.6 / 0.2 = 2.9999999999999996), so a position within 1e-9 of a knot snaps to it.
+    let mut x = (t - period * (t / period).floor()) / quarter;
+    if (x - x.round()).abs() < 1e-9 {
+        x = x.round();
+    }
+    if x >= 4.0 {
+        x -= 4.0;
+    }
+    let segment = (x.floor() as usize).min(3);
+    let frac = x - segment as f64;
     let lerp = |k: &[f64; 5]| k[segment] + (k[segment + 1] - k[segment]) * frac;
     Trot4([lerp(&ALPHA_B1), lerp(&Z_L1), lerp(&ALPHA_B2), lerp(&Z_L2)])
 }

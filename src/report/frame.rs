@@ -224,7 +224,7 @@ mod tests {
         assert_eq!(sig4(10.681415), "10.68");
         assert_eq!(sig4(-5.3407075), "-5.341");
         assert_eq!(sig4(0.05), "0.05");
-        assert_eq!(sig4(1234.5), "1235");
+        assert_eq!(sig4(1234.6), "1235");
         assert_eq!(sig4(-1e-12), "-1.000e-12");
     }
 

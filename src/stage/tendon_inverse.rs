@@ -28,7 +28,10 @@ struct Raw {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TendonInverseConfig {}
 
-pub(super) fn parse(src: &Source, de: toml::de::ValueDeserializer<'_>) -> Result<Parsed, InputError> {
+pub(super) fn parse(
+    src: &Source,
+    de: toml::de::ValueDeserializer<'_>,
+) -> Result<Parsed, InputError> {
     let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
     Ok(Parsed {
         config: super::StageConfig::TendonInverse(TendonInverseConfig {}),
@@ -40,7 +43,11 @@ pub(super) fn columns() -> Vec<String> {
     let mut c = vec!["t_s".to_string()];
     for leg in Leg::ALL {
         let l = leg.name().to_lowercase();
-        c.extend([format!("alpha_b_{l}_rad"), format!("alpha_r_{l}_rad"), format!("z_l_{l}_mm")]);
+        c.extend([
+            format!("alpha_b_{l}_rad"),
+            format!("alpha_r_{l}_rad"),
+            format!("z_l_{l}_mm"),
+        ]);
     }
     c.extend(["max_err_alpha_b_rad", "max_err_z_l_mm"].map(String::from));
     c
@@ -64,9 +71,15 @@ pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<(
                 alpha_r: l.get("alpha_r")?.as_float()?,
             })
         })
-        .ok_or_else(|| InputError::at_path(dir, "input is not a gait_table (no config.leg in its manifest)"))?;
+        .ok_or_else(|| {
+            InputError::at_path(
+                dir,
+                "input is not a gait_table (no config.leg in its manifest)",
+            )
+        })?;
     let col = |name: &str| {
-        gait.f64(name).ok_or_else(|| InputError::at_path(dir, format!("gait table has no column `{name}`")))
+        gait.f64(name)
+            .ok_or_else(|| InputError::at_path(dir, format!("gait table has no column `{name}`")))
     };
     let t = col("t_s")?;
     let mut out: Vec<Vec<f64>> = vec![Vec::with_capacity(t.len()); 3 * Leg::ALL.len()];
@@ -74,13 +87,24 @@ pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<(
     let mut max_err_z = vec![0.0f64; t.len()];
     for (li, leg_id) in Leg::ALL.iter().enumerate() {
         let l = leg_id.name().to_lowercase();
-        let (da, db, dc) = (col(&format!("d_a_{l}_mm"))?, col(&format!("d_b_{l}_mm"))?, col(&format!("d_c_{l}_mm"))?);
+        let (da, db, dc) = (
+            col(&format!("d_a_{l}_mm"))?,
+            col(&format!("d_b_{l}_mm"))?,
+            col(&format!("d_c_{l}_mm"))?,
+        );
         let pair = leg_id.pair();
-        let (want_b, want_z) = (col(&format!("alpha_b{pair}_rad"))?, col(&format!("z_l{pair}_mm"))?);
+        let (want_b, want_z) = (
+            col(&format!("alpha_b{pair}_rad"))?,
+            col(&format!("z_l{pair}_mm"))?,
+        );
         for k in 0..t.len() {
             let pose = pose_from_tendons([da[k] / 1000.0, db[k] / 1000.0, dc[k] / 1000.0], &leg);
             // A negative bend in direction α_r is a positive bend in direction α_r + π.
-            let signed_b = if libm::cos(pose.alpha_r - leg.alpha_r) < 0.0 { -pose.alpha_b } else { pose.alpha_b };
+            let signed_b = if libm::cos(pose.alpha_r - leg.alpha_r) < 0.0 {
+                -pose.alpha_b
+            } else {
+                pose.alpha_b
+            };
             out[3 * li].push(pose.alpha_b);
             out[3 * li + 1].push(pose.alpha_r);
             out[3 * li + 2].push(pose.z_l * 1000.0);
@@ -91,7 +115,10 @@ pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<(
     let names = columns();
     let mut frame = Frame::new();
     frame.push_f64(&names[0], t.to_vec());
-    for (name, values) in names[1..].iter().zip(out.into_iter().chain([max_err_alpha, max_err_z])) {
+    for (name, values) in names[1..]
+        .iter()
+        .zip(out.into_iter().chain([max_err_alpha, max_err_z]))
+    {
         frame.push_f64(name, values);
     }
     frame.write(ctx.out_dir, "table")

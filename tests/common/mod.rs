@@ -44,13 +44,18 @@ pub fn stdout(out: &Output) -> String {
 pub fn digests(results: &Path) -> Vec<(String, String)> {
     let mut out = Vec::new();
     let cache = results.join("cache");
-    let Ok(kinds) = std::fs::read_dir(&cache) else { return out };
+    let Ok(kinds) = std::fs::read_dir(&cache) else {
+        return out;
+    };
     for kind in kinds.flatten() {
         for stage in std::fs::read_dir(kind.path()).unwrap().flatten() {
             let manifest = stage.path().join("manifest.toml");
             if let Ok(text) = std::fs::read_to_string(&manifest) {
                 let m: toml::Value = toml::from_str(&text).unwrap();
-                out.push((m["hash"].as_str().unwrap().to_string(), m["digest"].as_str().unwrap().to_string()));
+                out.push((
+                    m["hash"].as_str().unwrap().to_string(),
+                    m["digest"].as_str().unwrap().to_string(),
+                ));
             }
         }
     }
@@ -62,7 +67,9 @@ pub fn digests(results: &Path) -> Vec<(String, String)> {
 pub fn snapshot_tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     let mut out = Vec::new();
     fn walk(d: &Path, out: &mut Vec<(PathBuf, Vec<u8>)>) {
-        let Ok(entries) = std::fs::read_dir(d) else { return };
+        let Ok(entries) = std::fs::read_dir(d) else {
+            return;
+        };
         for e in entries.flatten() {
             let p = e.path();
             if p.is_dir() {
