@@ -220,7 +220,7 @@ mod tests {
     fn four_significant_digits() {
         assert_eq!(sig4(0.0), "0");
         assert_eq!(sig4(-0.0), "0");
-        assert_eq!(sig4(3.14159), "3.142");
+        assert_eq!(sig4(1.23456), "1.235");
         assert_eq!(sig4(10.681415), "10.68");
         assert_eq!(sig4(-5.3407075), "-5.341");
         assert_eq!(sig4(0.05), "0.05");
