@@ -208,12 +208,20 @@ pub fn execute(cli: &Cli) -> Result<()> {
             Ok(())
         }
         Command::Check { files, spec } => {
-            for exp in load_all(files, &spec.profile, &spec.sets)? {
+            // The chosen profile first (its errors are the ones the user asked about), then the
+            // others, so that a broken override in `paper` is caught before an hours-long run.
+            let chosen: Profile = spec.profile.parse()?;
+            let experiments = load_all(files, chosen.as_str(), &spec.sets)?;
+            for other in Profile::ALL.into_iter().filter(|p| *p != chosen) {
+                load_all(files, other.as_str(), &spec.sets)?;
+            }
+            for exp in experiments {
                 let stages: usize = exp.points.iter().map(|p| p.stages.len()).sum();
                 println!(
-                    "{}: ok ({} grid point(s), {stages} stage instance(s))",
+                    "{}: ok ({} grid point(s), {stages} stage instance(s) in profile {}; all profiles valid)",
                     exp.path.display(),
-                    exp.points.len()
+                    exp.points.len(),
+                    exp.profile
                 );
             }
             Ok(())

@@ -209,3 +209,13 @@ fn an_edited_or_truncated_artifact_is_refused_and_nothing_changes() {
     );
     assert!(before == after, "results changed after a refused run");
 }
+
+#[test]
+fn check_validates_every_profile_not_only_the_chosen_one() {
+    let text = format!("{GOOD}\n[profile.paper]\n\"stage.gait.periods\" = -2\n");
+    let line = fails("bad_paper_profile", &text, "check", &["--profile", "quick"]);
+    assert!(
+        line.ends_with("expected a whole number ≥ 1, found -2"),
+        "{line}"
+    );
+}

@@ -30,6 +30,9 @@ from = "gait"
 name = "check"
 stage = "inverse"
 columns = ["max_err_alpha_b_rad", "max_err_z_l_mm"]
+
+[profile.quick]
+"grid" = { "stage.gait.periods" = [1] }
 "#;
 
 fn run(dir: &Path, extra: &[&str]) -> std::process::Output {
@@ -89,4 +92,37 @@ fn a_killed_run_resumes_to_the_same_bits() {
             );
         }
     }
+}
+
+#[test]
+fn a_profile_can_shrink_the_grid() {
+    let dir = scratch("det_quick_grid");
+    let out = run(&dir, &["--profile", "quick"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        digests(&dir.join("results")).len(),
+        4,
+        "2 ts values × 1 period × 2 stages"
+    );
+}
+
+#[test]
+fn identical_stages_from_different_grid_points_are_one_node() {
+    let dir = scratch("det_dedup");
+    let spec = dir.join("seeds.toml");
+    // gait_table uses no randomness, so its hash leaves the seed out: three seeds, one node.
+    std::fs::write(
+        &spec,
+        GRID.replace("\"stage.gait.ts\" = [0.05, 0.025]", "seed = [0, 1, 2]"),
+    )
+    .unwrap();
+    let out = softq(&dir, &["plan", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = common::stdout(&out);
+    assert!(text.contains("6 stage(s), 6 to run, 0 cached"), "{text}");
+    let first = text.lines().find(|l| l.contains("gait_table")).unwrap();
+    assert!(
+        first.contains("grid/gait [seed=0, stage.gait.periods=1]; grid/gait [seed=1"),
+        "{first}"
+    );
 }

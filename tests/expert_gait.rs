@@ -104,3 +104,30 @@ fn second_run_is_all_cached_and_identical() {
         stdout(&plan)
     );
 }
+
+#[test]
+fn list_and_check_know_the_experiment() {
+    let dir = scratch("expert_list");
+    let out = softq(&dir, &["list"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("expert_gait") && stdout(&out).contains("Fig. expert"),
+        "{}",
+        stdout(&out)
+    );
+    let out = softq(
+        &dir,
+        &[
+            "check",
+            "experiments/expert_gait.toml",
+            "--profile",
+            "quick",
+        ],
+    );
+    assert!(
+        stdout(&out)
+            .contains("1 grid point(s), 2 stage instance(s) in profile quick; all profiles valid"),
+        "{}",
+        stdout(&out)
+    );
+}

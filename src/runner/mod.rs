@@ -68,39 +68,45 @@ impl RunSummary {
 }
 
 /// Runs one stage into the store (or checks its cached artifact). Inputs must be committed.
+/// Errors other than bad input (a corrupt artifact) come back as [`Error::Stage`] naming it.
 pub fn execute(store: &Store, plan: &Plan, node: &Node) -> Result<(Manifest, bool)> {
-    if store.has(node) {
-        return Ok((store.verify(node)?, true));
-    }
-    let tmp = store.temp_dir(node)?;
-    let inputs = node
-        .inputs
-        .iter()
-        .map(|(role, hash)| {
-            (
-                role.clone(),
-                store.dir_of(plan.node(hash).expect("inputs are in the plan")),
-            )
-        })
-        .collect();
-    let ctx = StageContext {
-        out_dir: &tmp,
-        seed: node.seed.unwrap_or(0),
-        inputs,
-    };
-    let start = Instant::now();
-    let result = node.config.run(&ctx);
-    let wall = start.elapsed().as_secs_f64();
-    match result {
-        Ok(()) => Ok((store.commit(node, &tmp, wall)?, false)),
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            Err(Error::Stage {
-                stage: format!("{} {}", node.kind(), node.short()),
-                message: e.to_string(),
-            })
+    let attempt = || -> Result<(Manifest, bool)> {
+        if store.has(node) {
+            return Ok((store.verify(node)?, true));
         }
-    }
+        let tmp = store.temp_dir(node)?;
+        let inputs = node
+            .inputs
+            .iter()
+            .map(|(role, hash)| {
+                (
+                    role.clone(),
+                    store.dir_of(plan.node(hash).expect("inputs are in the plan")),
+                )
+            })
+            .collect();
+        let ctx = StageContext {
+            out_dir: &tmp,
+            seed: node.seed.unwrap_or(0),
+            inputs,
+        };
+        let start = Instant::now();
+        if let Err(e) = node.config.run(&ctx) {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+        Ok((
+            store.commit(node, &tmp, start.elapsed().as_secs_f64())?,
+            false,
+        ))
+    };
+    attempt().map_err(|e| match e {
+        Error::Input(_) => e,
+        other => Error::Stage {
+            stage: format!("{} {}", node.kind(), node.short()),
+            message: other.to_string(),
+        },
+    })
 }
 
 #[derive(Clone, Copy, PartialEq)]

@@ -146,7 +146,6 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
 
     let set_values = root.remove(SET_TABLE).map(|v| v.into_inner());
     let profiles = root.remove("profile");
-    let grid = root.remove("grid");
 
     // 2. profile overrides, then --set overrides.
     if let Some(profiles) = profiles {
@@ -187,8 +186,8 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         }
     }
 
-    // 3. the grid.
-    let axes = grid_axes(&src, grid)?;
+    // 3. the grid (after the overrides, which may change it: `grid.seed = [0]`).
+    let axes = grid_axes(&src, root.remove("grid"))?;
     for (axis, axis_span, _) in &axes {
         if axis != "seed" {
             check_path_prefix(&src, &root, axis, axis_span.clone())?;
@@ -365,7 +364,12 @@ fn set_path<'i>(
     key_span: Range<usize>,
     value: Val<'i>,
 ) -> Result<(), InputError> {
-    let segments: Vec<&str> = path.split('.').collect();
+    // Grid axes are themselves dotted paths (`grid."stage.gait.ts"`): everything after
+    // `grid.` is one key.
+    let segments: Vec<&str> = match path.split_once('.') {
+        Some(("grid", axis)) => vec!["grid", axis],
+        _ => path.split('.').collect(),
+    };
     let (leaf, parents) = segments.split_last().expect("split yields one segment");
     let mut table = root;
     for (depth, segment) in parents.iter().enumerate() {

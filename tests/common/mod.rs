@@ -47,7 +47,7 @@ pub fn digests(results: &Path) -> Vec<(String, String)> {
     let Ok(kinds) = std::fs::read_dir(&cache) else {
         return out;
     };
-    for kind in kinds.flatten() {
+    for kind in kinds.flatten().filter(|k| k.path().is_dir()) {
         for stage in std::fs::read_dir(kind.path()).unwrap().flatten() {
             let manifest = stage.path().join("manifest.toml");
             if let Ok(text) = std::fs::read_to_string(&manifest) {
