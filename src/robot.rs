@@ -22,7 +22,7 @@ pub struct Robot {
 }
 
 /// Tendon geometry of one CTSA leg, as eq. 2 sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct LegGeometry {
     /// Tendon radius R_d in metres (default 0.017 [S]).
     pub r_d: f64,

@@ -36,9 +36,12 @@ fn quick_profile_table_snapshot_and_digest() {
         svg.contains("time t (s)") && svg.contains("compression z_l (mm)"),
         "axis labels with units"
     );
+    // plotters draws a dashed series as one short polyline per dash: this figure has 119
+    // polylines with every series solid and 756 with the FR+RL series dashed.
+    let polylines = svg.matches("<polyline").count();
     assert!(
-        svg.contains("stroke-dasharray") || svg.matches("<polyline").count() > 8,
-        "dashed series drawn"
+        polylines > 300,
+        "dashed series drawn ({polylines} polylines)"
     );
 }
 

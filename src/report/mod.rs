@@ -27,6 +27,8 @@ pub struct Rendered {
     pub tables: Vec<PathBuf>,
     pub figures: Vec<PathBuf>,
     pub summary: PathBuf,
+    /// The summary's Markdown, as written to `summary`.
+    pub summary_md: String,
 }
 
 /// The table of stage `stage` for every grid point of an experiment, grid columns in front
@@ -84,6 +86,7 @@ pub fn render_experiment(
         tables: Vec::new(),
         figures: Vec::new(),
         summary: results_dir.join("summary.md"),
+        summary_md: String::new(),
     };
     let mut md = String::new();
 
@@ -147,8 +150,8 @@ pub fn render_experiment(
         rendered.figures.push(stem.with_extension("svg"));
     }
 
-    let summary = summary_text(exp, eplan, plan, store, &md)?;
-    write_atomic(&rendered.summary, summary.as_bytes())?;
+    rendered.summary_md = summary_text(exp, eplan, plan, store, &md)?;
+    write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
     Ok(rendered)
 }
 
@@ -223,10 +226,8 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
     }
     for e in entries {
         if let Some(r) = &e.rendered {
-            let summary = std::fs::read_to_string(&r.summary)
-                .ctx(|| format!("reading {}", r.summary.display()))?;
             // Figure links in a summary are relative to results/<experiment>/.
-            let summary = summary.replace("](../../figures/", "](../figures/");
+            let summary = r.summary_md.replace("](../../figures/", "](../figures/");
             writeln!(s, "\n---\n\n{}", summary.replacen("# ", "## ", 1)).expect("string");
         }
     }

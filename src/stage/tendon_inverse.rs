@@ -64,13 +64,7 @@ pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<(
     let leg: LegGeometry = manifest
         .get("config")
         .and_then(|c| c.get("leg"))
-        .and_then(|l| {
-            Some(LegGeometry {
-                r_d: l.get("r_d")?.as_float()?,
-                bend_correction: l.get("bend_correction")?.as_float()?,
-                alpha_r: l.get("alpha_r")?.as_float()?,
-            })
-        })
+        .and_then(|l| l.clone().try_into().ok())
         .ok_or_else(|| {
             InputError::at_path(
                 dir,
