@@ -15,6 +15,7 @@ pub mod report;
 pub mod rng;
 pub mod robot;
 pub mod runner;
+pub mod sim;
 pub mod spec;
 pub mod stage;
 

@@ -6,19 +6,127 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::InputError;
-use crate::spec::value::{Finite, Positive};
+use crate::spec::value::{Count, Finite, NonNegative, Positive};
 use crate::spec::Source;
 
 /// A validated robot description.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Robot {
     pub name: String,
+    pub body: Body,
     pub leg: LegGeometry,
+    pub mech: LegMechanics,
+    pub servo: Servo,
     pub actions: ActionGains,
     /// Action gains used when collecting surrogate training data [S].
     pub collect_actions: ActionGains,
+    /// Foot–ground friction coefficient.
+    pub friction: f64,
+    pub sensing: Sensing,
+    pub termination: Termination,
     /// Control sampling time T_s in seconds (default 0.05 [P]).
     pub ts: f64,
+    pub physics: Physics,
+}
+
+/// The torso (SI units).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Body {
+    /// Leg mounts at (±mount_length/2, ±mount_width/2).
+    pub mount_length: f64,
+    pub mount_width: f64,
+    pub start_height: f64,
+    /// Collision box (x, y, z) in metres.
+    pub box_size: [f64; 3],
+    /// Sum of the point masses carried by the torso, kg.
+    pub mass: f64,
+}
+
+/// Mechanics of one CTSA leg (SI units: m, kg, rad, N).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LegMechanics {
+    pub thigh_length: f64,
+    pub thigh_mass: f64,
+    pub segments: u64,
+    pub core_radius: f64,
+    pub core_length: f64,
+    pub core_mass: f64,
+    pub disk_side: f64,
+    pub disk_thickness: f64,
+    pub disk_mass: f64,
+    pub foot_radius: f64,
+    pub foot_mass: f64,
+    /// Per-joint limits: bending (rad) and axial compression (m).
+    pub bend_limit: f64,
+    pub axial_limit: f64,
+    /// Per-joint passive spring-dampers: N·m/rad, N·m·s/rad, N/m, N·s/m.
+    pub bend_stiffness: f64,
+    pub bend_damping: f64,
+    pub axial_stiffness: f64,
+    pub axial_damping: f64,
+    /// Axial stiffness of one tendon, N/m.
+    pub tendon_stiffness: f64,
+}
+
+/// One TS-411MG servo winding a tendon on its spool.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Servo {
+    pub stall_torque: f64,
+    pub no_load_speed: f64,
+    pub p_gain: f64,
+    pub voltage: f64,
+    pub spool_radius: f64,
+}
+
+/// Observation normalisation and noise.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sensing {
+    pub gain_angle: [f64; 3],
+    pub gain_velocity: f64,
+    pub gain_force: f64,
+    pub contact_threshold: f64,
+    pub noise_var_angle: f64,
+    pub noise_var_velocity: f64,
+    pub noise_var_force: f64,
+}
+
+/// When an episode ends.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Termination {
+    pub max_roll: f64,
+    pub max_pitch: f64,
+    pub max_bend: f64,
+}
+
+/// Physics step settings.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Physics {
+    pub substep: f64,
+    pub solver_iterations: u64,
+    pub settle_time: f64,
+    /// Factor on the leg segments' rotational inertia (not their mass).
+    pub segment_inertia_scale: f64,
+}
+
+impl LegMechanics {
+    /// Length of one (core, disk) segment, m.
+    pub fn segment_length(&self) -> f64 {
+        self.core_length + self.disk_thickness
+    }
+
+    /// Mass of one leg below the mount, kg.
+    pub fn mass(&self) -> f64 {
+        self.thigh_mass
+            + self.segments as f64 * (self.core_mass + self.disk_mass)
+            + self.foot_mass
+    }
+}
+
+impl Robot {
+    /// Total mass, kg.
+    pub fn mass(&self) -> f64 {
+        self.body.mass + 4.0 * self.mech.mass()
+    }
 }
 
 /// Tendon geometry of one CTSA leg, as eq. 2 sees it.
@@ -46,9 +154,15 @@ pub struct ActionGains {
 #[serde(deny_unknown_fields)]
 struct RawRobotFile {
     robot: RawRobot,
+    body: RawBody,
     leg: RawLeg,
+    servo: RawServo,
     actions: RawActions,
+    contact: RawContact,
+    sensing: RawSensing,
+    termination: RawTermination,
     control: RawControl,
+    physics: RawPhysics,
 }
 
 #[derive(Deserialize)]
@@ -62,10 +176,58 @@ struct RawRobot {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
+struct RawBody {
+    mount_length: Positive,
+    mount_width: Positive,
+    start_height: Positive,
+    #[serde(rename = "box")]
+    box_size: [Positive; 3],
+    masses_g: Vec<RawMass>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMass {
+    #[allow(dead_code)]
+    what: String,
+    count: Count,
+    grams: Positive,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct RawLeg {
     r_d: Positive,
     bend_correction: Positive,
     alpha_r: Finite,
+    thigh_length: Positive,
+    thigh_g: Positive,
+    segments: Count,
+    core_radius: Positive,
+    core_length: Positive,
+    core_g: Positive,
+    disk_side: Positive,
+    disk_thickness: Positive,
+    disk_g: Positive,
+    foot_radius: Positive,
+    foot_g: Positive,
+    bend_limit: Positive,
+    axial_limit: Positive,
+    bend_stiffness: Positive,
+    bend_damping: Positive,
+    axial_stiffness: Positive,
+    axial_damping: Positive,
+    tendon_stiffness: Positive,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawServo {
+    stall_torque: Positive,
+    no_load_speed: Positive,
+    p_gain: Positive,
+    voltage: Positive,
+    spool_radius: Positive,
 }
 
 #[derive(Deserialize)]
@@ -79,8 +241,43 @@ struct RawActions {
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
+struct RawContact {
+    friction: Positive,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSensing {
+    gain_angle: [Positive; 3],
+    gain_velocity: Positive,
+    gain_force: Positive,
+    contact_threshold: Positive,
+    noise_var_angle: NonNegative,
+    noise_var_velocity: NonNegative,
+    noise_var_force: NonNegative,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTermination {
+    max_roll: Positive,
+    max_pitch: Positive,
+    max_bend: Positive,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
 struct RawControl {
     ts: Positive,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPhysics {
+    substep: Positive,
+    solver_iterations: Count,
+    settle_time: NonNegative,
+    segment_inertia_scale: Positive,
 }
 
 impl Robot {
@@ -88,12 +285,53 @@ impl Robot {
     pub fn load(path: &Path) -> Result<Robot, InputError> {
         let src = Source::read(path)?;
         let raw: RawRobotFile = toml::from_str(src.file_text()).map_err(|e| src.toml_error(&e))?;
-        Ok(Robot {
+        let g = 1e-3; // grams to kg
+        let deg = std::f64::consts::PI / 180.0;
+        let (l, b) = (raw.leg, raw.body);
+        let robot = Robot {
             name: raw.robot.name,
+            body: Body {
+                mount_length: b.mount_length.0,
+                mount_width: b.mount_width.0,
+                start_height: b.start_height.0,
+                box_size: b.box_size.map(|v| v.0),
+                mass: b
+                    .masses_g
+                    .iter()
+                    .map(|m| m.count.0 as f64 * m.grams.0 * g)
+                    .sum(),
+            },
             leg: LegGeometry {
-                r_d: raw.leg.r_d.0,
-                bend_correction: raw.leg.bend_correction.0,
-                alpha_r: raw.leg.alpha_r.0,
+                r_d: l.r_d.0,
+                bend_correction: l.bend_correction.0,
+                alpha_r: l.alpha_r.0,
+            },
+            mech: LegMechanics {
+                thigh_length: l.thigh_length.0,
+                thigh_mass: l.thigh_g.0 * g,
+                segments: l.segments.0,
+                core_radius: l.core_radius.0,
+                core_length: l.core_length.0,
+                core_mass: l.core_g.0 * g,
+                disk_side: l.disk_side.0,
+                disk_thickness: l.disk_thickness.0,
+                disk_mass: l.disk_g.0 * g,
+                foot_radius: l.foot_radius.0,
+                foot_mass: l.foot_g.0 * g,
+                bend_limit: l.bend_limit.0 * deg,
+                axial_limit: l.axial_limit.0,
+                bend_stiffness: l.bend_stiffness.0 / deg,
+                bend_damping: l.bend_damping.0 / deg,
+                axial_stiffness: l.axial_stiffness.0,
+                axial_damping: l.axial_damping.0,
+                tendon_stiffness: l.tendon_stiffness.0,
+            },
+            servo: Servo {
+                stall_torque: raw.servo.stall_torque.0,
+                no_load_speed: raw.servo.no_load_speed.0,
+                p_gain: raw.servo.p_gain.0,
+                voltage: raw.servo.voltage.0,
+                spool_radius: raw.servo.spool_radius.0,
             },
             actions: ActionGains {
                 gain_b: raw.actions.gain_b.0,
@@ -103,7 +341,51 @@ impl Robot {
                 gain_b: raw.actions.collect_gain_b.0,
                 gain_z: raw.actions.collect_gain_z.0,
             },
+            friction: raw.contact.friction.0,
+            sensing: Sensing {
+                gain_angle: raw.sensing.gain_angle.map(|v| v.0),
+                gain_velocity: raw.sensing.gain_velocity.0,
+                gain_force: raw.sensing.gain_force.0,
+                contact_threshold: raw.sensing.contact_threshold.0,
+                noise_var_angle: raw.sensing.noise_var_angle.0,
+                noise_var_velocity: raw.sensing.noise_var_velocity.0,
+                noise_var_force: raw.sensing.noise_var_force.0,
+            },
+            termination: Termination {
+                max_roll: raw.termination.max_roll.0,
+                max_pitch: raw.termination.max_pitch.0,
+                max_bend: raw.termination.max_bend.0,
+            },
             ts: raw.control.ts.0,
-        })
+            physics: Physics {
+                substep: raw.physics.substep.0,
+                solver_iterations: raw.physics.solver_iterations.0,
+                settle_time: raw.physics.settle_time.0,
+                segment_inertia_scale: raw.physics.segment_inertia_scale.0,
+            },
+        };
+        // Rules that span keys: reported at the file, naming the keys.
+        let steps = robot.ts / robot.physics.substep;
+        if (steps - steps.round()).abs() > 1e-6 {
+            return Err(InputError::at_path(
+                path,
+                format!(
+                    "control.ts = {} s is not a whole number of physics.substep = {} s",
+                    robot.ts, robot.physics.substep
+                ),
+            ));
+        }
+        Ok(robot)
+    }
+
+    /// The nominal robot, `robots/softq.toml` (for tests and benchmarks run from the repository).
+    pub fn nominal() -> Robot {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/softq.toml");
+        Robot::load(&path).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Physics substeps per control step.
+    pub fn substeps(&self) -> usize {
+        (self.ts / self.physics.substep).round() as usize
     }
 }

@@ -16,6 +16,11 @@ pub struct Count(pub u64);
 #[serde(transparent)]
 pub struct Positive(pub f64);
 
+/// A finite number ≥ 0 (a variance, a duration that may be zero).
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Serialize)]
+#[serde(transparent)]
+pub struct NonNegative(pub f64);
+
 /// A finite number, any sign.
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Serialize)]
 #[serde(transparent)]
@@ -75,6 +80,12 @@ fn number_visitor<'de, D: Deserializer<'de>>(
 impl<'de> Deserialize<'de> for Positive {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         number_visitor(d, "a finite number > 0", |v| v.is_finite() && v > 0.0).map(Positive)
+    }
+}
+
+impl<'de> Deserialize<'de> for NonNegative {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        number_visitor(d, "a finite number >= 0", |v| v.is_finite() && v >= 0.0).map(NonNegative)
     }
 }
 
