@@ -7,9 +7,11 @@
 //! [`report`] (tables, figures, REPORT.md).
 
 pub mod cli;
+pub mod env;
 pub mod error;
 pub mod gait;
 pub mod kinematics;
+pub mod metrics;
 pub mod plan;
 pub mod report;
 pub mod rng;

@@ -41,9 +41,30 @@ pub struct Line {
     pub color: usize,
 }
 
+/// One panel: its y label, whether both axes share a scale, its lines.
+pub struct Panel {
+    pub y_label: String,
+    pub equal_aspect: bool,
+    pub lines: Vec<Line>,
+}
+
 /// Panels of lines, in the order of the figure's panels.
 pub struct Panels {
-    pub panels: Vec<(String, Vec<Line>)>,
+    pub panels: Vec<Panel>,
+}
+
+/// Splits a line at non-finite points (NaN separates the polylines of a picture).
+fn pieces(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
+    let mut out = vec![Vec::new()];
+    for &(x, y) in points {
+        if x.is_finite() && y.is_finite() {
+            out.last_mut().expect("non-empty").push((x, y));
+        } else if !out.last().expect("non-empty").is_empty() {
+            out.push(Vec::new());
+        }
+    }
+    out.retain(|p| !p.is_empty());
+    out
 }
 
 fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
@@ -83,8 +104,12 @@ fn draw<DB: DrawingBackend>(
     root.fill(&WHITE)?;
     let root = root.titled(&spec.title, ("sans-serif", 20))?;
     let areas = root.split_evenly((panels.panels.len(), 1));
-    for (area, (y_label, lines)) in areas.iter().zip(&panels.panels) {
-        let all = lines.iter().flat_map(|l| l.points.iter());
+    for (area, panel) in areas.iter().zip(&panels.panels) {
+        let (y_label, lines) = (&panel.y_label, &panel.lines);
+        let all = lines
+            .iter()
+            .flat_map(|l| l.points.iter())
+            .filter(|(x, y)| x.is_finite() && y.is_finite());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &(x, y) in all {
             x0 = x0.min(x);
@@ -96,11 +121,22 @@ fn draw<DB: DrawingBackend>(
             (x0, x1, y0, y1) = (0.0, 1.0, 0.0, 1.0);
         }
         let pad = ((y1 - y0) * 0.08).max(1e-9);
+        let (mut y0, mut y1) = (y0 - pad, y1 + pad);
+        if panel.equal_aspect {
+            // Widen the shorter range so that a metre is as long on both axes (the plotting
+            // area is the panel minus the label areas and margins below).
+            let (w, h) = area.dim_in_pixel();
+            let (pw, ph) = ((w as f64 - 76.0).max(1.0), (h as f64 - 56.0).max(1.0));
+            let scale = ((x1 - x0) / pw).max((y1 - y0) / ph);
+            let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+            (x0, x1) = (cx - scale * pw / 2.0, cx + scale * pw / 2.0);
+            (y0, y1) = (cy - scale * ph / 2.0, cy + scale * ph / 2.0);
+        }
         let mut chart = ChartBuilder::on(area)
             .margin(8)
             .x_label_area_size(40)
             .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))?;
+            .build_cartesian_2d(x0..x1, y0..y1)?;
         chart
             .configure_mesh()
             .x_desc(spec.x.label.as_str())
@@ -112,16 +148,26 @@ fn draw<DB: DrawingBackend>(
         for line in lines {
             let color = PALETTE[line.color % PALETTE.len()];
             let style = color.stroke_width(2);
+            // Every piece but the first is drawn unlabelled; the first carries the legend.
+            let mut parts = pieces(&line.points);
+            let first = if parts.is_empty() {
+                Vec::new()
+            } else {
+                parts.remove(0)
+            };
+            for points in parts {
+                match line.style {
+                    LineStyle::Solid => chart.draw_series(LineSeries::new(points, style))?,
+                    LineStyle::Dashed => {
+                        chart.draw_series(DashedLineSeries::new(points, 7, 5, style))?
+                    }
+                };
+            }
             let anno = match line.style {
-                LineStyle::Solid => {
-                    chart.draw_series(LineSeries::new(line.points.iter().copied(), style))?
+                LineStyle::Solid => chart.draw_series(LineSeries::new(first, style))?,
+                LineStyle::Dashed => {
+                    chart.draw_series(DashedLineSeries::new(first, 7, 5, style))?
                 }
-                LineStyle::Dashed => chart.draw_series(DashedLineSeries::new(
-                    line.points.iter().copied(),
-                    7,
-                    5,
-                    style,
-                ))?,
             };
             // Two segments, touching for a solid line and apart for a dashed one.
             let gap = if line.style == LineStyle::Dashed {

@@ -31,7 +31,7 @@ pub struct Rendered {
     pub summary_md: String,
 }
 
-/// The table of stage `stage` for every grid point of an experiment, grid columns in front
+/// The table `file` (default `table`) of stage `stage` for every grid point of an experiment, grid columns in front
 /// (only when the experiment has a grid).
 fn stage_frame(
     exp: &Experiment,
@@ -39,11 +39,13 @@ fn stage_frame(
     plan: &Plan,
     store: &Store,
     stage: &str,
+    file: Option<&str>,
 ) -> Result<Vec<Frame>> {
+    let file = format!("{}.parquet", file.unwrap_or("table"));
     let mut frames = Vec::new();
     for (point, hashes) in exp.points.iter().zip(&eplan.points) {
         let node = plan.node(&hashes[stage]).expect("planned");
-        let mut frame = Frame::read_parquet(&store.dir_of(node).join("table.parquet"))?;
+        let mut frame = Frame::read_parquet(&store.dir_of(node).join(&file))?;
         if !point.label.is_empty() {
             let rows = frame.n_rows();
             let mut with_grid = Frame::new();
@@ -92,7 +94,8 @@ pub fn render_experiment(
 
     for spec in &exp.tables {
         let mut all = Frame::new();
-        for f in stage_frame(exp, eplan, plan, store, spec.stage.get_ref())? {
+        let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
+        for f in stage_frame(exp, eplan, plan, store, spec.stage.get_ref(), file)? {
             all.append(&f);
         }
         if let Some(columns) = &spec.columns {
@@ -102,6 +105,9 @@ pub fn render_experiment(
                 keep.push(name, all.get(name).expect("validated column").clone());
             }
             all = keep;
+        }
+        if let Some(paper) = &spec.paper {
+            all = with_paper_row(&all, paper.get_ref());
         }
         let csv = results_dir.join(format!("{}.csv", spec.name.0));
         let tmp = results_dir.join(format!(".{}.csv.tmp", spec.name.0));
@@ -117,7 +123,8 @@ pub fn render_experiment(
     }
 
     for spec in &exp.figures {
-        let frames = stage_frame(exp, eplan, plan, store, spec.stage.get_ref())?;
+        let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
+        let frames = stage_frame(exp, eplan, plan, store, spec.stage.get_ref(), file)?;
         let mut panels = figure::Panels { panels: Vec::new() };
         for panel in &spec.panel {
             let mut lines = Vec::new();
@@ -129,6 +136,10 @@ pub fn render_experiment(
                     let y = frame
                         .f64(series.column.get_ref())
                         .expect("validated column");
+                    let x = match &series.x {
+                        Some(c) => frame.f64(c.get_ref()).expect("validated column"),
+                        None => x,
+                    };
                     lines.push(figure::Line {
                         label: format!("{}{}", series.label, point_suffix(exp, i)),
                         points: x.iter().copied().zip(y.iter().copied()).collect(),
@@ -137,7 +148,11 @@ pub fn render_experiment(
                     });
                 }
             }
-            panels.panels.push((panel.y_label.clone(), lines));
+            panels.panels.push(figure::Panel {
+                y_label: panel.y_label.clone(),
+                equal_aspect: panel.equal_aspect,
+                lines,
+            });
         }
         let stem = figures_dir.join(&spec.name.0);
         figure::render(spec, &panels, &stem)?;
@@ -153,6 +168,32 @@ pub fn render_experiment(
     rendered.summary_md = summary_text(exp, eplan, plan, store, &md)?;
     write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
     Ok(rendered)
+}
+
+/// `frame` with a `source` column in front (`softq`) and a last row of the paper's values
+/// (`paper`; NaN where the paper gives none).
+fn with_paper_row(frame: &Frame, paper: &std::collections::BTreeMap<String, f64>) -> Frame {
+    let rows = frame.n_rows();
+    let mut out = Frame::new();
+    let mut source = vec!["softq".to_string(); rows];
+    source.push("paper".to_string());
+    out.push("source", Values::Str(source));
+    for (name, values) in &frame.columns {
+        let values = match values {
+            Values::F64(v) => {
+                let mut v = v.clone();
+                v.push(paper.get(name).copied().unwrap_or(f64::NAN));
+                Values::F64(v)
+            }
+            Values::Str(v) => {
+                let mut v = v.clone();
+                v.push(String::new());
+                Values::Str(v)
+            }
+        };
+        out.push(name, values);
+    }
+    out
 }
 
 fn summary_text(

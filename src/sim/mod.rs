@@ -16,6 +16,7 @@
 //! Contact forces are rapier's normal contact impulses divided by the substep, averaged over
 //! the control step (a force sensor under each foot reads a low-passed force).
 
+mod env;
 pub mod tendon;
 #[cfg(test)]
 mod tests;
@@ -24,6 +25,7 @@ use rapier3d::prelude::*;
 
 use crate::kinematics::{tendon_displacements, LegPose};
 use crate::robot::Robot;
+pub use env::{ActionSpace, EnvOptions, SoftqEnv};
 use tendon::{drive_stiffness, leg_tensions, spring_load, JointLoad, Servos};
 
 /// Build options beyond the robot file.
@@ -53,8 +55,10 @@ pub struct State {
     pub feet_body: [[f64; 3]; 4],
     /// Normal force on each foot, mean over the last control step, N.
     pub foot_force: [f64; 4],
-    /// Electrical power of the 12 servos, mean over the last control step, W.
-    pub power: f64,
+    /// Electrical power of the 12 servos, mean over the last control step, W: the mechanical
+    /// part Σ|τ·ω| and the copper loss Σ I²·R (see [`tendon`]).
+    pub power_mech: f64,
+    pub power_loss: f64,
     /// Energy drawn since t = 0, J.
     pub energy: f64,
     /// Leg poses the servos' tendon displacements command now.
@@ -91,6 +95,7 @@ fn shape_of(joints: &[JointState]) -> LegPose {
     }
 }
 
+#[derive(Clone)]
 struct Leg {
     segments: Vec<RigidBodyHandle>,
     joints: Vec<ImpulseJointHandle>,
@@ -109,7 +114,7 @@ pub struct Sim {
     t: f64,
     energy: f64,
     last_force: [f64; 4],
-    last_power: f64,
+    last_power: (f64, f64),
     last_penetration: f64,
     /// Body frame origin before the last control step.
     last_position: [f64; 3],
@@ -124,7 +129,7 @@ fn f3(v: Vector) -> [f64; 3] {
 }
 
 /// Leg mount positions in the body frame, order FL, FR, RR, RL.
-fn mounts(robot: &Robot) -> [[f64; 3]; 4] {
+pub fn mounts(robot: &Robot) -> [[f64; 3]; 4] {
     let (x, y) = (robot.body.mount_length / 2.0, robot.body.mount_width / 2.0);
     [[x, y, 0.0], [x, -y, 0.0], [-x, -y, 0.0], [-x, y, 0.0]]
 }
@@ -194,6 +199,44 @@ fn segment_mass(robot: &Robot, last: bool) -> MassProperties {
         mass as f32,
         v3([transverse, transverse, axial]),
     )
+}
+
+impl Clone for Sim {
+    /// A copy of the world's state; the pipelines (workspace only) start fresh. Every clone of
+    /// one state steps identically, which is what episode resets need.
+    fn clone(&self) -> Sim {
+        let w = &self.world;
+        let world = PhysicsWorld {
+            gravity: w.gravity,
+            integration_parameters: w.integration_parameters,
+            physics_pipeline: PhysicsPipeline::new(),
+            collision_pipeline: CollisionPipeline::new(),
+            islands: w.islands.clone(),
+            broad_phase: w.broad_phase.clone(),
+            narrow_phase: w.narrow_phase.clone(),
+            bodies: w.bodies.clone(),
+            colliders: w.colliders.clone(),
+            impulse_joints: w.impulse_joints.clone(),
+            multibody_joints: w.multibody_joints.clone(),
+            soft_bodies: w.soft_bodies.clone(),
+            ccd_solver: w.ccd_solver.clone(),
+        };
+        Sim {
+            robot: self.robot.clone(),
+            world,
+            torso: self.torso,
+            ground: self.ground,
+            legs: self.legs.clone(),
+            servos: self.servos.clone(),
+            command: self.command,
+            t: self.t,
+            energy: self.energy,
+            last_force: self.last_force,
+            last_power: self.last_power,
+            last_penetration: self.last_penetration,
+            last_position: self.last_position,
+        }
+    }
 }
 
 impl Sim {
@@ -325,7 +368,7 @@ impl Sim {
             t: 0.0,
             energy: 0.0,
             last_force: [0.0; 4],
-            last_power: 0.0,
+            last_power: (0.0, 0.0),
             last_penetration: 0.0,
             last_position: [0.0, 0.0, robot.body.start_height],
         };
@@ -357,13 +400,15 @@ impl Sim {
         let n = self.robot.substeps();
         let dt = self.robot.physics.substep;
         let mut force = [0.0; 4];
-        let mut energy = 0.0;
+        let (mut mech, mut loss) = (0.0, 0.0);
         let mut penetration: f64 = 0.0;
         self.last_position = f3(self.world.bodies[self.torso].translation());
         for _ in 0..n {
             let joints = self.joint_states();
             let tension = self.tensions(&joints);
-            energy += self.servos.update(&self.command, &tension, dt) * dt;
+            let (m, l) = self.servos.update(&self.command, &tension, dt);
+            mech += m * dt;
+            loss += l * dt;
             self.apply_servo_shape(&joints);
             self.world.step();
             if let Some(ground) = self.ground {
@@ -379,9 +424,10 @@ impl Sim {
             }
         }
         self.last_force = force.map(|f| f / n as f64);
-        self.last_power = energy / (n as f64 * dt);
+        let span = n as f64 * dt;
+        self.last_power = (mech / span, loss / span);
         self.last_penetration = penetration;
-        self.energy += energy;
+        self.energy += mech + loss;
         self.t += n as f64 * dt;
     }
 
@@ -528,7 +574,8 @@ impl Sim {
             feet,
             feet_body,
             foot_force: self.last_force,
-            power: self.last_power,
+            power_mech: self.last_power.0,
+            power_loss: self.last_power.1,
             energy: self.energy,
             poses: self.servos.poses(&self.robot.leg),
             penetration: self.last_penetration.max(0.0),

@@ -122,10 +122,15 @@ impl Servos {
 
     /// Advances every servo by `dt` towards `command` (tendon displacements, m), under the
     /// tensions `tension` (N) the tendons carry now. Returns the electrical power (W) drawn
-    /// over the step by all 12 servos.
-    pub fn update(&mut self, command: &[[f64; 3]; 4], tension: &[[f64; 3]; 4], dt: f64) -> f64 {
+    /// over the step by all 12 servos: (mechanical Σ|τ·ω|, copper loss Σ I²·R).
+    pub fn update(
+        &mut self,
+        command: &[[f64; 3]; 4],
+        tension: &[[f64; 3]; 4],
+        dt: f64,
+    ) -> (f64, f64) {
         let s = &self.servo;
-        let mut power = 0.0;
+        let (mut mech, mut loss) = (0.0, 0.0);
         for leg in 0..4 {
             for i in 0..3 {
                 let tau = tension[leg][i] * s.spool_radius;
@@ -138,10 +143,11 @@ impl Servos {
                 self.speed[leg][i] = omega;
                 self.torque[leg][i] = tau;
                 let current = tau / self.motor.k;
-                power += (tau * omega).abs() + current * current * self.motor.r;
+                mech += (tau * omega).abs();
+                loss += current * current * self.motor.r;
             }
         }
-        power
+        (mech, loss)
     }
 }
 
@@ -197,9 +203,10 @@ mod tests {
         assert!((servos.speed[1][2] - s.no_load_speed / 2.0).abs() < 1e-9);
         // At stall it does not wind in, and holding costs the stall current: V²/R = V·I_s.
         let stall = s.stall_torque / s.spool_radius;
-        let p = servos.update(&far, &[[stall; 3]; 4], 0.001);
+        let (mech, loss) = servos.update(&far, &[[stall; 3]; 4], 0.001);
         assert_eq!(servos.speed[2][1], 0.0);
+        assert_eq!(mech, 0.0);
         let i_s = s.stall_torque / (s.voltage / s.no_load_speed);
-        assert!((p - 12.0 * s.voltage * i_s).abs() < 1e-9, "{p}");
+        assert!((loss - 12.0 * s.voltage * i_s).abs() < 1e-9, "{loss}");
     }
 }

@@ -83,6 +83,8 @@ pub struct FigureSpec {
     pub name: Name,
     /// Stage whose table is plotted.
     pub stage: Spanned<String>,
+    /// Which of the stage's tables (default `table`; e.g. `trace` of an `evaluate` stage).
+    pub file: Option<Spanned<String>>,
     pub title: String,
     pub x: AxisSpec,
     pub panel: Vec<PanelSpec>,
@@ -101,6 +103,9 @@ pub struct AxisSpec {
 pub struct PanelSpec {
     /// y-axis label, with its unit.
     pub y_label: String,
+    /// Same scale on both axes (for pictures of the robot).
+    #[serde(default)]
+    pub equal_aspect: bool,
     pub series: Vec<SeriesSpec>,
 }
 
@@ -108,6 +113,8 @@ pub struct PanelSpec {
 #[serde(deny_unknown_fields)]
 pub struct SeriesSpec {
     pub column: Spanned<String>,
+    /// x column of this series (default: the figure's).
+    pub x: Option<Spanned<String>>,
     pub label: String,
     #[serde(default)]
     pub line: LineStyle,
@@ -130,8 +137,13 @@ pub enum LineStyle {
 pub struct TableSpec {
     pub name: Name,
     pub stage: Spanned<String>,
+    /// Which of the stage's tables (default `table`).
+    pub file: Option<Spanned<String>>,
     /// Columns to keep, in this order (default: all).
     pub columns: Option<Vec<Spanned<String>>>,
+    /// The paper's values for some columns: written as a last row with `source = "paper"`
+    /// (computed rows say `softq`), so every table shows the paper's numbers beside ours.
+    pub paper: Option<Spanned<BTreeMap<String, f64>>>,
 }
 
 /// Reads, overrides, expands and validates one spec file.
@@ -281,16 +293,32 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
 
     // Outputs refer to stages and their columns.
     let first = &points[0];
-    let stage_columns = |s: &Spanned<String>| -> Result<Vec<String>, InputError> {
-        match first.stages.iter().find(|st| &st.name == s.get_ref()) {
-            Some(st) => Ok(st.config.columns()),
+    let stage_columns = |s: &Spanned<String>,
+                         file: &Option<Spanned<String>>|
+     -> Result<Vec<String>, InputError> {
+        let Some(st) = first.stages.iter().find(|st| &st.name == s.get_ref()) else {
+            let names: Vec<&str> = first.stages.iter().map(|s| s.name.as_str()).collect();
+            return Err(src.error(
+                Some(s.span()),
+                format!(
+                    "unknown stage `{}`, expected one of {}",
+                    s.get_ref(),
+                    quoted(&names)
+                ),
+            ));
+        };
+        let files = st.config.files();
+        let wanted = file.as_ref().map_or("table", |f| f.get_ref().as_str());
+        match files.iter().find(|(name, _)| *name == wanted) {
+            Some((_, columns)) => Ok(columns.clone()),
             None => {
-                let names: Vec<&str> = first.stages.iter().map(|s| s.name.as_str()).collect();
+                let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
                 Err(src.error(
-                    Some(s.span()),
+                    file.as_ref().map(|f| f.span()),
                     format!(
-                        "unknown stage `{}`, expected one of {}",
+                        "stage `{}` ({}) has no table `{wanted}`, expected one of {}",
                         s.get_ref(),
+                        st.config.kind(),
                         quoted(&names)
                     ),
                 ))
@@ -310,16 +338,33 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         ))
     };
     for fig in &raw.figure {
-        let columns = stage_columns(&fig.stage)?;
+        let columns = stage_columns(&fig.stage, &fig.file)?;
         check_column(&columns, &fig.x.column)?;
         for series in fig.panel.iter().flat_map(|p| &p.series) {
             check_column(&columns, &series.column)?;
+            if let Some(x) = &series.x {
+                check_column(&columns, x)?;
+            }
         }
     }
     for table in &raw.table {
-        let columns = stage_columns(&table.stage)?;
+        let columns = stage_columns(&table.stage, &table.file)?;
         for c in table.columns.iter().flatten() {
             check_column(&columns, c)?;
+        }
+        if let Some(paper) = &table.paper {
+            for key in paper.get_ref().keys() {
+                let shown = match &table.columns {
+                    Some(cols) => cols.iter().any(|c| c.get_ref() == key),
+                    None => columns.contains(key),
+                };
+                if !shown {
+                    return Err(src.error(
+                        Some(paper.span()),
+                        format!("`paper` names column `{key}`, which the table does not show"),
+                    ));
+                }
+            }
         }
     }
 

@@ -5,6 +5,7 @@
 //! Adding a kind: a module with its raw serde struct, its resolved config (`Serialize`: the
 //! JSON of it is hashed) and its `run`; a variant in [`StageConfig`]; a line in [`parse`].
 
+mod evaluate;
 mod gait_table;
 mod tendon_inverse;
 
@@ -15,6 +16,7 @@ use serde::{Deserialize, Serialize};
 use toml::de::DeValue;
 use toml::Spanned;
 
+pub use evaluate::{evaluate, EvaluateConfig};
 pub use gait_table::GaitTableConfig;
 pub use tendon_inverse::TendonInverseConfig;
 
@@ -29,10 +31,12 @@ pub enum StageConfig {
     GaitTable(GaitTableConfig),
     /// Leg poses recovered from a gait table's tendon displacements (inverse of eq. 2).
     TendonInverse(TendonInverseConfig),
+    /// A controller walking the simulated robot: trace, metrics, pictures (paper §5.2).
+    Evaluate(EvaluateConfig),
 }
 
 /// Names of the stage kinds, as written in specs.
-pub const KINDS: &[&str] = &["gait_table", "tendon_inverse"];
+pub const KINDS: &[&str] = &["evaluate", "gait_table", "tendon_inverse"];
 
 /// A parsed stage: its config and its input references `(role, stage name)`.
 pub struct Parsed {
@@ -69,6 +73,7 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
     match kind.get_ref().as_str() {
         "gait_table" => gait_table::parse(src, de),
         "tendon_inverse" => tendon_inverse::parse(src, de),
+        "evaluate" => evaluate::parse(src, de),
         other => {
             let hint = did_you_mean(other, KINDS.iter().copied())
                 .map(|s| format!(" (did you mean `{s}`?)"))
@@ -105,6 +110,7 @@ impl StageConfig {
         match self {
             StageConfig::GaitTable(_) => "gait_table",
             StageConfig::TendonInverse(_) => "tendon_inverse",
+            StageConfig::Evaluate(_) => "evaluate",
         }
     }
 
@@ -114,6 +120,7 @@ impl StageConfig {
         match self {
             StageConfig::GaitTable(_) => gait_table::VERSION,
             StageConfig::TendonInverse(_) => tendon_inverse::VERSION,
+            StageConfig::Evaluate(_) => evaluate::VERSION,
         }
     }
 
@@ -122,14 +129,17 @@ impl StageConfig {
     pub fn uses_seed(&self) -> bool {
         match self {
             StageConfig::GaitTable(_) | StageConfig::TendonInverse(_) => false,
+            StageConfig::Evaluate(c) => c.options.noise,
         }
     }
 
-    /// Columns of the stage's `table.parquet`, for validating outputs before anything runs.
-    pub fn columns(&self) -> Vec<String> {
+    /// The stage's tables (`<file>.parquet`) with their columns, for validating outputs
+    /// before anything runs. The first is the default, `table`.
+    pub fn files(&self) -> Vec<(&'static str, Vec<String>)> {
         match self {
-            StageConfig::GaitTable(_) => gait_table::columns(),
-            StageConfig::TendonInverse(_) => tendon_inverse::columns(),
+            StageConfig::GaitTable(_) => vec![("table", gait_table::columns())],
+            StageConfig::TendonInverse(_) => vec![("table", tendon_inverse::columns())],
+            StageConfig::Evaluate(_) => evaluate::files(),
         }
     }
 
@@ -137,6 +147,7 @@ impl StageConfig {
         match self {
             StageConfig::GaitTable(c) => gait_table::run(c, ctx),
             StageConfig::TendonInverse(c) => tendon_inverse::run(c, ctx),
+            StageConfig::Evaluate(c) => evaluate::run(c, ctx),
         }
     }
 }

@@ -1,0 +1,196 @@
+//! The paper's evaluation metrics (§5.2) on a walking trace: average forward speed, distance,
+//! stability (eq. 13), cost of transport COT = E/(m·d), swing period, time before failure.
+
+use serde::Serialize;
+
+/// Weights of eq. 13: [w_time, w_θ̇, w_v] = [0.2, 1, 1] [P].
+pub const STABILITY_WEIGHTS: [f64; 3] = [0.2, 1.0, 1.0];
+
+/// What the metrics need from one evaluation run, sampled every control step (index 0 is the
+/// initial state at t = 0).
+#[derive(Debug, Clone, Default)]
+pub struct Walk {
+    pub t: Vec<f64>,
+    /// Body position along the initial heading (x) and across it (y), m.
+    pub x: Vec<f64>,
+    /// Lateral velocity v_y in the heading frame, m/s.
+    pub v_y: Vec<f64>,
+    /// Yaw rate θ̇_z, rad/s.
+    pub yaw_rate: Vec<f64>,
+    /// Each foot's forward position relative to the body, m (FL, FR, RR, RL).
+    pub feet_x: [Vec<f64>; 4],
+    /// Energy drawn over the run, J (total and its mechanical part).
+    pub energy: f64,
+    pub energy_mech: f64,
+    /// Robot mass, kg.
+    pub mass: f64,
+    /// Time at which a termination rule fired, if one did.
+    pub failed_at: Option<f64>,
+}
+
+/// Metrics of one run. NaN where a metric is undefined (no forward distance, no swing).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Metrics {
+    /// Time walked before failure (the whole run if nothing failed), s.
+    pub time_s: f64,
+    pub failed: bool,
+    /// Forward distance x(T) − x(0), m.
+    pub distance_m: f64,
+    /// distance / time walked, m/s.
+    pub speed_m_s: f64,
+    /// Eq. 13: w_time·t − w_θ̇·max|θ̇_z| − w_v·max|v_y|.
+    pub stability: f64,
+    /// E/(m·d), J/(kg·m), with all the energy drawn and with its mechanical part only.
+    pub cot: f64,
+    pub cot_mech: f64,
+    /// Mean swing period of the four feet, s.
+    pub swing_period_s: f64,
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |m: f64, x| m.max(x.abs()))
+}
+
+impl Walk {
+    pub fn metrics(&self) -> Metrics {
+        let n = self.t.len();
+        assert!(n >= 2, "a walk needs at least two samples");
+        let time = self.failed_at.unwrap_or(self.t[n - 1]) - self.t[0];
+        let distance = self.x[n - 1] - self.x[0];
+        let [w_t, w_r, w_v] = STABILITY_WEIGHTS;
+        let stability = w_t * time - w_r * max_abs(&self.yaw_rate) - w_v * max_abs(&self.v_y);
+        let cot = |e: f64| {
+            if distance > 0.0 {
+                e / (self.mass * distance)
+            } else {
+                f64::NAN
+            }
+        };
+        let periods: Vec<f64> = self
+            .feet_x
+            .iter()
+            .filter_map(|x| swing_period(&self.t, x))
+            .collect();
+        let swing = if periods.is_empty() {
+            f64::NAN
+        } else {
+            periods.iter().sum::<f64>() / periods.len() as f64
+        };
+        Metrics {
+            time_s: time,
+            failed: self.failed_at.is_some(),
+            distance_m: distance,
+            speed_m_s: if time > 0.0 { distance / time } else { 0.0 },
+            stability,
+            cot: cot(self.energy),
+            cot_mech: cot(self.energy_mech),
+            swing_period_s: swing,
+        }
+    }
+}
+
+/// Period of a foot's fore–aft oscillation: mean time between its upward crossings of its
+/// mean position, with hysteresis (the signal must dip below mean − h between two crossings,
+/// h = 25 % of its standard deviation) so that jitter does not count. Crossing times are
+/// interpolated linearly. `None` with fewer than two crossings.
+pub fn swing_period(t: &[f64], x: &[f64]) -> Option<f64> {
+    let n = x.len() as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    let sd = libm::sqrt(x.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n);
+    if sd == 0.0 {
+        return None;
+    }
+    let h = 0.25 * sd;
+    let mut armed = false;
+    let mut crossings = Vec::new();
+    for i in 1..x.len() {
+        let (a, b) = (x[i - 1] - mean, x[i] - mean);
+        if a < -h || b < -h {
+            armed = true;
+        }
+        if armed && a < 0.0 && b >= 0.0 {
+            crossings.push(t[i - 1] + (t[i] - t[i - 1]) * (-a) / (b - a));
+            armed = false;
+        }
+    }
+    if crossings.len() < 2 {
+        return None;
+    }
+    Some((crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A hand-made walk: 2 s at T_s = 0.05, x = 0.1·t, v_y peaking at 0.03, yaw rate at −0.2,
+    /// feet swinging sinusoidally with period 0.8 s, 40 J drawn (10 J mechanical), m = 2 kg.
+    fn walk(failed_at: Option<f64>) -> Walk {
+        let t: Vec<f64> = (0..=40).map(|k| k as f64 * 0.05).collect();
+        let mut v_y = vec![0.0; t.len()];
+        v_y[7] = 0.03;
+        v_y[9] = -0.01;
+        let mut yaw_rate = vec![0.01; t.len()];
+        yaw_rate[20] = -0.2;
+        let foot = |phase: f64| {
+            t.iter()
+                .map(|&t| 0.02 * libm::sin(2.0 * std::f64::consts::PI * t / 0.8 + phase))
+                .collect::<Vec<_>>()
+        };
+        Walk {
+            x: t.iter().map(|t| 0.1 * t).collect(),
+            v_y,
+            yaw_rate,
+            feet_x: [foot(0.0), foot(3.0), foot(0.0), foot(3.0)],
+            t,
+            energy: 40.0,
+            energy_mech: 10.0,
+            mass: 2.0,
+            failed_at,
+        }
+    }
+
+    #[test]
+    fn metrics_match_hand_computed_values() {
+        let m = walk(None).metrics();
+        assert_eq!(m.time_s, 2.0);
+        assert!((m.distance_m - 0.2).abs() < 1e-12);
+        assert!((m.speed_m_s - 0.1).abs() < 1e-12);
+        // Eq. 13: 0.2·2 − 0.2 − 0.03 = 0.17.
+        assert!((m.stability - 0.17).abs() < 1e-12, "{}", m.stability);
+        // COT = 40 J / (2 kg · 0.2 m) = 100 J/kg/m; mechanical 25.
+        assert!((m.cot - 100.0).abs() < 1e-9);
+        assert!((m.cot_mech - 25.0).abs() < 1e-9);
+        // Sampled sinusoids of period 0.8 s: crossings interpolated within a few ms.
+        assert!((m.swing_period_s - 0.8).abs() < 0.01, "{}", m.swing_period_s);
+    }
+
+    #[test]
+    fn failure_shortens_the_time_and_no_progress_has_no_cot() {
+        let mut w = walk(Some(1.0));
+        let m = w.metrics();
+        assert_eq!(m.time_s, 1.0);
+        assert!(m.failed);
+        // Eq. 13 with t = 1: 0.2 − 0.2 − 0.03.
+        assert!((m.stability + 0.03).abs() < 1e-12);
+        w.x = vec![0.0; w.t.len()];
+        assert!(w.metrics().cot.is_nan());
+    }
+
+    #[test]
+    fn swing_period_ignores_jitter_around_the_mean() {
+        let t: Vec<f64> = (0..200).map(|k| k as f64 * 0.01).collect();
+        // A 0.5 s square-ish wave with tiny jitter at every sample.
+        let x: Vec<f64> = t
+            .iter()
+            .enumerate()
+            .map(|(k, &t)| {
+                let base = if (t / 0.25).floor() as i64 % 2 == 0 { 1.0 } else { -1.0 };
+                base + if k % 2 == 0 { 0.01 } else { -0.01 }
+            })
+            .collect();
+        let p = swing_period(&t, &x).expect("periodic");
+        assert!((p - 0.5).abs() < 0.011, "{p}");
+        assert_eq!(swing_period(&t, &vec![1.0; 200]), None);
+    }
+}

@@ -1,0 +1,310 @@
+//! `evaluate`: runs a controller on a robot for a given duration (default 5 s, as the paper's
+//! benchmark, §5.2) and writes
+//! - `trace`: one row per control step (t, body position, roll/pitch/yaw and their rates,
+//!   velocities, feet relative to their mounts, foot forces and contacts, power, actions);
+//! - `table`: the metrics of [`crate::metrics`] (speed, distance, stability, COT, swing
+//!   period, time before failure), one row;
+//! - `skeleton`: the robot's body outline and legs at a few instants, for pictures.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::{Parsed, StageContext};
+use crate::env::Env;
+use crate::error::{InputError, Result};
+use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::metrics::Walk;
+use crate::report::frame::{Frame, Values};
+use crate::robot::Robot;
+use crate::sim::{EnvOptions, SoftqEnv};
+use crate::spec::value::{NonNegative, Positive};
+use crate::spec::Source;
+
+pub const VERSION: u32 = 1;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Raw {
+    #[allow(dead_code)]
+    kind: String,
+    /// Robot file, relative to the working directory.
+    robot: String,
+    #[serde(default)]
+    controller: Controller,
+    /// Simulated time in s (default 5, the paper's evaluation length).
+    duration: Option<Positive>,
+    /// Observation noise on (the controller sees it; the metrics use true values).
+    #[serde(default)]
+    noise: bool,
+    /// Instants (s) of the robot pictures (default: four, evenly over the last gait period).
+    snapshots: Option<Vec<NonNegative>>,
+}
+
+/// Which controller drives the robot.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Controller {
+    /// The expert trot gait [S] (period 0.8 s), open loop.
+    #[default]
+    ExpertTrot,
+}
+
+/// Resolved config: the whole robot is part of it (and of the hash).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvaluateConfig {
+    pub robot: Robot,
+    pub controller: Controller,
+    pub duration_s: f64,
+    pub options: EnvOptions,
+    pub snapshots_s: Vec<f64>,
+}
+
+pub(super) fn parse(
+    src: &Source,
+    de: toml::de::ValueDeserializer<'_>,
+) -> Result<Parsed, InputError> {
+    let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
+    let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+    let duration_s = raw.duration.map_or(5.0, |d| d.0);
+    let snapshots_s = match raw.snapshots {
+        Some(s) => s.iter().map(|v| v.0.min(duration_s)).collect(),
+        None => {
+            let start = (duration_s - EXPERT_PERIOD_S).max(0.0);
+            (0..4).map(|k| start + k as f64 * EXPERT_PERIOD_S / 4.0).collect()
+        }
+    };
+    let mut options = EnvOptions::training(&robot);
+    options.noise = raw.noise;
+    Ok(Parsed {
+        config: super::StageConfig::Evaluate(EvaluateConfig {
+            robot,
+            controller: raw.controller,
+            duration_s,
+            options,
+            snapshots_s,
+        }),
+        inputs: Vec::new(),
+    })
+}
+
+const LEGS: [&str; 4] = ["fl", "fr", "rr", "rl"];
+
+/// Columns of each output file.
+pub(super) fn files() -> Vec<(&'static str, Vec<String>)> {
+    let mut trace: Vec<String> = [
+        "t_s",
+        "x_m",
+        "y_m",
+        "z_m",
+        "roll_rad",
+        "pitch_rad",
+        "yaw_rad",
+        "roll_rate_rad_s",
+        "pitch_rate_rad_s",
+        "yaw_rate_rad_s",
+        "v_x_m_s",
+        "v_y_m_s",
+        "v_z_m_s",
+    ]
+    .map(String::from)
+    .to_vec();
+    for leg in LEGS {
+        for axis in ["x", "y", "z"] {
+            trace.push(format!("foot_{leg}_{axis}_mm"));
+        }
+    }
+    for leg in LEGS {
+        trace.push(format!("force_{leg}_n"));
+        trace.push(format!("contact_{leg}"));
+    }
+    for c in ["power_w", "power_mech_w", "energy_j"] {
+        trace.push(c.to_string());
+    }
+    for i in 0..4 {
+        trace.push(format!("a_{i}"));
+    }
+    let table = [
+        "time_s",
+        "failed",
+        "distance_m",
+        "speed_m_s",
+        "stability",
+        "cot_j_per_kg_m",
+        "cot_mech_j_per_kg_m",
+        "swing_period_s",
+        "mean_power_w",
+    ]
+    .map(String::from)
+    .to_vec();
+    let mut skeleton = vec!["ground_x_m".to_string(), "ground_z_m".to_string()];
+    for k in 0..4 {
+        for axis in ["x", "y", "z"] {
+            skeleton.push(format!("{axis}_{k}_m"));
+        }
+    }
+    vec![("table", table), ("trace", trace), ("skeleton", skeleton)]
+}
+
+/// The controller's action at step k (applied from t = k·T_s to (k+1)·T_s).
+fn action(controller: Controller, t: f64) -> Vec<f64> {
+    match controller {
+        Controller::ExpertTrot => expert_trot(t, EXPERT_PERIOD_S).0.to_vec(),
+    }
+}
+
+/// Horizontal spacing of the robot pictures of successive instants, m.
+const PICTURE_SPACING: f64 = 0.35;
+
+pub(super) fn run(config: &EvaluateConfig, ctx: &StageContext) -> Result<()> {
+    let (trace, metrics, skeleton) = evaluate(config, ctx.seed);
+    trace.write(ctx.out_dir, "trace")?;
+    metrics.write(ctx.out_dir, "table")?;
+    skeleton.write(ctx.out_dir, "skeleton")
+}
+
+/// Runs the evaluation: (trace, metrics, skeleton) frames.
+pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
+    let robot = &config.robot;
+    let mut env = SoftqEnv::new(robot, config.options);
+    env.reset(seed);
+    let steps = (config.duration_s / robot.ts).round() as usize;
+    let mounts = crate::sim::mounts(robot);
+    let names = files();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::with_capacity(steps + 1); names[1].1.len()];
+    let mut walk = Walk {
+        mass: robot.mass(),
+        ..Walk::default()
+    };
+    let mut snapshots: Vec<(f64, Vec<[f64; 3]>, [Vec<[f64; 3]>; 4])> = Vec::new();
+    let mut next_snapshot = 0;
+    let mut last_action = vec![0.5, 0.0, 0.5, 0.0];
+    for k in 0..=steps {
+        let s = env.sim().state();
+        let t = s.t;
+        if next_snapshot < config.snapshots_s.len()
+            && t + 1e-9 >= config.snapshots_s[next_snapshot]
+        {
+            let (outline, legs) = env.sim().skeleton();
+            snapshots.push((t, outline, legs));
+            next_snapshot += 1;
+        }
+        let mut row = vec![t];
+        row.extend(s.position);
+        row.extend(s.rpy);
+        row.extend(s.rates);
+        row.extend(s.velocity);
+        for (foot, mount) in s.feet_body.iter().zip(&mounts) {
+            row.extend((0..3).map(|i| (foot[i] - mount[i]) * 1000.0));
+        }
+        for f in s.foot_force {
+            row.push(f);
+            row.push(f64::from(u8::from(f > robot.sensing.contact_threshold)));
+        }
+        row.push(s.power_mech + s.power_loss);
+        row.push(s.power_mech);
+        row.push(s.energy);
+        // The action that produced this state (the neutral pose at t = 0).
+        row.extend(&last_action);
+        for (c, v) in cols.iter_mut().zip(row) {
+            c.push(v);
+        }
+        walk.t.push(t);
+        walk.x.push(s.position[0]);
+        walk.v_y.push(s.velocity[1]);
+        walk.yaw_rate.push(s.rates[2]);
+        for (i, foot) in s.feet_body.iter().enumerate() {
+            walk.feet_x[i].push(foot[0] - mounts[i][0]);
+        }
+        walk.energy = s.energy;
+        if k == steps || walk.failed_at.is_some() {
+            break;
+        }
+        last_action = action(config.controller, k as f64 * robot.ts);
+        let step = env.step(&last_action);
+        walk.energy_mech += step.info.body.as_ref().map_or(0.0, |b| b.power_mech) * robot.ts;
+        if step.done {
+            walk.failed_at = Some(step.info.t);
+        }
+    }
+    let mut trace = Frame::new();
+    for (name, values) in names[1].1.iter().zip(cols) {
+        trace.push_f64(name, values);
+    }
+
+    let m = walk.metrics();
+    let mut table = Frame::new();
+    let mean_power = walk.energy / (walk.t[walk.t.len() - 1] - walk.t[0]);
+    for (name, v) in names[0].1.iter().zip([
+        m.time_s,
+        f64::from(u8::from(m.failed)),
+        m.distance_m,
+        m.speed_m_s,
+        m.stability,
+        m.cot,
+        m.cot_mech,
+        m.swing_period_s,
+        mean_power,
+    ]) {
+        table.push_f64(name, vec![v]);
+    }
+    (trace, table, skeleton_frame(&snapshots))
+}
+
+/// Polylines of the robot at each snapshot, separated by NaN rows: per instant k, columns
+/// `x_k_m`, `y_k_m` (relative to the body, shifted by k·0.35 m along x so the instants sit
+/// side by side) and `z_k_m` (height above the ground).
+fn skeleton_frame(snapshots: &[(f64, Vec<[f64; 3]>, [Vec<[f64; 3]>; 4])]) -> Frame {
+    let mut lines: Vec<Vec<Vec<[f64; 3]>>> = Vec::new();
+    for (k, (_, outline, legs)) in snapshots.iter().enumerate() {
+        let centre = outline[..4]
+            .iter()
+            .fold([0.0; 2], |c, p| [c[0] + p[0] / 4.0, c[1] + p[1] / 4.0]);
+        let shift = |p: &[f64; 3]| {
+            [
+                p[0] - centre[0] + k as f64 * PICTURE_SPACING,
+                p[1] - centre[1],
+                p[2],
+            ]
+        };
+        let mut polylines = vec![outline.iter().map(shift).collect::<Vec<_>>()];
+        polylines.extend(legs.iter().map(|l| l.iter().map(shift).collect()));
+        lines.push(polylines);
+    }
+    let rows = lines
+        .iter()
+        .map(|p| p.iter().map(|l| l.len() + 1).sum::<usize>())
+        .max()
+        .unwrap_or(0)
+        .max(2);
+    let mut frame = Frame::new();
+    let last = (snapshots.len().max(1) - 1) as f64;
+    let mut ground_x = vec![f64::NAN; rows];
+    let mut ground_z = vec![f64::NAN; rows];
+    ground_x[0] = -0.25;
+    ground_x[1] = last * PICTURE_SPACING + 0.25;
+    ground_z[0] = 0.0;
+    ground_z[1] = 0.0;
+    frame.push_f64("ground_x_m", ground_x);
+    frame.push_f64("ground_z_m", ground_z);
+    for k in 0..4 {
+        let mut xyz = [vec![f64::NAN; rows], vec![f64::NAN; rows], vec![f64::NAN; rows]];
+        if let Some(polylines) = lines.get(k) {
+            let mut r = 0;
+            for line in polylines {
+                for p in line {
+                    for i in 0..3 {
+                        xyz[i][r] = p[i];
+                    }
+                    r += 1;
+                }
+                r += 1; // NaN separator
+            }
+        }
+        let [x, y, z] = xyz;
+        frame.push(&format!("x_{k}_m"), Values::F64(x));
+        frame.push(&format!("y_{k}_m"), Values::F64(y));
+        frame.push(&format!("z_{k}_m"), Values::F64(z));
+    }
+    frame
+}
