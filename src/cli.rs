@@ -98,6 +98,33 @@ pub enum Command {
         #[arg(long)]
         all: bool,
     },
+    /// Measure performance (nothing is written to results/).
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Real-time factor of the simulator under the expert gait, one core.
+    Sim {
+        /// Robot file.
+        #[arg(long, default_value = "robots/softq.toml")]
+        robot: PathBuf,
+        /// Simulated seconds per repeat.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+        /// Repeats (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Also measure cheaper physics settings (fewer iterations, segments) beside it.
+        #[arg(long)]
+        sweep: bool,
+        /// One JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn load_all(files: &[PathBuf], profile: &str, sets: &[String]) -> Result<Vec<Experiment>> {
@@ -305,6 +332,23 @@ pub fn execute(cli: &Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Bench { what } => match what {
+            BenchCommand::Sim {
+                robot,
+                seconds,
+                repeats,
+                sweep,
+                json,
+            } => {
+                if !(seconds.is_finite() && *seconds > 0.0) || *repeats == 0 {
+                    return Err(InputError::bare(
+                        "bench sim: expected --seconds > 0 and --repeats >= 1",
+                    )
+                    .into());
+                }
+                crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
+            }
+        },
         Command::Clean { all } => {
             let _lock = Lock::acquire(&cli.results)?;
             let cache = Store::new(&cli.results).cache();

@@ -6,6 +6,7 @@
 //! parallel execution) → stages ([`gait`], [`kinematics`], later `sim`, `surrogate`, `rl`) →
 //! [`report`] (tables, figures, REPORT.md).
 
+pub mod bench;
 pub mod cli;
 pub mod env;
 pub mod error;

@@ -162,7 +162,11 @@ mod tests {
         assert!((m.cot - 100.0).abs() < 1e-9);
         assert!((m.cot_mech - 25.0).abs() < 1e-9);
         // Sampled sinusoids of period 0.8 s: crossings interpolated within a few ms.
-        assert!((m.swing_period_s - 0.8).abs() < 0.01, "{}", m.swing_period_s);
+        assert!(
+            (m.swing_period_s - 0.8).abs() < 0.01,
+            "{}",
+            m.swing_period_s
+        );
     }
 
     #[test]
@@ -185,7 +189,11 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(k, &t)| {
-                let base = if (t / 0.25).floor() as i64 % 2 == 0 { 1.0 } else { -1.0 };
+                let base = if (t / 0.25).floor() as i64 % 2 == 0 {
+                    1.0
+                } else {
+                    -1.0
+                };
                 base + if k % 2 == 0 { 0.01 } else { -0.01 }
             })
             .collect();

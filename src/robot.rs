@@ -116,9 +116,7 @@ impl LegMechanics {
 
     /// Mass of one leg below the mount, kg.
     pub fn mass(&self) -> f64 {
-        self.thigh_mass
-            + self.segments as f64 * (self.core_mass + self.disk_mass)
-            + self.foot_mass
+        self.thigh_mass + self.segments as f64 * (self.core_mass + self.disk_mass) + self.foot_mass
     }
 }
 

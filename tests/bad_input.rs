@@ -219,3 +219,101 @@ fn check_validates_every_profile_not_only_the_chosen_one() {
         "{line}"
     );
 }
+
+const WALK: &str = r#"
+[experiment]
+name = "walk_fixture"
+title = "A small valid evaluation"
+reproduces = ["Fig. simu"]
+
+[stage.walk]
+kind = "evaluate"
+robot = "robots/softq.toml"
+duration = 0.2
+
+[[table]]
+name = "m"
+stage = "walk"
+columns = ["speed_m_s", "stability"]
+paper = { speed_m_s = 0.09 }
+
+[[figure]]
+name = "speed"
+stage = "walk"
+file = "trace"
+title = "speed"
+x = { column = "t_s", label = "t (s)" }
+
+[[figure.panel]]
+y_label = "v (m/s)"
+series = [{ column = "v_x_m_s", x = "t_s", label = "v_x" }]
+"#;
+
+#[test]
+fn bad_evaluation_specs_and_robot_files_are_one_line_with_exit_code_2() {
+    let with = |from: &str, to: &str| {
+        assert!(WALK.contains(from), "fixture lacks {from:?}");
+        WALK.replacen(from, to, 1)
+    };
+    let dir = scratch("walk_fixture_robots");
+    let robot = std::fs::read_to_string(common::repo().join("robots/softq.toml")).unwrap();
+    let robot_with = |name: &str, from: &str, to: &str| {
+        assert!(robot.contains(from), "robot file lacks {from:?}");
+        let path = dir.join(name);
+        std::fs::write(&path, robot.replacen(from, to, 1)).unwrap();
+        WALK.replace("robots/softq.toml", path.to_str().unwrap())
+    };
+    let cases: Vec<(&str, String)> = vec![
+        (
+            "unknown_table_file",
+            with("file = \"trace\"", "file = \"trac\""),
+        ),
+        ("unknown_series_x", with("x = \"t_s\"", "x = \"t_z\"")),
+        (
+            "paper_column_not_shown",
+            with("speed_m_s = 0.09", "cot_j_per_kg_m = 81.0"),
+        ),
+        (
+            "unknown_controller",
+            with("duration = 0.2", "duration = 0.2\ncontroller = \"mbrl\""),
+        ),
+        (
+            "robot_unknown_key",
+            robot_with("a.toml", "friction = 0.30", "frictoin = 0.30"),
+        ),
+        (
+            "robot_missing_key",
+            robot_with("b.toml", "foot_radius = 0.015", ""),
+        ),
+        (
+            "robot_ts_not_whole_substeps",
+            robot_with("c.toml", "substep = 0.002", "substep = 0.003"),
+        ),
+        (
+            "robot_negative_variance",
+            robot_with(
+                "d.toml",
+                "noise_var_force = 0.005",
+                "noise_var_force = -0.005",
+            ),
+        ),
+    ];
+    let mut lines = Vec::new();
+    for (name, text) in &cases {
+        let line = fails(name, text, "check", &[]).replace(dir.to_str().unwrap(), "<robot-dir>");
+        lines.push(format!("{name}: {line}"));
+    }
+    insta::assert_snapshot!("bad_evaluate_messages", lines.join("\n"));
+
+    let out = softq(&dir, &["bench", "sim", "--seconds", "0"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+}
+
+#[test]
+fn the_walk_fixture_itself_is_valid() {
+    let dir = scratch("walk_fixture_valid");
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, WALK).unwrap();
+    let out = softq(&dir, &["check", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}

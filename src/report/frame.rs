@@ -169,6 +169,8 @@ impl Frame {
                 .columns
                 .iter()
                 .map(|(_, v)| match v {
+                    // NaN marks "no value" (e.g. a paper row without that metric).
+                    Values::F64(v) if v[row].is_nan() => "–".to_string(),
                     Values::F64(v) => sig4(v[row]),
                     Values::Str(v) => v[row].clone(),
                 })

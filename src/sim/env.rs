@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 use super::{Sim, State};
 use crate::env::{BodyInfo, Env, Info, Step, Termination};
 use crate::gait::Trot4;
-use crate::robot::{ActionGains, Robot};
 use crate::rng::{streams, Stream};
+use crate::robot::{ActionGains, Robot};
 
 /// How actions drive the robot.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -88,7 +88,11 @@ impl SoftqEnv {
     }
 
     fn command(&mut self, action: &[f64]) {
-        assert_eq!(action.len(), self.options.action_space.dim(), "action length");
+        assert_eq!(
+            action.len(),
+            self.options.action_space.dim(),
+            "action length"
+        );
         let a: Vec<f64> = action.iter().map(|v| v.clamp(0.0, 1.0)).collect();
         let g = &self.options.gains;
         match self.options.action_space {
@@ -200,5 +204,157 @@ impl Env for SoftqEnv {
                 termination,
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kinematics::LegPose;
+
+    fn bits(step: &Step) -> Vec<u64> {
+        let i = &step.info;
+        step.obs
+            .iter()
+            .chain(&i.rpy)
+            .chain(&i.velocity)
+            .chain(&i.foot_force)
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    fn episode(env: &mut SoftqEnv, seed: u64, action: &[f64], steps: usize) -> Vec<u64> {
+        env.reset(seed);
+        (0..steps).flat_map(|_| bits(&env.step(action))).collect()
+    }
+
+    #[test]
+    fn resets_start_every_episode_from_the_same_state() {
+        let robot = Robot::nominal();
+        let mut env = SoftqEnv::new(&robot, EnvOptions::training(&robot));
+        let a = [0.8, 0.3, 0.2, 0.6];
+        let first = episode(&mut env, 1, &a, 10);
+        episode(&mut env, 1, &[0.1, 1.0, 0.9, 0.0], 7);
+        assert_eq!(first, episode(&mut env, 1, &a, 10));
+    }
+
+    #[test]
+    fn noise_has_the_paper_variances_and_follows_the_seed() {
+        let robot = Robot::nominal();
+        let mut options = EnvOptions::training(&robot);
+        let mut clean = SoftqEnv::new(&robot, options);
+        options.noise = true;
+        let mut noisy = SoftqEnv::new(&robot, options);
+        let a = [0.5, 0.0, 0.5, 0.0];
+        let (mut sum, mut sq) = ([0.0; 3], [0.0; 3]);
+        let mut count = [0usize; 3];
+        let c0 = clean.reset(0);
+        let n0 = noisy.reset(3);
+        let mut pairs = vec![(c0, n0)];
+        for _ in 0..200 {
+            pairs.push((clean.step(&a).obs, noisy.step(&a).obs));
+        }
+        for (c, n) in &pairs {
+            for i in 0..OBS_DIM {
+                let g = match i {
+                    0..3 => 0,
+                    3..6 => 1,
+                    _ => 2,
+                };
+                let e = n[i] - c[i];
+                sum[g] += e;
+                sq[g] += e * e;
+                count[g] += 1;
+            }
+        }
+        let s = &robot.sensing;
+        for (g, var) in [s.noise_var_angle, s.noise_var_velocity, s.noise_var_force]
+            .into_iter()
+            .enumerate()
+        {
+            let n = count[g] as f64;
+            let v = sq[g] / n - (sum[g] / n) * (sum[g] / n);
+            assert!(
+                (v / var - 1.0).abs() < 0.15,
+                "group {g}: variance {v}, expected {var}"
+            );
+        }
+        assert_eq!(episode(&mut noisy, 5, &a, 5), episode(&mut noisy, 5, &a, 5));
+        assert_ne!(episode(&mut noisy, 5, &a, 5), episode(&mut noisy, 6, &a, 5));
+    }
+
+    #[test]
+    fn standing_robot_observes_its_weight_and_binary_contacts() {
+        let robot = Robot::nominal();
+        let mut options = EnvOptions::training(&robot);
+        let mut env = SoftqEnv::new(&robot, options);
+        let obs = env.reset(0);
+        // Normalised forces: each foot carries about m·g/4, times 1/15 per N.
+        let quarter = robot.mass() * 9.81 / 4.0 * robot.sensing.gain_force;
+        for f in &obs[6..10] {
+            assert!((f - quarter).abs() < 0.05 * quarter, "{f} vs {quarter}");
+        }
+        options.binary_contacts = true;
+        let mut env = SoftqEnv::new(&robot, options);
+        assert_eq!(env.reset(0)[6..10], [1.0; 4]);
+    }
+
+    #[test]
+    fn motors12_reaches_the_same_robot_as_trot4_through_eq2() {
+        let robot = Robot::nominal();
+        let mut trot = SoftqEnv::new(&robot, EnvOptions::training(&robot));
+        let mut options = EnvOptions::training(&robot);
+        options.action_space = ActionSpace::Motors12;
+        let mut motors = SoftqEnv::new(&robot, options);
+        assert_eq!(motors.action_dim(), 12);
+        let a4 = [0.9, 0.4, 0.2, 0.7];
+        let poses = Trot4(a4).leg_poses(&robot.actions, &robot.leg);
+        let r = robot.leg.r_d * robot.leg.bend_correction * robot.actions.gain_b;
+        let (lo, hi) = (-r, r + robot.actions.gain_z);
+        let a12: Vec<f64> = poses
+            .iter()
+            .flat_map(|p| crate::kinematics::tendon_displacements(*p, &robot.leg))
+            .map(|d| (d - lo) / (hi - lo))
+            .collect();
+        trot.reset(0);
+        motors.reset(0);
+        let (mut s4, mut s12) = (None, None);
+        for _ in 0..10 {
+            s4 = Some(trot.step(&a4));
+            s12 = Some(motors.step(&a12));
+        }
+        let (p4, p12) = (
+            s4.unwrap().info.body.unwrap(),
+            s12.unwrap().info.body.unwrap(),
+        );
+        for i in 0..3 {
+            assert!(
+                (p4.position[i] - p12.position[i]).abs() < 1e-5,
+                "{p4:?} {p12:?}"
+            );
+        }
+        for k in 0..4 {
+            assert!((p4.alpha_b[k] - p12.alpha_b[k]).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn termination_rules_follow_the_robot_file() {
+        let robot = Robot::nominal();
+        let env = SoftqEnv::new(&robot, EnvOptions::training(&robot));
+        let mut s = env.sim().state();
+        assert_eq!(env.termination(&s), None);
+        s.rpy[0] = -0.16;
+        assert_eq!(env.termination(&s), Some(Termination::Roll));
+        s.rpy[0] = 0.0;
+        s.rpy[1] = 0.151;
+        assert_eq!(env.termination(&s), Some(Termination::Pitch));
+        s.rpy[1] = 0.149;
+        s.poses[2] = LegPose {
+            alpha_b: 1.05,
+            alpha_r: 0.0,
+            z_l: 0.0,
+        };
+        assert_eq!(env.termination(&s), Some(Termination::Bend));
     }
 }

@@ -67,6 +67,14 @@ pub struct State {
     pub penetration: f64,
 }
 
+/// The robot as polylines, world frame: the torso's outline (the closed top face of its box)
+/// and, per leg, the mount, the thigh's end, every joint and the foot centre.
+#[derive(Debug, Clone)]
+pub struct Skeleton {
+    pub outline: Vec<[f64; 3]>,
+    pub legs: [Vec<[f64; 3]>; 4],
+}
+
 /// One joint: coordinates (AngX, AngY in rad, compression in m) and the drive's generalised
 /// force on each (N·m, N·m, N).
 struct JointState {
@@ -433,8 +441,7 @@ impl Sim {
 
     /// Coordinates and drive loads of every joint, leg-major.
     fn joint_states(&self) -> Vec<Vec<JointState>> {
-        let sub_dt =
-            self.robot.physics.substep / self.robot.physics.solver_iterations as f64;
+        let sub_dt = self.robot.physics.substep / self.robot.physics.solver_iterations as f64;
         let m = &self.robot.mech;
         self.legs
             .iter()
@@ -588,9 +595,8 @@ impl Sim {
         [0, 1, 2, 3].map(|k| shape_of(&joints[k]))
     }
 
-    /// Points of the robot for drawing, world frame: the torso's corners (closed outline of
-    /// the box's top face) and, per leg, the mount, the thigh's end, every joint and the foot.
-    pub fn skeleton(&self) -> (Vec<[f64; 3]>, [Vec<[f64; 3]>; 4]) {
+    /// Points of the robot for drawing, world frame.
+    pub fn skeleton(&self) -> Skeleton {
         let pose = self.world.bodies[self.torso].position();
         let [lx, ly, _] = self.robot.body.box_size.map(|v| v / 2.0);
         let outline = [[lx, ly], [lx, -ly], [-lx, -ly], [-lx, ly], [lx, ly]]
@@ -608,6 +614,6 @@ impl Sim {
             pts.push(f3(self.world.colliders[leg.foot].position().translation));
             pts
         });
-        (outline, legs)
+        Skeleton { outline, legs }
     }
 }

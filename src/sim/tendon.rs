@@ -171,11 +171,20 @@ mod tests {
         // F = 135000·0.0008 = 108 N; R = 0.017·1.158 = 0.019686 m.
         // T_A = 36 + 2·0.136936/(3·0.019686) = 40.6373; T_B = T_C = 36 − 2.31866 = 33.6813.
         assert!((t[0] - 40.6373).abs() < 1e-3, "{t:?}");
-        assert!((t[1] - 33.6813).abs() < 1e-3 && (t[2] - t[1]).abs() < 1e-9, "{t:?}");
+        assert!(
+            (t[1] - 33.6813).abs() < 1e-3 && (t[2] - t[1]).abs() < 1e-9,
+            "{t:?}"
+        );
         // Virtual work: Σ T_i·∂d_i/∂z_l = F and Σ T_i·∂d_i/∂α_b = M.
         let d0 = tendon_displacements(pose, &robot.leg);
         let h = 1e-7;
-        let dz = tendon_displacements(LegPose { z_l: pose.z_l + h, ..pose }, &robot.leg);
+        let dz = tendon_displacements(
+            LegPose {
+                z_l: pose.z_l + h,
+                ..pose
+            },
+            &robot.leg,
+        );
         let db = tendon_displacements(
             LegPose {
                 alpha_b: pose.alpha_b + h,

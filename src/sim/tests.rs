@@ -121,4 +121,3 @@ fn same_commands_give_bit_identical_states() {
     };
     assert_eq!(trace(), trace());
 }
-

@@ -293,38 +293,37 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
 
     // Outputs refer to stages and their columns.
     let first = &points[0];
-    let stage_columns = |s: &Spanned<String>,
-                         file: &Option<Spanned<String>>|
-     -> Result<Vec<String>, InputError> {
-        let Some(st) = first.stages.iter().find(|st| &st.name == s.get_ref()) else {
-            let names: Vec<&str> = first.stages.iter().map(|s| s.name.as_str()).collect();
-            return Err(src.error(
-                Some(s.span()),
-                format!(
-                    "unknown stage `{}`, expected one of {}",
-                    s.get_ref(),
-                    quoted(&names)
-                ),
-            ));
-        };
-        let files = st.config.files();
-        let wanted = file.as_ref().map_or("table", |f| f.get_ref().as_str());
-        match files.iter().find(|(name, _)| *name == wanted) {
-            Some((_, columns)) => Ok(columns.clone()),
-            None => {
-                let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
-                Err(src.error(
-                    file.as_ref().map(|f| f.span()),
+    let stage_columns =
+        |s: &Spanned<String>, file: &Option<Spanned<String>>| -> Result<Vec<String>, InputError> {
+            let Some(st) = first.stages.iter().find(|st| &st.name == s.get_ref()) else {
+                let names: Vec<&str> = first.stages.iter().map(|s| s.name.as_str()).collect();
+                return Err(src.error(
+                    Some(s.span()),
                     format!(
-                        "stage `{}` ({}) has no table `{wanted}`, expected one of {}",
+                        "unknown stage `{}`, expected one of {}",
                         s.get_ref(),
-                        st.config.kind(),
                         quoted(&names)
                     ),
-                ))
+                ));
+            };
+            let files = st.config.files();
+            let wanted = file.as_ref().map_or("table", |f| f.get_ref().as_str());
+            match files.iter().find(|(name, _)| *name == wanted) {
+                Some((_, columns)) => Ok(columns.clone()),
+                None => {
+                    let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
+                    Err(src.error(
+                        file.as_ref().map(|f| f.span()),
+                        format!(
+                            "stage `{}` ({}) has no table `{wanted}`, expected one of {}",
+                            s.get_ref(),
+                            st.config.kind(),
+                            quoted(&names)
+                        ),
+                    ))
+                }
             }
-        }
-    };
+        };
     let check_column = |columns: &[String], c: &Spanned<String>| -> Result<(), InputError> {
         if columns.iter().any(|k| k == c.get_ref()) {
             return Ok(());

@@ -17,7 +17,7 @@ use crate::gait::{expert_trot, EXPERT_PERIOD_S};
 use crate::metrics::Walk;
 use crate::report::frame::{Frame, Values};
 use crate::robot::Robot;
-use crate::sim::{EnvOptions, SoftqEnv};
+use crate::sim::{EnvOptions, Skeleton, SoftqEnv};
 use crate::spec::value::{NonNegative, Positive};
 use crate::spec::Source;
 
@@ -71,19 +71,21 @@ pub(super) fn parse(
         Some(s) => s.iter().map(|v| v.0.min(duration_s)).collect(),
         None => {
             let start = (duration_s - EXPERT_PERIOD_S).max(0.0);
-            (0..4).map(|k| start + k as f64 * EXPERT_PERIOD_S / 4.0).collect()
+            (0..4)
+                .map(|k| start + k as f64 * EXPERT_PERIOD_S / 4.0)
+                .collect()
         }
     };
     let mut options = EnvOptions::training(&robot);
     options.noise = raw.noise;
     Ok(Parsed {
-        config: super::StageConfig::Evaluate(EvaluateConfig {
+        config: super::StageConfig::Evaluate(Box::new(EvaluateConfig {
             robot,
             controller: raw.controller,
             duration_s,
             options,
             snapshots_s,
-        }),
+        })),
         inputs: Vec::new(),
     })
 }
@@ -176,17 +178,15 @@ pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
         mass: robot.mass(),
         ..Walk::default()
     };
-    let mut snapshots: Vec<(f64, Vec<[f64; 3]>, [Vec<[f64; 3]>; 4])> = Vec::new();
+    let mut snapshots: Vec<Skeleton> = Vec::new();
     let mut next_snapshot = 0;
     let mut last_action = vec![0.5, 0.0, 0.5, 0.0];
     for k in 0..=steps {
         let s = env.sim().state();
         let t = s.t;
-        if next_snapshot < config.snapshots_s.len()
-            && t + 1e-9 >= config.snapshots_s[next_snapshot]
+        if next_snapshot < config.snapshots_s.len() && t + 1e-9 >= config.snapshots_s[next_snapshot]
         {
-            let (outline, legs) = env.sim().skeleton();
-            snapshots.push((t, outline, legs));
+            snapshots.push(env.sim().skeleton());
             next_snapshot += 1;
         }
         let mut row = vec![t];
@@ -254,9 +254,9 @@ pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
 /// Polylines of the robot at each snapshot, separated by NaN rows: per instant k, columns
 /// `x_k_m`, `y_k_m` (relative to the body, shifted by k·0.35 m along x so the instants sit
 /// side by side) and `z_k_m` (height above the ground).
-fn skeleton_frame(snapshots: &[(f64, Vec<[f64; 3]>, [Vec<[f64; 3]>; 4])]) -> Frame {
+fn skeleton_frame(snapshots: &[Skeleton]) -> Frame {
     let mut lines: Vec<Vec<Vec<[f64; 3]>>> = Vec::new();
-    for (k, (_, outline, legs)) in snapshots.iter().enumerate() {
+    for (k, Skeleton { outline, legs }) in snapshots.iter().enumerate() {
         let centre = outline[..4]
             .iter()
             .fold([0.0; 2], |c, p| [c[0] + p[0] / 4.0, c[1] + p[1] / 4.0]);
@@ -288,7 +288,11 @@ fn skeleton_frame(snapshots: &[(f64, Vec<[f64; 3]>, [Vec<[f64; 3]>; 4])]) -> Fra
     frame.push_f64("ground_x_m", ground_x);
     frame.push_f64("ground_z_m", ground_z);
     for k in 0..4 {
-        let mut xyz = [vec![f64::NAN; rows], vec![f64::NAN; rows], vec![f64::NAN; rows]];
+        let mut xyz = [
+            vec![f64::NAN; rows],
+            vec![f64::NAN; rows],
+            vec![f64::NAN; rows],
+        ];
         if let Some(polylines) = lines.get(k) {
             let mut r = 0;
             for line in polylines {

@@ -32,7 +32,7 @@ pub enum StageConfig {
     /// Leg poses recovered from a gait table's tendon displacements (inverse of eq. 2).
     TendonInverse(TendonInverseConfig),
     /// A controller walking the simulated robot: trace, metrics, pictures (paper §5.2).
-    Evaluate(EvaluateConfig),
+    Evaluate(Box<EvaluateConfig>),
 }
 
 /// Names of the stage kinds, as written in specs.
