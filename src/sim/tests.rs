@@ -121,3 +121,26 @@ fn same_commands_give_bit_identical_states() {
     };
     assert_eq!(trace(), trace());
 }
+
+#[test]
+fn servos_stall_where_the_tendons_reach_the_stall_torque() {
+    // Hand computation: a straight leg compressed by z_l needs T = k_a·(z_l/N)/3 per tendon;
+    // the servos stop at T = τ_stall/r_spool = 1.0987/0.021 = 52.32 N, i.e. at
+    // z_l = N·3·T/k_a = 5·3·52.32/135000 = 5.813 mm — short of the 8 mm the gains ask for.
+    let robot = Robot::nominal();
+    let stall = robot.mech.segments as f64 * 3.0 * robot.servo.stall_torque
+        / robot.servo.spool_radius
+        / robot.mech.axial_stiffness;
+    assert!((stall - 0.005813).abs() < 1e-6, "{stall}");
+    let mut sim = Sim::with_options(&robot, Options { hold_in_air: true });
+    let pose = LegPose {
+        alpha_b: 0.0,
+        alpha_r: 0.0,
+        z_l: robot.actions.gain_z,
+    };
+    sim.set_pose_command([pose; 4]);
+    run(&mut sim, 3.0);
+    for shape in sim.leg_shapes() {
+        assert!((shape.z_l - stall).abs() < 0.03 * stall, "{shape:?}, stall at {stall}");
+    }
+}
