@@ -141,6 +141,9 @@ fn servos_stall_where_the_tendons_reach_the_stall_torque() {
     sim.set_pose_command([pose; 4]);
     run(&mut sim, 3.0);
     for shape in sim.leg_shapes() {
-        assert!((shape.z_l - stall).abs() < 0.03 * stall, "{shape:?}, stall at {stall}");
+        assert!(
+            (shape.z_l - stall).abs() < 0.03 * stall,
+            "{shape:?}, stall at {stall}"
+        );
     }
 }
