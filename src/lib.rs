@@ -13,6 +13,7 @@ pub mod error;
 pub mod gait;
 pub mod kinematics;
 pub mod metrics;
+pub mod nn;
 pub mod plan;
 pub mod report;
 pub mod rng;
@@ -21,5 +22,6 @@ pub mod runner;
 pub mod sim;
 pub mod spec;
 pub mod stage;
+pub mod tensor;
 
 pub use error::{Error, InputError, Result};

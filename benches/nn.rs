@@ -1,0 +1,179 @@
+//! `cargo bench --bench nn [-- --json]`: throughput of softq's deterministic products on the
+//! SAC shapes next to the `matrixmultiply` crate's sgemm (FMA kernels, chosen at run time)
+//! measured in the same run, and the time of one forward + backward pass of the paper's
+//! networks. One thread throughout.
+
+use std::time::Instant;
+
+use softq::nn::sac::{Actor, Critic};
+use softq::rng::Stream;
+use softq::tensor::gemm::{Gemm, Kernel};
+use softq::tensor::Matrix;
+
+/// Median seconds per call of `f` over 7 samples of at least 50 ms each.
+fn time(mut f: impl FnMut()) -> f64 {
+    f();
+    let mut samples = Vec::new();
+    for _ in 0..7 {
+        let start = Instant::now();
+        let mut calls = 0u32;
+        while start.elapsed().as_secs_f64() < 0.05 {
+            f();
+            calls += 1;
+        }
+        samples.push(start.elapsed().as_secs_f64() / calls as f64);
+    }
+    samples.sort_by(f64::total_cmp);
+    samples[samples.len() / 2]
+}
+
+fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
+    (0..n).map(|_| rng.uniform_in(-1.0, 1.0) as f32).collect()
+}
+
+fn main() {
+    let json = std::env::args().any(|a| a == "--json");
+    let mut rng = Stream::new(0, "bench-nn");
+    let kernel = Kernel::best();
+    let mut shapes = Vec::new();
+    for batch in [4096usize, 256] {
+        for (k, n) in [(14usize, 256usize), (256, 128), (128, 128)] {
+            let m = batch;
+            let a = random(m * k, &mut rng);
+            let b = random(k * n, &mut rng);
+            let mut c = vec![0.0f32; m * n];
+            let flops = 2.0 * (m * k * n) as f64;
+            let ours = time(|| Gemm::nn(m, k, n).run(&a, &b, &mut c));
+            let theirs = time(|| unsafe {
+                matrixmultiply::sgemm(
+                    m,
+                    k,
+                    n,
+                    1.0,
+                    a.as_ptr(),
+                    k as isize,
+                    1,
+                    b.as_ptr(),
+                    n as isize,
+                    1,
+                    0.0,
+                    c.as_mut_ptr(),
+                    n as isize,
+                    1,
+                )
+            });
+            shapes.push((m, k, n, flops / ours / 1e9, flops / theirs / 1e9));
+        }
+    }
+
+    // The backward pass's products on the actor's widest layer at batch 4096: dW = xᵀ·dy and
+    // dx = dy·Wᵀ (both through packing; softq only, matrixmultiply has no such entry points
+    // without copies).
+    let mut backward = Vec::new();
+    for (name, g, a_len, b_len) in [
+        (
+            "dW = xT dy",
+            Gemm::tn(256, 4096, 256),
+            4096 * 256,
+            4096 * 256,
+        ),
+        (
+            "dx = dy WT",
+            Gemm::nt(4096, 256, 256),
+            4096 * 256,
+            256 * 256,
+        ),
+        (
+            "dW = xT dy (k=14)",
+            Gemm::tn(14, 4096, 256),
+            4096 * 14,
+            4096 * 256,
+        ),
+    ] {
+        let a = random(a_len, &mut rng);
+        let b = random(b_len, &mut rng);
+        let mut c = vec![0.0f32; g.m * g.n];
+        let flops = 2.0 * (g.m * g.k * g.n) as f64;
+        let s = time(|| g.run(&a, &b, &mut c));
+        backward.push((name, g.m, g.k, g.n, flops / s / 1e9));
+    }
+
+    let mut nets = Vec::new();
+    for batch in [256usize, 4096] {
+        let mut init = Stream::new(1, "bench-init");
+        let mut critics = [
+            Critic::paper(14, 4, &mut init),
+            Critic::paper(14, 4, &mut init),
+        ];
+        let mut actor = Actor::paper(14, 4, &mut init);
+        let obs = Matrix::from_vec(batch, 14, random(batch * 14, &mut rng));
+        let act = Matrix::from_vec(batch, 4, random(batch * 4, &mut rng));
+        let critic_s = time(|| {
+            for critic in critics.iter_mut() {
+                let (q, cache) = critic.forward(&obs, &act);
+                let dq = q.map(|_| 1.0 / batch as f32);
+                critic.backward(&dq, &cache);
+            }
+        });
+        let mut noise = Stream::new(2, "bench-noise");
+        let actor_s = time(|| {
+            let (out, cache) = actor.forward(&obs, &mut noise);
+            let da = out.action.map(|_| 1.0 / batch as f32);
+            let dlogp = vec![0.1f32; batch];
+            actor.backward(&da, &dlogp, &cache);
+        });
+        nets.push((batch, critic_s, actor_s));
+    }
+
+    if json {
+        let shapes: Vec<String> = shapes
+            .iter()
+            .map(|(m, k, n, s, t)| {
+                format!(
+                    "{{\"m\":{m},\"k\":{k},\"n\":{n},\"softq_gflops\":{s:.3},\"matrixmultiply_gflops\":{t:.3}}}"
+                )
+            })
+            .collect();
+        let nets: Vec<String> = nets
+            .iter()
+            .map(|(b, c, a)| {
+                format!(
+                    "{{\"batch\":{b},\"critic_pair_fwd_bwd_ms\":{:.4},\"actor_fwd_bwd_ms\":{:.4}}}",
+                    c * 1e3,
+                    a * 1e3
+                )
+            })
+            .collect();
+        println!(
+            "{{\"kernel\":\"{}\",\"shapes\":[{}],\"networks\":[{}]}}",
+            kernel.name(),
+            shapes.join(","),
+            nets.join(",")
+        );
+        return;
+    }
+    println!(
+        "softq products ({} kernel, no FMA, fixed order) vs matrixmultiply sgemm, one thread\n",
+        kernel.name()
+    );
+    println!("| m | k | n | softq GFLOP/s | matrixmultiply GFLOP/s | ratio |");
+    println!("|---|---|---|---|---|---|");
+    for (m, k, n, s, t) in &shapes {
+        println!(
+            "| {m} | {k} | {n} | {s:.1} | {t:.1} | {:.0} % |",
+            100.0 * s / t
+        );
+    }
+    println!("\nbackward-pass products (softq)\n");
+    println!("| product | m | k | n | GFLOP/s |");
+    println!("|---|---|---|---|---|");
+    for (name, m, k, n, s) in &backward {
+        println!("| {name} | {m} | {k} | {n} | {s:.1} |");
+    }
+    println!("\nforward + backward of the paper's networks (14 inputs, 4 actions), one thread\n");
+    println!("| batch | critic pair (ms) | actor (ms) |");
+    println!("|---|---|---|");
+    for (b, c, a) in &nets {
+        println!("| {b} | {:.3} | {:.3} |", c * 1e3, a * 1e3);
+    }
+}

@@ -1,0 +1,107 @@
+//! Adam with PyTorch's semantics and defaults (`torch.optim.Adam`: lr 1e-3, betas (0.9, 0.999),
+//! eps 1e-8, L2 `weight_decay` added to the gradient, not decoupled), and PyTorch's
+//! `clip_grad_norm_`.
+//!
+//! The update follows PyTorch's single-tensor code line by line (f32 tensors, Python-float
+//! scalars): g ← g + wd·p; m ← m + (1 − β₁)(g − m) (`lerp_`); v ← β₂v + (1 − β₂)g²;
+//! step_size = lr/(1 − β₁ᵗ); denom = √v/√(1 − β₂ᵗ) + eps; p ← p − step_size·m/denom.
+
+use super::Param;
+
+/// Optimiser settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    /// L2 regularisation (the thesis code uses 2e-4 for critics, 1e-5 for actors [S]).
+    pub weight_decay: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> AdamConfig {
+        AdamConfig {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        }
+    }
+}
+
+/// Adam's state for one list of parameters (always passed in the same order).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam {
+    pub config: AdamConfig,
+    pub steps: u64,
+    m: Vec<Vec<f32>>,
+    v: Vec<Vec<f32>>,
+}
+
+impl Adam {
+    pub fn new(config: AdamConfig) -> Adam {
+        Adam {
+            config,
+            steps: 0,
+            m: Vec::new(),
+            v: Vec::new(),
+        }
+    }
+
+    /// One update of every parameter from its `d` buffer.
+    pub fn step(&mut self, params: &mut [&mut Param]) {
+        if self.m.is_empty() {
+            self.m = params
+                .iter()
+                .map(|p| vec![0.0; p.value.data.len()])
+                .collect();
+            self.v = self.m.clone();
+        }
+        assert_eq!(self.m.len(), params.len(), "same parameters every step");
+        self.steps += 1;
+        let c = self.config;
+        let t = self.steps as i32;
+        // Python floats (f64), as PyTorch computes them, then used as f32 scalars.
+        let bias1 = 1.0 - c.beta1.powi(t);
+        let bias2 = 1.0 - c.beta2.powi(t);
+        let step_size = (c.lr / bias1) as f32;
+        let bias2_sqrt = bias2.sqrt() as f32;
+        let (b1, b2) = ((1.0 - c.beta1) as f32, c.beta2 as f32);
+        let one_minus_b2 = (1.0 - c.beta2) as f32;
+        let (wd, eps) = (c.weight_decay as f32, c.eps as f32);
+        for ((p, m), v) in params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
+            for i in 0..p.value.data.len() {
+                let mut g = p.d.data[i];
+                if wd != 0.0 {
+                    g += wd * p.value.data[i];
+                }
+                m[i] += b1 * (g - m[i]);
+                v[i] = v[i] * b2 + one_minus_b2 * g * g;
+                let denom = libm::sqrtf(v[i]) / bias2_sqrt + eps;
+                p.value.data[i] += -step_size * (m[i] / denom);
+            }
+        }
+    }
+}
+
+/// Scales all gradients so that their global L2 norm is at most `max_norm`, as PyTorch's
+/// `clip_grad_norm_` (norm of the per-tensor norms; coefficient max_norm/(norm + 1e-6),
+/// applied when below 1). Returns the norm before clipping. Sums run in f32, in order.
+pub fn clip_grad_norm(params: &mut [&mut Param], max_norm: f32) -> f32 {
+    let mut total = 0.0f32;
+    for p in params.iter() {
+        let sq = p.d.data.iter().fold(0.0f32, |s, g| s + g * g);
+        let norm = libm::sqrtf(sq);
+        total += norm * norm;
+    }
+    let total = libm::sqrtf(total);
+    let coef = max_norm / (total + 1e-6);
+    if coef < 1.0 {
+        for p in params.iter_mut() {
+            p.d.data.iter_mut().for_each(|g| *g *= coef);
+        }
+    }
+    total
+}

@@ -1,0 +1,321 @@
+//! Neural-network layers with explicit forward and backward passes, bit-identical on every
+//! machine (products from [`crate::tensor::gemm`], `libm` for transcendental functions, fixed
+//! summation orders, randomness from named [`Stream`]s).
+//!
+//! Each layer's `forward` returns its output and a cache; `backward(d_output, cache)` returns
+//! d_input and *adds* the parameter gradients into each [`Param`]'s `d` buffer (call
+//! [`zero_grad`] between steps). Parameters carry their PyTorch names and layouts, so a model
+//! saved with [`safetensors`] loads into the equivalent PyTorch module and back.
+
+pub mod adam;
+pub mod gaussian;
+pub mod lstm;
+pub mod sac;
+pub mod safetensors;
+
+use crate::rng::Stream;
+use crate::tensor::{softplus, softplus_grad, Matrix};
+
+/// How PyTorch stores a parameter that we store as a `rows × cols` matrix.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TorchLayout {
+    /// A 1-D tensor of `cols` values (biases; we keep them as 1 × cols).
+    Vector,
+    /// The transpose: PyTorch's `cols × rows` (weights: we compute x·W, PyTorch x·Wᵀ).
+    Transposed,
+}
+
+/// A trainable tensor and its gradient buffer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Param {
+    pub value: Matrix,
+    /// Accumulated gradient, same shape as `value`.
+    pub d: Matrix,
+    pub layout: TorchLayout,
+}
+
+impl Param {
+    pub fn new(value: Matrix, layout: TorchLayout) -> Param {
+        let d = Matrix::zeros(value.rows, value.cols);
+        Param { value, d, layout }
+    }
+
+    /// The shape PyTorch gives this tensor.
+    pub fn torch_shape(&self) -> Vec<usize> {
+        match self.layout {
+            TorchLayout::Vector => vec![self.value.cols],
+            TorchLayout::Transposed => vec![self.value.cols, self.value.rows],
+        }
+    }
+
+    /// The values in PyTorch's layout (row-major of its shape).
+    pub fn torch_data(&self) -> Vec<f32> {
+        match self.layout {
+            TorchLayout::Vector => self.value.data.clone(),
+            TorchLayout::Transposed => self.value.transpose().data,
+        }
+    }
+
+    /// Sets the values from PyTorch's layout.
+    pub fn set_torch_data(&mut self, data: &[f32]) {
+        assert_eq!(data.len(), self.value.data.len(), "parameter size");
+        match self.layout {
+            TorchLayout::Vector => self.value.data.copy_from_slice(data),
+            TorchLayout::Transposed => {
+                let t = Matrix::from_vec(self.value.cols, self.value.rows, data.to_vec());
+                self.value = t.transpose();
+            }
+        }
+    }
+}
+
+/// Anything with named parameters.
+pub trait Module {
+    /// Every parameter with its PyTorch name, in a fixed order.
+    fn params(&mut self) -> Vec<(String, &mut Param)>;
+}
+
+/// Sets every gradient buffer of `module` to zero.
+pub fn zero_grad(module: &mut dyn Module) {
+    for (_, p) in module.params() {
+        p.d.data.iter_mut().for_each(|x| *x = 0.0);
+    }
+}
+
+/// Uniform values in [−bound, bound) from `rng`.
+fn uniform(rows: usize, cols: usize, bound: f64, rng: &mut Stream) -> Matrix {
+    let data = (0..rows * cols)
+        .map(|_| rng.uniform_in(-bound, bound) as f32)
+        .collect();
+    Matrix::from_vec(rows, cols, data)
+}
+
+/// A fully connected layer y = x·W + b (PyTorch `nn.Linear`, which stores Wᵀ).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Linear {
+    /// in × out.
+    pub weight: Param,
+    /// 1 × out.
+    pub bias: Param,
+}
+
+impl Linear {
+    /// PyTorch's default initialisation: Kaiming-uniform weights with a = √5, i.e. bound
+    /// 1/√fan_in, and biases uniform in ±1/√fan_in. Weights are drawn first, in PyTorch's
+    /// (out × in) order, then the biases.
+    pub fn new(inputs: usize, outputs: usize, rng: &mut Stream) -> Linear {
+        let bound = 1.0 / (inputs as f64).sqrt();
+        let w = uniform(outputs, inputs, bound, rng).transpose();
+        let b = uniform(1, outputs, bound, rng);
+        Linear {
+            weight: Param::new(w, TorchLayout::Transposed),
+            bias: Param::new(b, TorchLayout::Vector),
+        }
+    }
+
+    pub fn inputs(&self) -> usize {
+        self.weight.value.rows
+    }
+
+    pub fn outputs(&self) -> usize {
+        self.weight.value.cols
+    }
+
+    pub fn forward(&self, x: &Matrix) -> Matrix {
+        let mut y = x.matmul(&self.weight.value);
+        y.add_row(&self.bias.value.data);
+        y
+    }
+
+    /// Gradients for input `x` (the forward's input): dW += xᵀ·dy, db += Σ_rows dy;
+    /// returns dx = dy·Wᵀ.
+    pub fn backward(&mut self, dy: &Matrix, x: &Matrix) -> Matrix {
+        self.weight.d.add_assign(&x.t_matmul(dy));
+        let db = dy.sum_rows();
+        for (d, g) in self.bias.d.data.iter_mut().zip(db) {
+            *d += g;
+        }
+        dy.matmul_t(&self.weight.value)
+    }
+}
+
+/// Elementwise activations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activation {
+    Relu,
+    Tanh,
+    Softplus,
+}
+
+impl Activation {
+    pub fn apply(self, x: &Matrix) -> Matrix {
+        match self {
+            Activation::Relu => x.map(|v| if v > 0.0 { v } else { 0.0 }),
+            Activation::Tanh => x.map(libm::tanhf),
+            Activation::Softplus => x.map(softplus),
+        }
+    }
+
+    /// d_input from d_output, the input `x` and the output `y`.
+    pub fn backward(self, dy: &Matrix, x: &Matrix, y: &Matrix) -> Matrix {
+        match self {
+            Activation::Relu => dy.zip(x, |d, v| if v > 0.0 { d } else { 0.0 }),
+            Activation::Tanh => dy.zip(y, |d, t| d * (1.0 - t * t)),
+            Activation::Softplus => dy.zip(x, |d, v| d * softplus_grad(v)),
+        }
+    }
+}
+
+/// One layer of a [`Sequential`].
+#[derive(Debug, Clone, PartialEq)]
+pub enum Layer {
+    Linear(Linear),
+    Act(Activation),
+    /// Dropout with drop probability p: in training, each element is zeroed with probability
+    /// p (mask from the caller's rng stream) and the rest scaled by 1/(1 − p); off in
+    /// evaluation.
+    Dropout(f32),
+}
+
+/// What one layer keeps for its backward pass.
+#[derive(Debug, Clone)]
+pub enum Cache {
+    /// The layer's input.
+    Linear(Matrix),
+    /// Input and output.
+    Act(Matrix, Matrix),
+    /// The mask times 1/(1 − p), or `None` in evaluation.
+    Dropout(Option<Matrix>),
+}
+
+/// Training (dropout on, masks from the stream) or evaluation.
+pub enum Mode<'a> {
+    Train(&'a mut Stream),
+    Eval,
+}
+
+/// Layers applied in order; parameters named like PyTorch's `nn.Sequential` (`<index>.weight`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sequential {
+    pub layers: Vec<Layer>,
+}
+
+impl Sequential {
+    /// An MLP through `widths` (input first): Linear layers with `act` between them, and after
+    /// the last one too if `act_last`.
+    pub fn mlp(widths: &[usize], act: Activation, act_last: bool, rng: &mut Stream) -> Sequential {
+        assert!(
+            widths.len() >= 2,
+            "an MLP needs an input and an output width"
+        );
+        let mut layers = Vec::new();
+        for (i, w) in widths.windows(2).enumerate() {
+            layers.push(Layer::Linear(Linear::new(w[0], w[1], rng)));
+            if i + 2 < widths.len() || act_last {
+                layers.push(Layer::Act(act));
+            }
+        }
+        Sequential { layers }
+    }
+
+    pub fn forward(&self, x: &Matrix, mode: &mut Mode) -> (Matrix, Vec<Cache>) {
+        let mut caches = Vec::with_capacity(self.layers.len());
+        let mut h = x.clone();
+        for layer in &self.layers {
+            let (out, cache) = match layer {
+                Layer::Linear(l) => (l.forward(&h), Cache::Linear(h)),
+                Layer::Act(a) => {
+                    let y = a.apply(&h);
+                    (y.clone(), Cache::Act(h, y))
+                }
+                Layer::Dropout(p) => match mode {
+                    Mode::Eval => (h, Cache::Dropout(None)),
+                    Mode::Train(rng) => {
+                        let keep = 1.0 / (1.0 - p);
+                        let mask = Matrix::from_vec(
+                            h.rows,
+                            h.cols,
+                            (0..h.data.len())
+                                .map(|_| if rng.uniform() < *p as f64 { 0.0 } else { keep })
+                                .collect(),
+                        );
+                        (h.zip(&mask, |v, m| v * m), Cache::Dropout(Some(mask)))
+                    }
+                },
+            };
+            caches.push(cache);
+            h = out;
+        }
+        (h, caches)
+    }
+
+    pub fn backward(&mut self, dy: &Matrix, caches: &[Cache]) -> Matrix {
+        let mut d = dy.clone();
+        for (layer, cache) in self.layers.iter_mut().zip(caches).rev() {
+            d = match (layer, cache) {
+                (Layer::Linear(l), Cache::Linear(x)) => l.backward(&d, x),
+                (Layer::Act(a), Cache::Act(x, y)) => a.backward(&d, x, y),
+                (Layer::Dropout(_), Cache::Dropout(mask)) => match mask {
+                    Some(m) => d.zip(m, |g, m| g * m),
+                    None => d,
+                },
+                _ => panic!("cache does not belong to this layer"),
+            };
+        }
+        d
+    }
+
+    pub fn outputs(&self) -> usize {
+        self.layers
+            .iter()
+            .rev()
+            .find_map(|l| match l {
+                Layer::Linear(l) => Some(l.outputs()),
+                _ => None,
+            })
+            .expect("a Sequential has a Linear layer")
+    }
+}
+
+impl Module for Sequential {
+    fn params(&mut self) -> Vec<(String, &mut Param)> {
+        let mut out = Vec::new();
+        for (i, layer) in self.layers.iter_mut().enumerate() {
+            if let Layer::Linear(l) = layer {
+                out.push((format!("{i}.weight"), &mut l.weight));
+                out.push((format!("{i}.bias"), &mut l.bias));
+            }
+        }
+        out
+    }
+}
+
+/// Prefixes every parameter name of `module` with `prefix.`.
+pub fn prefixed<'a>(
+    prefix: &str,
+    params: Vec<(String, &'a mut Param)>,
+) -> Vec<(String, &'a mut Param)> {
+    params
+        .into_iter()
+        .map(|(n, p)| (format!("{prefix}.{n}"), p))
+        .collect()
+}
+
+/// Mean squared error over every element (paper eq. 5) and its gradient 2(y − t)/N.
+/// The sum runs in f64, row-major.
+pub fn mse(y: &Matrix, target: &Matrix) -> (f64, Matrix) {
+    assert_eq!((y.rows, y.cols), (target.rows, target.cols), "mse shapes");
+    let n = y.data.len() as f64;
+    let mut sum = 0.0f64;
+    for (a, b) in y.data.iter().zip(&target.data) {
+        let e = (*a - *b) as f64;
+        sum += e * e;
+    }
+    let scale = (2.0 / n) as f32;
+    (sum / n, y.zip(target, |a, b| scale * (a - b)))
+}
+
+#[cfg(test)]
+pub(crate) mod check;
+#[cfg(test)]
+mod tests;

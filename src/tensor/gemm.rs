@@ -1,0 +1,515 @@
+//! Matrix products with a fixed summation order, so every kernel gives the same bits.
+//!
+//! The contract: every output element is `c = 0; for k in 0..K { c = c + a_ik·b_kj }` in f32,
+//! a rounded product then a rounded sum, k ascending — no fused multiply-add, no reordering of
+//! the sum, no threads. The SIMD kernels vectorise across output columns j (each lane runs its
+//! own element's sum in that order) and tile rows and columns in registers; tiling changes
+//! speed, not bits. So the scalar reference and the SSE2, AVX and AVX-512 kernels agree bit for
+//! bit (tested), and run-time dispatch among them is safe.
+//!
+//! One routine serves the three products a backward pass needs through strides: element (i, k)
+//! of the left operand sits at `a[i·rs_a + k·cs_a]`, element (k, j) of the right operand at
+//! `b[k·rs_b + j·cs_b]`. The right operand is packed into column panels first.
+
+use std::sync::OnceLock;
+
+/// An instruction-set variant of the product kernel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// Plain loops, one element at a time (the reference).
+    Scalar,
+    Sse2,
+    Avx,
+    Avx512,
+}
+
+impl Kernel {
+    /// Every kernel this machine can run, the reference first.
+    pub fn available() -> Vec<Kernel> {
+        let mut out = vec![Kernel::Scalar];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("sse2") {
+                out.push(Kernel::Sse2);
+            }
+            if std::arch::is_x86_feature_detected!("avx") {
+                out.push(Kernel::Avx);
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                out.push(Kernel::Avx512);
+            }
+        }
+        out
+    }
+
+    /// The widest kernel available (chosen once per process).
+    pub fn best() -> Kernel {
+        static BEST: OnceLock<Kernel> = OnceLock::new();
+        *BEST.get_or_init(|| *Kernel::available().last().expect("scalar is always there"))
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Scalar => "scalar",
+            Kernel::Sse2 => "sse2",
+            Kernel::Avx => "avx",
+            Kernel::Avx512 => "avx512",
+        }
+    }
+}
+
+/// Shape and strides of one product C (m×n, row-major, overwritten) = A (m×k) · B (k×n).
+#[derive(Debug, Clone, Copy)]
+pub struct Gemm {
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+    pub rs_a: usize,
+    pub cs_a: usize,
+    pub rs_b: usize,
+    pub cs_b: usize,
+}
+
+impl Gemm {
+    /// C = A·B with A (m×k) and B (k×n) row-major.
+    pub fn nn(m: usize, k: usize, n: usize) -> Gemm {
+        Gemm {
+            m,
+            k,
+            n,
+            rs_a: k,
+            cs_a: 1,
+            rs_b: n,
+            cs_b: 1,
+        }
+    }
+
+    /// C = Aᵀ·B with A stored (k×m) and B (k×n) row-major.
+    pub fn tn(m: usize, k: usize, n: usize) -> Gemm {
+        Gemm {
+            m,
+            k,
+            n,
+            rs_a: 1,
+            cs_a: m,
+            rs_b: n,
+            cs_b: 1,
+        }
+    }
+
+    /// C = A·Bᵀ with A (m×k) and B stored (n×k) row-major.
+    pub fn nt(m: usize, k: usize, n: usize) -> Gemm {
+        Gemm {
+            m,
+            k,
+            n,
+            rs_a: k,
+            cs_a: 1,
+            rs_b: 1,
+            cs_b: k,
+        }
+    }
+
+    fn check(&self, a: &[f32], b: &[f32], c: &[f32]) {
+        assert_eq!(c.len(), self.m * self.n, "output size");
+        if self.m > 0 && self.k > 0 {
+            let last = (self.m - 1) * self.rs_a + (self.k - 1) * self.cs_a;
+            assert!(last < a.len(), "left operand too small");
+        }
+        if self.k > 0 && self.n > 0 {
+            let last = (self.k - 1) * self.rs_b + (self.n - 1) * self.cs_b;
+            assert!(last < b.len(), "right operand too small");
+        }
+    }
+
+    /// Runs the product with `kernel`. Panics if the slices do not fit the shape or if the
+    /// machine lacks the kernel's instructions.
+    pub fn run_with(&self, kernel: Kernel, a: &[f32], b: &[f32], c: &mut [f32]) {
+        self.check(a, b, c);
+        if self.m == 0 || self.n == 0 {
+            return;
+        }
+        match kernel {
+            Kernel::Scalar => scalar(self, a, b, c),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Sse2 => {
+                assert!(std::arch::is_x86_feature_detected!("sse2"));
+                // SAFETY: the CPU supports SSE2 (checked above).
+                unsafe { x86::sse2(self, a, b, c) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx => {
+                assert!(std::arch::is_x86_feature_detected!("avx"));
+                // SAFETY: the CPU supports AVX (checked above).
+                unsafe { x86::avx(self, a, b, c) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => {
+                assert!(std::arch::is_x86_feature_detected!("avx512f"));
+                // SAFETY: the CPU supports AVX-512F (checked above).
+                unsafe { x86::avx512(self, a, b, c) }
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => panic!("kernel {} is not available here", kernel.name()),
+        }
+    }
+
+    /// Runs the product with the best kernel of this machine.
+    pub fn run(&self, a: &[f32], b: &[f32], c: &mut [f32]) {
+        self.run_with(Kernel::best(), a, b, c);
+    }
+}
+
+/// The reference: one element at a time, k ascending.
+fn scalar(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+    for i in 0..g.m {
+        for j in 0..g.n {
+            let mut acc = 0.0f32;
+            for kk in 0..g.k {
+                acc += a[i * g.rs_a + kk * g.cs_a] * b[kk * g.rs_b + j * g.cs_b];
+            }
+            c[i * g.n + j] = acc;
+        }
+    }
+}
+
+/// Packs rows k0..k0 + kc of B into panels of `nr` columns: panel p holds, for each k,
+/// columns p·nr .. p·nr + nr contiguously (zero beyond n).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+fn pack_b(g: &Gemm, b: &[f32], nr: usize, k0: usize, kc: usize, out: &mut Vec<f32>) {
+    let panels = g.n.div_ceil(nr);
+    out.clear();
+    out.resize(panels * kc * nr, 0.0);
+    for p in 0..panels {
+        let base = p * kc * nr;
+        let cols = nr.min(g.n - p * nr);
+        for kk in 0..kc {
+            let row = &mut out[base + kk * nr..base + kk * nr + cols];
+            for (jj, v) in row.iter_mut().enumerate() {
+                *v = b[(k0 + kk) * g.rs_b + (p * nr + jj) * g.cs_b];
+            }
+        }
+    }
+}
+
+/// Rows of k per packed block: a block of B (256 × n) stays in L2 while every row tile uses
+/// it. Between blocks the partial sums wait in C as f32, which is exactly the value a
+/// register would hold, so blocking does not change the order or the bits.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+const KC: usize = 256;
+
+#[cfg(target_arch = "x86_64")]
+mod x86 {
+    //! SIMD kernels. Each is the same generic register-tiled loop over a vector type; the
+    //! `#[target_feature]` entry points compile it with that instruction set.
+
+    use std::arch::x86_64::*;
+
+    use super::{pack_b, Gemm, KC};
+
+    /// The operations a kernel needs: separate multiply and add (never fused).
+    trait Vector: Copy {
+        const LANES: usize;
+        unsafe fn zero() -> Self;
+        unsafe fn splat(x: f32) -> Self;
+        unsafe fn load(p: *const f32) -> Self;
+        unsafe fn store(self, p: *mut f32);
+        unsafe fn mul(self, o: Self) -> Self;
+        unsafe fn add(self, o: Self) -> Self;
+    }
+
+    #[derive(Clone, Copy)]
+    struct V4(__m128);
+    #[derive(Clone, Copy)]
+    struct V8(__m256);
+    #[derive(Clone, Copy)]
+    struct V16(__m512);
+
+    impl Vector for V4 {
+        const LANES: usize = 4;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            V4(_mm_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            V4(_mm_set1_ps(x))
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            V4(_mm_loadu_ps(p))
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            _mm_storeu_ps(p, self.0)
+        }
+        #[inline(always)]
+        unsafe fn mul(self, o: Self) -> Self {
+            V4(_mm_mul_ps(self.0, o.0))
+        }
+        #[inline(always)]
+        unsafe fn add(self, o: Self) -> Self {
+            V4(_mm_add_ps(self.0, o.0))
+        }
+    }
+
+    impl Vector for V8 {
+        const LANES: usize = 8;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            V8(_mm256_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            V8(_mm256_set1_ps(x))
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            V8(_mm256_loadu_ps(p))
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            _mm256_storeu_ps(p, self.0)
+        }
+        #[inline(always)]
+        unsafe fn mul(self, o: Self) -> Self {
+            V8(_mm256_mul_ps(self.0, o.0))
+        }
+        #[inline(always)]
+        unsafe fn add(self, o: Self) -> Self {
+            V8(_mm256_add_ps(self.0, o.0))
+        }
+    }
+
+    impl Vector for V16 {
+        const LANES: usize = 16;
+        #[inline(always)]
+        unsafe fn zero() -> Self {
+            V16(_mm512_setzero_ps())
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> Self {
+            V16(_mm512_set1_ps(x))
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> Self {
+            V16(_mm512_loadu_ps(p))
+        }
+        #[inline(always)]
+        unsafe fn store(self, p: *mut f32) {
+            _mm512_storeu_ps(p, self.0)
+        }
+        #[inline(always)]
+        unsafe fn mul(self, o: Self) -> Self {
+            V16(_mm512_mul_ps(self.0, o.0))
+        }
+        #[inline(always)]
+        unsafe fn add(self, o: Self) -> Self {
+            V16(_mm512_add_ps(self.0, o.0))
+        }
+    }
+
+    /// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over the k block k0..k0 + kc,
+    /// its accumulators in registers: started at zero for the first block (`first`), else at
+    /// the partial sums in C. `FULL` tiles (rows = MR, cols = NV·LANES) have constant loop
+    /// bounds, so the accumulators stay in registers, and load and store C directly.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn tile<V: Vector, const MR: usize, const NV: usize, const FULL: bool>(
+        g: &Gemm,
+        a: &[f32],
+        panel: &[f32],
+        (i0, rows): (usize, usize),
+        (j0, cols): (usize, usize),
+        (k0, kc): (usize, usize),
+        first: bool,
+        c: &mut [f32],
+    ) {
+        let rows = if FULL { MR } else { rows };
+        let nr = NV * V::LANES;
+        let cp = c.as_mut_ptr();
+        let mut buf = [0.0f32; 64];
+        let mut acc = [[V::zero(); NV]; MR];
+        if !first {
+            for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                let at = cp.add((i0 + r) * g.n + j0);
+                if FULL {
+                    for (v, x) in row.iter_mut().enumerate() {
+                        *x = V::load(at.add(v * V::LANES));
+                    }
+                } else {
+                    buf[..cols].copy_from_slice(std::slice::from_raw_parts(at, cols));
+                    for (v, x) in row.iter_mut().enumerate() {
+                        *x = V::load(buf.as_ptr().add(v * V::LANES));
+                    }
+                }
+            }
+        }
+        let ap = a.as_ptr();
+        let bp = panel.as_ptr();
+        for kk in 0..kc {
+            let mut bv = [V::zero(); NV];
+            for (v, b) in bv.iter_mut().enumerate() {
+                *b = V::load(bp.add(kk * nr + v * V::LANES));
+            }
+            for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                let av = V::splat(*ap.add((i0 + r) * g.rs_a + (k0 + kk) * g.cs_a));
+                for v in 0..NV {
+                    row[v] = row[v].add(av.mul(bv[v]));
+                }
+            }
+        }
+        for (r, row) in acc.iter().enumerate().take(rows) {
+            let at = cp.add((i0 + r) * g.n + j0);
+            if FULL {
+                for (v, x) in row.iter().enumerate() {
+                    x.store(at.add(v * V::LANES));
+                }
+            } else {
+                for (v, x) in row.iter().enumerate() {
+                    x.store(buf.as_mut_ptr().add(v * V::LANES));
+                }
+                std::slice::from_raw_parts_mut(at, cols).copy_from_slice(&buf[..cols]);
+            }
+        }
+    }
+
+    #[inline(always)]
+    unsafe fn run<V: Vector, const MR: usize, const NV: usize>(
+        g: &Gemm,
+        a: &[f32],
+        b: &[f32],
+        c: &mut [f32],
+    ) {
+        let nr = NV * V::LANES;
+        debug_assert!(nr <= 64);
+        if g.k == 0 {
+            c.iter_mut().for_each(|x| *x = 0.0);
+            return;
+        }
+        let panels = g.n.div_ceil(nr);
+        let mut packed = Vec::new();
+        let mut k0 = 0;
+        while k0 < g.k {
+            let kc = KC.min(g.k - k0);
+            pack_b(g, b, nr, k0, kc, &mut packed);
+            let mut i0 = 0;
+            while i0 < g.m {
+                let rows = MR.min(g.m - i0);
+                for p in 0..panels {
+                    let panel = &packed[p * kc * nr..(p + 1) * kc * nr];
+                    let cols = nr.min(g.n - p * nr);
+                    let (ri, cj, kb) = ((i0, rows), (p * nr, cols), (k0, kc));
+                    if rows == MR && cols == nr {
+                        tile::<V, MR, NV, true>(g, a, panel, ri, cj, kb, k0 == 0, c);
+                    } else {
+                        tile::<V, MR, NV, false>(g, a, panel, ri, cj, kb, k0 == 0, c);
+                    }
+                }
+                i0 += MR;
+            }
+            k0 += kc;
+        }
+    }
+
+    #[target_feature(enable = "sse2")]
+    pub unsafe fn sse2(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+        run::<V4, 4, 2>(g, a, b, c)
+    }
+
+    #[target_feature(enable = "avx")]
+    pub unsafe fn avx(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+        run::<V8, 6, 2>(g, a, b, c)
+    }
+
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+        run::<V16, 8, 2>(g, a, b, c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
+        (0..n).map(|_| rng.uniform_in(-2.0, 2.0) as f32).collect()
+    }
+
+    #[test]
+    fn every_kernel_gives_the_reference_bits_for_all_three_products() {
+        let mut rng = Stream::new(11, "test-gemm");
+        let kernels = Kernel::available();
+        eprintln!("kernels here: {:?}", kernels);
+        // Shapes with every kind of remainder (rows vs MR, columns vs vector width and panel).
+        for (m, k, n) in [
+            (1, 1, 1),
+            (3, 5, 7),
+            (9, 14, 33),
+            (17, 128, 65),
+            (64, 256, 128),
+            (13, 3, 100),
+            (2, 300, 31),
+            (19, 600, 40),
+        ] {
+            let a = random(m * k, &mut rng);
+            let b = random(k * n, &mut rng);
+            for g in [Gemm::nn(m, k, n), Gemm::tn(m, k, n), Gemm::nt(m, k, n)] {
+                let mut reference = vec![0.0f32; m * n];
+                g.run_with(Kernel::Scalar, &a, &b, &mut reference);
+                for &kernel in &kernels[1..] {
+                    let mut c = vec![f32::NAN; m * n];
+                    g.run_with(kernel, &a, &b, &mut c);
+                    let same = c
+                        .iter()
+                        .zip(&reference)
+                        .all(|(x, y)| x.to_bits() == y.to_bits());
+                    assert!(same, "{} differs on {m}x{k}x{n} {g:?}", kernel.name());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn products_match_a_hand_computation() {
+        // A = [[1, 2], [3, 4]], B = [[5, 6], [7, 8]]:
+        // AB = [[19, 22], [43, 50]], AᵀB = [[26, 30], [38, 44]], ABᵀ = [[17, 23], [39, 53]].
+        let a = [1.0, 2.0, 3.0, 4.0];
+        let b = [5.0, 6.0, 7.0, 8.0];
+        for (g, want) in [
+            (Gemm::nn(2, 2, 2), [19.0, 22.0, 43.0, 50.0]),
+            (Gemm::tn(2, 2, 2), [26.0, 30.0, 38.0, 44.0]),
+            (Gemm::nt(2, 2, 2), [17.0, 23.0, 39.0, 53.0]),
+        ] {
+            for kernel in Kernel::available() {
+                let mut c = [0.0f32; 4];
+                g.run_with(kernel, &a, &b, &mut c);
+                assert_eq!(c, want, "{}", kernel.name());
+            }
+        }
+    }
+
+    #[test]
+    fn the_sum_runs_in_k_order_without_fusing() {
+        // 1e8 + 1 − 1e8 in f32 order gives 0 (1e8 + 1 rounds to 1e8); any reordering or an
+        // FMA-like extra precision would give 1 or a different value.
+        let a = [1.0e8f32, 1.0, -1.0e8];
+        let b = [1.0f32, 1.0, 1.0];
+        for kernel in Kernel::available() {
+            let mut c = [9.0f32];
+            Gemm::nn(1, 3, 1).run_with(kernel, &a, &b, &mut c);
+            assert_eq!(c[0], 0.0, "{}", kernel.name());
+        }
+        // A product that FMA would keep exact: (1 + 2⁻¹²)² − (1 + 2⁻¹¹) = 2⁻²⁴ exactly, but the
+        // rounded product 1 + 2⁻¹¹ + 2⁻²⁴ → 1 + 2⁻¹¹ in f32, so the unfused sum is 0.
+        let x = 1.0f32 + 2f32.powi(-12);
+        let a = [x, -(1.0 + 2f32.powi(-11))];
+        let b = [x, 1.0];
+        for kernel in Kernel::available() {
+            let mut c = [9.0f32];
+            Gemm::nn(1, 2, 1).run_with(kernel, &a, &b, &mut c);
+            assert_eq!(c[0], 0.0, "{}", kernel.name());
+        }
+    }
+}

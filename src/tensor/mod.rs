@@ -1,0 +1,187 @@
+//! f32 matrices, row-major and batch-first, with products in a fixed summation order
+//! ([`gemm`]) and the few reductions a network needs. Transcendental functions go through
+//! `libm`, so results do not depend on the platform's maths library.
+
+pub mod gemm;
+
+use gemm::Gemm;
+
+/// A row-major matrix: `rows` samples (batch) × `cols` features.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Matrix {
+    pub rows: usize,
+    pub cols: usize,
+    pub data: Vec<f32>,
+}
+
+impl Matrix {
+    pub fn zeros(rows: usize, cols: usize) -> Matrix {
+        Matrix {
+            rows,
+            cols,
+            data: vec![0.0; rows * cols],
+        }
+    }
+
+    pub fn from_vec(rows: usize, cols: usize, data: Vec<f32>) -> Matrix {
+        assert_eq!(data.len(), rows * cols, "matrix data length");
+        Matrix { rows, cols, data }
+    }
+
+    pub fn row(&self, i: usize) -> &[f32] {
+        &self.data[i * self.cols..(i + 1) * self.cols]
+    }
+
+    pub fn row_mut(&mut self, i: usize) -> &mut [f32] {
+        &mut self.data[i * self.cols..(i + 1) * self.cols]
+    }
+
+    /// `self · other`.
+    pub fn matmul(&self, other: &Matrix) -> Matrix {
+        assert_eq!(self.cols, other.rows, "matmul shapes");
+        let mut c = Matrix::zeros(self.rows, other.cols);
+        Gemm::nn(self.rows, self.cols, other.cols).run(&self.data, &other.data, &mut c.data);
+        c
+    }
+
+    /// `selfᵀ · other`.
+    pub fn t_matmul(&self, other: &Matrix) -> Matrix {
+        assert_eq!(self.rows, other.rows, "t_matmul shapes");
+        let mut c = Matrix::zeros(self.cols, other.cols);
+        Gemm::tn(self.cols, self.rows, other.cols).run(&self.data, &other.data, &mut c.data);
+        c
+    }
+
+    /// `self · otherᵀ`.
+    pub fn matmul_t(&self, other: &Matrix) -> Matrix {
+        assert_eq!(self.cols, other.cols, "matmul_t shapes");
+        let mut c = Matrix::zeros(self.rows, other.rows);
+        Gemm::nt(self.rows, self.cols, other.rows).run(&self.data, &other.data, &mut c.data);
+        c
+    }
+
+    /// Adds `bias` (one value per column) to every row.
+    pub fn add_row(&mut self, bias: &[f32]) {
+        assert_eq!(bias.len(), self.cols, "bias length");
+        for row in self.data.chunks_exact_mut(self.cols) {
+            for (x, b) in row.iter_mut().zip(bias) {
+                *x += b;
+            }
+        }
+    }
+
+    /// Column sums, rows added in order (the gradient of a bias).
+    pub fn sum_rows(&self) -> Vec<f32> {
+        let mut out = vec![0.0f32; self.cols];
+        for row in self.data.chunks_exact(self.cols) {
+            for (o, x) in out.iter_mut().zip(row) {
+                *o += x;
+            }
+        }
+        out
+    }
+
+    /// Row sums, each left to right.
+    pub fn sum_cols(&self) -> Vec<f32> {
+        self.data
+            .chunks_exact(self.cols)
+            .map(|row| row.iter().fold(0.0f32, |s, x| s + x))
+            .collect()
+    }
+
+    /// Elementwise map.
+    pub fn map(&self, f: impl Fn(f32) -> f32) -> Matrix {
+        Matrix {
+            rows: self.rows,
+            cols: self.cols,
+            data: self.data.iter().map(|&x| f(x)).collect(),
+        }
+    }
+
+    /// Elementwise combination of two matrices of one shape.
+    pub fn zip(&self, other: &Matrix, f: impl Fn(f32, f32) -> f32) -> Matrix {
+        assert_eq!(
+            (self.rows, self.cols),
+            (other.rows, other.cols),
+            "zip shapes"
+        );
+        Matrix {
+            rows: self.rows,
+            cols: self.cols,
+            data: self
+                .data
+                .iter()
+                .zip(&other.data)
+                .map(|(&a, &b)| f(a, b))
+                .collect(),
+        }
+    }
+
+    /// `self += other`, elementwise.
+    pub fn add_assign(&mut self, other: &Matrix) {
+        assert_eq!(
+            (self.rows, self.cols),
+            (other.rows, other.cols),
+            "add shapes"
+        );
+        for (a, b) in self.data.iter_mut().zip(&other.data) {
+            *a += b;
+        }
+    }
+
+    /// Columns `[self | other]` side by side.
+    pub fn hcat(&self, other: &Matrix) -> Matrix {
+        assert_eq!(self.rows, other.rows, "hcat rows");
+        let cols = self.cols + other.cols;
+        let mut data = Vec::with_capacity(self.rows * cols);
+        for i in 0..self.rows {
+            data.extend_from_slice(self.row(i));
+            data.extend_from_slice(other.row(i));
+        }
+        Matrix::from_vec(self.rows, cols, data)
+    }
+
+    /// Columns `from..to`.
+    pub fn columns(&self, from: usize, to: usize) -> Matrix {
+        assert!(from <= to && to <= self.cols, "column range");
+        let mut data = Vec::with_capacity(self.rows * (to - from));
+        for i in 0..self.rows {
+            data.extend_from_slice(&self.row(i)[from..to]);
+        }
+        Matrix::from_vec(self.rows, to - from, data)
+    }
+
+    /// The transpose.
+    pub fn transpose(&self) -> Matrix {
+        let mut out = Matrix::zeros(self.cols, self.rows);
+        for i in 0..self.rows {
+            for j in 0..self.cols {
+                out.data[j * self.rows + i] = self.data[i * self.cols + j];
+            }
+        }
+        out
+    }
+}
+
+/// Logistic sigmoid 1/(1 + e^−x).
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + libm::expf(-x))
+}
+
+/// PyTorch's softplus (β = 1, threshold 20): ln(1 + eˣ), or x above 20.
+pub fn softplus(x: f32) -> f32 {
+    if x > 20.0 {
+        x
+    } else {
+        libm::log1pf(libm::expf(x))
+    }
+}
+
+/// Derivative of [`softplus`]: the sigmoid (1 above the threshold).
+pub fn softplus_grad(x: f32) -> f32 {
+    if x > 20.0 {
+        1.0
+    } else {
+        sigmoid(x)
+    }
+}
