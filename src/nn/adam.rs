@@ -62,10 +62,11 @@ impl Adam {
         assert_eq!(self.m.len(), params.len(), "same parameters every step");
         self.steps += 1;
         let c = self.config;
-        let t = self.steps as i32;
-        // Python floats (f64), as PyTorch computes them, then used as f32 scalars.
-        let bias1 = 1.0 - c.beta1.powi(t);
-        let bias2 = 1.0 - c.beta2.powi(t);
+        let t = self.steps as f64;
+        // Python floats (f64), as PyTorch computes them, then used as f32 scalars; `libm::pow`
+        // so the powers do not depend on the platform.
+        let bias1 = 1.0 - libm::pow(c.beta1, t);
+        let bias2 = 1.0 - libm::pow(c.beta2, t);
         let step_size = (c.lr / bias1) as f32;
         let bias2_sqrt = bias2.sqrt() as f32;
         let (b1, b2) = ((1.0 - c.beta1) as f32, c.beta2 as f32);
