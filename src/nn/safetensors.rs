@@ -88,26 +88,9 @@ pub fn parse(bytes: &[u8], what: &Path) -> std::result::Result<Tensors, InputErr
                 "tensor `{name}` has dtype {dtype:?}, expected F32"
             )));
         }
-        let shape: Vec<usize> = entry
-            .get("shape")
-            .and_then(Value::as_array)
-            .map(|a| {
-                a.iter()
-                    .filter_map(Value::as_u64)
-                    .map(|v| v as usize)
-                    .collect()
-            })
-            .ok_or_else(|| bad(format!("tensor `{name}` has no shape")))?;
-        let offsets: Vec<usize> = entry
-            .get("data_offsets")
-            .and_then(Value::as_array)
-            .map(|a| {
-                a.iter()
-                    .filter_map(Value::as_u64)
-                    .map(|v| v as usize)
-                    .collect()
-            })
-            .unwrap_or_default();
+        let shape =
+            numbers(&entry, "shape").ok_or_else(|| bad(format!("tensor `{name}` has no shape")))?;
+        let offsets = numbers(&entry, "data_offsets").unwrap_or_default();
         let [begin, end] = offsets[..] else {
             return Err(bad(format!("tensor `{name}` has no data_offsets")));
         };
@@ -124,6 +107,16 @@ pub fn parse(bytes: &[u8], what: &Path) -> std::result::Result<Tensors, InputErr
         out.insert(name, (shape, values));
     }
     Ok(out)
+}
+
+/// The array of whole numbers under `key` of a header entry.
+fn numbers(entry: &Value, key: &str) -> Option<Vec<usize>> {
+    entry.get(key).and_then(Value::as_array).map(|a| {
+        a.iter()
+            .filter_map(Value::as_u64)
+            .map(|v| v as usize)
+            .collect()
+    })
 }
 
 /// Reads `path` into `module`: every parameter must be present with its PyTorch shape.

@@ -25,6 +25,12 @@ fn assert_close(got: &[f32], want: &[f64], what: &str) {
     }
 }
 
+/// Σ wa·action + Σ wl·log π: a loss that reaches the head through both of its outputs.
+fn sample_loss(out: &gaussian::Sample, wa: &[f64], wl: &[f64]) -> f64 {
+    let logp: f64 = out.logp.iter().zip(wl).map(|(l, w)| *l as f64 * w).sum();
+    weighted(&out.action, wa) + logp
+}
+
 fn random(rows: usize, cols: usize, rng: &mut Stream) -> Matrix {
     Matrix::from_vec(
         rows,
@@ -472,13 +478,7 @@ fn gaussian_head_log_probability_and_its_gradients() {
         let loss = |mean: &Matrix, s: &Matrix| {
             let mut eps = Stream::new(3, "policy");
             let (out, _) = gaussian::sample(mean, s, param, Some(&mut eps));
-            weighted(&out.action, &wa)
-                + out
-                    .logp
-                    .iter()
-                    .zip(&wl)
-                    .map(|(l, w)| *l as f64 * w)
-                    .sum::<f64>()
+            sample_loss(&out, &wa, &wl)
         };
         let mut eps = Stream::new(3, "policy");
         let (out, cache) = gaussian::sample(&mean, &s, param, Some(&mut eps));
@@ -539,13 +539,7 @@ fn paper_critic_and_actor_pass_a_finite_difference_check() {
     let loss = |a: &Actor| {
         let mut eps = Stream::new(2, "policy");
         let (out, _) = a.forward(&obs, &mut eps);
-        weighted(&out.action, &wa)
-            + out
-                .logp
-                .iter()
-                .zip(&wl)
-                .map(|(l, w)| *l as f64 * w)
-                .sum::<f64>()
+        sample_loss(&out, &wa, &wl)
     };
     let mut with_grads = actor.clone();
     let mut eps = Stream::new(2, "policy");
