@@ -158,3 +158,88 @@ pub fn bench_sim(
     }
     Ok(())
 }
+
+/// The report of `softq bench sac`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacBench {
+    pub batch_256_ms_per_update: f64,
+    pub batch_4096_ms_per_update: f64,
+    /// Stable-Baselines3 2.x on PyTorch CPU, one thread, similar networks (FINDINGS.md):
+    /// about 9.8 ms at batch 256 and 81–89 ms at batch 4096.
+    pub sb3_reference_ms: [f64; 2],
+    pub kernel: &'static str,
+}
+
+/// Median milliseconds per SAC update (critics, actor, temperature and targets, the actor
+/// every update) with the paper's networks, 14 observations and 4 actions, at `batch`.
+pub fn sac_update_ms(batch: usize, updates: usize) -> f64 {
+    use crate::rl::replay::Replay;
+    use crate::rl::sac::{Sac, SacConfig};
+    use crate::rng::Stream;
+    let config = SacConfig {
+        batch,
+        policy_every: 1,
+        ..SacConfig::default()
+    };
+    let mut agent = Sac::new(14, 4, config, 0);
+    let mut replay = Replay::new(config.replay_capacity, 14, 4);
+    let mut rng = Stream::new(0, "bench-replay");
+    for _ in 0..config.replay_capacity {
+        let mut v = |n: usize| {
+            (0..n)
+                .map(|_| rng.uniform_in(-1.0, 1.0))
+                .collect::<Vec<_>>()
+        };
+        let (o, a, n) = (
+            v(14),
+            v(4).iter().map(|x| x.abs()).collect::<Vec<_>>(),
+            v(14),
+        );
+        replay.push(&o, &a, 0.5, &n, false);
+    }
+    agent.update(&replay);
+    let mut ms = Vec::with_capacity(updates);
+    for _ in 0..updates {
+        let start = Instant::now();
+        agent.update(&replay);
+        ms.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    ms[ms.len() / 2]
+}
+
+/// `softq bench sac`.
+pub fn bench_sac(json: bool) -> Result<()> {
+    let report = SacBench {
+        batch_256_ms_per_update: sac_update_ms(256, 41),
+        batch_4096_ms_per_update: sac_update_ms(4096, 9),
+        sb3_reference_ms: [9.8, 85.0],
+        kernel: crate::tensor::gemm::Kernel::best().name(),
+    };
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&report).expect("plain data serialises")
+        );
+        return Ok(());
+    }
+    println!(
+        "softq bench sac: one SAC update (twin critics, actor and temperature every update, \
+         Polyak targets), the paper's networks, 14 observations, 4 actions, one thread, \
+         {} kernel, median\n",
+        report.kernel
+    );
+    println!("| batch | softq ms/update | updates/s | SB3 reference ms | speed-up |");
+    println!("|---|---|---|---|---|");
+    for (batch, ms, sb3) in [
+        (256, report.batch_256_ms_per_update, 9.8),
+        (4096, report.batch_4096_ms_per_update, 85.0),
+    ] {
+        println!(
+            "| {batch} | {ms:.2} | {:.1} | {sb3} | {:.2}x |",
+            1e3 / ms,
+            sb3 / ms
+        );
+    }
+    Ok(())
+}

@@ -125,6 +125,12 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Milliseconds per SAC update with the paper's networks at batch 256 and 4096, one thread.
+    Sac {
+        /// One JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn load_all(files: &[PathBuf], profile: &str, sets: &[String]) -> Result<Vec<Experiment>> {
@@ -348,6 +354,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
                 }
                 crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
             }
+            BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
         },
         Command::Clean { all } => {
             let _lock = Lock::acquire(&cli.results)?;

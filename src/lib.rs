@@ -16,6 +16,7 @@ pub mod metrics;
 pub mod nn;
 pub mod plan;
 pub mod report;
+pub mod rl;
 pub mod rng;
 pub mod robot;
 pub mod runner;

@@ -27,6 +27,7 @@ pub mod streams {
 }
 
 /// One named stream.
+#[derive(Clone, Debug)]
 pub struct Stream {
     rng: ChaCha20Rng,
 }

@@ -317,3 +317,60 @@ fn the_walk_fixture_itself_is_valid() {
     let out = softq(&dir, &["check", spec.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+const TRAIN: &str = r#"
+[experiment]
+name = "train_fixture"
+title = "A small valid training run"
+reproduces = ["SAC check"]
+
+[stage.sac]
+kind = "train"
+env = { kind = "point_mass", target = 1.0 }
+sac = { batch = 16 }
+schedule = { episodes = 1, max_steps = 5 }
+
+[[table]]
+name = "s"
+stage = "sac"
+"#;
+
+#[test]
+fn bad_training_specs_are_one_line_with_exit_code_2() {
+    let with = |from: &str, to: &str| {
+        assert!(TRAIN.contains(from), "fixture lacks {from:?}");
+        TRAIN.replacen(from, to, 1)
+    };
+    let cases: Vec<(&str, String)> = vec![
+        (
+            "unknown_env_kind",
+            with("kind = \"point_mass\"", "kind = \"pointmass\""),
+        ),
+        ("unknown_env_key", with("target = 1.0", "targt = 1.0")),
+        ("unknown_sac_key", with("batch = 16", "bacth = 16")),
+        ("wrong_sac_type", with("batch = 16", "batch = \"big\"")),
+        (
+            "unknown_schedule_key",
+            with("max_steps = 5", "max_step = 5"),
+        ),
+        (
+            "unknown_from_stage",
+            with(
+                "sac = { batch = 16 }",
+                "from = \"pre\"\nsac = { batch = 16 }",
+            ),
+        ),
+        ("zero_batch", with("batch = 16", "batch = 0, gamma = 1.5")),
+        ("zero_episodes", with("episodes = 1", "episodes = 0")),
+    ];
+    let mut lines = Vec::new();
+    for (name, text) in &cases {
+        lines.push(format!("{name}: {}", fails(name, text, "check", &[])));
+    }
+    insta::assert_snapshot!("bad_train_messages", lines.join("\n"));
+    let dir = scratch("train_fixture_valid");
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, TRAIN).unwrap();
+    let out = softq(&dir, &["check", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}

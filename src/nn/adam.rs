@@ -50,6 +50,20 @@ impl Adam {
         }
     }
 
+    /// The first and second moments of every parameter, in order (empty before the first step).
+    pub fn moments(&self) -> impl Iterator<Item = (&[f32], &[f32])> {
+        self.m
+            .iter()
+            .zip(&self.v)
+            .map(|(m, v)| (m.as_slice(), v.as_slice()))
+    }
+
+    /// Restores a saved state: the step count and each parameter's (m, v).
+    pub fn set_state(&mut self, steps: u64, moments: Vec<(Vec<f32>, Vec<f32>)>) {
+        self.steps = steps;
+        (self.m, self.v) = moments.into_iter().unzip();
+    }
+
     /// One update of every parameter from its `d` buffer.
     pub fn step(&mut self, params: &mut [&mut Param]) {
         if self.m.is_empty() {
@@ -80,7 +94,8 @@ impl Adam {
                 }
                 m[i] += b1 * (g - m[i]);
                 v[i] = v[i] * b2 + one_minus_b2 * g * g;
-                let denom = libm::sqrtf(v[i]) / bias2_sqrt + eps;
+                // IEEE square root (correctly rounded everywhere, so deterministic).
+                let denom = v[i].sqrt() / bias2_sqrt + eps;
                 p.value.data[i] += -step_size * (m[i] / denom);
             }
         }

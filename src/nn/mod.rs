@@ -13,6 +13,8 @@ pub mod lstm;
 pub mod sac;
 pub mod safetensors;
 
+use std::rc::Rc;
+
 use crate::rng::Stream;
 use crate::tensor::{softplus, softplus_grad, Matrix};
 
@@ -130,12 +132,18 @@ impl Linear {
     /// Gradients for input `x` (the forward's input): dW += xᵀ·dy, db += Σ_rows dy;
     /// returns dx = dy·Wᵀ.
     pub fn backward(&mut self, dy: &Matrix, x: &Matrix) -> Matrix {
+        self.accumulate(dy, x);
+        dy.matmul_t(&self.weight.value)
+    }
+
+    /// Only the parameter gradients (dW += xᵀ·dy, db += Σ_rows dy), for a first layer whose
+    /// input gradient nobody needs.
+    pub fn accumulate(&mut self, dy: &Matrix, x: &Matrix) {
         self.weight.d.add_assign(&x.t_matmul(dy));
         let db = dy.sum_rows();
         for (d, g) in self.bias.d.data.iter_mut().zip(db) {
             *d += g;
         }
-        dy.matmul_t(&self.weight.value)
     }
 }
 
@@ -177,15 +185,27 @@ pub enum Layer {
     Dropout(f32),
 }
 
-/// What one layer keeps for its backward pass.
+/// What one layer keeps for its backward pass. Activations are shared between the layer
+/// that produced them and the one that reads them (`Rc`), not copied.
 #[derive(Debug, Clone)]
 pub enum Cache {
     /// The layer's input.
-    Linear(Matrix),
+    Linear(Rc<Matrix>),
     /// Input and output.
-    Act(Matrix, Matrix),
+    Act(Rc<Matrix>, Rc<Matrix>),
     /// The mask times 1/(1 − p), or `None` in evaluation.
     Dropout(Option<Matrix>),
+}
+
+/// Which gradients a backward pass computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Grads {
+    /// Parameter gradients and the input gradient.
+    All,
+    /// Parameter gradients only.
+    Params,
+    /// The input gradient only.
+    Input,
 }
 
 /// Training (dropout on, masks from the stream) or evaluation.
@@ -220,12 +240,12 @@ impl Sequential {
 
     pub fn forward(&self, x: &Matrix, mode: &mut Mode) -> (Matrix, Vec<Cache>) {
         let mut caches = Vec::with_capacity(self.layers.len());
-        let mut h = x.clone();
+        let mut h = Rc::new(x.clone());
         for layer in &self.layers {
             let (out, cache) = match layer {
-                Layer::Linear(l) => (l.forward(&h), Cache::Linear(h)),
+                Layer::Linear(l) => (Rc::new(l.forward(&h)), Cache::Linear(h)),
                 Layer::Act(a) => {
-                    let y = a.apply(&h);
+                    let y = Rc::new(a.apply(&h));
                     (y.clone(), Cache::Act(h, y))
                 }
                 Layer::Dropout(p) => match mode {
@@ -239,21 +259,42 @@ impl Sequential {
                                 .map(|_| if rng.uniform() < *p as f64 { 0.0 } else { keep })
                                 .collect(),
                         );
-                        (h.zip(&mask, |v, m| v * m), Cache::Dropout(Some(mask)))
+                        (
+                            Rc::new(h.zip(&mask, |v, m| v * m)),
+                            Cache::Dropout(Some(mask)),
+                        )
                     }
                 },
             };
             caches.push(cache);
             h = out;
         }
-        (h, caches)
+        let out = Rc::try_unwrap(h).unwrap_or_else(|shared| (*shared).clone());
+        (out, caches)
     }
 
+    /// Backward pass: adds every parameter gradient and returns d_input.
     pub fn backward(&mut self, dy: &Matrix, caches: &[Cache]) -> Matrix {
+        self.backward_with(dy, caches, Grads::All)
+            .expect("the input gradient was asked for")
+    }
+
+    /// Backward pass that computes only what `want` asks for: parameter gradients and the
+    /// input gradient ([`Grads::All`]), only the parameter gradients (the first layer's input
+    /// gradient is skipped; returns `None`), or only the input gradient (no parameter gradient
+    /// is touched — e.g. a critic's action gradient for the actor's update).
+    pub fn backward_with(&mut self, dy: &Matrix, caches: &[Cache], want: Grads) -> Option<Matrix> {
         let mut d = dy.clone();
-        for (layer, cache) in self.layers.iter_mut().zip(caches).rev() {
+        for (i, (layer, cache)) in self.layers.iter_mut().zip(caches).enumerate().rev() {
             d = match (layer, cache) {
-                (Layer::Linear(l), Cache::Linear(x)) => l.backward(&d, x),
+                (Layer::Linear(l), Cache::Linear(x)) => match want {
+                    Grads::Input => d.matmul_t(&l.weight.value),
+                    Grads::Params if i == 0 => {
+                        l.accumulate(&d, x);
+                        return None;
+                    }
+                    _ => l.backward(&d, x),
+                },
                 (Layer::Act(a), Cache::Act(x, y)) => a.backward(&d, x, y),
                 (Layer::Dropout(_), Cache::Dropout(mask)) => match mask {
                     Some(m) => d.zip(m, |g, m| g * m),
@@ -262,7 +303,7 @@ impl Sequential {
                 _ => panic!("cache does not belong to this layer"),
             };
         }
-        d
+        Some(d)
     }
 
     pub fn outputs(&self) -> usize {

@@ -5,9 +5,42 @@
 //!   [S]), softplus on the std, tanh squashing to [0, 1] ([`gaussian`]).
 
 use super::gaussian::{self, HeadCache, Sample, StdParam};
-use super::{prefixed, Activation, Cache, Layer, Mode, Module, Param, Sequential};
+use super::{prefixed, Activation, Cache, Grads, Layer, Mode, Module, Param, Sequential};
 use crate::rng::Stream;
 use crate::tensor::Matrix;
+
+/// Layer widths of the critic and actor (the paper's by default; smaller ones for tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Widths {
+    /// Critic observation path (2 × 128 [P]).
+    pub critic_obs: [usize; 2],
+    /// Critic action path (128 [P]).
+    pub critic_act: usize,
+    /// Critic layer after the join (32 [P]).
+    pub critic_head: usize,
+    /// Actor trunk (2 × 256 [P]).
+    pub actor_body: [usize; 2],
+    /// Actor mean and std branches (128 each [S]).
+    pub actor_branch: usize,
+}
+
+impl Widths {
+    /// The paper's networks (Table structure, PARAMETERS.md).
+    pub const PAPER: Widths = Widths {
+        critic_obs: [128, 128],
+        critic_act: 128,
+        critic_head: 32,
+        actor_body: [256, 256],
+        actor_branch: 128,
+    };
+}
+
+impl Default for Widths {
+    fn default() -> Widths {
+        Widths::PAPER
+    }
+}
 
 /// How the critic joins its two paths.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -37,13 +70,29 @@ pub struct CriticCache {
 
 impl Critic {
     pub fn new(obs_dim: usize, act_dim: usize, join: Join, rng: &mut Stream) -> Critic {
-        let obs = Sequential::mlp(&[obs_dim, 128, 128], Activation::Relu, false, rng);
-        let act = Sequential::mlp(&[act_dim, 128], Activation::Relu, false, rng);
+        Critic::with_widths(obs_dim, act_dim, join, &Widths::PAPER, rng)
+    }
+
+    /// A critic of the paper's structure with other widths (the join by addition needs
+    /// `critic_obs[1] == critic_act`).
+    pub fn with_widths(
+        obs_dim: usize,
+        act_dim: usize,
+        join: Join,
+        w: &Widths,
+        rng: &mut Stream,
+    ) -> Critic {
+        let [o1, o2] = w.critic_obs;
+        let obs = Sequential::mlp(&[obs_dim, o1, o2], Activation::Relu, false, rng);
+        let act = Sequential::mlp(&[act_dim, w.critic_act], Activation::Relu, false, rng);
         let joined = match join {
-            Join::Concat => 256,
-            Join::Add => 128,
+            Join::Concat => o2 + w.critic_act,
+            Join::Add => {
+                assert_eq!(o2, w.critic_act, "an added join needs equal path widths");
+                o2
+            }
         };
-        let mut head = Sequential::mlp(&[joined, 32, 1], Activation::Relu, false, rng);
+        let mut head = Sequential::mlp(&[joined, w.critic_head, 1], Activation::Relu, false, rng);
         head.layers.insert(0, Layer::Act(Activation::Relu));
         Critic {
             obs,
@@ -76,6 +125,37 @@ impl Critic {
                 obs_width: o.cols,
             },
         )
+    }
+
+    /// dL/d act for dL/dQ = `dq`, without touching any parameter gradient (the actor's
+    /// update needs only this; the observation path is skipped).
+    pub fn action_gradient(&mut self, dq: &Matrix, cache: &CriticCache) -> Matrix {
+        let dj = self
+            .head
+            .backward_with(dq, &cache.head, Grads::Input)
+            .expect("input gradient");
+        let d_a = match self.join {
+            Join::Concat => dj.columns(cache.obs_width, dj.cols),
+            Join::Add => dj,
+        };
+        self.act
+            .backward_with(&d_a, &cache.act, Grads::Input)
+            .expect("input gradient")
+    }
+
+    /// Adds the parameter gradients for dL/dQ = `dq`, without the input gradients (nothing
+    /// upstream of a critic learns from them in SAC's critic step).
+    pub fn accumulate(&mut self, dq: &Matrix, cache: &CriticCache) {
+        let dj = self.head.backward(dq, &cache.head);
+        let (d_o, d_a) = match self.join {
+            Join::Concat => (
+                dj.columns(0, cache.obs_width),
+                dj.columns(cache.obs_width, dj.cols),
+            ),
+            Join::Add => (dj.clone(), dj),
+        };
+        self.obs.backward_with(&d_o, &cache.obs, Grads::Params);
+        self.act.backward_with(&d_a, &cache.act, Grads::Params);
     }
 
     /// Adds the parameter gradients for dL/dQ = `dq`; returns (dL/d obs, dL/d act).
@@ -123,10 +203,17 @@ pub struct ActorCache {
 impl Actor {
     /// The paper's actor, softplus std [P, S].
     pub fn paper(obs_dim: usize, act_dim: usize, rng: &mut Stream) -> Actor {
+        Actor::with_widths(obs_dim, act_dim, &Widths::PAPER, rng)
+    }
+
+    /// The paper's actor structure with other widths.
+    pub fn with_widths(obs_dim: usize, act_dim: usize, w: &Widths, rng: &mut Stream) -> Actor {
+        let [b1, b2] = w.actor_body;
+        let branch = w.actor_branch;
         Actor {
-            body: Sequential::mlp(&[obs_dim, 256, 256], Activation::Relu, true, rng),
-            mean: Sequential::mlp(&[256, 128, act_dim], Activation::Relu, false, rng),
-            std: Sequential::mlp(&[256, 128, act_dim], Activation::Relu, false, rng),
+            body: Sequential::mlp(&[obs_dim, b1, b2], Activation::Relu, true, rng),
+            mean: Sequential::mlp(&[b2, branch, act_dim], Activation::Relu, false, rng),
+            std: Sequential::mlp(&[b2, branch, act_dim], Activation::Relu, false, rng),
             std_param: StdParam::Softplus,
         }
     }
@@ -161,10 +248,26 @@ impl Actor {
 
     /// Adds the parameter gradients for dL/d action and dL/d log π; returns dL/d obs.
     pub fn backward(&mut self, d_action: &Matrix, d_logp: &[f32], cache: &ActorCache) -> Matrix {
+        let dh = self.branches_backward(d_action, d_logp, cache);
+        self.body.backward(&dh, &cache.body)
+    }
+
+    /// Only the parameter gradients (the observation gradient is not computed).
+    pub fn accumulate(&mut self, d_action: &Matrix, d_logp: &[f32], cache: &ActorCache) {
+        let dh = self.branches_backward(d_action, d_logp, cache);
+        self.body.backward_with(&dh, &cache.body, Grads::Params);
+    }
+
+    fn branches_backward(
+        &mut self,
+        d_action: &Matrix,
+        d_logp: &[f32],
+        cache: &ActorCache,
+    ) -> Matrix {
         let (d_mu, d_s) = gaussian::backward(d_action, d_logp, &cache.head);
         let mut dh = self.mean.backward(&d_mu, &cache.mean);
         dh.add_assign(&self.std.backward(&d_s, &cache.std));
-        self.body.backward(&dh, &cache.body)
+        dh
     }
 }
 

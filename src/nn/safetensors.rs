@@ -14,18 +14,28 @@ use serde_json::{json, Map, Value};
 use super::Module;
 use crate::error::{Error, InputError, IoContext, Result};
 
-/// Serialises every parameter of `module`, plus string metadata.
-pub fn to_bytes(module: &mut dyn Module, metadata: &BTreeMap<String, String>) -> Vec<u8> {
-    let mut tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)> = BTreeMap::new();
+/// The parameters of `module` as tensors in PyTorch's names and layouts.
+pub fn tensors_of(module: &mut dyn Module) -> Tensors {
+    let mut tensors = Tensors::new();
     for (name, p) in module.params() {
         tensors.insert(name, (p.torch_shape(), p.torch_data()));
     }
+    tensors
+}
+
+/// Serialises every parameter of `module`, plus string metadata.
+pub fn to_bytes(module: &mut dyn Module, metadata: &BTreeMap<String, String>) -> Vec<u8> {
+    tensors_to_bytes(&tensors_of(module), metadata)
+}
+
+/// Serialises named tensors (in name order), plus string metadata.
+pub fn tensors_to_bytes(tensors: &Tensors, metadata: &BTreeMap<String, String>) -> Vec<u8> {
     let mut header = Map::new();
     if !metadata.is_empty() {
         header.insert("__metadata__".into(), json!(metadata));
     }
     let mut offset = 0usize;
-    for (name, (shape, data)) in &tensors {
+    for (name, (shape, data)) in tensors {
         let end = offset + 4 * data.len();
         header.insert(
             name.clone(),

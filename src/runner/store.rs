@@ -23,7 +23,9 @@ pub struct Manifest {
     pub seed: Option<u64>,
     /// Wall time of the stage in seconds (not part of any digest).
     pub wall_time_s: f64,
-    /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files`.
+    /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files` except
+    /// measurements (`timing.*`, e.g. wall time per episode), which differ between runs of the
+    /// same result; they are still verified against their own SHA-256.
     pub digest: String,
     pub inputs: BTreeMap<String, String>,
     /// SHA-256 of every artifact file.
@@ -57,9 +59,14 @@ pub fn file_sha256(path: &Path) -> Result<String> {
     Ok(hex(&h.finalize()))
 }
 
+/// Whether an artifact file is a measurement rather than a result (left out of the digest).
+pub fn is_measurement(name: &str) -> bool {
+    name.starts_with("timing.")
+}
+
 fn combined_digest(files: &BTreeMap<String, String>) -> String {
     let mut h = Sha256::new();
-    for (name, sha) in files {
+    for (name, sha) in files.iter().filter(|(n, _)| !is_measurement(n)) {
         h.update(name.as_bytes());
         h.update([0]);
         h.update(sha.as_bytes());

@@ -8,6 +8,7 @@
 mod evaluate;
 mod gait_table;
 mod tendon_inverse;
+mod train;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -19,6 +20,7 @@ use toml::Spanned;
 pub use evaluate::{evaluate, EvaluateConfig};
 pub use gait_table::GaitTableConfig;
 pub use tendon_inverse::TendonInverseConfig;
+pub use train::{EnvConfig, TrainStageConfig};
 
 use crate::error::{InputError, Result};
 use crate::spec::{did_you_mean, Source};
@@ -33,10 +35,12 @@ pub enum StageConfig {
     TendonInverse(TendonInverseConfig),
     /// A controller walking the simulated robot: trace, metrics, pictures (paper §5.2).
     Evaluate(Box<EvaluateConfig>),
+    /// SAC on an environment, optionally from another stage's agent.
+    Train(Box<TrainStageConfig>),
 }
 
 /// Names of the stage kinds, as written in specs.
-pub const KINDS: &[&str] = &["evaluate", "gait_table", "tendon_inverse"];
+pub const KINDS: &[&str] = &["evaluate", "gait_table", "tendon_inverse", "train"];
 
 /// A parsed stage: its config and its input references `(role, stage name)`.
 pub struct Parsed {
@@ -74,6 +78,7 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
         "gait_table" => gait_table::parse(src, de),
         "tendon_inverse" => tendon_inverse::parse(src, de),
         "evaluate" => evaluate::parse(src, de),
+        "train" => train::parse(src, de),
         other => {
             let hint = did_you_mean(other, KINDS.iter().copied())
                 .map(|s| format!(" (did you mean `{s}`?)"))
@@ -111,6 +116,7 @@ impl StageConfig {
             StageConfig::GaitTable(_) => "gait_table",
             StageConfig::TendonInverse(_) => "tendon_inverse",
             StageConfig::Evaluate(_) => "evaluate",
+            StageConfig::Train(_) => "train",
         }
     }
 
@@ -121,6 +127,7 @@ impl StageConfig {
             StageConfig::GaitTable(_) => gait_table::VERSION,
             StageConfig::TendonInverse(_) => tendon_inverse::VERSION,
             StageConfig::Evaluate(_) => evaluate::VERSION,
+            StageConfig::Train(_) => train::VERSION,
         }
     }
 
@@ -130,6 +137,7 @@ impl StageConfig {
         match self {
             StageConfig::GaitTable(_) | StageConfig::TendonInverse(_) => false,
             StageConfig::Evaluate(c) => c.options.noise,
+            StageConfig::Train(_) => true,
         }
     }
 
@@ -140,6 +148,7 @@ impl StageConfig {
             StageConfig::GaitTable(_) => vec![("table", gait_table::columns())],
             StageConfig::TendonInverse(_) => vec![("table", tendon_inverse::columns())],
             StageConfig::Evaluate(_) => evaluate::files(),
+            StageConfig::Train(_) => train::files(),
         }
     }
 
@@ -148,6 +157,7 @@ impl StageConfig {
             StageConfig::GaitTable(c) => gait_table::run(c, ctx),
             StageConfig::TendonInverse(c) => tendon_inverse::run(c, ctx),
             StageConfig::Evaluate(c) => evaluate::run(c, ctx),
+            StageConfig::Train(c) => train::run(c, ctx),
         }
     }
 }

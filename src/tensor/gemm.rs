@@ -173,15 +173,15 @@ fn scalar(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
     }
 }
 
-/// Packs rows k0..k0 + kc of B into panels of `nr` columns: panel p holds, for each k,
-/// columns p·nr .. p·nr + nr contiguously (zero beyond n).
+/// Packs rows k0..k0 + kc of B, from panel `first` on, into panels of `nr` columns: packed
+/// panel q (B's panel first + q) holds, for each k, its nr columns contiguously (zero beyond n).
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
-fn pack_b(g: &Gemm, b: &[f32], nr: usize, k0: usize, kc: usize, out: &mut Vec<f32>) {
+fn pack_b(g: &Gemm, b: &[f32], nr: usize, k0: usize, kc: usize, first: usize, out: &mut Vec<f32>) {
     let panels = g.n.div_ceil(nr);
     out.clear();
-    out.resize(panels * kc * nr, 0.0);
-    for p in 0..panels {
-        let base = p * kc * nr;
+    out.resize((panels - first) * kc * nr, 0.0);
+    for p in first..panels {
+        let base = (p - first) * kc * nr;
         let cols = nr.min(g.n - p * nr);
         for kk in 0..kc {
             let row = &mut out[base + kk * nr..base + kk * nr + cols];
@@ -318,7 +318,7 @@ mod x86 {
     unsafe fn tile<V: Vector, const MR: usize, const NV: usize, const FULL: bool>(
         g: &Gemm,
         a: &[f32],
-        panel: &[f32],
+        (bp, ldb): (*const f32, usize),
         (i0, rows): (usize, usize),
         (j0, cols): (usize, usize),
         (k0, kc): (usize, usize),
@@ -326,7 +326,6 @@ mod x86 {
         c: &mut [f32],
     ) {
         let rows = if FULL { MR } else { rows };
-        let nr = NV * V::LANES;
         let cp = c.as_mut_ptr();
         let mut buf = [0.0f32; 64];
         let mut acc = [[V::zero(); NV]; MR];
@@ -346,11 +345,10 @@ mod x86 {
             }
         }
         let ap = a.as_ptr();
-        let bp = panel.as_ptr();
         for kk in 0..kc {
             let mut bv = [V::zero(); NV];
             for (v, b) in bv.iter_mut().enumerate() {
-                *b = V::load(bp.add(kk * nr + v * V::LANES));
+                *b = V::load(bp.add(kk * ldb + v * V::LANES));
             }
             for (r, row) in acc.iter_mut().enumerate().take(rows) {
                 let av = V::splat(*ap.add((i0 + r) * g.rs_a + (k0 + kk) * g.cs_a));
@@ -388,22 +386,30 @@ mod x86 {
             return;
         }
         let panels = g.n.div_ceil(nr);
+        // With unit column stride, full panels are read from B in place (row stride rs_b);
+        // only the last, partial panel is packed. Otherwise every panel is packed.
+        let direct = g.cs_b == 1;
+        let full = if direct { g.n / nr } else { 0 };
         let mut packed = Vec::new();
         let mut k0 = 0;
         while k0 < g.k {
             let kc = KC.min(g.k - k0);
-            pack_b(g, b, nr, k0, kc, &mut packed);
+            pack_b(g, b, nr, k0, kc, full, &mut packed);
             let mut i0 = 0;
             while i0 < g.m {
                 let rows = MR.min(g.m - i0);
                 for p in 0..panels {
-                    let panel = &packed[p * kc * nr..(p + 1) * kc * nr];
                     let cols = nr.min(g.n - p * nr);
+                    let src = if p < full {
+                        (b.as_ptr().add(k0 * g.rs_b + p * nr), g.rs_b)
+                    } else {
+                        (packed.as_ptr().add((p - full) * kc * nr), nr)
+                    };
                     let (ri, cj, kb) = ((i0, rows), (p * nr, cols), (k0, kc));
                     if rows == MR && cols == nr {
-                        tile::<V, MR, NV, true>(g, a, panel, ri, cj, kb, k0 == 0, c);
+                        tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, c);
                     } else {
-                        tile::<V, MR, NV, false>(g, a, panel, ri, cj, kb, k0 == 0, c);
+                        tile::<V, MR, NV, false>(g, a, src, ri, cj, kb, k0 == 0, c);
                     }
                 }
                 i0 += MR;

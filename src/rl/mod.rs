@@ -1,0 +1,12 @@
+//! Reinforcement learning: Soft Actor-Critic ([`sac`]), its replay buffer, the generic training
+//! loop on any [`crate::env::Env`] ([`train`]), the paper's gait reward (eq. 12, [`reward`]) and
+//! a small test task ([`point_mass`]).
+
+pub mod point_mass;
+pub mod replay;
+pub mod reward;
+pub mod sac;
+pub mod train;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,142 @@
+//! The paper's gait reward, eq. 12, as the thesis code implements it [S] (PARAMETERS.md):
+//!
+//! r = ε1·T_s/T_f + (1 − ε2·|v_x − v_ref|) − ε3·Σ|a_t − 2a_{t−1} + a_{t−2}|
+//!     − ε4·max(|b1 + b2 − 1| − 0.4, 0)² − ε5·[(0.5 − MA16(b1))² + (MA16(b2) − 0.5)²]
+//!     (− v_y² in the post-training model)
+//!
+//! with ε = [5, 1/v_ref, 0.25, 10, 3] (ε4 = 100 in post-training [P]), b1, b2 the normalised
+//! bending actions (a[0], a[2]) and MA16 the mean of the last 16 (up to 16 at the start of an
+//! episode) values, the current one included. The jerk term needs two earlier actions and is
+//! zero before. v_x, v_y are the step's noise-free heading-frame velocities. The 0.4 band is
+//! the code's σ_threshold (the paper gives no number).
+
+use std::collections::VecDeque;
+
+use serde::{Deserialize, Serialize};
+
+use super::train::Reward;
+use crate::env::Step;
+
+/// Settings of eq. 12.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GaitRewardConfig {
+    /// Reference speed v_ref, m/s (0.2, 0.3, 0.5 in the paper's runs).
+    pub v_ref: f64,
+    /// Episode length T_f, s (5 [P]).
+    pub t_f: f64,
+    /// Sampling time T_s, s.
+    pub ts: f64,
+    pub eps1: f64,
+    pub eps3: f64,
+    pub eps4: f64,
+    pub eps5: f64,
+    /// Subtract v_y² (the post-training model [S]).
+    pub lateral_penalty: bool,
+}
+
+impl Default for GaitRewardConfig {
+    fn default() -> GaitRewardConfig {
+        GaitRewardConfig {
+            v_ref: 0.3,
+            t_f: 5.0,
+            ts: 0.05,
+            eps1: 5.0,
+            eps3: 0.25,
+            eps4: 10.0,
+            eps5: 3.0,
+            lateral_penalty: false,
+        }
+    }
+}
+
+/// Eq. 12 with its action history.
+#[derive(Debug, Clone)]
+pub struct GaitReward {
+    pub config: GaitRewardConfig,
+    history: VecDeque<Vec<f64>>,
+}
+
+impl GaitReward {
+    pub fn new(config: GaitRewardConfig) -> GaitReward {
+        GaitReward {
+            config,
+            history: VecDeque::new(),
+        }
+    }
+}
+
+impl Reward for GaitReward {
+    fn reset(&mut self) {
+        self.history.clear();
+    }
+
+    fn reward(&mut self, step: &Step, action: &[f64]) -> f64 {
+        let c = &self.config;
+        self.history.push_front(action.to_vec());
+        self.history.truncate(16);
+        let v = step.info.velocity;
+        let mut r = c.eps1 * c.ts / c.t_f + (1.0 - (v[0] - c.v_ref).abs() / c.v_ref);
+        if self.history.len() >= 3 {
+            let (a0, a1, a2) = (&self.history[0], &self.history[1], &self.history[2]);
+            let jerk: f64 = (0..a0.len())
+                .map(|i| (a0[i] - 2.0 * a1[i] + a2[i]).abs())
+                .sum();
+            r -= c.eps3 * jerk;
+        }
+        let (b1, b2) = (action[0], action[2]);
+        r -= c.eps4 * ((b1 + b2 - 1.0).abs() - 0.4).max(0.0).powi(2);
+        let n = self.history.len() as f64;
+        let ma1 = self.history.iter().map(|a| a[0]).sum::<f64>() / n;
+        let ma2 = self.history.iter().map(|a| a[2]).sum::<f64>() / n;
+        r -= c.eps5 * ((0.5 - ma1).powi(2) + (ma2 - 0.5).powi(2));
+        if c.lateral_penalty {
+            r -= v[1] * v[1];
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Info;
+
+    fn step(vx: f64, vy: f64) -> Step {
+        Step {
+            obs: vec![],
+            done: false,
+            info: Info {
+                t: 0.0,
+                rpy: [0.0; 3],
+                rates: [0.0; 3],
+                velocity: [vx, vy, 0.0],
+                foot_force: [0.0; 4],
+                body: None,
+                termination: None,
+            },
+        }
+    }
+
+    #[test]
+    fn eq12_matches_a_hand_computation() {
+        let mut r = GaitReward::new(GaitRewardConfig::default());
+        // Step 1, a = [0.5, 0, 0.5, 0], v_x = v_ref: 5·0.05/5 + 1 = 1.05 (no jerk yet, b1 + b2 = 1,
+        // MA = 0.5).
+        assert!((r.reward(&step(0.3, 0.0), &[0.5, 0.0, 0.5, 0.0]) - 1.05).abs() < 1e-12);
+        // Step 2, a = [1, 1, 1, 1], v_x = 0.15: speed term 1 − 0.15/0.3 = 0.5;
+        // band: |1 + 1 − 1| − 0.4 = 0.6 → −10·0.36 = −3.6; MA16(b1) = MA16(b2) = 0.75 →
+        // −3·(0.0625 + 0.0625) = −0.375. Total 0.05 + 0.5 − 3.6 − 0.375 = −3.425.
+        let got = r.reward(&step(0.15, 0.0), &[1.0; 4]);
+        assert!((got + 3.425).abs() < 1e-12, "{got}");
+        // Step 3, a = [0, 0, 0, 0]: jerk Σ|0 − 2 + 0.5| or |0 − 2 + 0| = 1.5 + 2 + 1.5 + 2 = 7
+        // → −1.75; band |0 − 1| − 0.4 = 0.6 → −3.6; MA = 0.5 → 0; v_x = 0.3 → 1.
+        // With the lateral penalty on and v_y = 0.1: −0.01 more.
+        r.config.lateral_penalty = true;
+        let got = r.reward(&step(0.3, 0.1), &[0.0; 4]);
+        assert!(
+            (got - (0.05 + 1.0 - 1.75 - 3.6 - 0.01)).abs() < 1e-12,
+            "{got}"
+        );
+    }
+}

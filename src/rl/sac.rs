@@ -1,0 +1,476 @@
+//! Soft Actor-Critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications"
+//! 2019), as the paper uses it (§2.1, §4.1, Table hyperpara; PARAMETERS.md), top to bottom in
+//! the order of one update. The objective is the paper's eq. 1: the soft value
+//! V(s) = E_{a∼π}[Q(s, a) − α ln π(a | s)].
+//!
+//! Per update, on a minibatch (s, a, r, s', d) from the replay buffer:
+//! 1. target  y = r + γ(1 − d)·[min_j Q'_j(s', ã') − α ln π(ã' | s')],  ã' ∼ π(·| s')
+//! 2. critics J_Q = ½ Σ_j mean (Q_j(s, a) − y)²              (Adam, lr_critic)
+//! 3. every `policy_every` updates:
+//!    actor   J_π = mean [α ln π(ã | s) − min_j Q_j(s, ã)], ã ∼ π(·| s) reparameterised
+//!    temperature J(α) = −mean [ln α · (ln π(ã | s) + H')]   (Adam on ln α, lr_alpha)
+//! 4. targets θ'_j ← τ θ_j + (1 − τ) θ'_j (Polyak).
+//!
+//! Randomness: the actor's ε from the `policy` stream, minibatches from the `replay` stream.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::replay::Replay;
+use crate::error::{IoContext, Result};
+use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
+use crate::nn::sac::{polyak, Actor, Critic, Join, Widths};
+use crate::nn::{safetensors, zero_grad, Module, Param, TorchLayout};
+use crate::rng::{streams, Stream};
+use crate::tensor::Matrix;
+
+/// SAC's hyperparameters (defaults: the paper's MBRL settings, [P] Table hyperpara, [S]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Discount γ (0.96 [T]).
+    pub gamma: f64,
+    /// Target smoothing τ (1e-3 [S]).
+    pub tau: f64,
+    /// Learning rates: critic 2e-3, actor 1e-3, temperature 1e-3 [P].
+    pub lr_critic: f64,
+    pub lr_actor: f64,
+    pub lr_alpha: f64,
+    /// Minibatch size (4096 [P]).
+    pub batch: usize,
+    /// Replay capacity (16384 [P]).
+    pub replay_capacity: usize,
+    /// Actor and temperature updated every this many critic updates (3 [P]; 1 [S]).
+    pub policy_every: usize,
+    /// Target entropy H' (default −(number of actions): −4 [P]).
+    pub target_entropy: Option<f64>,
+    /// Initial temperature α (1, as Stable-Baselines3's "auto").
+    pub initial_alpha: f64,
+    /// How the critic joins its observation and action paths (concatenation [P]).
+    pub join: JoinKind,
+    /// L2 regularisation of the critics and the actor (2e-4 and 1e-5 [S]).
+    pub l2_critic: f64,
+    pub l2_actor: f64,
+    /// Gradient-norm clipping (1 [S]); none if absent.
+    pub grad_clip: Option<f64>,
+    /// Layer widths (the paper's by default).
+    pub widths: Widths,
+}
+
+impl SacConfig {
+    /// What is out of range, as "expected ..." phrases (empty when valid).
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        let mut want = |ok: bool, what: &str| {
+            if !ok {
+                p.push(format!("expected {what}"));
+            }
+        };
+        want((0.0..=1.0).contains(&self.gamma), "0 <= gamma <= 1");
+        want(self.tau > 0.0 && self.tau <= 1.0, "0 < tau <= 1");
+        want(
+            self.lr_critic > 0.0 && self.lr_actor > 0.0 && self.lr_alpha > 0.0,
+            "learning rates > 0",
+        );
+        want(self.batch >= 1, "batch >= 1");
+        want(self.replay_capacity >= 1, "replay_capacity >= 1");
+        want(self.policy_every >= 1, "policy_every >= 1");
+        want(self.initial_alpha > 0.0, "initial_alpha > 0");
+        want(
+            self.l2_critic >= 0.0 && self.l2_actor >= 0.0,
+            "L2 factors >= 0",
+        );
+        want(self.grad_clip.is_none_or(|c| c > 0.0), "grad_clip > 0");
+        let w = &self.widths;
+        want(
+            w.critic_obs.iter().chain(&w.actor_body).all(|&v| v >= 1)
+                && w.critic_act >= 1
+                && w.critic_head >= 1
+                && w.actor_branch >= 1,
+            "every width >= 1",
+        );
+        want(
+            self.join == JoinKind::Concat || w.critic_obs[1] == w.critic_act,
+            "equal path widths for join = \"add\"",
+        );
+        p
+    }
+}
+
+/// Serialisable [`Join`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JoinKind {
+    Concat,
+    Add,
+}
+
+impl Default for SacConfig {
+    fn default() -> SacConfig {
+        SacConfig {
+            gamma: 0.96,
+            tau: 1e-3,
+            lr_critic: 2e-3,
+            lr_actor: 1e-3,
+            lr_alpha: 1e-3,
+            batch: 4096,
+            replay_capacity: 16384,
+            policy_every: 3,
+            target_entropy: None,
+            initial_alpha: 1.0,
+            join: JoinKind::Concat,
+            l2_critic: 2e-4,
+            l2_actor: 1e-5,
+            grad_clip: Some(1.0),
+            widths: Widths::PAPER,
+        }
+    }
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    /// `None` when the actor was not updated this time.
+    pub actor_loss: Option<f64>,
+    /// −mean ln π of the actor's fresh actions (an entropy estimate), when updated.
+    pub entropy: Option<f64>,
+    pub alpha: f64,
+}
+
+/// A SAC agent: networks, temperature, optimisers and its random streams.
+#[derive(Debug, Clone)]
+pub struct Sac {
+    pub config: SacConfig,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub actor: Actor,
+    pub critics: [Critic; 2],
+    pub targets: [Critic; 2],
+    /// ln α as a 1×1 parameter.
+    pub log_alpha: Param,
+    opt_actor: Adam,
+    opt_critic: Adam,
+    opt_alpha: Adam,
+    /// Critic updates so far.
+    pub updates: u64,
+    policy: Stream,
+    replay: Stream,
+}
+
+/// The two critics as one module (one optimiser and one gradient norm, as Stable-Baselines3).
+struct Pair<'a>(&'a mut [Critic; 2]);
+
+impl Module for Pair<'_> {
+    fn params(&mut self) -> Vec<(String, &mut Param)> {
+        let [a, b] = self.0;
+        let mut out = crate::nn::prefixed("q1", a.params());
+        out.extend(crate::nn::prefixed("q2", b.params()));
+        out
+    }
+}
+
+fn mean(v: &[f32]) -> f64 {
+    v.iter().map(|&x| x as f64).sum::<f64>() / v.len() as f64
+}
+
+impl Sac {
+    /// A fresh agent; networks initialised from the `init` stream of `seed`.
+    pub fn new(obs_dim: usize, act_dim: usize, config: SacConfig, seed: u64) -> Sac {
+        let mut init = Stream::new(seed, streams::INIT);
+        let join = match config.join {
+            JoinKind::Concat => Join::Concat,
+            JoinKind::Add => Join::Add,
+        };
+        let w = &config.widths;
+        let actor = Actor::with_widths(obs_dim, act_dim, w, &mut init);
+        let critics = [
+            Critic::with_widths(obs_dim, act_dim, join, w, &mut init),
+            Critic::with_widths(obs_dim, act_dim, join, w, &mut init),
+        ];
+        let adam = |lr: f64, wd: f64| {
+            Adam::new(AdamConfig {
+                lr,
+                weight_decay: wd,
+                ..AdamConfig::default()
+            })
+        };
+        Sac {
+            config,
+            obs_dim,
+            act_dim,
+            targets: critics.clone(),
+            critics,
+            actor,
+            log_alpha: Param::new(
+                Matrix::from_vec(1, 1, vec![libm::log(config.initial_alpha) as f32]),
+                TorchLayout::Vector,
+            ),
+            opt_actor: adam(config.lr_actor, config.l2_actor),
+            opt_critic: adam(config.lr_critic, config.l2_critic),
+            opt_alpha: adam(config.lr_alpha, 0.0),
+            updates: 0,
+            policy: Stream::new(seed, streams::POLICY),
+            replay: Stream::new(seed, streams::REPLAY),
+        }
+    }
+
+    /// Gives the agent fresh random streams for a new run (e.g. post-training from a saved
+    /// agent), keeping its networks and optimiser state.
+    pub fn reseed(&mut self, seed: u64) {
+        self.policy = Stream::new(seed, streams::POLICY);
+        self.replay = Stream::new(seed, streams::REPLAY);
+    }
+
+    pub fn alpha(&self) -> f64 {
+        libm::exp(self.log_alpha.value.data[0] as f64)
+    }
+
+    fn target_entropy(&self) -> f64 {
+        self.config.target_entropy.unwrap_or(-(self.act_dim as f64))
+    }
+
+    /// An action in [0, 1] for one observation: sampled, or the mean's (deterministic).
+    /// Returns the action and its log-probability.
+    pub fn act(&mut self, obs: &[f64], deterministic: bool) -> (Vec<f64>, f64) {
+        let x = Matrix::from_vec(1, obs.len(), obs.iter().map(|&v| v as f32).collect());
+        if deterministic {
+            let a = self.actor.act(&x);
+            return (a.data.iter().map(|&v| v as f64).collect(), f64::NAN);
+        }
+        let (sample, _) = self.actor.forward(&x, &mut self.policy);
+        (
+            sample.action.data.iter().map(|&v| v as f64).collect(),
+            sample.logp[0] as f64,
+        )
+    }
+
+    /// One SAC update from `replay` (steps 1–4 of the module doc).
+    pub fn update(&mut self, replay: &Replay) -> UpdateStats {
+        let c = self.config;
+        let alpha = self.alpha() as f32;
+        let batch = replay.sample(c.batch, &mut self.replay);
+        let b = c.batch as f32;
+
+        // 1. Target y = r + γ(1 − d)(min_j Q'_j(s', ã') − α ln π(ã' | s')).
+        let (next, _) = self.actor.forward(&batch.next_obs, &mut self.policy);
+        let (q1t, _) = self.targets[0].forward(&batch.next_obs, &next.action);
+        let (q2t, _) = self.targets[1].forward(&batch.next_obs, &next.action);
+        let gamma = c.gamma as f32;
+        let y: Vec<f32> = (0..c.batch)
+            .map(|i| {
+                let soft = q1t.data[i].min(q2t.data[i]) - alpha * next.logp[i];
+                batch.reward[i] + gamma * (1.0 - batch.done[i]) * soft
+            })
+            .collect();
+
+        // 2. Critics: J_Q = ½ Σ_j mean (Q_j − y)², so dJ/dQ_j = (Q_j − y)/B.
+        zero_grad(&mut Pair(&mut self.critics));
+        let mut critic_loss = 0.0;
+        for critic in self.critics.iter_mut() {
+            let (q, cache) = critic.forward(&batch.obs, &batch.act);
+            let err: Vec<f32> = q.data.iter().zip(&y).map(|(q, y)| q - y).collect();
+            critic_loss +=
+                0.5 * err.iter().map(|&e| (e as f64) * (e as f64)).sum::<f64>() / b as f64;
+            let dq = Matrix::from_vec(c.batch, 1, err.iter().map(|e| e / b).collect());
+            critic.accumulate(&dq, &cache);
+        }
+        {
+            let mut pair = Pair(&mut self.critics);
+            let mut params: Vec<&mut Param> = pair.params().into_iter().map(|(_, p)| p).collect();
+            if let Some(clip) = c.grad_clip {
+                clip_grad_norm(&mut params, clip as f32);
+            }
+            self.opt_critic.step(&mut params);
+        }
+        self.updates += 1;
+
+        // 3. Actor and temperature, every `policy_every` critic updates.
+        let mut stats = UpdateStats {
+            critic_loss,
+            actor_loss: None,
+            entropy: None,
+            alpha: alpha as f64,
+        };
+        if self.updates.is_multiple_of(c.policy_every as u64) {
+            let (fresh, cache) = self.actor.forward(&batch.obs, &mut self.policy);
+            let (q1, c1) = self.critics[0].forward(&batch.obs, &fresh.action);
+            let (q2, c2) = self.critics[1].forward(&batch.obs, &fresh.action);
+            // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
+            let mut dq1 = Matrix::zeros(c.batch, 1);
+            let mut dq2 = Matrix::zeros(c.batch, 1);
+            let mut actor_loss = 0.0f64;
+            for i in 0..c.batch {
+                let q = q1.data[i].min(q2.data[i]);
+                actor_loss += (alpha * fresh.logp[i] - q) as f64;
+                if q1.data[i] <= q2.data[i] {
+                    dq1.data[i] = -1.0 / b;
+                } else {
+                    dq2.data[i] = -1.0 / b;
+                }
+            }
+            // Only the action gradient of the critics is needed here.
+            let da1 = self.critics[0].action_gradient(&dq1, &c1);
+            let da2 = self.critics[1].action_gradient(&dq2, &c2);
+            let d_action = da1.zip(&da2, |x, y| x + y);
+            let d_logp = vec![alpha / b; c.batch];
+            zero_grad(&mut self.actor);
+            self.actor.accumulate(&d_action, &d_logp, &cache);
+            let mut params: Vec<&mut Param> =
+                self.actor.params().into_iter().map(|(_, p)| p).collect();
+            if let Some(clip) = c.grad_clip {
+                clip_grad_norm(&mut params, clip as f32);
+            }
+            self.opt_actor.step(&mut params);
+
+            // J(α) = −mean(ln α·(ln π + H')): dJ/d ln α = −mean(ln π + H').
+            let h = self.target_entropy();
+            let grad = -(mean(&fresh.logp) + h);
+            self.log_alpha.d.data[0] = grad as f32;
+            self.opt_alpha.step(&mut [&mut self.log_alpha]);
+            stats.actor_loss = Some(actor_loss / c.batch as f64);
+            stats.entropy = Some(-mean(&fresh.logp));
+        }
+
+        // 4. Polyak averaging of the target critics.
+        for (target, critic) in self.targets.iter_mut().zip(self.critics.iter_mut()) {
+            polyak(target, critic, c.tau as f32);
+        }
+        stats
+    }
+
+    /// Saves the agent into `dir`: `actor.safetensors`, `critics.safetensors` (critics and
+    /// targets, PyTorch names), `optimiser.safetensors` (Adam moments) and `agent.toml`.
+    pub fn save(&mut self, dir: &Path) -> Result<()> {
+        let meta = BTreeMap::new();
+        safetensors::save(&dir.join("actor.safetensors"), &mut self.actor, &meta)?;
+        let mut nets = safetensors::tensors_of(&mut Pair(&mut self.critics));
+        let targets = safetensors::tensors_of(&mut Pair(&mut self.targets));
+        nets.extend(targets.into_iter().map(|(k, v)| (format!("target.{k}"), v)));
+        crate::runner::write_atomic(
+            &dir.join("critics.safetensors"),
+            &safetensors::tensors_to_bytes(&nets, &meta),
+        )?;
+        let mut opt = safetensors::Tensors::new();
+        for (name, adam) in [
+            ("actor", &self.opt_actor),
+            ("critics", &self.opt_critic),
+            ("log_alpha", &self.opt_alpha),
+        ] {
+            for (i, (m, v)) in adam.moments().enumerate() {
+                opt.insert(
+                    format!("{name}.{i:03}.exp_avg"),
+                    (vec![m.len()], m.to_vec()),
+                );
+                opt.insert(
+                    format!("{name}.{i:03}.exp_avg_sq"),
+                    (vec![v.len()], v.to_vec()),
+                );
+            }
+        }
+        crate::runner::write_atomic(
+            &dir.join("optimiser.safetensors"),
+            &safetensors::tensors_to_bytes(&opt, &meta),
+        )?;
+        let state = AgentToml {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            config: self.config,
+            log_alpha: self.log_alpha.value.data[0],
+            updates: self.updates,
+            adam_steps: [
+                self.opt_actor.steps,
+                self.opt_critic.steps,
+                self.opt_alpha.steps,
+            ],
+        };
+        let text = toml::to_string(&state).expect("agent state serialises");
+        crate::runner::write_atomic(&dir.join("agent.toml"), text.as_bytes())
+    }
+
+    /// Loads an agent saved by [`Sac::save`]; its streams start from `seed`.
+    pub fn load(dir: &Path, seed: u64) -> Result<Sac> {
+        let path = dir.join("agent.toml");
+        let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+        let state: AgentToml = toml::from_str(&text).map_err(|e| {
+            crate::error::InputError::at_path(&path, format!("not an agent state: {e}"))
+        })?;
+        let mut agent = Sac::new(state.obs_dim, state.act_dim, state.config, seed);
+        safetensors::load(&dir.join("actor.safetensors"), &mut agent.actor)?;
+        let crit_path = dir.join("critics.safetensors");
+        let bytes = std::fs::read(&crit_path).ctx(|| format!("reading {}", crit_path.display()))?;
+        let tensors = safetensors::parse(&bytes, &crit_path)?;
+        safetensors::load_tensors(&tensors, &mut Pair(&mut agent.critics), &crit_path)?;
+        let targets: safetensors::Tensors = tensors
+            .iter()
+            .filter_map(|(k, v)| {
+                k.strip_prefix("target.")
+                    .map(|k| (k.to_string(), v.clone()))
+            })
+            .collect();
+        safetensors::load_tensors(&targets, &mut Pair(&mut agent.targets), &crit_path)?;
+        agent.log_alpha.value.data[0] = state.log_alpha;
+        agent.updates = state.updates;
+        let opt_path = dir.join("optimiser.safetensors");
+        let bytes = std::fs::read(&opt_path).ctx(|| format!("reading {}", opt_path.display()))?;
+        let opt = safetensors::parse(&bytes, &opt_path)?;
+        let sizes = |m: &mut dyn Module| -> Vec<usize> {
+            m.params().iter().map(|(_, p)| p.value.data.len()).collect()
+        };
+        let actor_sizes = sizes(&mut agent.actor);
+        let critic_sizes = sizes(&mut Pair(&mut agent.critics));
+        for (name, adam, steps, shapes) in [
+            (
+                "actor",
+                &mut agent.opt_actor,
+                state.adam_steps[0],
+                actor_sizes,
+            ),
+            (
+                "critics",
+                &mut agent.opt_critic,
+                state.adam_steps[1],
+                critic_sizes,
+            ),
+            (
+                "log_alpha",
+                &mut agent.opt_alpha,
+                state.adam_steps[2],
+                vec![1],
+            ),
+        ] {
+            let mut moments = Vec::new();
+            for (i, len) in shapes.iter().enumerate() {
+                let get = |what: &str| -> Result<Vec<f32>> {
+                    let key = format!("{name}.{i:03}.{what}");
+                    match opt.get(&key) {
+                        Some((_, v)) if v.len() == *len => Ok(v.clone()),
+                        _ if steps == 0 => Ok(vec![0.0; *len]),
+                        _ => Err(crate::error::InputError::at_path(
+                            &opt_path,
+                            format!("optimiser tensor `{key}` is missing or has the wrong size"),
+                        )
+                        .into()),
+                    }
+                };
+                moments.push((get("exp_avg")?, get("exp_avg_sq")?));
+            }
+            adam.set_state(steps, moments);
+        }
+        Ok(agent)
+    }
+}
+
+/// `agent.toml`: what the safetensors files do not hold.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct AgentToml {
+    obs_dim: usize,
+    act_dim: usize,
+    config: SacConfig,
+    log_alpha: f32,
+    updates: u64,
+    adam_steps: [u64; 3],
+}

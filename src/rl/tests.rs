@@ -1,0 +1,154 @@
+//! SAC learns the point-mass task within a small budget, bit-identically, and its saved state
+//! restores exactly.
+
+use super::point_mass::{DistanceReward, PointMass};
+use super::replay::Replay;
+use super::sac::{Sac, SacConfig};
+use super::train::{steps_to_threshold, train, TrainConfig};
+use crate::nn::sac::Widths;
+use crate::nn::Module;
+
+/// Every weight of an agent (actor, critics, targets, temperature) as bits.
+fn values(a: &mut Sac) -> Vec<u32> {
+    let mut out: Vec<u32> = a.log_alpha.value.data.iter().map(|v| v.to_bits()).collect();
+    let mut nets: Vec<&mut dyn Module> = vec![&mut a.actor];
+    for c in a.critics.iter_mut().chain(a.targets.iter_mut()) {
+        nets.push(c);
+    }
+    for net in nets {
+        for (_, p) in net.params() {
+            out.extend(p.value.data.iter().map(|v| v.to_bits()));
+        }
+    }
+    out
+}
+
+/// The test budget: the paper's structure at a quarter of its widths, batch 64, a start
+/// temperature of 0.2 (the task's rewards are of order 1 per step), so that seed 7 learns in
+/// 30 episodes. (`experiments/sac_point_mass.toml` starts at α = 1: with 0.2 one of its three
+/// seeds collapsed to a state-independent action and stalled at −55.)
+fn config() -> (SacConfig, TrainConfig) {
+    let sac = SacConfig {
+        gamma: 0.96,
+        tau: 0.01,
+        lr_critic: 2e-3,
+        lr_actor: 1e-3,
+        lr_alpha: 1e-3,
+        batch: 64,
+        replay_capacity: 16384,
+        policy_every: 1,
+        l2_critic: 0.0,
+        l2_actor: 0.0,
+        initial_alpha: 0.2,
+        widths: Widths {
+            critic_obs: [64, 64],
+            critic_act: 64,
+            critic_head: 32,
+            actor_body: [64, 64],
+            actor_branch: 32,
+        },
+        ..SacConfig::default()
+    };
+    let train = TrainConfig {
+        episodes: 30,
+        max_steps: 100,
+        warmup_steps: 500,
+        updates_per_step: 1,
+        eval_every: 2,
+        eval_episodes: 1,
+        append_last_action: false,
+    };
+    (sac, train)
+}
+
+/// Return of the point mass that never moves: Σ_{k=1}^{100} 1 = −100. A policy that reaches
+/// the target and holds it scores about −20 (the optimum, pushing full force until it must brake,
+/// is near −19). The threshold asks for clearly purposeful control.
+const THRESHOLD: f64 = -35.0;
+
+fn run() -> (Vec<super::train::EpisodeRecord>, Sac) {
+    let (sac_cfg, train_cfg) = config();
+    let mut env = PointMass::new(1.0);
+    let mut agent = Sac::new(2, 1, sac_cfg, 7);
+    let mut replay = Replay::new(sac_cfg.replay_capacity, 2, 1);
+    let records = train(
+        &mut env,
+        &mut DistanceReward,
+        &mut agent,
+        &mut replay,
+        &train_cfg,
+        7,
+    );
+    (records, agent)
+}
+
+#[test]
+fn sac_learns_the_point_mass_task_bit_identically() {
+    let (records, mut agent) = run();
+    for r in &records {
+        eprintln!(
+            "episode {:2} return {:8.2} eval {:8.2} alpha {:.3} entropy {:.3} steps {}",
+            r.episode, r.episode_return, r.eval_return, r.alpha, r.entropy, r.env_steps
+        );
+    }
+    let steps = steps_to_threshold(&records, THRESHOLD);
+    assert!(steps.is_some(), "never reached {THRESHOLD}");
+    let last = records
+        .iter()
+        .rev()
+        .find(|r| !r.eval_return.is_nan())
+        .unwrap();
+    assert!(
+        last.eval_return >= THRESHOLD,
+        "final evaluation {}",
+        last.eval_return
+    );
+
+    let (again, mut agent2) = run();
+    assert!(
+        values(&mut agent) == values(&mut agent2),
+        "final weights differ"
+    );
+    let returns = |r: &[super::train::EpisodeRecord]| -> Vec<u64> {
+        r.iter().map(|e| e.episode_return.to_bits()).collect()
+    };
+    assert_eq!(returns(&records), returns(&again));
+}
+
+#[test]
+fn a_saved_agent_restores_exactly() {
+    let (sac_cfg, mut train_cfg) = config();
+    train_cfg.episodes = 6;
+    train_cfg.warmup_steps = 200;
+    let mut env = PointMass::new(1.0);
+    let mut agent = Sac::new(2, 1, sac_cfg, 3);
+    let mut replay = Replay::new(sac_cfg.replay_capacity, 2, 1);
+    train(
+        &mut env,
+        &mut DistanceReward,
+        &mut agent,
+        &mut replay,
+        &train_cfg,
+        3,
+    );
+    let dir = std::env::temp_dir().join(format!("softq-agent-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    agent.save(&dir).unwrap();
+    let mut loaded = Sac::load(&dir, 3).unwrap();
+    assert!(
+        values(&mut loaded) == values(&mut agent),
+        "restored weights differ"
+    );
+    // Continuing both from the same streams gives the same updates.
+    agent.reseed(11);
+    loaded.reseed(11);
+    for _ in 0..5 {
+        agent.update(&replay);
+        loaded.update(&replay);
+    }
+    assert!(
+        values(&mut loaded) == values(&mut agent),
+        "continued training differs"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

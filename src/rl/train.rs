@@ -1,0 +1,221 @@
+//! The training loop on any [`Env`]: episodes of at most `max_steps`, random actions for the
+//! first `warmup_steps` environment steps, `updates_per_step` SAC updates per step once the
+//! warm-up is over, and every `eval_every` episodes `eval_episodes` evaluation episodes with
+//! the deterministic (mean) action.
+//!
+//! Rewards are not part of an environment: a [`Reward`] turns each step into a number (the
+//! paper's eq. 12 for the robot, [`super::reward::GaitReward`]). Episodes that hit the step
+//! limit are truncated, not terminated, so their last transition still bootstraps.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use super::replay::Replay;
+use super::sac::Sac;
+use crate::env::{Env, Step};
+use crate::rng::Stream;
+
+/// Turns environment steps into rewards.
+pub trait Reward {
+    /// Called at the start of every episode.
+    fn reset(&mut self);
+    /// The reward for having applied `action` and reached `step`.
+    fn reward(&mut self, step: &Step, action: &[f64]) -> f64;
+}
+
+/// The loop's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub episodes: usize,
+    /// Steps per episode at most (100 = 5 s at T_s = 0.05 s [P] Table 2).
+    pub max_steps: usize,
+    /// Environment steps with uniformly random actions before learning starts.
+    pub warmup_steps: usize,
+    pub updates_per_step: usize,
+    /// Evaluate after every this many episodes (0: never).
+    pub eval_every: usize,
+    pub eval_episodes: usize,
+    /// Append the previous action to the observation (the paper's 14-dimensional RL state,
+    /// [P] §4.2); the previous action of the first step is all zeros.
+    pub append_last_action: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> TrainConfig {
+        TrainConfig {
+            episodes: 400,
+            max_steps: 100,
+            warmup_steps: 1000,
+            updates_per_step: 1,
+            eval_every: 10,
+            eval_episodes: 1,
+            append_last_action: true,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// What is out of range, as "expected ..." phrases (empty when valid).
+    pub fn problems(&self) -> Vec<String> {
+        let mut p = Vec::new();
+        if self.episodes == 0 {
+            p.push("expected episodes >= 1".to_string());
+        }
+        if self.max_steps == 0 {
+            p.push("expected max_steps >= 1".to_string());
+        }
+        p
+    }
+}
+
+/// What one training episode recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeRecord {
+    pub episode: usize,
+    pub episode_return: f64,
+    pub length: usize,
+    /// Mean over the episode's actor updates of −ln π (NaN without actor updates).
+    pub entropy: f64,
+    /// Temperature at the end of the episode.
+    pub alpha: f64,
+    /// Mean critic and actor losses over the episode's updates (NaN without updates).
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    /// Environment steps and SAC updates so far.
+    pub env_steps: usize,
+    pub updates: u64,
+    /// Mean return of the evaluation run after this episode (NaN when none ran).
+    pub eval_return: f64,
+    /// Wall time of the episode (with its evaluation), s — a measurement, not a result.
+    pub wall_s: f64,
+}
+
+fn observe(obs: &[f64], last: &[f64], append: bool) -> Vec<f64> {
+    let mut o = obs.to_vec();
+    if append {
+        o.extend_from_slice(last);
+    }
+    o
+}
+
+/// Runs one episode with the deterministic policy and returns its return.
+pub fn evaluate(
+    env: &mut dyn Env,
+    reward: &mut dyn Reward,
+    agent: &mut Sac,
+    cfg: &TrainConfig,
+    seed: u64,
+) -> f64 {
+    let mut obs = env.reset(seed);
+    reward.reset();
+    let mut last = vec![0.0; env.action_dim()];
+    let mut ret = 0.0;
+    for _ in 0..cfg.max_steps {
+        let (action, _) = agent.act(&observe(&obs, &last, cfg.append_last_action), true);
+        let step = env.step(&action);
+        ret += reward.reward(&step, &action);
+        obs = step.obs.clone();
+        last = action;
+        if step.done {
+            break;
+        }
+    }
+    ret
+}
+
+fn mean(v: &[f64]) -> f64 {
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+/// Trains `agent` on `env`; `replay` may already hold transitions (post-training).
+pub fn train(
+    env: &mut dyn Env,
+    reward: &mut dyn Reward,
+    agent: &mut Sac,
+    replay: &mut Replay,
+    cfg: &TrainConfig,
+    seed: u64,
+) -> Vec<EpisodeRecord> {
+    let mut episode_seeds = Stream::new(seed, "episodes");
+    let mut eval_seeds = Stream::new(seed, "eval-episodes");
+    let mut warmup = Stream::new(seed, "warmup");
+    let mut records = Vec::with_capacity(cfg.episodes);
+    let mut env_steps = 0usize;
+    for episode in 0..cfg.episodes {
+        let start = Instant::now();
+        let mut obs = env.reset(episode_seeds.next_u64());
+        reward.reset();
+        let mut last = vec![0.0; env.action_dim()];
+        let mut state = observe(&obs, &last, cfg.append_last_action);
+        let (mut ret, mut length) = (0.0, 0);
+        let (mut critic, mut actor, mut entropy) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..cfg.max_steps {
+            let action = if env_steps < cfg.warmup_steps {
+                (0..env.action_dim()).map(|_| warmup.uniform()).collect()
+            } else {
+                agent.act(&state, false).0
+            };
+            let step = env.step(&action);
+            let r = reward.reward(&step, &action);
+            let next = observe(&step.obs, &action, cfg.append_last_action);
+            replay.push(&state, &action, r, &next, step.done);
+            ret += r;
+            length += 1;
+            env_steps += 1;
+            if env_steps >= cfg.warmup_steps {
+                for _ in 0..cfg.updates_per_step {
+                    let s = agent.update(replay);
+                    critic.push(s.critic_loss);
+                    if let Some(a) = s.actor_loss {
+                        actor.push(a);
+                    }
+                    if let Some(e) = s.entropy {
+                        entropy.push(e);
+                    }
+                }
+            }
+            obs = step.obs.clone();
+            last = action;
+            state = observe(&obs, &last, cfg.append_last_action);
+            if step.done {
+                break;
+            }
+        }
+        let eval_return = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0 {
+            let returns: Vec<f64> = (0..cfg.eval_episodes.max(1))
+                .map(|_| evaluate(env, reward, agent, cfg, eval_seeds.next_u64()))
+                .collect();
+            mean(&returns)
+        } else {
+            f64::NAN
+        };
+        records.push(EpisodeRecord {
+            episode,
+            episode_return: ret,
+            length,
+            entropy: mean(&entropy),
+            alpha: agent.alpha(),
+            critic_loss: mean(&critic),
+            actor_loss: mean(&actor),
+            env_steps,
+            updates: agent.updates,
+            eval_return,
+            wall_s: start.elapsed().as_secs_f64(),
+        });
+    }
+    records
+}
+
+/// Environment steps at the end of the first episode whose evaluation reached `threshold`.
+pub fn steps_to_threshold(records: &[EpisodeRecord], threshold: f64) -> Option<usize> {
+    records
+        .iter()
+        .find(|r| r.eval_return >= threshold)
+        .map(|r| r.env_steps)
+}

@@ -1,0 +1,132 @@
+//! SAC through the harness (issue 6): the point-mass experiment's quick profile (snapshot of
+//! its summary and exact digests; wall times are measurements outside the digest), and a
+//! post-training stage that starts from another stage's agent and replay buffer.
+
+mod common;
+
+use common::{digests, scratch, softq, stderr};
+
+#[test]
+fn quick_point_mass_run_snapshot_and_digest() {
+    let dir = scratch("sac_quick");
+    let out = softq(
+        &dir,
+        &[
+            "run",
+            "experiments/sac_point_mass.toml",
+            "--profile",
+            "quick",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let md = std::fs::read_to_string(dir.join("results/sac_point_mass/summary.md")).unwrap();
+    insta::assert_snapshot!("sac_point_mass_quick_summary", md);
+    let d: Vec<String> = digests(&dir.join("results"))
+        .iter()
+        .map(|(h, d)| format!("{} {}", &h[..12], d))
+        .collect();
+    insta::assert_snapshot!("sac_point_mass_quick_digests", d.join("\n"));
+    for f in ["learning_curve.svg", "learning_curve.png", "training.svg"] {
+        assert!(dir.join("figures/sac_point_mass").join(f).is_file(), "{f}");
+    }
+    // The agent is in the artifact, in PyTorch's names.
+    let cache = dir.join("results/cache/train");
+    let stage = std::fs::read_dir(&cache)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    for f in [
+        "actor.safetensors",
+        "critics.safetensors",
+        "optimiser.safetensors",
+        "agent.toml",
+        "replay.safetensors",
+        "timing.csv",
+    ] {
+        assert!(stage.join(f).is_file(), "{f} missing");
+    }
+    // Rerun in a fresh folder: same digests although wall times differ.
+    let dir2 = scratch("sac_quick_again");
+    let out = softq(
+        &dir2,
+        &[
+            "run",
+            "experiments/sac_point_mass.toml",
+            "--profile",
+            "quick",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        digests(&dir.join("results")),
+        digests(&dir2.join("results"))
+    );
+}
+
+const POST: &str = r#"
+[experiment]
+name = "post_fixture"
+title = "Training then post-training from the saved agent"
+reproduces = ["post-training mechanics"]
+
+[stage.pre]
+kind = "train"
+env = { kind = "point_mass" }
+sac = { batch = 16, widths = { critic_obs = [8, 8], critic_act = 8, critic_head = 4, actor_body = [8, 8], actor_branch = 4 } }
+schedule = { episodes = 3, max_steps = 20, warmup_steps = 20, eval_every = 1, append_last_action = true }
+
+[stage.post]
+kind = "train"
+from = "pre"
+keep_replay = true
+env = { kind = "point_mass" }
+sac = { batch = 16, lr_critic = 1e-3, lr_actor = 5e-4, widths = { critic_obs = [8, 8], critic_act = 8, critic_head = 4, actor_body = [8, 8], actor_branch = 4 } }
+schedule = { episodes = 2, max_steps = 20, warmup_steps = 0, eval_every = 1, append_last_action = true }
+
+[[table]]
+name = "post"
+stage = "post"
+"#;
+
+#[test]
+fn post_training_starts_from_the_saved_agent_and_replay() {
+    let dir = scratch("sac_post");
+    let spec = dir.join("post.toml");
+    std::fs::write(&spec, POST).unwrap();
+    let out = softq(&dir, &["run", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let csv = std::fs::read_to_string(dir.join("results/post_fixture/post.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let row: Vec<f64> = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|v| v.parse().unwrap())
+        .collect();
+    let get = |n: &str| row[header.iter().position(|h| *h == n).unwrap()];
+    // 2 episodes of 20 steps here, one update per step, on top of `pre`'s updates: 3 episodes
+    // of 20 steps, updating from the step that ends the 20-step warm-up on (60 − 20 + 1 = 41).
+    assert_eq!(get("episodes"), 2.0);
+    assert_eq!(get("env_steps"), 40.0);
+    assert_eq!(get("updates"), 41.0 + 40.0);
+
+    // A starting agent whose shapes do not fit is refused with a stage error.
+    let bad = POST.replacen(
+        "schedule = { episodes = 2, max_steps = 20, warmup_steps = 0, eval_every = 1, append_last_action = true }",
+        "schedule = { episodes = 2, max_steps = 20, warmup_steps = 0, eval_every = 1, append_last_action = false }",
+        1,
+    );
+    let dir = scratch("sac_post_bad");
+    let spec = dir.join("post.toml");
+    std::fs::write(&spec, bad).unwrap();
+    let out = softq(&dir, &["run", spec.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("starting agent has 3×1"),
+        "{}",
+        stderr(&out)
+    );
+}
