@@ -23,6 +23,7 @@ pub mod runner;
 pub mod sim;
 pub mod spec;
 pub mod stage;
+pub mod surrogate;
 pub mod tensor;
 
 pub use error::{Error, InputError, Result};

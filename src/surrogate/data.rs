@@ -1,0 +1,105 @@
+//! Data collection for the surrogate (paper §3.3, PARAMETERS.md [S]): sequences of up to L
+//! control steps from the fixed initial state s0 on the simulator, with the data-collection
+//! action gains and sensor noise, under stochastic actions, a fraction of them the expert gait.
+//!
+//! The random process (our choice; the [S] code draws each channel from its own random source):
+//! every action channel is piecewise constant, a uniform value in [0, 1] held for a whole
+//! number of steps drawn uniformly from [hold_min, hold_max]. Holds of a few control steps
+//! (0.1–0.5 s with the defaults) are slower than the servos (time constant ≈ 42 ms) and as fast
+//! as a gait (a trot half-period is 0.4 s), so the legs reach the commanded shapes and the data
+//! covers both stance and swing; channels switch independently, so pairs are not synchronised
+//! the way the expert's are.
+//!
+//! Sequence i uses the stream `collect/i` (actions) and its own observation-noise seed, so
+//! any number of threads gives the same data. A sequence ends early when the robot trips a
+//! termination rule [S].
+
+use serde::Serialize;
+
+use crate::env::Env;
+use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::rng::{streams, Stream};
+use crate::robot::Robot;
+use crate::sim::{EnvOptions, SoftqEnv};
+
+/// One collected sequence: observations s_0..s_n and actions a_0..a_{n−1}.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sequence {
+    pub obs: Vec<Vec<f64>>,
+    pub act: Vec<Vec<f64>>,
+    pub expert: bool,
+}
+
+/// What to collect.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CollectConfig {
+    pub robot: Robot,
+    pub sequences: usize,
+    /// Control steps per sequence at most (L).
+    pub steps: usize,
+    /// Fraction of expert-gait sequences (0.02 [P]); the first ⌈f·N⌉ sequences.
+    pub expert_fraction: f64,
+    pub hold_min: usize,
+    pub hold_max: usize,
+    pub options: EnvOptions,
+}
+
+impl CollectConfig {
+    /// Number of expert sequences.
+    pub fn experts(&self) -> usize {
+        (self.expert_fraction * self.sequences as f64).ceil() as usize
+    }
+}
+
+/// Collects sequence `i` on `env`.
+fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> Sequence {
+    let mut rng = Stream::indexed(seed, streams::COLLECT, i as u64);
+    let expert = i < config.experts();
+    let mut obs = vec![env.reset(rng.next_u64())];
+    let mut act = Vec::new();
+    let channels = env.action_dim();
+    let mut value: Vec<f64> = vec![0.0; channels];
+    let mut left = vec![0usize; channels];
+    let span = (config.hold_max - config.hold_min + 1) as u64;
+    for k in 0..config.steps {
+        let a = if expert {
+            expert_trot(k as f64 * env.ts(), EXPERT_PERIOD_S).0.to_vec()
+        } else {
+            for c in 0..channels {
+                if left[c] == 0 {
+                    value[c] = rng.uniform();
+                    left[c] = config.hold_min + rng.below(span) as usize;
+                }
+                left[c] -= 1;
+            }
+            value.clone()
+        };
+        let step = env.step(&a);
+        act.push(a);
+        obs.push(step.obs);
+        if step.done {
+            break;
+        }
+    }
+    Sequence { obs, act, expert }
+}
+
+/// Collects every sequence, splitting them over `threads` threads (results do not depend on
+/// the number of threads).
+pub fn collect(config: &CollectConfig, seed: u64, threads: usize) -> Vec<Sequence> {
+    let threads = threads.clamp(1, config.sequences.max(1));
+    let mut out: Vec<Option<Sequence>> = vec![None; config.sequences];
+    std::thread::scope(|scope| {
+        let chunks: Vec<_> = out.chunks_mut(config.sequences.div_ceil(threads)).collect();
+        let per = config.sequences.div_ceil(threads);
+        for (c, chunk) in chunks.into_iter().enumerate() {
+            scope.spawn(move || {
+                let mut env = SoftqEnv::new(&config.robot, config.options);
+                for (j, slot) in chunk.iter_mut().enumerate() {
+                    *slot = Some(sequence(&mut env, config, seed, c * per + j));
+                }
+            });
+        }
+    });
+    out.into_iter().map(|s| s.expect("collected")).collect()
+}

@@ -1,0 +1,275 @@
+//! Surrogate models of the simulator (paper §3.3): data collection ([`data`]), the DNN and
+//! LSTM networks ([`model`]), training, one-step and open-loop predictions, accuracy
+//! ([`metrics`], eqs. 6–9) and the surrogate as a fast [`crate::env::Env`] ([`env`]).
+
+pub mod data;
+pub mod env;
+pub mod metrics;
+pub mod model;
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{InputError, IoContext, Result};
+use crate::nn::adam::{Adam, AdamConfig};
+use crate::nn::{mse, safetensors, zero_grad, Mode, Module, Param};
+use crate::rng::{streams, Stream};
+use crate::tensor::Matrix;
+use data::Sequence;
+use model::{Arch, Net, Normaliser, INPUT, STATE};
+
+/// Training settings ([S]: Adam lr 1e-3, minibatch 512, 30 epochs, 15 % of sequences held out).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FitConfig {
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    /// Fraction of sequences held out for the validation loss.
+    pub holdout: f64,
+}
+
+impl Default for FitConfig {
+    fn default() -> FitConfig {
+        FitConfig {
+            epochs: 30,
+            batch: 512,
+            lr: 1e-3,
+            holdout: 0.15,
+        }
+    }
+}
+
+/// A surrogate: network, normalisation, and what an environment built on it needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Surrogate {
+    pub arch: Arch,
+    pub net: Net,
+    pub norm: Normaliser,
+}
+
+/// The model inputs of sequence `seq` at step t: the last `w` (s, a) rows ending at t, the
+/// first row repeated where the sequence is shorter.
+fn window(seq: &Sequence, t: usize, w: usize) -> Vec<Vec<f64>> {
+    (0..w)
+        .map(|k| {
+            let i = (t + k + 1).saturating_sub(w);
+            let mut x = seq.obs[i].clone();
+            x.extend_from_slice(&seq.act[i]);
+            x
+        })
+        .collect()
+}
+
+impl Surrogate {
+    /// Normalised inputs of a batch of windows, one matrix per window position.
+    fn inputs(&self, windows: &[Vec<Vec<f64>>]) -> Vec<Matrix> {
+        let w = windows[0].len();
+        (0..w)
+            .map(|k| {
+                let data = windows
+                    .iter()
+                    .flat_map(|win| self.norm.input(&win[k]))
+                    .collect();
+                Matrix::from_vec(windows.len(), INPUT, data)
+            })
+            .collect()
+    }
+
+    /// Next states (raw observation units) for a batch of windows of (s, a) rows.
+    pub fn predict(&self, windows: &[Vec<Vec<f64>>]) -> Vec<Vec<f64>> {
+        let (y, _) = self.net.forward(&self.inputs(windows), &mut Mode::Eval);
+        (0..y.rows)
+            .map(|r| self.norm.denormalise(y.row(r)))
+            .collect()
+    }
+
+    /// Open-loop rollouts of `horizon` steps from starts (sequence, t) with t + horizon within
+    /// the sequence: ŝ_t = s_t, ŝ_{t+i} = f̂(ŝ_{t+i−1}, a_{t+i−1}) with the true actions and,
+    /// for windows, true states before the start. Returns (truth, prediction), start-major.
+    #[allow(clippy::type_complexity)]
+    pub fn rollouts(
+        &self,
+        data: &[Sequence],
+        horizon: usize,
+        stride: usize,
+    ) -> (Vec<Vec<Vec<f64>>>, Vec<Vec<Vec<f64>>>) {
+        let w = self.arch.window();
+        let mut starts = Vec::new();
+        for (s, seq) in data.iter().enumerate() {
+            let n = seq.act.len();
+            let mut t = 0;
+            while t + horizon <= n {
+                starts.push((s, t));
+                t += stride.max(1);
+            }
+        }
+        let mut histories: Vec<Vec<Vec<f64>>> = starts
+            .iter()
+            .map(|&(s, t)| window(&data[s], t, w))
+            .collect();
+        let mut truth = vec![Vec::with_capacity(horizon); starts.len()];
+        let mut pred = vec![Vec::with_capacity(horizon); starts.len()];
+        for i in 0..horizon {
+            let next = if histories.is_empty() {
+                Vec::new()
+            } else {
+                self.predict(&histories)
+            };
+            for (j, &(s, t)) in starts.iter().enumerate() {
+                let seq = &data[s];
+                truth[j].push(seq.obs[t + i + 1].clone());
+                pred[j].push(next[j].clone());
+                if i + 1 < horizon {
+                    let mut row = next[j].clone();
+                    row.extend_from_slice(&seq.act[t + i + 1]);
+                    histories[j].remove(0);
+                    histories[j].push(row);
+                }
+            }
+        }
+        (truth, pred)
+    }
+
+    /// Writes `model.safetensors` (PyTorch names) and `surrogate.toml` (architecture and
+    /// normalisation) into `dir`.
+    pub fn save(&mut self, dir: &Path) -> Result<()> {
+        safetensors::save(
+            &dir.join("model.safetensors"),
+            &mut self.net,
+            &BTreeMap::new(),
+        )?;
+        let text = toml::to_string(&SurrogateToml {
+            arch: self.arch,
+            norm: self.norm.clone(),
+        })
+        .expect("surrogate description serialises");
+        crate::runner::write_atomic(&dir.join("surrogate.toml"), text.as_bytes())
+    }
+
+    pub fn load(dir: &Path) -> Result<Surrogate> {
+        let path = dir.join("surrogate.toml");
+        let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+        let d: SurrogateToml = toml::from_str(&text)
+            .map_err(|e| InputError::at_path(&path, format!("not a surrogate description: {e}")))?;
+        let mut net = Net::new(d.arch, &mut Stream::new(0, streams::INIT));
+        safetensors::load(&dir.join("model.safetensors"), &mut net)?;
+        Ok(Surrogate {
+            arch: d.arch,
+            net,
+            norm: d.norm,
+        })
+    }
+}
+
+#[derive(Serialize, Deserialize)]
+struct SurrogateToml {
+    arch: Arch,
+    norm: Normaliser,
+}
+
+/// One epoch of the loss curve.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Epoch {
+    pub epoch: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+}
+
+/// Fits a surrogate on `data` (paper eq. 5: mean squared error on normalised states).
+pub fn fit(data: &[Sequence], arch: Arch, cfg: &FitConfig, seed: u64) -> (Surrogate, Vec<Epoch>) {
+    // Hold out whole sequences, chosen by a shuffle of the `split` stream.
+    let mut order: Vec<usize> = (0..data.len()).collect();
+    let mut split = Stream::new(seed, "split");
+    for i in (1..order.len()).rev() {
+        let j = split.below(i as u64 + 1) as usize;
+        order.swap(i, j);
+    }
+    let held =
+        ((cfg.holdout * data.len() as f64).round() as usize).min(data.len().saturating_sub(1));
+    let (val_idx, train_idx) = order.split_at(held);
+    let w = arch.window();
+    let samples = |idx: &[usize]| -> (Vec<Vec<Vec<f64>>>, Vec<Vec<f64>>) {
+        let mut xs = Vec::new();
+        let mut ys = Vec::new();
+        for &s in idx {
+            let seq = &data[s];
+            for t in 0..seq.act.len() {
+                xs.push(window(seq, t, w));
+                ys.push(seq.obs[t + 1].clone());
+            }
+        }
+        (xs, ys)
+    };
+    let (train_x, train_y) = samples(train_idx);
+    let (val_x, val_y) = samples(val_idx);
+    let flat: Vec<Vec<f64>> = train_x.iter().map(|win| win[w - 1].clone()).collect();
+    let norm = Normaliser::fit(&flat, &train_y);
+    let mut init = Stream::new(seed, streams::INIT);
+    let mut model = Surrogate {
+        arch,
+        net: Net::new(arch, &mut init),
+        norm,
+    };
+    let targets = |ys: &[Vec<f64>], idx: &[usize], norm: &Normaliser| {
+        Matrix::from_vec(
+            idx.len(),
+            STATE,
+            idx.iter().flat_map(|&i| norm.output(&ys[i])).collect(),
+        )
+    };
+    let mut adam = Adam::new(AdamConfig {
+        lr: cfg.lr,
+        ..AdamConfig::default()
+    });
+    let mut shuffle = Stream::new(seed, "fit-shuffle");
+    let mut dropout = Stream::new(seed, streams::DROPOUT);
+    let mut curve = Vec::new();
+    let val_loss = |model: &Surrogate| -> f64 {
+        if val_x.is_empty() {
+            return f64::NAN;
+        }
+        let mut sum = 0.0;
+        let all: Vec<usize> = (0..val_x.len()).collect();
+        for chunk in all.chunks(cfg.batch.max(1)) {
+            let wins: Vec<Vec<Vec<f64>>> = chunk.iter().map(|&i| val_x[i].clone()).collect();
+            let (y, _) = model.net.forward(&model.inputs(&wins), &mut Mode::Eval);
+            let (l, _) = mse(&y, &targets(&val_y, chunk, &model.norm));
+            sum += l * chunk.len() as f64;
+        }
+        sum / val_x.len() as f64
+    };
+    let mut idx: Vec<usize> = (0..train_x.len()).collect();
+    for epoch in 0..cfg.epochs {
+        for i in (1..idx.len()).rev() {
+            let j = shuffle.below(i as u64 + 1) as usize;
+            idx.swap(i, j);
+        }
+        let mut sum = 0.0;
+        for chunk in idx.chunks(cfg.batch.max(1)) {
+            let wins: Vec<Vec<Vec<f64>>> = chunk.iter().map(|&i| train_x[i].clone()).collect();
+            let inputs = model.inputs(&wins);
+            let (y, cache) = model.net.forward(&inputs, &mut Mode::Train(&mut dropout));
+            let (l, dy) = mse(&y, &targets(&train_y, chunk, &model.norm));
+            sum += l * chunk.len() as f64;
+            zero_grad(&mut model.net);
+            model.net.backward(&dy, &cache);
+            let mut params: Vec<&mut Param> =
+                model.net.params().into_iter().map(|(_, p)| p).collect();
+            adam.step(&mut params);
+        }
+        curve.push(Epoch {
+            epoch,
+            train_loss: sum / train_x.len().max(1) as f64,
+            val_loss: val_loss(&model),
+        });
+    }
+    // The trained model carries no stale gradients (so saved and loaded models compare equal).
+    zero_grad(&mut model.net);
+    (model, curve)
+}
+
+#[cfg(test)]
+mod tests;
