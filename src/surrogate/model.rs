@@ -136,7 +136,7 @@ pub struct LstmNet {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Net {
     Dnn(Sequential),
-    Lstm(LstmNet),
+    Lstm(Box<LstmNet>),
 }
 
 impl Net {
@@ -152,12 +152,12 @@ impl Net {
                 let embed = Linear::new(INPUT, 64, rng);
                 let lstm = Lstm::new(64, 100, bidirectional, rng);
                 let head = Linear::new(lstm.outputs(), STATE, rng);
-                Net::Lstm(LstmNet {
+                Net::Lstm(Box::new(LstmNet {
                     embed,
                     lstm,
                     dropout: 0.5,
                     head,
-                })
+                }))
             }
         }
     }
