@@ -39,6 +39,8 @@ pub struct Line {
     pub points: Vec<(f64, f64)>,
     pub style: LineStyle,
     pub color: usize,
+    /// A shaded band (x, low, high) behind the line (aggregated figures).
+    pub band: Option<Vec<(f64, f64, f64)>>,
 }
 
 /// One panel: its y label, whether both axes share a scale, its lines.
@@ -106,9 +108,15 @@ fn draw<DB: DrawingBackend>(
     let areas = root.split_evenly((panels.panels.len(), 1));
     for (area, panel) in areas.iter().zip(&panels.panels) {
         let (y_label, lines) = (&panel.y_label, &panel.lines);
+        let band_points: Vec<(f64, f64)> = lines
+            .iter()
+            .flat_map(|l| l.band.iter().flatten())
+            .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)])
+            .collect();
         let all = lines
             .iter()
             .flat_map(|l| l.points.iter())
+            .chain(&band_points)
             .filter(|(x, y)| x.is_finite() && y.is_finite());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
         for &(x, y) in all {
@@ -145,6 +153,14 @@ fn draw<DB: DrawingBackend>(
             .axis_desc_style(("sans-serif", 14))
             .light_line_style(WHITE.mix(0.0))
             .draw()?;
+        for line in lines {
+            if let Some(band) = &line.band {
+                let color = PALETTE[line.color % PALETTE.len()];
+                let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
+                poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
+                chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
+            }
+        }
         for line in lines {
             let color = PALETTE[line.color % PALETTE.len()];
             let style = color.stroke_width(2);

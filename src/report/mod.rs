@@ -127,27 +127,10 @@ pub fn render_experiment(
         let frames = stage_frame(exp, eplan, plan, store, spec.stage.get_ref(), file)?;
         let mut panels = figure::Panels { panels: Vec::new() };
         for panel in &spec.panel {
-            let mut lines = Vec::new();
-            for (i, frame) in frames.iter().enumerate() {
-                let x = frame
-                    .f64(spec.x.column.get_ref())
-                    .expect("validated column");
-                for (k, series) in panel.series.iter().enumerate() {
-                    let y = frame
-                        .f64(series.column.get_ref())
-                        .expect("validated column");
-                    let x = match &series.x {
-                        Some(c) => frame.f64(c.get_ref()).expect("validated column"),
-                        None => x,
-                    };
-                    lines.push(figure::Line {
-                        label: format!("{}{}", series.label, point_suffix(exp, i)),
-                        points: x.iter().copied().zip(y.iter().copied()).collect(),
-                        style: series.line,
-                        color: series.color.unwrap_or(k) + i * panel.series.len(),
-                    });
-                }
-            }
+            let lines = match &spec.aggregate {
+                None => point_lines(exp, spec, panel, &frames),
+                Some(agg) => aggregate_lines(exp, spec, panel, &frames, agg),
+            };
             panels.panels.push(figure::Panel {
                 y_label: panel.y_label.clone(),
                 equal_aspect: panel.equal_aspect,
@@ -168,6 +151,109 @@ pub fn render_experiment(
     rendered.summary_md = summary_text(exp, eplan, plan, store, &md)?;
     write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
     Ok(rendered)
+}
+
+/// One line per series and grid point.
+fn point_lines(
+    exp: &Experiment,
+    spec: &crate::spec::FigureSpec,
+    panel: &crate::spec::PanelSpec,
+    frames: &[Frame],
+) -> Vec<figure::Line> {
+    let mut lines = Vec::new();
+    for (i, frame) in frames.iter().enumerate() {
+        let x = frame.f64(spec.x.column.get_ref()).expect("validated column");
+        for (k, series) in panel.series.iter().enumerate() {
+            let y = frame.f64(series.column.get_ref()).expect("validated column");
+            let x = match &series.x {
+                Some(c) => frame.f64(c.get_ref()).expect("validated column"),
+                None => x,
+            };
+            lines.push(figure::Line {
+                label: format!("{}{}", series.label, point_suffix(exp, i)),
+                points: x.iter().copied().zip(y.iter().copied()).collect(),
+                style: series.line,
+                color: series.color.unwrap_or(k) + i * panel.series.len(),
+                band: None,
+            });
+        }
+    }
+    lines
+}
+
+/// Per series and value of the `lines_by` axes: the mean over every pooled row at each x
+/// (ascending), with the min–max band. NaN values are left out.
+fn aggregate_lines(
+    exp: &Experiment,
+    spec: &crate::spec::FigureSpec,
+    panel: &crate::spec::PanelSpec,
+    frames: &[Frame],
+    agg: &crate::spec::AggregateSpec,
+) -> Vec<figure::Line> {
+    let by: Vec<&str> = agg.lines_by.iter().map(|a| a.get_ref().as_str()).collect();
+    let key = |i: usize| -> Vec<String> {
+        exp.points[i]
+            .label
+            .iter()
+            .filter(|(a, _)| by.contains(&a.as_str()))
+            .map(|(a, v)| format!("{a}={v}"))
+            .collect()
+    };
+    let mut groups: Vec<(Vec<String>, Vec<usize>)> = Vec::new();
+    for i in 0..frames.len() {
+        let k = key(i);
+        match groups.iter_mut().find(|(g, _)| *g == k) {
+            Some((_, members)) => members.push(i),
+            None => groups.push((k, vec![i])),
+        }
+    }
+    let mut lines = Vec::new();
+    for (gi, (k, members)) in groups.iter().enumerate() {
+        for (si, series) in panel.series.iter().enumerate() {
+            let mut pooled: Vec<(f64, f64)> = Vec::new();
+            for &i in members {
+                let f = &frames[i];
+                let x = match &series.x {
+                    Some(c) => f.f64(c.get_ref()),
+                    None => f.f64(spec.x.column.get_ref()),
+                }
+                .expect("validated column");
+                let y = f.f64(series.column.get_ref()).expect("validated column");
+                pooled.extend(x.iter().copied().zip(y.iter().copied()).filter(|(_, v)| !v.is_nan()));
+            }
+            pooled.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let mut points = Vec::new();
+            let mut band = Vec::new();
+            let mut j = 0;
+            while j < pooled.len() {
+                let x0 = pooled[j].0;
+                let group: Vec<f64> = pooled[j..]
+                    .iter()
+                    .take_while(|(x, _)| *x == x0)
+                    .map(|(_, y)| *y)
+                    .collect();
+                j += group.len();
+                let mean = group.iter().sum::<f64>() / group.len() as f64;
+                let lo = group.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = group.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                points.push((x0, mean));
+                band.push((x0, lo, hi));
+            }
+            let suffix = if k.is_empty() {
+                String::new()
+            } else {
+                format!(" [{}]", k.join(", "))
+            };
+            lines.push(figure::Line {
+                label: format!("{}{suffix}", series.label),
+                points,
+                style: series.line,
+                color: series.color.unwrap_or(si) + gi * panel.series.len(),
+                band: Some(band),
+            });
+        }
+    }
+    lines
 }
 
 /// `frame` with a `source` column in front (`softq`) and a last row of the paper's values

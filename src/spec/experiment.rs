@@ -88,6 +88,17 @@ pub struct FigureSpec {
     pub title: String,
     pub x: AxisSpec,
     pub panel: Vec<PanelSpec>,
+    /// Pool the rows of every grid point and draw, per value of the `lines_by` axes, the mean
+    /// over the rest (e.g. seeds) at each x, with a band from the minimum to the maximum.
+    pub aggregate: Option<AggregateSpec>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AggregateSpec {
+    /// Grid axes that make separate lines (default: none, one line per series).
+    #[serde(default)]
+    pub lines_by: Vec<Spanned<String>>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -336,7 +347,21 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
             format!("unknown column `{}`{hint}", c.get_ref()),
         ))
     };
+    let axes: Vec<String> = first.label.iter().map(|(a, _)| a.clone()).collect();
     for fig in &raw.figure {
+        for axis in fig.aggregate.iter().flat_map(|a| &a.lines_by) {
+            if !axes.contains(axis.get_ref()) {
+                let names: Vec<&str> = axes.iter().map(String::as_str).collect();
+                return Err(src.error(
+                    Some(axis.span()),
+                    format!(
+                        "unknown grid axis `{}`, expected one of {}",
+                        axis.get_ref(),
+                        quoted(&names)
+                    ),
+                ));
+            }
+        }
         let columns = stage_columns(&fig.stage, &fig.file)?;
         check_column(&columns, &fig.x.column)?;
         for series in fig.panel.iter().flat_map(|p| &p.series) {

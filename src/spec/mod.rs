@@ -13,7 +13,7 @@ mod profile;
 mod source;
 pub mod value;
 
-pub use experiment::{
+pub use experiment::{AggregateSpec, 
     load, AxisSpec, Experiment, FigureSpec, GridPoint, LineStyle, PanelSpec, SeriesSpec,
     StageInstance, TableSpec,
 };

@@ -7,6 +7,7 @@
 
 mod evaluate;
 mod gait_table;
+mod surrogate;
 mod tendon_inverse;
 mod train;
 
@@ -19,6 +20,7 @@ use toml::Spanned;
 
 pub use evaluate::{evaluate, EvaluateConfig};
 pub use gait_table::GaitTableConfig;
+pub use surrogate::{read_sequences, CollectStageConfig, FitStageConfig, ValidateStageConfig};
 pub use tendon_inverse::TendonInverseConfig;
 pub use train::{EnvConfig, TrainStageConfig};
 
@@ -37,10 +39,24 @@ pub enum StageConfig {
     Evaluate(Box<EvaluateConfig>),
     /// SAC on an environment, optionally from another stage's agent.
     Train(Box<TrainStageConfig>),
+    /// Sequences on the simulator for the surrogate (paper §3.3).
+    Collect(Box<CollectStageConfig>),
+    /// A DNN or LSTM surrogate fitted on collected sequences.
+    Fit(FitStageConfig),
+    /// A surrogate's accuracy on a validation set (eqs. 6–9).
+    Validate(ValidateStageConfig),
 }
 
 /// Names of the stage kinds, as written in specs.
-pub const KINDS: &[&str] = &["evaluate", "gait_table", "tendon_inverse", "train"];
+pub const KINDS: &[&str] = &[
+    "collect",
+    "evaluate",
+    "fit",
+    "gait_table",
+    "tendon_inverse",
+    "train",
+    "validate",
+];
 
 /// A parsed stage: its config and its input references `(role, stage name)`.
 pub struct Parsed {
@@ -79,6 +95,9 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
         "tendon_inverse" => tendon_inverse::parse(src, de),
         "evaluate" => evaluate::parse(src, de),
         "train" => train::parse(src, de),
+        "collect" => surrogate::parse_collect(src, de),
+        "fit" => surrogate::parse_fit(src, de),
+        "validate" => surrogate::parse_validate(src, de),
         other => {
             let hint = did_you_mean(other, KINDS.iter().copied())
                 .map(|s| format!(" (did you mean `{s}`?)"))
@@ -117,6 +136,9 @@ impl StageConfig {
             StageConfig::TendonInverse(_) => "tendon_inverse",
             StageConfig::Evaluate(_) => "evaluate",
             StageConfig::Train(_) => "train",
+            StageConfig::Collect(_) => "collect",
+            StageConfig::Fit(_) => "fit",
+            StageConfig::Validate(_) => "validate",
         }
     }
 
@@ -128,6 +150,9 @@ impl StageConfig {
             StageConfig::TendonInverse(_) => tendon_inverse::VERSION,
             StageConfig::Evaluate(_) => evaluate::VERSION,
             StageConfig::Train(_) => train::VERSION,
+            StageConfig::Collect(_) | StageConfig::Fit(_) | StageConfig::Validate(_) => {
+                surrogate::VERSION
+            }
         }
     }
 
@@ -138,6 +163,9 @@ impl StageConfig {
             StageConfig::GaitTable(_) | StageConfig::TendonInverse(_) => false,
             StageConfig::Evaluate(c) => c.options.noise,
             StageConfig::Train(_) => true,
+            StageConfig::Collect(c) => c.data_seed.is_none(),
+            StageConfig::Fit(_) => true,
+            StageConfig::Validate(_) => false,
         }
     }
 
@@ -149,6 +177,9 @@ impl StageConfig {
             StageConfig::TendonInverse(_) => vec![("table", tendon_inverse::columns())],
             StageConfig::Evaluate(_) => evaluate::files(),
             StageConfig::Train(_) => train::files(),
+            StageConfig::Collect(_) => surrogate::collect_files(),
+            StageConfig::Fit(_) => surrogate::fit_files(),
+            StageConfig::Validate(_) => surrogate::validate_files(),
         }
     }
 
@@ -158,6 +189,9 @@ impl StageConfig {
             StageConfig::TendonInverse(c) => tendon_inverse::run(c, ctx),
             StageConfig::Evaluate(c) => evaluate::run(c, ctx),
             StageConfig::Train(c) => train::run(c, ctx),
+            StageConfig::Collect(c) => surrogate::run_collect(c, ctx),
+            StageConfig::Fit(c) => surrogate::run_fit(c, ctx),
+            StageConfig::Validate(c) => surrogate::run_validate(c, ctx),
         }
     }
 }
