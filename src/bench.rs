@@ -243,3 +243,105 @@ pub fn bench_sac(json: bool) -> Result<()> {
     }
     Ok(())
 }
+
+/// The report of `softq bench surrogate`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SurrogateBench {
+    /// One DNN surrogate environment, steps per second.
+    pub surrogate_steps_per_s: f64,
+    /// 256 DNN surrogate environments stepped together, environment steps per second.
+    pub surrogate_batched_steps_per_s: f64,
+    /// One LSTM (window 10, bidirectional) surrogate environment, steps per second.
+    pub lstm_steps_per_s: f64,
+    /// The simulator under the same actions, steps per second.
+    pub sim_steps_per_s: f64,
+    pub speedup_single: f64,
+    pub speedup_batched: f64,
+}
+
+/// Steps per second of `step` run for at least 0.5 s.
+fn rate(mut step: impl FnMut() -> usize) -> f64 {
+    let start = Instant::now();
+    let mut n = 0;
+    while start.elapsed().as_secs_f64() < 0.5 {
+        n += step();
+    }
+    n as f64 / start.elapsed().as_secs_f64()
+}
+
+/// `softq bench surrogate`.
+pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
+    use crate::rng::Stream;
+    use crate::surrogate::env::{SurrogateBatch, SurrogateEnv};
+    use crate::surrogate::model::{Arch, Net, Normaliser, INPUT, STATE};
+    use crate::surrogate::Surrogate;
+    let robot = Robot::load(robot_path)?;
+    let mut sim = SoftqEnv::new(&robot, EnvOptions::training(&robot));
+    let s0 = sim.reset(0);
+    let mut k = 0usize;
+    let sim_rate = rate(|| {
+        sim.step(&expert_trot(k as f64 * robot.ts, EXPERT_PERIOD_S).0);
+        k += 1;
+        1
+    });
+    // Throughput does not depend on the weights: freshly initialised networks, identity
+    // normalisation.
+    let norm = Normaliser {
+        in_mean: vec![0.0; INPUT],
+        in_std: vec![1.0; INPUT],
+        out_mean: vec![0.0; STATE],
+        out_std: vec![1.0; STATE],
+    };
+    let model = |arch: Arch| Surrogate {
+        arch,
+        net: Net::new(arch, &mut Stream::new(0, "bench-init")),
+        norm: norm.clone(),
+    };
+    let action = vec![0.6, 0.3, 0.4, 0.5];
+    let mut single = SurrogateEnv::new(model(Arch::Dnn), &robot, s0.clone(), true);
+    single.reset(0);
+    let single_rate = rate(|| {
+        single.step(&action);
+        1
+    });
+    let lstm = Arch::Lstm {
+        bidirectional: true,
+        window: 10,
+    };
+    let mut lstm_env = SurrogateEnv::new(model(lstm), &robot, s0.clone(), true);
+    lstm_env.reset(0);
+    let lstm_rate = rate(|| {
+        lstm_env.step(&action);
+        1
+    });
+    let lanes = 256;
+    let mut batch = SurrogateBatch::new(model(Arch::Dnn), &robot, s0, true, lanes);
+    let actions = vec![action.clone(); lanes];
+    let batched_rate = rate(|| {
+        batch.step_all(&actions);
+        lanes
+    });
+    let report = SurrogateBench {
+        surrogate_steps_per_s: single_rate,
+        surrogate_batched_steps_per_s: batched_rate,
+        lstm_steps_per_s: lstm_rate,
+        sim_steps_per_s: sim_rate,
+        speedup_single: single_rate / sim_rate,
+        speedup_batched: batched_rate / sim_rate,
+    };
+    if json {
+        println!("{}", serde_json::to_string(&report).expect("plain data serialises"));
+        return Ok(());
+    }
+    println!("softq bench surrogate: environment steps per second, one thread, same run\n");
+    println!("| environment | steps/s | vs the simulator |");
+    println!("|---|---|---|");
+    println!("| simulator ({}) | {:.0} | 1x |", robot_path.display(), sim_rate);
+    println!("| DNN surrogate, one env | {single_rate:.0} | {:.0}x |", report.speedup_single);
+    println!(
+        "| DNN surrogate, {lanes} envs batched | {batched_rate:.0} | {:.0}x |",
+        report.speedup_batched
+    );
+    println!("| LSTM surrogate (window 10), one env | {lstm_rate:.0} | {:.0}x |", lstm_rate / sim_rate);
+    Ok(())
+}

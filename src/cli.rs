@@ -125,6 +125,15 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Surrogate environment steps per second (single and batched) against the simulator's.
+    Surrogate {
+        /// Robot file.
+        #[arg(long, default_value = "robots/softq.toml")]
+        robot: PathBuf,
+        /// One JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Milliseconds per SAC update with the paper's networks at batch 256 and 4096, one thread.
     Sac {
         /// One JSON object on stdout instead of the table.
@@ -355,6 +364,9 @@ pub fn execute(cli: &Cli) -> Result<()> {
                 crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
             }
             BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
+            BenchCommand::Surrogate { robot, json } => {
+                crate::bench::bench_surrogate(robot, *json)
+            }
         },
         Command::Clean { all } => {
             let _lock = Lock::acquire(&cli.results)?;
