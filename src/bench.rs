@@ -330,18 +330,31 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
         speedup_batched: batched_rate / sim_rate,
     };
     if json {
-        println!("{}", serde_json::to_string(&report).expect("plain data serialises"));
+        println!(
+            "{}",
+            serde_json::to_string(&report).expect("plain data serialises")
+        );
         return Ok(());
     }
     println!("softq bench surrogate: environment steps per second, one thread, same run\n");
     println!("| environment | steps/s | vs the simulator |");
     println!("|---|---|---|");
-    println!("| simulator ({}) | {:.0} | 1x |", robot_path.display(), sim_rate);
-    println!("| DNN surrogate, one env | {single_rate:.0} | {:.0}x |", report.speedup_single);
+    println!(
+        "| simulator ({}) | {:.0} | 1x |",
+        robot_path.display(),
+        sim_rate
+    );
+    println!(
+        "| DNN surrogate, one env | {single_rate:.0} | {:.0}x |",
+        report.speedup_single
+    );
     println!(
         "| DNN surrogate, {lanes} envs batched | {batched_rate:.0} | {:.0}x |",
         report.speedup_batched
     );
-    println!("| LSTM surrogate (window 10), one env | {lstm_rate:.0} | {:.0}x |", lstm_rate / sim_rate);
+    println!(
+        "| LSTM surrogate (window 10), one env | {lstm_rate:.0} | {:.0}x |",
+        lstm_rate / sim_rate
+    );
     Ok(())
 }

@@ -364,9 +364,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
                 crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
             }
             BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
-            BenchCommand::Surrogate { robot, json } => {
-                crate::bench::bench_surrogate(robot, *json)
-            }
+            BenchCommand::Surrogate { robot, json } => crate::bench::bench_surrogate(robot, *json),
         },
         Command::Clean { all } => {
             let _lock = Lock::acquire(&cli.results)?;

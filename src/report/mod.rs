@@ -162,9 +162,13 @@ fn point_lines(
 ) -> Vec<figure::Line> {
     let mut lines = Vec::new();
     for (i, frame) in frames.iter().enumerate() {
-        let x = frame.f64(spec.x.column.get_ref()).expect("validated column");
+        let x = frame
+            .f64(spec.x.column.get_ref())
+            .expect("validated column");
         for (k, series) in panel.series.iter().enumerate() {
-            let y = frame.f64(series.column.get_ref()).expect("validated column");
+            let y = frame
+                .f64(series.column.get_ref())
+                .expect("validated column");
             let x = match &series.x {
                 Some(c) => frame.f64(c.get_ref()).expect("validated column"),
                 None => x,
@@ -219,7 +223,12 @@ fn aggregate_lines(
                 }
                 .expect("validated column");
                 let y = f.f64(series.column.get_ref()).expect("validated column");
-                pooled.extend(x.iter().copied().zip(y.iter().copied()).filter(|(_, v)| !v.is_nan()));
+                pooled.extend(
+                    x.iter()
+                        .copied()
+                        .zip(y.iter().copied())
+                        .filter(|(_, v)| !v.is_nan()),
+                );
             }
             pooled.sort_by(|a, b| a.0.total_cmp(&b.0));
             let mut points = Vec::new();

@@ -78,7 +78,9 @@ pub(super) fn parse_collect(
     let raw = RawCollect::deserialize(de).map_err(|e| src.toml_error(&e))?;
     let robot = Robot::load(&PathBuf::from(&raw.robot))?;
     let fraction = raw.expert_fraction.unwrap_or(0.02);
-    let [lo, hi] = raw.hold.map_or([2, 10], |[a, b]| [a.0 as usize, b.0 as usize]);
+    let [lo, hi] = raw
+        .hold
+        .map_or([2, 10], |[a, b]| [a.0 as usize, b.0 as usize]);
     if !(0.0..=1.0).contains(&fraction) || lo > hi {
         return Err(src.error(
             None,
@@ -267,10 +269,7 @@ pub(super) fn run_fit(config: &FitStageConfig, ctx: &StageContext) -> Result<()>
         if n as usize > data.len() {
             return Err(crate::error::Error::Stage {
                 stage: "fit".into(),
-                message: format!(
-                    "asked for {n} sequences, the input has {}",
-                    data.len()
-                ),
+                message: format!("asked for {n} sequences, the input has {}", data.len()),
             });
         }
         data.truncate(n as usize);
@@ -289,8 +288,14 @@ pub(super) fn run_fit(config: &FitStageConfig, ctx: &StageContext) -> Result<()>
         "samples",
         vec![data.iter().map(|q| q.act.len()).sum::<usize>() as f64],
     );
-    s.push_f64("final_train_loss", vec![last.map_or(f64::NAN, |e| e.train_loss)]);
-    s.push_f64("final_val_loss", vec![last.map_or(f64::NAN, |e| e.val_loss)]);
+    s.push_f64(
+        "final_train_loss",
+        vec![last.map_or(f64::NAN, |e| e.train_loss)],
+    );
+    s.push_f64(
+        "final_val_loss",
+        vec![last.map_or(f64::NAN, |e| e.val_loss)],
+    );
     s.write(ctx.out_dir, "summary")?;
     let initial = Frame::read_parquet(&dir.join("initial.parquet"))?;
     initial.write(ctx.out_dir, "initial")
@@ -343,7 +348,10 @@ pub(super) fn parse_validate(
 ) -> Result<Parsed, InputError> {
     let raw = RawValidate::deserialize(de).map_err(|e| src.toml_error(&e))?;
     if raw.horizons.is_empty() {
-        return Err(src.error(Some(raw.model.span()), "validate: expected at least one horizon"));
+        return Err(src.error(
+            Some(raw.model.span()),
+            "validate: expected at least one horizon",
+        ));
     }
     Ok(Parsed {
         config: super::StageConfig::Validate(ValidateStageConfig {
@@ -388,7 +396,14 @@ pub(super) fn run_validate(config: &ValidateStageConfig, ctx: &StageContext) -> 
         } else {
             multi_step(&truth, &pred, &range)
         };
-        rows.push([h as f64, h as f64 * ts, train_sequences, r, e, truth.len() as f64]);
+        rows.push([
+            h as f64,
+            h as f64 * ts,
+            train_sequences,
+            r,
+            e,
+            truth.len() as f64,
+        ]);
     }
     let mut t = Frame::new();
     for (k, name) in validate_files()[0].1.iter().enumerate() {
