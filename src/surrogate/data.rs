@@ -37,7 +37,7 @@ pub struct CollectConfig {
     pub sequences: usize,
     /// Control steps per sequence at most (L).
     pub steps: usize,
-    /// Fraction of expert-gait sequences (0.02 [P]); the first ⌈f·N⌉ sequences.
+    /// Fraction of expert-gait sequences (0.02 [P]), spread evenly (see [`Self::is_expert`]).
     pub expert_fraction: f64,
     pub hold_min: usize,
     pub hold_max: usize,
@@ -45,16 +45,19 @@ pub struct CollectConfig {
 }
 
 impl CollectConfig {
-    /// Number of expert sequences.
-    pub fn experts(&self) -> usize {
-        (self.expert_fraction * self.sequences as f64).ceil() as usize
+    /// Whether sequence i is an expert sequence: where ⌊(i + 1)·f⌋ steps up, i.e. every
+    /// 1/f-th sequence. Spread this way, the first N sequences of any collection (which is
+    /// how `fit` takes smaller datasets) hold ⌊N·f⌋ expert sequences, the same fraction.
+    pub fn is_expert(&self, i: usize) -> bool {
+        let f = self.expert_fraction;
+        ((i + 1) as f64 * f + 1e-9).floor() > (i as f64 * f + 1e-9).floor()
     }
 }
 
 /// Collects sequence `i` on `env`.
 fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> Sequence {
     let mut rng = Stream::indexed(seed, streams::COLLECT, i as u64);
-    let expert = i < config.experts();
+    let expert = config.is_expert(i);
     let mut obs = vec![env.reset(rng.next_u64())];
     let mut act = Vec::new();
     let channels = env.action_dim();

@@ -32,12 +32,23 @@ fn collection_does_not_depend_on_the_number_of_threads() {
     let one = collect(&cfg, 3, 1);
     let two = collect(&cfg, 3, 2);
     assert_eq!(one, two);
-    assert!(one[0].expert && !one[1].expert);
+    // A quarter expert: sequences 3, 7, 11, ...
+    assert!(!one[0].expert && !one[1].expert && !one[2].expert && one[3].expert);
     assert_eq!(one[0].act.len(), 12);
     assert_eq!(one[0].obs.len(), 13);
     // The expert's first action is the gait's first knot; random actions are held ≥ 2 steps.
-    assert_eq!(one[0].act[0], vec![0.5, 0.0, 0.5, 1.0]);
+    assert_eq!(one[3].act[0], vec![0.5, 0.0, 0.5, 1.0]);
     assert_eq!(one[1].act[0], one[1].act[1]);
+    let every = |f: f64, n: usize| {
+        let cfg = CollectConfig {
+            expert_fraction: f,
+            ..tiny(n, 1)
+        };
+        (0..n).filter(|&i| cfg.is_expert(i)).collect::<Vec<_>>()
+    };
+    assert_eq!(every(0.02, 250), vec![49, 99, 149, 199, 249]);
+    assert_eq!(every(1.0, 3), vec![0, 1, 2]);
+    assert!(every(0.0, 10).is_empty());
 }
 
 #[test]
