@@ -24,7 +24,7 @@ use crate::surrogate::metrics::{multi_step, ranges};
 use crate::surrogate::model::{Arch, ACTION, STATE};
 use crate::surrogate::{fit, FitConfig, Surrogate};
 
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Names of the 10 state and 4 action components.
 pub const STATE_NAMES: [&str; STATE] = [
