@@ -16,6 +16,15 @@ use crate::gait::{expert_trot, EXPERT_PERIOD_S};
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, SoftqEnv};
 
+/// Prints a report as one JSON object.
+fn print_json(report: &impl Serialize) -> Result<()> {
+    println!(
+        "{}",
+        serde_json::to_string(report).expect("plain data serialises")
+    );
+    Ok(())
+}
+
 /// One measured configuration.
 #[derive(Debug, Clone, Serialize)]
 pub struct SimRun {
@@ -131,11 +140,7 @@ pub fn bench_sim(
         runs,
     };
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).expect("plain data serialises")
-        );
-        return Ok(());
+        return print_json(&report);
     }
     println!(
         "softq bench sim: {}, expert trot, {} s simulated, median of {} (one core)\n",
@@ -217,11 +222,7 @@ pub fn bench_sac(json: bool) -> Result<()> {
         kernel: crate::tensor::gemm::Kernel::best().name(),
     };
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).expect("plain data serialises")
-        );
-        return Ok(());
+        return print_json(&report);
     }
     println!(
         "softq bench sac: one SAC update (twin critics, actor and temperature every update, \
@@ -330,11 +331,7 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
         speedup_batched: batched_rate / sim_rate,
     };
     if json {
-        println!(
-            "{}",
-            serde_json::to_string(&report).expect("plain data serialises")
-        );
-        return Ok(());
+        return print_json(&report);
     }
     println!("softq bench surrogate: environment steps per second, one thread, same run\n");
     println!("| environment | steps/s | vs the simulator |");

@@ -146,20 +146,25 @@ impl Critic {
     /// Adds the parameter gradients for dL/dQ = `dq`, without the input gradients (nothing
     /// upstream of a critic learns from them in SAC's critic step).
     pub fn accumulate(&mut self, dq: &Matrix, cache: &CriticCache) {
-        let dj = self.head.backward(dq, &cache.head);
-        let (d_o, d_a) = match self.join {
-            Join::Concat => (
-                dj.columns(0, cache.obs_width),
-                dj.columns(cache.obs_width, dj.cols),
-            ),
-            Join::Add => (dj.clone(), dj),
-        };
-        self.obs.backward_with(&d_o, &cache.obs, Grads::Params);
-        self.act.backward_with(&d_a, &cache.act, Grads::Params);
+        self.backward_with(dq, cache, Grads::Params);
     }
 
     /// Adds the parameter gradients for dL/dQ = `dq`; returns (dL/d obs, dL/d act).
     pub fn backward(&mut self, dq: &Matrix, cache: &CriticCache) -> (Matrix, Matrix) {
+        let (d_obs, d_act) = self.backward_with(dq, cache, Grads::All);
+        (
+            d_obs.expect("input gradient"),
+            d_act.expect("input gradient"),
+        )
+    }
+
+    /// Head, then both paths, computing what `want` asks for.
+    fn backward_with(
+        &mut self,
+        dq: &Matrix,
+        cache: &CriticCache,
+        want: Grads,
+    ) -> (Option<Matrix>, Option<Matrix>) {
         let dj = self.head.backward(dq, &cache.head);
         let (d_o, d_a) = match self.join {
             Join::Concat => (
@@ -168,9 +173,10 @@ impl Critic {
             ),
             Join::Add => (dj.clone(), dj),
         };
-        let d_obs = self.obs.backward(&d_o, &cache.obs);
-        let d_act = self.act.backward(&d_a, &cache.act);
-        (d_obs, d_act)
+        (
+            self.obs.backward_with(&d_o, &cache.obs, want),
+            self.act.backward_with(&d_a, &cache.act, want),
+        )
     }
 }
 
