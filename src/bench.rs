@@ -277,7 +277,10 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
     use crate::surrogate::model::{Arch, Net, Normaliser, INPUT, STATE};
     use crate::surrogate::Surrogate;
     let robot = Robot::load(robot_path)?;
-    let mut sim = SoftqEnv::new(&robot, EnvOptions::training(&robot));
+    // Both sides with the training noise on, as in MBRL.
+    let mut options = EnvOptions::training(&robot);
+    options.noise = true;
+    let mut sim = SoftqEnv::new(&robot, options);
     let s0 = sim.reset(0);
     let mut k = 0usize;
     let sim_rate = rate(|| {
@@ -333,7 +336,9 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
     if json {
         return print_json(&report);
     }
-    println!("softq bench surrogate: environment steps per second, one thread, same run\n");
+    println!(
+        "softq bench surrogate: environment steps per second, observation noise on, one thread, same run\n"
+    );
     println!("| environment | steps/s | vs the simulator |");
     println!("|---|---|---|");
     println!(
