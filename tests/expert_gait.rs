@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{digests, scratch, softq, stderr, stdout};
+use common::{digest_lines, digests, scratch, softq, stderr, stdout};
 
 #[test]
 fn quick_profile_table_snapshot_and_digest() {
@@ -20,11 +20,10 @@ fn quick_profile_table_snapshot_and_digest() {
             .unwrap();
     insta::assert_snapshot!("expert_gait_quick_inverse", check);
     // Exact bits: the digests of both artifacts (rounded tables above can hide a last-bit change).
-    let d: Vec<String> = digests(&dir.join("results"))
-        .iter()
-        .map(|(h, d)| format!("{} {}", &h[..12], d))
-        .collect();
-    insta::assert_snapshot!("expert_gait_quick_digests", d.join("\n"));
+    insta::assert_snapshot!(
+        "expert_gait_quick_digests",
+        digest_lines(&dir.join("results"))
+    );
     for name in ["expert_gait.svg", "expert_gait.png"] {
         assert!(
             dir.join("figures/expert_gait").join(name).is_file(),

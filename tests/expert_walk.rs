@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{digests, scratch, softq, stderr};
+use common::{csv_row, digest_lines, digests, scratch, softq, stderr};
 
 #[test]
 fn quick_profile_metrics_snapshot_digest_and_figures() {
@@ -16,11 +16,10 @@ fn quick_profile_metrics_snapshot_digest_and_figures() {
     let md = std::fs::read_to_string(dir.join("results/expert_walk/benchmark_expert.md")).unwrap();
     insta::assert_snapshot!("expert_walk_quick_metrics", md);
     // The golden digest of the whole 2 s trace (every bit of every column), metrics and pictures.
-    let d: Vec<String> = digests(&dir.join("results"))
-        .iter()
-        .map(|(h, d)| format!("{} {}", &h[..12], d))
-        .collect();
-    insta::assert_snapshot!("expert_walk_quick_digests", d.join("\n"));
+    insta::assert_snapshot!(
+        "expert_walk_quick_digests",
+        digest_lines(&dir.join("results"))
+    );
     for name in ["foot_trajectories", "forward_speed", "robot"] {
         for ext in ["svg", "png"] {
             let f = dir.join(format!("figures/expert_walk/{name}.{ext}"));
@@ -29,17 +28,9 @@ fn quick_profile_metrics_snapshot_digest_and_figures() {
     }
 
     // The quick metrics, read back: the expert walks forward without failing.
-    let csv =
-        std::fs::read_to_string(dir.join("results/expert_walk/benchmark_expert.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let ours: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let get = |name: &str| -> f64 {
-        ours[header.iter().position(|h| *h == name).unwrap()]
-            .parse()
-            .unwrap()
-    };
-    assert_eq!(ours[0], "softq");
+    let ours = csv_row(&dir.join("results/expert_walk/benchmark_expert.csv"), 0);
+    let get = |name: &str| -> f64 { ours(name).parse().unwrap() };
+    assert_eq!(ours("source"), "softq");
     assert!((0.03..0.3).contains(&get("speed_m_s")));
     assert_eq!(get("failed"), 0.0);
     assert!((get("swing_period_s") - 0.8).abs() < 0.05);

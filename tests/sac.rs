@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{digests, scratch, softq, stderr};
+use common::{csv_row, digest_lines, digests, scratch, softq, stderr};
 
 #[test]
 fn quick_point_mass_run_snapshot_and_digest() {
@@ -21,11 +21,10 @@ fn quick_point_mass_run_snapshot_and_digest() {
     assert!(out.status.success(), "{}", stderr(&out));
     let md = std::fs::read_to_string(dir.join("results/sac_point_mass/summary.md")).unwrap();
     insta::assert_snapshot!("sac_point_mass_quick_summary", md);
-    let d: Vec<String> = digests(&dir.join("results"))
-        .iter()
-        .map(|(h, d)| format!("{} {}", &h[..12], d))
-        .collect();
-    insta::assert_snapshot!("sac_point_mass_quick_digests", d.join("\n"));
+    insta::assert_snapshot!(
+        "sac_point_mass_quick_digests",
+        digest_lines(&dir.join("results"))
+    );
     for f in ["learning_curve.svg", "learning_curve.png", "training.svg"] {
         assert!(dir.join("figures/sac_point_mass").join(f).is_file(), "{f}");
     }
@@ -97,16 +96,8 @@ fn post_training_starts_from_the_saved_agent_and_replay() {
     std::fs::write(&spec, POST).unwrap();
     let out = softq(&dir, &["run", spec.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let csv = std::fs::read_to_string(dir.join("results/post_fixture/post.csv")).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let row: Vec<f64> = lines
-        .next()
-        .unwrap()
-        .split(',')
-        .map(|v| v.parse().unwrap())
-        .collect();
-    let get = |n: &str| row[header.iter().position(|h| *h == n).unwrap()];
+    let row = csv_row(&dir.join("results/post_fixture/post.csv"), 0);
+    let get = |n: &str| -> f64 { row(n).parse().unwrap() };
     // 2 episodes of 20 steps here, one update per step, on top of `pre`'s updates: 3 episodes
     // of 20 steps, updating from the step that ends the 20-step warm-up on (60 − 20 + 1 = 41).
     assert_eq!(get("episodes"), 2.0);

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{digests, scratch, softq, stderr};
+use common::{digest_lines, digests, scratch, softq, stderr};
 
 const SPECS: [&str; 2] = [
     "experiments/surrogate_dataset_size.toml",
@@ -40,11 +40,10 @@ fn quick_surrogate_experiments_snapshot_share_data_and_are_deterministic() {
         tables.push_str(&std::fs::read_to_string(dir.join("results").join(t)).unwrap());
     }
     insta::assert_snapshot!("surrogate_quick_tables", tables);
-    let d: Vec<String> = digests(&dir.join("results"))
-        .iter()
-        .map(|(h, d)| format!("{} {}", &h[..12], d))
-        .collect();
-    insta::assert_snapshot!("surrogate_quick_digests", d.join("\n"));
+    insta::assert_snapshot!(
+        "surrogate_quick_digests",
+        digest_lines(&dir.join("results"))
+    );
     for f in [
         "surrogate_dataset_size/size_t_a_one_step.svg",
         "surrogate_dataset_size/size_t_b_multi_step.png",

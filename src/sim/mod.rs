@@ -25,7 +25,7 @@ use rapier3d::prelude::*;
 
 use crate::kinematics::{tendon_displacements, LegPose};
 use crate::robot::Robot;
-pub use env::{ActionSpace, EnvOptions, SoftqEnv};
+pub use env::{add_noise, termination, ActionSpace, EnvOptions, SoftqEnv};
 use tendon::{drive_stiffness, leg_tensions, spring_load, JointLoad, Servos};
 
 /// Build options beyond the robot file.

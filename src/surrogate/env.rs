@@ -5,9 +5,10 @@
 
 use super::model::STATE;
 use super::Surrogate;
-use crate::env::{Env, Info, Step, Termination};
+use crate::env::{Env, Info, Step};
 use crate::rng::{streams, Stream};
 use crate::robot::Robot;
+use crate::sim::{add_noise, termination};
 
 /// One copy's state: the window of (s, a) rows the network sees, and the current state.
 #[derive(Debug, Clone)]
@@ -69,18 +70,9 @@ impl SurrogateBatch {
     }
 
     fn observe(&mut self, i: usize, state: &[f64]) -> Vec<f64> {
-        let s = &self.robot.sensing;
         let mut obs = state.to_vec();
         if self.noise {
-            let sd = [s.noise_var_angle, s.noise_var_velocity, s.noise_var_force].map(libm::sqrt);
-            for (k, o) in obs.iter_mut().enumerate() {
-                let g = match k {
-                    0..3 => 0,
-                    3..6 => 1,
-                    _ => 2,
-                };
-                *o += sd[g] * self.lanes[i].noise.normal();
-            }
+            add_noise(&mut obs, &self.robot.sensing, &mut self.lanes[i].noise);
         }
         obs
     }
@@ -111,14 +103,8 @@ impl SurrogateBatch {
             let rpy = [0, 1, 2].map(|k| state[k] / sens.gain_angle[k]);
             let velocity = [3, 4, 5].map(|k| state[k] / sens.gain_velocity);
             let foot_force = [6, 7, 8, 9].map(|k| state[k] / sens.gain_force);
-            let term = &self.robot.termination;
-            let termination = if rpy[0].abs() > term.max_roll {
-                Some(Termination::Roll)
-            } else if rpy[1].abs() > term.max_pitch {
-                Some(Termination::Pitch)
-            } else {
-                None
-            };
+            // The surrogate predicts no leg pose, so only roll and pitch can end an episode.
+            let termination = termination(rpy, None, &self.robot.termination);
             out.push(Step {
                 obs,
                 done: termination.is_some(),

@@ -83,3 +83,32 @@ pub fn snapshot_tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     out.sort();
     out
 }
+
+/// The digests as snapshot text: `<hash prefix> <digest>` per artifact, one per line.
+pub fn digest_lines(results: &Path) -> String {
+    digests(results)
+        .iter()
+        .map(|(h, d)| format!("{} {}", &h[..12], d))
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Row `row` (0 = first data row) of a CSV written by softq, as a lookup by column name.
+pub fn csv_row(path: &Path, row: usize) -> impl Fn(&str) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    let values: Vec<String> = lines
+        .nth(row)
+        .unwrap()
+        .split(',')
+        .map(String::from)
+        .collect();
+    move |name: &str| {
+        let i = header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name}"));
+        values[i].clone()
+    }
+}
