@@ -92,10 +92,10 @@ fn main() {
     ] {
         let a = random(a_len, &mut rng);
         let b = random(b_len, &mut rng);
-        let mut c = vec![0.0f32; g.m * g.n];
-        let flops = 2.0 * (g.m * g.k * g.n) as f64;
+        let mut c = vec![0.0f32; g.m() * g.n()];
+        let flops = 2.0 * (g.m() * g.k() * g.n()) as f64;
         let s = time(|| g.run(&a, &b, &mut c));
-        backward.push((name, g.m, g.k, g.n, flops / s / 1e9));
+        backward.push((name, g.m(), g.k(), g.n(), flops / s / 1e9));
     }
 
     let mut nets = Vec::new();

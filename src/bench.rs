@@ -169,7 +169,7 @@ pub fn bench_sim(
 pub struct SacBench {
     pub batch_256_ms_per_update: f64,
     pub batch_4096_ms_per_update: f64,
-    /// Stable-Baselines3 2.x on PyTorch CPU, one thread, similar networks (FINDINGS.md):
+    /// Stable-Baselines3 2.x on PyTorch CPU, one thread, similar networks, measured on a 2-core machine in December 2026:
     /// about 9.8 ms at batch 256 and 81–89 ms at batch 4096.
     pub sb3_reference_ms: [f64; 2],
     pub kernel: &'static str,

@@ -203,14 +203,44 @@ fn run_and_render(
         "{} stage(s): {computed} computed, {cached} cached",
         plan.nodes.len()
     );
-    let paths = Paths {
+    let entries = render_all(cli, experiments, &plan, &store, false)?;
+    if write_report {
+        println!(
+            "wrote {}",
+            report::write_report(&entries, &paths(cli))?.display()
+        );
+    }
+    match summary.error {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+fn paths(cli: &Cli) -> Paths {
+    Paths {
         results: cli.results.clone(),
         figures: cli.figures.clone(),
-    };
+    }
+}
+
+/// Renders every experiment whose stages are all in the store (verifying their artifacts
+/// first when `verify`: the runner has not just checked them).
+fn render_all(
+    cli: &Cli,
+    experiments: Vec<Experiment>,
+    plan: &Plan,
+    store: &Store,
+    verify: bool,
+) -> Result<Vec<ReportEntry>> {
     let mut entries = Vec::new();
     for (exp, eplan) in experiments.into_iter().zip(&plan.experiments) {
-        let rendered = if report::complete(eplan, &plan, &store) {
-            let r = report::render_experiment(&exp, eplan, &plan, &store, &paths)?;
+        let rendered = if report::complete(eplan, plan, store) {
+            if verify {
+                for hash in eplan.points.iter().flat_map(|p| p.values()) {
+                    store.verify(plan.node(hash).expect("planned"))?;
+                }
+            }
+            let r = report::render_experiment(&exp, eplan, plan, store, &paths(cli))?;
             for path in r.tables.iter().chain(&r.figures) {
                 println!("wrote {}", path.display());
             }
@@ -223,85 +253,14 @@ fn run_and_render(
             rendered,
         });
     }
-    if write_report {
-        println!(
-            "wrote {}",
-            report::write_report(&entries, &paths)?.display()
-        );
-    }
-    match summary.error {
-        Some(e) => Err(e),
-        None => Ok(()),
-    }
+    Ok(entries)
 }
 
 pub fn execute(cli: &Cli) -> Result<()> {
     match &cli.command {
-        Command::List => {
-            for file in spec_files(&cli.experiments)? {
-                let exp = spec::load(&file, Profile::Standard, &[])?;
-                println!(
-                    "{:<28} {:<40} {}",
-                    exp.name,
-                    exp.reproduces.join(", "),
-                    exp.title
-                );
-            }
-            Ok(())
-        }
-        Command::Check { files, spec } => {
-            // The chosen profile first (its errors are the ones the user asked about), then the
-            // others, so that a broken override in `paper` is caught before an hours-long run.
-            let chosen: Profile = spec.profile.parse()?;
-            let experiments = load_all(files, chosen.as_str(), &spec.sets)?;
-            for other in Profile::ALL.into_iter().filter(|p| *p != chosen) {
-                load_all(files, other.as_str(), &spec.sets)?;
-            }
-            for exp in experiments {
-                let stages: usize = exp.points.iter().map(|p| p.stages.len()).sum();
-                println!(
-                    "{}: ok ({} grid point(s), {stages} stage instance(s) in profile {}; all profiles valid)",
-                    exp.path.display(),
-                    exp.points.len(),
-                    exp.profile
-                );
-            }
-            Ok(())
-        }
-        Command::Plan { file, spec } => {
-            let experiments = load_all(std::slice::from_ref(file), &spec.profile, &spec.sets)?;
-            let plan = Plan::build(&experiments);
-            let store = Store::new(&cli.results);
-            let to_run = plan.nodes.iter().filter(|n| !store.has(n)).count();
-            println!(
-                "{} (profile {}): {} stage(s), {to_run} to run, {} cached",
-                experiments[0].name,
-                experiments[0].profile,
-                plan.nodes.len(),
-                plan.nodes.len() - to_run
-            );
-            for node in &plan.nodes {
-                let state = if store.has(node) { "cached" } else { "to run" };
-                let inputs: Vec<String> = node
-                    .inputs
-                    .iter()
-                    .map(|(r, h)| format!("{r}={}", &h[..12]))
-                    .collect();
-                let inputs = if inputs.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ← {}", inputs.join(", "))
-                };
-                println!(
-                    "  {:<12} {}  {:<7} {}{inputs}",
-                    node.kind(),
-                    node.short(),
-                    state,
-                    node.users.join("; ")
-                );
-            }
-            Ok(())
-        }
+        Command::List => list(cli),
+        Command::Check { files, spec } => check(files, spec),
+        Command::Plan { file, spec } => plan(cli, file, spec),
         Command::Run { files, spec, exec } => {
             let experiments = load_all(files, &spec.profile, &spec.sets)?;
             run_and_render(cli, experiments, exec, false)
@@ -315,83 +274,131 @@ pub fn execute(cli: &Cli) -> Result<()> {
             let plan = Plan::build(&experiments);
             let store = Store::new(&cli.results);
             let _lock = Lock::acquire(&cli.results)?;
-            let paths = Paths {
-                results: cli.results.clone(),
-                figures: cli.figures.clone(),
-            };
-            let mut entries = Vec::new();
-            for (exp, eplan) in experiments.into_iter().zip(&plan.experiments) {
-                let rendered = if report::complete(eplan, &plan, &store) {
-                    for node in eplan
-                        .points
-                        .iter()
-                        .flat_map(|p| p.values())
-                        .filter_map(|h| plan.node(h))
-                    {
-                        store.verify(node)?;
-                    }
-                    Some(report::render_experiment(
-                        &exp, eplan, &plan, &store, &paths,
-                    )?)
-                } else {
-                    None
-                };
-                entries.push(ReportEntry {
-                    experiment: exp,
-                    rendered,
-                });
-            }
+            let entries = render_all(cli, experiments, &plan, &store, true)?;
             println!(
                 "wrote {}",
-                report::write_report(&entries, &paths)?.display()
+                report::write_report(&entries, &paths(cli))?.display()
             );
             Ok(())
         }
-        Command::Bench { what } => match what {
-            BenchCommand::Sim {
-                robot,
-                seconds,
-                repeats,
-                sweep,
-                json,
-            } => {
-                if !(seconds.is_finite() && *seconds > 0.0) || *repeats == 0 {
-                    return Err(InputError::bare(
-                        "bench sim: expected --seconds > 0 and --repeats >= 1",
-                    )
-                    .into());
-                }
-                crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
+        Command::Bench { what } => bench(what),
+        Command::Clean { all } => clean(cli, *all),
+    }
+}
+
+fn list(cli: &Cli) -> Result<()> {
+    for file in spec_files(&cli.experiments)? {
+        let exp = spec::load(&file, Profile::Standard, &[])?;
+        println!(
+            "{:<28} {:<40} {}",
+            exp.name,
+            exp.reproduces.join(", "),
+            exp.title
+        );
+    }
+    Ok(())
+}
+
+/// Validates the chosen profile first (its errors are the ones the user asked about), then the
+/// others, so that a broken override in `paper` is caught before an hours-long run.
+fn check(files: &[PathBuf], spec: &SpecArgs) -> Result<()> {
+    let chosen: Profile = spec.profile.parse()?;
+    let experiments = load_all(files, chosen.as_str(), &spec.sets)?;
+    for other in Profile::ALL.into_iter().filter(|p| *p != chosen) {
+        load_all(files, other.as_str(), &spec.sets)?;
+    }
+    for exp in experiments {
+        let stages: usize = exp.points.iter().map(|p| p.stages.len()).sum();
+        println!(
+            "{}: ok ({} grid point(s), {stages} stage instance(s) in profile {}; all profiles valid)",
+            exp.path.display(),
+            exp.points.len(),
+            exp.profile
+        );
+    }
+    Ok(())
+}
+
+fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
+    let experiments = load_all(&[file.to_path_buf()], &spec.profile, &spec.sets)?;
+    let plan = Plan::build(&experiments);
+    let store = Store::new(&cli.results);
+    let to_run = plan.nodes.iter().filter(|n| !store.has(n)).count();
+    println!(
+        "{} (profile {}): {} stage(s), {to_run} to run, {} cached",
+        experiments[0].name,
+        experiments[0].profile,
+        plan.nodes.len(),
+        plan.nodes.len() - to_run
+    );
+    for node in &plan.nodes {
+        let state = if store.has(node) { "cached" } else { "to run" };
+        let inputs: Vec<String> = node
+            .inputs
+            .iter()
+            .map(|(r, h)| format!("{r}={}", &h[..12]))
+            .collect();
+        let inputs = if inputs.is_empty() {
+            String::new()
+        } else {
+            format!(" ← {}", inputs.join(", "))
+        };
+        println!(
+            "  {:<12} {}  {:<7} {}{inputs}",
+            node.kind(),
+            node.short(),
+            state,
+            node.users.join("; ")
+        );
+    }
+    Ok(())
+}
+
+fn bench(what: &BenchCommand) -> Result<()> {
+    match what {
+        BenchCommand::Sim {
+            robot,
+            seconds,
+            repeats,
+            sweep,
+            json,
+        } => {
+            if !(seconds.is_finite() && *seconds > 0.0) || *repeats == 0 {
+                return Err(InputError::bare(
+                    "bench sim: expected --seconds > 0 and --repeats >= 1",
+                )
+                .into());
             }
-            BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
-            BenchCommand::Surrogate { robot, json } => crate::bench::bench_surrogate(robot, *json),
-        },
-        Command::Clean { all } => {
-            let _lock = Lock::acquire(&cli.results)?;
-            let cache = Store::new(&cli.results).cache();
-            if cache.exists() {
-                std::fs::remove_dir_all(&cache).ctx(|| format!("removing {}", cache.display()))?;
-                println!("removed {}", cache.display());
-            }
-            if *all {
-                for file in spec_files(&cli.experiments).unwrap_or_default() {
-                    if let Ok(exp) = spec::load(&file, Profile::Standard, &[]) {
-                        for dir in [cli.results.join(&exp.name), cli.figures.join(&exp.name)] {
-                            if dir.exists() {
-                                std::fs::remove_dir_all(&dir)
-                                    .ctx(|| format!("removing {}", dir.display()))?;
-                                println!("removed {}", dir.display());
-                            }
-                        }
+            crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
+        }
+        BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
+        BenchCommand::Surrogate { robot, json } => crate::bench::bench_surrogate(robot, *json),
+    }
+}
+
+fn clean(cli: &Cli, all: bool) -> Result<()> {
+    let _lock = Lock::acquire(&cli.results)?;
+    let cache = Store::new(&cli.results).cache();
+    if cache.exists() {
+        std::fs::remove_dir_all(&cache).ctx(|| format!("removing {}", cache.display()))?;
+        println!("removed {}", cache.display());
+    }
+    if all {
+        for file in spec_files(&cli.experiments).unwrap_or_default() {
+            if let Ok(exp) = spec::load(&file, Profile::Standard, &[]) {
+                for dir in [cli.results.join(&exp.name), cli.figures.join(&exp.name)] {
+                    if dir.exists() {
+                        std::fs::remove_dir_all(&dir)
+                            .ctx(|| format!("removing {}", dir.display()))?;
+                        println!("removed {}", dir.display());
                     }
                 }
-                let report = cli.results.join("REPORT.md");
-                if report.exists() {
-                    std::fs::remove_file(&report)
-                        .ctx(|| format!("removing {}", report.display()))?;
-                }
             }
-            Ok(())
+        }
+        let report = cli.results.join("REPORT.md");
+        if report.exists() {
+            std::fs::remove_file(&report).ctx(|| format!("removing {}", report.display()))?;
         }
     }
+    Ok(())
 }

@@ -6,6 +6,9 @@
 //! frame), four foot contact forces (FL, FR, RR, RL), each multiplied by its normalisation gain,
 //! optionally with the training noise. Actions are normalised to [0, 1].
 
+use crate::rng::Stream;
+use crate::robot::{Sensing, Termination as TerminationRules};
+
 /// What one environment step reports beyond the observation, in SI units. Everything the
 /// reward (eq. 12) and the metrics (eq. 13, COT) need.
 #[derive(Debug, Clone, PartialEq)]
@@ -84,4 +87,44 @@ pub trait Env {
     fn reset(&mut self, seed: u64) -> Vec<f64>;
     /// Applies `action` for one sampling period.
     fn step(&mut self, action: &[f64]) -> Step;
+}
+
+// ---- rules every environment shares ------------------------------------------------------
+
+/// Adds the paper's training noise to a normalised observation (roll, pitch, yaw; three
+/// velocities; four forces), one normal per element from `rng`, in order (§4: variances of the
+/// angles, velocities and forces from the robot file).
+pub fn add_noise(obs: &mut [f64], sens: &Sensing, rng: &mut Stream) {
+    let sd = [
+        sens.noise_var_angle,
+        sens.noise_var_velocity,
+        sens.noise_var_force,
+    ]
+    .map(libm::sqrt);
+    for (i, o) in obs.iter_mut().enumerate() {
+        let group = match i {
+            0..3 => 0,
+            3..6 => 1,
+            _ => 2,
+        };
+        *o += sd[group] * rng.normal();
+    }
+}
+
+/// The termination rules of the robot file: |roll|, |pitch| and (when known) the largest
+/// commanded bend α_b.
+pub fn termination(
+    rpy: [f64; 3],
+    max_bend: Option<f64>,
+    t: &TerminationRules,
+) -> Option<Termination> {
+    if rpy[0].abs() > t.max_roll {
+        Some(Termination::Roll)
+    } else if rpy[1].abs() > t.max_pitch {
+        Some(Termination::Pitch)
+    } else if max_bend.is_some_and(|b| b > t.max_bend) {
+        Some(Termination::Bend)
+    } else {
+        None
+    }
 }

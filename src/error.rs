@@ -1,5 +1,5 @@
 //! Error types: user mistakes ([`InputError`], exit code 2) apart from failures of a stage or of
-//! the machine (exit code 1). `anyhow` and exit codes live only in `main`.
+//! the machine (exit code 1). Exit codes are mapped only in `main`.
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -63,20 +63,31 @@ impl fmt::Display for InputError {
 
 impl std::error::Error for InputError {}
 
+/// Every error softq returns. Each variant's message is its own; causes hang off
+/// [`std::error::Error::source`], and [`Error::chain`] joins them into the one line users see.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// Bad input: exit code 2, nothing written.
-    #[error("{0}")]
+    #[error(transparent)]
     Input(#[from] InputError),
-    /// A stage ran and failed (a NaN, a diverging loss, a bug): exit code 1.
-    #[error("stage {stage} failed: {message}")]
-    Stage { stage: String, message: String },
+    /// A stage's computation failed (a NaN, a diverging loss, inputs that do not fit): exit
+    /// code 1. Stages say what went wrong; the runner wraps it in [`Error::Stage`] with the name.
+    #[error("{0}")]
+    Failed(String),
+    /// Which stage failed, with why as the source.
+    #[error("stage {stage} failed")]
+    Stage {
+        stage: String,
+        #[source]
+        source: Box<Error>,
+    },
     /// Several stages failed under `--keep-going`.
     #[error("{count} stage(s) failed; first: {first}")]
     Stages { count: usize, first: String },
-    #[error("{context}: {source}")]
+    #[error("{context}")]
     Io {
         context: String,
+        #[source]
         source: std::io::Error,
     },
 }
@@ -88,12 +99,26 @@ impl Error {
             source,
         }
     }
+    pub fn failed(message: impl Into<String>) -> Self {
+        Error::Failed(message.into())
+    }
     /// The process exit code `main` uses for this error.
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Input(_) => 2,
             _ => 1,
         }
+    }
+    /// The error and its causes on one line: `stage train 1a2b… failed: reading x: not found`.
+    pub fn chain(&self) -> String {
+        let mut text = self.to_string();
+        let mut cause = std::error::Error::source(self);
+        while let Some(c) = cause {
+            text.push_str(": ");
+            text.push_str(&c.to_string());
+            cause = c.source();
+        }
+        text
     }
 }
 

@@ -1,5 +1,11 @@
 //! Named random streams. Every random number in softq comes from a ChaCha20 stream derived from
-//! a trial seed and a stream name, so that adding a consumer of one stream never shifts another.
+//! a seed and a stream name, so that adding a consumer of one stream never shifts another.
+//!
+//! **Streams are keyed by stage.** A stage does not see the trial seed of its grid point: the
+//! runner hands it [`stage_seed`] of its stage hash, which covers the kind, its resolved config,
+//! its inputs and the trial seed (for kinds that use one). So two stages at the same trial seed
+//! (MBRL and MFRL, or a pre-training and the post-training that starts from it) draw different
+//! numbers, while the same stage reached from two experiments draws the same ones.
 //!
 //! **Derivation rule** (part of the results' identity — changing it changes every result):
 //! the 32-byte ChaCha20 key of stream `name` under trial seed `seed` is
@@ -17,13 +23,23 @@ use sha2::{Digest, Sha256};
 
 /// Well-known stream names (any string is allowed; these keep spelling consistent).
 pub mod streams {
-    pub const SIM: &str = "sim";
     pub const NOISE: &str = "noise";
     pub const INIT: &str = "init";
     pub const REPLAY: &str = "replay";
     pub const POLICY: &str = "policy";
     pub const COLLECT: &str = "collect";
     pub const DROPOUT: &str = "dropout";
+}
+
+/// The seed of a stage's streams: the first 8 bytes, little-endian, of
+/// `SHA-256("softq-stage-seed-v1" ‖ 0x00 ‖ stage hash as hex text)`.
+pub fn stage_seed(stage_hash: &str) -> u64 {
+    let mut h = Sha256::new();
+    h.update(b"softq-stage-seed-v1");
+    h.update([0u8]);
+    h.update(stage_hash.as_bytes());
+    let d: [u8; 32] = h.finalize().into();
+    u64::from_le_bytes(d[..8].try_into().expect("8 bytes"))
 }
 
 /// One named stream.
@@ -111,6 +127,13 @@ mod tests {
     }
 
     /// Golden values: the derivation rule is part of every result's identity.
+    #[test]
+    fn stage_seed_is_frozen() {
+        // Computed independently: python3 hashlib.sha256(b"softq-stage-seed-v1\x00abc").
+        assert_eq!(stage_seed("abc"), 13995080083403408251);
+        assert_ne!(stage_seed("abc"), stage_seed("abd"));
+    }
+
     #[test]
     fn derivation_rule_is_frozen() {
         let mut s = Stream::new(0, "sim");

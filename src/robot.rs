@@ -6,8 +6,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::InputError;
-use crate::spec::value::{Count, Finite, NonNegative, Positive};
-use crate::spec::Source;
+use crate::input::value::{Count, Finite, NonNegative, Positive};
+use crate::input::Source;
 
 /// A validated robot description.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -86,6 +86,13 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("unknown_input_stage", with("from = \"gait\"", "from = \"giat\""), "check", vec![]),
         ("unknown_output_stage", with("stage = \"inverse\"", "stage = \"invers\""), "check", vec![]),
         (
+            "wrong_input_kind",
+            with("periods = 1\n", "periods = 1\n\n[stage.again]\nkind = \"tendon_inverse\"\nfrom = \"inverse\"\n"),
+            "check",
+            vec![],
+        ),
+        ("kind_not_a_string", with("kind = \"gait_table\"", "kind = 3"), "check", vec![]),
+        (
             "cycle",
             with("periods = 1\n", "periods = 1\n\n[stage.a]\nkind = \"tendon_inverse\"\nfrom = \"b\"\n\n[stage.b]\nkind = \"tendon_inverse\"\nfrom = \"a\"\n"),
             "check",

@@ -191,7 +191,7 @@ impl Lstm {
                 }
                 dir.w_ih.d.add_assign(&s.x.t_matmul(&dz));
                 dir.w_hh.d.add_assign(&s.h_prev.t_matmul(&dz));
-                let db = dz.sum_rows();
+                let db = dz.column_sums();
                 for (a, b) in dir.b_ih.d.data.iter_mut().zip(&db) {
                     *a += b;
                 }

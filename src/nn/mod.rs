@@ -140,7 +140,7 @@ impl Linear {
     /// input gradient nobody needs.
     pub fn accumulate(&mut self, dy: &Matrix, x: &Matrix) {
         self.weight.d.add_assign(&x.t_matmul(dy));
-        let db = dy.sum_rows();
+        let db = dy.column_sums();
         for (d, g) in self.bias.d.data.iter_mut().zip(db) {
             *d += g;
         }

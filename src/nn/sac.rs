@@ -1,4 +1,4 @@
-//! The paper's SAC networks (Table structure, PARAMETERS.md):
+//! The paper's SAC networks (Table structure [P]; branch details from the authors' code [S]):
 //! - critic: observation path FC128–ReLU–FC128, action path FC128, joined (concatenated [P] or
 //!   added [S]), then ReLU–FC32–ReLU–FC1 → Q;
 //! - actor: FC256–ReLU–FC256–ReLU, then a mean branch and a std branch (FC128–ReLU–FC each
@@ -26,7 +26,7 @@ pub struct Widths {
 }
 
 impl Widths {
-    /// The paper's networks (Table structure, PARAMETERS.md).
+    /// The paper's networks (Table structure [P]).
     pub const PAPER: Widths = Widths {
         critic_obs: [128, 128],
         critic_act: 128,

@@ -64,7 +64,7 @@ pub fn save(
     module: &mut dyn Module,
     metadata: &BTreeMap<String, String>,
 ) -> Result<()> {
-    crate::runner::write_atomic(path, &to_bytes(module, metadata))
+    crate::artifact::write_atomic(path, &to_bytes(module, metadata))
 }
 
 /// The tensors of a safetensors file: name → (shape, values in row-major order).

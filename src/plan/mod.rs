@@ -3,11 +3,12 @@
 //!
 //! **What the hash covers** (SHA-256 of this text, hex; the same on every machine and run):
 //! ```text
-//! softq-stage-v1
+//! softq-stage-v2
 //! kind=<stage kind>
-//! kind_version=<StageConfig::version>
+//! kind_version=<Stage::VERSION of the kind>
 //! code=softq <crate version>
-//! config=<resolved config as compact JSON: struct field order, shortest round-trip floats>
+//! config=<the kind's resolved config as compact JSON: struct field order, shortest
+//!         round-trip floats; the kind is not repeated in it>
 //! seed=<trial seed, or "none" for kinds that use no randomness>
 //! input.<role>=<input stage hash>      (one line per input, sorted by role)
 //! ```
@@ -66,7 +67,7 @@ pub struct Plan {
 pub fn hash_text(config: &StageConfig, seed: Option<u64>, inputs: &[(String, String)]) -> String {
     let json = serde_json::to_string(config).expect("stage configs serialise");
     let mut text = format!(
-        "softq-stage-v1\nkind={}\nkind_version={}\ncode={CODE_VERSION}\nconfig={json}\nseed={}\n",
+        "softq-stage-v2\nkind={}\nkind_version={}\ncode={CODE_VERSION}\nconfig={json}\nseed={}\n",
         config.kind(),
         config.version(),
         seed.map_or("none".to_string(), |s| s.to_string()),

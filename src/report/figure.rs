@@ -86,7 +86,7 @@ pub fn render(spec: &FigureSpec, panels: &Panels, stem: &Path) -> Result<()> {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, height)).into_drawing_area();
         draw(root, spec, panels).map_err(|e| plot_error(&svg_path, e))?;
     }
-    crate::runner::write_atomic(&svg_path, svg.as_bytes())?;
+    crate::artifact::write_atomic(&svg_path, svg.as_bytes())?;
 
     let png_path = stem.with_extension("png");
     let tmp = stem.with_extension("tmp.png");

@@ -2,16 +2,16 @@
 //! artifact store, its summary, and `results/REPORT.md` over every experiment.
 
 mod figure;
-pub mod frame;
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use frame::{Frame, Values};
+use crate::artifact::{Frame, Values};
 
+use crate::artifact::write_atomic;
 use crate::error::{IoContext, Result};
 use crate::plan::{ExperimentPlan, Plan};
-use crate::runner::{write_atomic, Store};
+use crate::runner::Store;
 use crate::spec::Experiment;
 
 /// Where reports go: `results/<experiment>/` and `figures/<experiment>/`.

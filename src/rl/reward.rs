@@ -1,4 +1,4 @@
-//! The paper's gait reward, eq. 12, as the thesis code implements it [S] (PARAMETERS.md):
+//! The paper's gait reward, eq. 12, as the thesis code implements it [S]:
 //!
 //! r = ε1·T_s/T_f + (1 − ε2·|v_x − v_ref|) − ε3·Σ|a_t − 2a_{t−1} + a_{t−2}|
 //!     − ε4·max(|b1 + b2 − 1| − 0.4, 0)² − ε5·[(0.5 − MA16(b1))² + (MA16(b2) − 0.5)²]

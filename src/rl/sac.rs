@@ -1,5 +1,6 @@
 //! Soft Actor-Critic (Haarnoja et al. 2018, "Soft Actor-Critic Algorithms and Applications"
-//! 2019), as the paper uses it (§2.1, §4.1, Table hyperpara; PARAMETERS.md), top to bottom in
+//! 2019), as the paper uses it (§2.1, §4.1, Table hyperpara [P]; the authors' code [S] where
+//! the paper is silent), top to bottom in
 //! the order of one update. The objective is the paper's eq. 1: the soft value
 //! V(s) = E_{a∼π}[Q(s, a) − α ln π(a | s)].
 //!
@@ -349,7 +350,7 @@ impl Sac {
         let mut nets = safetensors::tensors_of(&mut Pair(&mut self.critics));
         let targets = safetensors::tensors_of(&mut Pair(&mut self.targets));
         nets.extend(targets.into_iter().map(|(k, v)| (format!("target.{k}"), v)));
-        crate::runner::write_atomic(
+        crate::artifact::write_atomic(
             &dir.join("critics.safetensors"),
             &safetensors::tensors_to_bytes(&nets, &meta),
         )?;
@@ -370,7 +371,7 @@ impl Sac {
                 );
             }
         }
-        crate::runner::write_atomic(
+        crate::artifact::write_atomic(
             &dir.join("optimiser.safetensors"),
             &safetensors::tensors_to_bytes(&opt, &meta),
         )?;
@@ -387,7 +388,7 @@ impl Sac {
             ],
         };
         let text = toml::to_string(&state).expect("agent state serialises");
-        crate::runner::write_atomic(&dir.join("agent.toml"), text.as_bytes())
+        crate::artifact::write_atomic(&dir.join("agent.toml"), text.as_bytes())
     }
 
     /// Loads an agent saved by [`Sac::save`]; its streams start from `seed`.

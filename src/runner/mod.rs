@@ -7,14 +7,17 @@ mod store;
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
+use std::path::Path;
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
-pub use store::{file_sha256, write_atomic, Lock, Manifest, Store, MANIFEST};
+pub use store::{Lock, Store};
 
+use crate::artifact::{Frame, Manifest};
 use crate::error::{Error, Result};
 use crate::plan::{Node, Plan};
-use crate::stage::StageContext;
+use crate::rng::stage_seed;
+use crate::stage::{Input, StageContext};
 
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -79,19 +82,27 @@ pub fn execute(store: &Store, plan: &Plan, node: &Node) -> Result<(Manifest, boo
             .inputs
             .iter()
             .map(|(role, hash)| {
+                let input = plan.node(hash).expect("inputs are in the plan");
                 (
                     role.clone(),
-                    store.dir_of(plan.node(hash).expect("inputs are in the plan")),
+                    Input {
+                        dir: store.dir_of(input),
+                        config: &input.config,
+                    },
                 )
             })
             .collect();
         let ctx = StageContext {
             out_dir: &tmp,
-            seed: node.seed.unwrap_or(0),
+            seed: stage_seed(&node.hash),
             inputs,
         };
         let start = Instant::now();
-        if let Err(e) = node.config.run(&ctx) {
+        let ran = node
+            .config
+            .run(&ctx)
+            .and_then(|()| check_declared(node, &tmp));
+        if let Err(e) = ran {
             let _ = std::fs::remove_dir_all(&tmp);
             return Err(e);
         }
@@ -104,9 +115,29 @@ pub fn execute(store: &Store, plan: &Plan, node: &Node) -> Result<(Manifest, boo
         Error::Input(_) => e,
         other => Error::Stage {
             stage: format!("{} {}", node.kind(), node.short()),
-            message: other.to_string(),
+            source: Box::new(other),
         },
     })
+}
+
+/// A stage writes what it declares: every declared table, with exactly its declared columns
+/// (the report and the spec checks rely on the declaration).
+fn check_declared(node: &Node, dir: &Path) -> Result<()> {
+    for (table, columns) in node.config.files() {
+        let path = dir.join(format!("{table}.parquet"));
+        if !path.is_file() {
+            return Err(Error::failed(format!(
+                "declared table `{table}` was not written"
+            )));
+        }
+        let written = Frame::parquet_columns(&path)?;
+        if written != columns {
+            return Err(Error::failed(format!(
+                "table `{table}` has columns {written:?}, declared {columns:?}"
+            )));
+        }
+    }
+    Ok(())
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -117,6 +148,7 @@ enum State {
     Failed,
 }
 
+/// What the workers share, behind one mutex.
 struct Shared {
     state: Vec<State>,
     stop: bool,
@@ -124,6 +156,34 @@ struct Shared {
     finished: usize,
     summary: RunSummary,
     first_error: Option<Error>,
+}
+
+/// Progress on a terminal (a bar) or as log lines.
+struct Progress {
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Progress {
+    fn new(enabled: bool, stages: usize) -> Progress {
+        let bar = enabled.then(|| {
+            let bar = indicatif::ProgressBar::new(stages as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{bar:30} {pos}/{len} stages, {elapsed} elapsed, ETA {eta} {msg}",
+                )
+                .expect("valid template"),
+            );
+            bar
+        });
+        Progress { bar }
+    }
+
+    fn log(&self, line: String) {
+        match &self.bar {
+            Some(bar) => bar.set_message(line),
+            None => eprintln!("{line}"),
+        }
+    }
 }
 
 /// Runs every node of `plan`. Stops at the first failure unless `keep_going`; failures are in
@@ -150,121 +210,112 @@ pub fn run(plan: &Plan, store: &Store, opts: &RunOptions) -> RunSummary {
         first_error: None,
     });
     let wake = Condvar::new();
-    let bar = opts.progress.then(|| {
-        let bar = indicatif::ProgressBar::new(n as u64);
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{bar:30} {pos}/{len} stages, {elapsed} elapsed, ETA {eta} {msg}",
-            )
-            .expect("valid template"),
-        );
-        bar
-    });
-    let log = |line: String| match &bar {
-        Some(bar) => bar.set_message(line),
-        None => eprintln!("{line}"),
-    };
-
+    let progress = Progress::new(opts.progress, n);
     std::thread::scope(|scope| {
         for _ in 0..opts.jobs.max(1).min(n.max(1)) {
-            scope.spawn(|| loop {
-                let next = {
+            scope.spawn(|| {
+                while let Some(i) = next_ready(&shared, &wake, &deps) {
+                    let result = execute(store, plan, &plan.nodes[i]);
                     let mut s = shared.lock().expect("runner state");
-                    loop {
-                        if s.stop {
-                            break None;
-                        }
-                        let ready = (0..n).find(|&i| {
-                            s.state[i] == State::Pending
-                                && deps[i].iter().all(|&d| s.state[d] == State::Done)
-                        });
-                        if let Some(i) = ready {
-                            s.state[i] = State::Running;
-                            break Some(i);
-                        }
-                        if !s.state.contains(&State::Running) {
-                            break None;
-                        }
-                        s = wake.wait(s).expect("runner state");
-                    }
-                };
-                let Some(i) = next else {
+                    record(&mut s, plan, i, result, opts, &progress);
+                    drop(s);
                     wake.notify_all();
-                    return;
-                };
-                let node = &plan.nodes[i];
-                let result = execute(store, plan, node);
-                let mut s = shared.lock().expect("runner state");
-                s.finished += 1;
-                let at = format!("[{}/{n}]", s.finished);
-                match result {
-                    Ok((manifest, cached)) => {
-                        s.state[i] = State::Done;
-                        s.summary
-                            .digests
-                            .insert(node.hash.clone(), manifest.digest.clone());
-                        let outcome = if cached {
-                            log(format!(
-                                "{at} cached   {} {} {}",
-                                node.kind(),
-                                node.short(),
-                                node.users[0]
-                            ));
-                            Outcome::Cached
-                        } else {
-                            s.computed += 1;
-                            log(format!(
-                                "{at} computed {} {} {} ({:.2} s)",
-                                node.kind(),
-                                node.short(),
-                                node.users[0],
-                                manifest.wall_time_s
-                            ));
-                            Outcome::Computed {
-                                wall_time_s: manifest.wall_time_s,
-                            }
-                        };
-                        s.summary.outcomes.insert(node.hash.clone(), outcome);
-                        if let Some(bar) = &bar {
-                            bar.inc(1);
-                        }
-                        if !cached && opts.halt_after == Some(s.computed) {
-                            eprintln!(
-                                "halting after {} computed stage(s) (--halt-after)",
-                                s.computed
-                            );
-                            std::process::abort();
-                        }
-                    }
-                    Err(e) => {
-                        s.state[i] = State::Failed;
-                        log(format!(
-                            "{at} FAILED   {} {} {}: {e}",
-                            node.kind(),
-                            node.short(),
-                            node.users[0]
-                        ));
-                        s.summary
-                            .outcomes
-                            .insert(node.hash.clone(), Outcome::Failed(e.to_string()));
-                        // Input errors (a corrupt artifact) stop the run whatever --keep-going says.
-                        if !opts.keep_going || matches!(e, Error::Input(_)) {
-                            s.stop = true;
-                        }
-                        if s.first_error.is_none() {
-                            s.first_error = Some(e);
-                        }
-                    }
                 }
-                drop(s);
                 wake.notify_all();
             });
         }
     });
-    if let Some(bar) = &bar {
+    if let Some(bar) = &progress.bar {
         bar.finish_and_clear();
     }
-    let mut s = shared.into_inner().expect("runner state");
+    finish(plan, shared.into_inner().expect("runner state"))
+}
+
+/// Waits for a pending node whose inputs are done and marks it running; `None` when nothing is
+/// left to start (all done, or the run stopped).
+fn next_ready(shared: &Mutex<Shared>, wake: &Condvar, deps: &[Vec<usize>]) -> Option<usize> {
+    let mut s = shared.lock().expect("runner state");
+    loop {
+        if s.stop {
+            return None;
+        }
+        let ready = (0..deps.len()).find(|&i| {
+            s.state[i] == State::Pending && deps[i].iter().all(|&d| s.state[d] == State::Done)
+        });
+        if let Some(i) = ready {
+            s.state[i] = State::Running;
+            return Some(i);
+        }
+        if !s.state.contains(&State::Running) {
+            return None;
+        }
+        s = wake.wait(s).expect("runner state");
+    }
+}
+
+/// Records how node `i` ended, logs it, and decides whether the run stops.
+fn record(
+    s: &mut Shared,
+    plan: &Plan,
+    i: usize,
+    result: Result<(Manifest, bool)>,
+    opts: &RunOptions,
+    progress: &Progress,
+) {
+    let node = &plan.nodes[i];
+    s.finished += 1;
+    let at = format!("[{}/{}]", s.finished, plan.nodes.len());
+    let who = format!("{} {} {}", node.kind(), node.short(), node.users[0]);
+    match result {
+        Ok((manifest, cached)) => {
+            s.state[i] = State::Done;
+            s.summary
+                .digests
+                .insert(node.hash.clone(), manifest.digest.clone());
+            let outcome = if cached {
+                progress.log(format!("{at} cached   {who}"));
+                Outcome::Cached
+            } else {
+                s.computed += 1;
+                progress.log(format!(
+                    "{at} computed {who} ({:.2} s)",
+                    manifest.wall_time_s
+                ));
+                Outcome::Computed {
+                    wall_time_s: manifest.wall_time_s,
+                }
+            };
+            s.summary.outcomes.insert(node.hash.clone(), outcome);
+            if let Some(bar) = &progress.bar {
+                bar.inc(1);
+            }
+            if !cached && opts.halt_after == Some(s.computed) {
+                eprintln!(
+                    "halting after {} computed stage(s) (--halt-after)",
+                    s.computed
+                );
+                std::process::abort();
+            }
+        }
+        Err(e) => {
+            s.state[i] = State::Failed;
+            progress.log(format!("{at} FAILED   {who}: {}", e.chain()));
+            s.summary
+                .outcomes
+                .insert(node.hash.clone(), Outcome::Failed(e.chain()));
+            // Input errors (a corrupt artifact) stop the run whatever --keep-going says.
+            if !opts.keep_going || matches!(e, Error::Input(_)) {
+                s.stop = true;
+            }
+            if s.first_error.is_none() {
+                s.first_error = Some(e);
+            }
+        }
+    }
+}
+
+/// Marks what never ran as skipped and summarises the failures.
+fn finish(plan: &Plan, mut s: Shared) -> RunSummary {
     for (i, node) in plan.nodes.iter().enumerate() {
         if s.state[i] != State::Done && s.state[i] != State::Failed {
             s.summary
@@ -279,8 +330,62 @@ pub fn run(plan: &Plan, store: &Store, opts: &RunOptions) -> RunSummary {
         Some(e) if failures == 1 => Some(e),
         Some(e) => Some(Error::Stages {
             count: failures,
-            first: e.to_string(),
+            first: e.chain(),
         }),
     };
     s.summary
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::spec::{self, Profile};
+
+    /// The gait_table node of the expert-gait spec, and a scratch folder.
+    fn gait_node() -> (Node, std::path::PathBuf) {
+        let exp = spec::load(
+            Path::new("experiments/expert_gait.toml"),
+            Profile::Quick,
+            &[],
+        )
+        .expect("the spec loads");
+        let plan = Plan::build(&[exp]);
+        let node = plan
+            .nodes
+            .iter()
+            .find(|n| n.kind() == "gait_table")
+            .expect("a gait_table stage")
+            .clone();
+        let dir = std::env::temp_dir().join(format!("softq-declared-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        (node, dir)
+    }
+
+    #[test]
+    fn a_stage_must_write_the_tables_it_declares() {
+        let (node, dir) = gait_node();
+        let missing = check_declared(&node, &dir).unwrap_err().chain();
+        assert_eq!(missing, "declared table `table` was not written");
+
+        let (_, columns) = &node.config.files()[0];
+        let mut frame = Frame::new();
+        for c in columns.iter().rev() {
+            frame.push_f64(c, vec![0.0]);
+        }
+        frame.write(&dir, "table").unwrap();
+        let reordered = check_declared(&node, &dir).unwrap_err().chain();
+        assert!(
+            reordered.starts_with("table `table` has columns [\"d_c_rl_mm\""),
+            "{reordered}"
+        );
+
+        let mut frame = Frame::new();
+        for c in columns {
+            frame.push_f64(c, vec![0.0]);
+        }
+        frame.write(&dir, "table").unwrap();
+        check_declared(&node, &dir).expect("exactly the declared columns");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

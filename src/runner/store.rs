@@ -3,76 +3,16 @@
 
 use std::collections::BTreeMap;
 use std::fs::{self, File};
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
-
+use crate::artifact::combined_digest;
+use crate::artifact::{file_sha256, Manifest, MANIFEST};
 use crate::error::{Error, InputError, IoContext, Result};
 use crate::plan::{Node, CODE_VERSION};
-
-pub const MANIFEST: &str = "manifest.toml";
-
-/// What `manifest.toml` records about one artifact.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct Manifest {
-    pub kind: String,
-    pub hash: String,
-    pub code_version: String,
-    pub seed: Option<u64>,
-    /// Wall time of the stage in seconds (not part of any digest).
-    pub wall_time_s: f64,
-    /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files` except
-    /// measurements (`timing.*`, e.g. wall time per episode), which differ between runs of the
-    /// same result; they are still verified against their own SHA-256.
-    pub digest: String,
-    pub inputs: BTreeMap<String, String>,
-    /// SHA-256 of every artifact file.
-    pub files: BTreeMap<String, String>,
-    /// The stage's resolved config.
-    pub config: toml::Value,
-}
 
 pub struct Store {
     /// The results folder (default `results/`).
     pub results: PathBuf,
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
-
-pub fn file_sha256(path: &Path) -> Result<String> {
-    let mut file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
-    let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 16];
-    loop {
-        let n = file
-            .read(&mut buf)
-            .ctx(|| format!("reading {}", path.display()))?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(hex(&h.finalize()))
-}
-
-/// Whether an artifact file is a measurement rather than a result (left out of the digest).
-pub fn is_measurement(name: &str) -> bool {
-    name.starts_with("timing.")
-}
-
-fn combined_digest(files: &BTreeMap<String, String>) -> String {
-    let mut h = Sha256::new();
-    for (name, sha) in files.iter().filter(|(n, _)| !is_measurement(n)) {
-        h.update(name.as_bytes());
-        h.update([0]);
-        h.update(sha.as_bytes());
-        h.update(b"\n");
-    }
-    hex(&h.finalize())
 }
 
 /// Artifact files of a folder (everything but the manifest), sorted; artifacts are flat.
@@ -221,19 +161,4 @@ impl Lock {
             Err(fs::TryLockError::Error(e)) => Err(Error::io(format!("locking {}", path.display()), e)),
         }
     }
-}
-
-/// Writes a file atomically: into `<path>.tmp`, then renamed over `path`.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(parent) = path.parent() {
-        fs::create_dir_all(parent).ctx(|| format!("creating {}", parent.display()))?;
-    }
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension()
-            .map(|e| e.to_string_lossy().to_string())
-            .unwrap_or_default()
-    ));
-    fs::write(&tmp, bytes).ctx(|| format!("writing {}", tmp.display()))?;
-    fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
 }

@@ -3,10 +3,10 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Sim, State};
-use crate::env::{BodyInfo, Env, Info, Step, Termination};
+use crate::env::{add_noise, termination, BodyInfo, Env, Info, Step, Termination};
 use crate::gait::Trot4;
 use crate::rng::{streams, Stream};
-use crate::robot::{ActionGains, Robot, Sensing};
+use crate::robot::{ActionGains, Robot};
 
 /// How actions drive the robot.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -133,44 +133,6 @@ impl SoftqEnv {
     fn termination(&self, s: &State) -> Option<Termination> {
         let bend = s.poses.iter().map(|p| p.alpha_b).fold(0.0, f64::max);
         termination(s.rpy, Some(bend), &self.robot.termination)
-    }
-}
-
-/// Adds the paper's training noise to a normalised observation (roll, pitch, yaw; three
-/// velocities; four forces), one normal per element from `rng`, in order (§4: variances of the
-/// angles, velocities and forces from the robot file).
-pub fn add_noise(obs: &mut [f64], sens: &Sensing, rng: &mut Stream) {
-    let sd = [
-        sens.noise_var_angle,
-        sens.noise_var_velocity,
-        sens.noise_var_force,
-    ]
-    .map(libm::sqrt);
-    for (i, o) in obs.iter_mut().enumerate() {
-        let group = match i {
-            0..3 => 0,
-            3..6 => 1,
-            _ => 2,
-        };
-        *o += sd[group] * rng.normal();
-    }
-}
-
-/// The termination rules of the robot file: |roll|, |pitch| and (when known) the largest
-/// commanded bend α_b.
-pub fn termination(
-    rpy: [f64; 3],
-    max_bend: Option<f64>,
-    t: &crate::robot::Termination,
-) -> Option<Termination> {
-    if rpy[0].abs() > t.max_roll {
-        Some(Termination::Roll)
-    } else if rpy[1].abs() > t.max_pitch {
-        Some(Termination::Pitch)
-    } else if max_bend.is_some_and(|b| b > t.max_bend) {
-        Some(Termination::Bend)
-    } else {
-        None
     }
 }
 

@@ -18,6 +18,7 @@
 
 mod env;
 pub mod tendon;
+
 #[cfg(test)]
 mod tests;
 
@@ -25,7 +26,7 @@ use rapier3d::prelude::*;
 
 use crate::kinematics::{tendon_displacements, LegPose};
 use crate::robot::Robot;
-pub use env::{add_noise, termination, ActionSpace, EnvOptions, SoftqEnv};
+pub use env::{ActionSpace, EnvOptions, SoftqEnv};
 use tendon::{drive_stiffness, leg_tensions, spring_load, JointLoad, Servos};
 
 /// Build options beyond the robot file.
@@ -255,116 +256,14 @@ impl Sim {
     }
 
     pub fn with_options(robot: &Robot, options: Options) -> Sim {
-        let mut world = PhysicsWorld::new();
-        world.gravity = Vector::new(0.0, 0.0, -9.81);
-        let ip = &mut world.integration_parameters;
-        ip.dt = robot.physics.substep as f32;
-        ip.num_solver_iterations = robot.physics.solver_iterations as usize;
-        // Warm-started joints converge better on these stiff chains (measured: the standing
-        // robot settles; without it the legs creep sideways).
-        ip.warmstart_joints = true;
-
-        let h0 = robot.body.start_height;
-        let torso_builder = if options.hold_in_air {
-            RigidBodyBuilder::fixed()
-        } else {
-            RigidBodyBuilder::dynamic()
-        };
-        let torso = world.bodies.insert(
-            torso_builder
-                .translation(v3([0.0, 0.0, h0]))
-                .additional_mass_properties(torso_mass(robot))
-                .can_sleep(false),
-        );
-        let half = robot.body.box_size.map(|v| v as f32 / 2.0);
-        world.colliders.insert_with_parent(
-            ColliderBuilder::cuboid(half[0], half[1], half[2])
-                .density(0.0)
-                .friction(robot.friction as f32),
-            torso,
-            &mut world.bodies,
-        );
-        let ground = if options.hold_in_air {
-            None
-        } else {
-            let body = world
-                .bodies
-                .insert(RigidBodyBuilder::fixed().translation(v3([0.0, 0.0, -0.5])));
-            Some(world.colliders.insert_with_parent(
-                ColliderBuilder::cuboid(100.0, 100.0, 0.5).friction(robot.friction as f32),
-                body,
-                &mut world.bodies,
-            ))
-        };
-
-        let m = &robot.mech;
-        let seg_len = m.segment_length();
-        let drive = drive_stiffness(&robot.leg, m);
-        let mut legs = Vec::new();
-        for mount in mounts(robot) {
-            let mut parent = torso;
-            let mut anchor = [mount[0], mount[1], -m.thigh_length];
-            let mut top = [mount[0], mount[1], h0 - m.thigh_length];
-            let mut segments = Vec::new();
-            let mut joints = Vec::new();
-            let mut foot = None;
-            for k in 0..m.segments {
-                let last = k + 1 == m.segments;
-                let body = world.bodies.insert(
-                    RigidBodyBuilder::dynamic()
-                        .translation(v3(top))
-                        .additional_mass_properties(segment_mass(robot, last))
-                        .can_sleep(false),
-                );
-                let mut joint = GenericJointBuilder::new(
-                    JointAxesMask::LIN_X | JointAxesMask::LIN_Y | JointAxesMask::ANG_Z,
-                )
-                .local_anchor1(v3(anchor))
-                .local_anchor2(Vector::ZERO)
-                .contacts_enabled(false);
-                for (axis, damping) in [
-                    (JointAxis::AngX, m.bend_damping),
-                    (JointAxis::AngY, m.bend_damping),
-                    (JointAxis::LinZ, m.axial_damping),
-                ] {
-                    let (stiffness, limit) = match axis {
-                        JointAxis::LinZ => (drive.1, m.axial_limit),
-                        _ => (drive.0, m.bend_limit),
-                    };
-                    joint = joint
-                        .limits(axis, [-limit as f32, limit as f32])
-                        .motor_model(axis, MotorModel::ForceBased)
-                        .motor_position(axis, 0.0, stiffness as f32, damping as f32);
-                }
-                // Limits start unarmed (see `arm_limits`).
-                let mut joint = joint.build();
-                joint.limit_axes = JointAxesMask::empty();
-                joints.push(world.impulse_joints.insert(parent, body, joint, true));
-                if last {
-                    let z = -seg_len - m.foot_radius;
-                    foot = Some(
-                        world.colliders.insert_with_parent(
-                            ColliderBuilder::ball(m.foot_radius as f32)
-                                .translation(v3([0.0, 0.0, z]))
-                                .density(0.0)
-                                .friction(robot.friction as f32),
-                            body,
-                            &mut world.bodies,
-                        ),
-                    );
-                }
-                segments.push(body);
-                parent = body;
-                anchor = [0.0, 0.0, -seg_len];
-                top[2] -= seg_len;
-            }
-            legs.push(Leg {
-                segments,
-                joints,
-                foot: foot.expect("at least one segment"),
-            });
-        }
-
+        // Insertion order fixes rapier's handles and solver order: torso, ground, legs.
+        let mut world = new_world(robot);
+        let torso = add_torso(&mut world, robot, options);
+        let ground = (!options.hold_in_air).then(|| add_ground(&mut world, robot));
+        let legs = mounts(robot)
+            .into_iter()
+            .map(|mount| add_leg(&mut world, robot, torso, mount))
+            .collect();
         let mut sim = Sim {
             robot: robot.clone(),
             world,
@@ -380,13 +279,18 @@ impl Sim {
             last_penetration: 0.0,
             last_position: [0.0, 0.0, robot.body.start_height],
         };
-        let settle = (robot.physics.settle_time / robot.ts).round() as usize;
-        for _ in 0..settle {
-            sim.step_control();
-        }
-        sim.t = 0.0;
-        sim.energy = 0.0;
+        sim.settle();
         sim
+    }
+
+    /// Lets the robot settle under the neutral command, then starts the clock and the energy.
+    fn settle(&mut self) {
+        let settle = (self.robot.physics.settle_time / self.robot.ts).round() as usize;
+        for _ in 0..settle {
+            self.step_control();
+        }
+        self.t = 0.0;
+        self.energy = 0.0;
     }
 
     pub fn robot(&self) -> &Robot {
@@ -615,5 +519,130 @@ impl Sim {
             pts
         });
         Skeleton { outline, legs }
+    }
+}
+
+/// An empty world with gravity and the robot file's solver settings.
+fn new_world(robot: &Robot) -> PhysicsWorld {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0, -9.81);
+    let ip = &mut world.integration_parameters;
+    ip.dt = robot.physics.substep as f32;
+    ip.num_solver_iterations = robot.physics.solver_iterations as usize;
+    // Warm-started joints converge better on these stiff chains (measured: the standing
+    // robot settles; without it the legs creep sideways).
+    ip.warmstart_joints = true;
+    world
+}
+
+/// The torso (point masses and thighs in its mass properties) with its box collider; fixed in
+/// the air when the legs are tested alone.
+fn add_torso(world: &mut PhysicsWorld, robot: &Robot, options: Options) -> RigidBodyHandle {
+    let builder = if options.hold_in_air {
+        RigidBodyBuilder::fixed()
+    } else {
+        RigidBodyBuilder::dynamic()
+    };
+    let torso = world.bodies.insert(
+        builder
+            .translation(v3([0.0, 0.0, robot.body.start_height]))
+            .additional_mass_properties(torso_mass(robot))
+            .can_sleep(false),
+    );
+    let half = robot.body.box_size.map(|v| v as f32 / 2.0);
+    world.colliders.insert_with_parent(
+        ColliderBuilder::cuboid(half[0], half[1], half[2])
+            .density(0.0)
+            .friction(robot.friction as f32),
+        torso,
+        &mut world.bodies,
+    );
+    torso
+}
+
+/// Flat ground: a large fixed box whose top face is z = 0.
+fn add_ground(world: &mut PhysicsWorld, robot: &Robot) -> ColliderHandle {
+    let body = world
+        .bodies
+        .insert(RigidBodyBuilder::fixed().translation(v3([0.0, 0.0, -0.5])));
+    world.colliders.insert_with_parent(
+        ColliderBuilder::cuboid(100.0, 100.0, 0.5).friction(robot.friction as f32),
+        body,
+        &mut world.bodies,
+    )
+}
+
+/// One CTSA leg below `mount`: a chain of segments, each joined to the one above by a
+/// spring-damper joint that bends about x and y and compresses along z (twist and shear
+/// locked), with the foot sphere on the last.
+fn add_leg(
+    world: &mut PhysicsWorld,
+    robot: &Robot,
+    torso: RigidBodyHandle,
+    mount: [f64; 3],
+) -> Leg {
+    let m = &robot.mech;
+    let seg_len = m.segment_length();
+    let drive = drive_stiffness(&robot.leg, m);
+    let mut parent = torso;
+    let mut anchor = [mount[0], mount[1], -m.thigh_length];
+    let mut top = [mount[0], mount[1], robot.body.start_height - m.thigh_length];
+    let mut segments = Vec::new();
+    let mut joints = Vec::new();
+    let mut foot = None;
+    for k in 0..m.segments {
+        let last = k + 1 == m.segments;
+        let body = world.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .translation(v3(top))
+                .additional_mass_properties(segment_mass(robot, last))
+                .can_sleep(false),
+        );
+        let mut joint = GenericJointBuilder::new(
+            JointAxesMask::LIN_X | JointAxesMask::LIN_Y | JointAxesMask::ANG_Z,
+        )
+        .local_anchor1(v3(anchor))
+        .local_anchor2(Vector::ZERO)
+        .contacts_enabled(false);
+        for (axis, damping) in [
+            (JointAxis::AngX, m.bend_damping),
+            (JointAxis::AngY, m.bend_damping),
+            (JointAxis::LinZ, m.axial_damping),
+        ] {
+            let (stiffness, limit) = match axis {
+                JointAxis::LinZ => (drive.1, m.axial_limit),
+                _ => (drive.0, m.bend_limit),
+            };
+            joint = joint
+                .limits(axis, [-limit as f32, limit as f32])
+                .motor_model(axis, MotorModel::ForceBased)
+                .motor_position(axis, 0.0, stiffness as f32, damping as f32);
+        }
+        // Limits start unarmed (see `arm_limits`).
+        let mut joint = joint.build();
+        joint.limit_axes = JointAxesMask::empty();
+        joints.push(world.impulse_joints.insert(parent, body, joint, true));
+        if last {
+            let z = -seg_len - m.foot_radius;
+            foot = Some(
+                world.colliders.insert_with_parent(
+                    ColliderBuilder::ball(m.foot_radius as f32)
+                        .translation(v3([0.0, 0.0, z]))
+                        .density(0.0)
+                        .friction(robot.friction as f32),
+                    body,
+                    &mut world.bodies,
+                ),
+            );
+        }
+        segments.push(body);
+        parent = body;
+        anchor = [0.0, 0.0, -seg_len];
+        top[2] -= seg_len;
+    }
+    Leg {
+        segments,
+        joints,
+        foot: foot.expect("at least one segment"),
     }
 }

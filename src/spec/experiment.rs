@@ -9,10 +9,10 @@ use serde::Deserialize;
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
-use super::source::{did_you_mean, Source, SET_TABLE};
-use super::value::Name;
 use super::Profile;
 use crate::error::InputError;
+use crate::input::value::Name;
+use crate::input::{did_you_mean, Source, SET_TABLE};
 use crate::stage::{self, StageConfig};
 
 type Val<'i> = Spanned<DeValue<'i>>;
@@ -157,8 +157,9 @@ pub struct TableSpec {
     pub paper: Option<Spanned<BTreeMap<String, f64>>>,
 }
 
-/// Reads, overrides, expands and validates one spec file.
+/// Reads, overrides, expands and validates one spec file (the phases of the module docs).
 pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment, InputError> {
+    // 1. parse (the file alone first, so its syntax errors point into it), 2. overrides.
     let mut src = Source::read(path)?;
     DeTable::parse(src.file_text()).map_err(|e| src.toml_error(&e))?;
     src.append_sets(sets)?;
@@ -166,12 +167,50 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
     let doc = DeTable::parse(&text).map_err(|e| src.toml_error(&e))?;
     let doc_span = doc.span();
     let mut root = doc.into_inner();
+    apply_overrides(&src, &mut root, profile)?;
 
+    // 3. the grid (after the overrides, which may change it: `grid.seed = [0]`).
+    let axes = grid_axes(&src, root.remove("grid"))?;
+    for (axis, axis_span, _) in &axes {
+        if axis != "seed" {
+            check_path_prefix(&src, &root, axis, axis_span.clone())?;
+        }
+    }
+
+    // 4. typed tables: the document, then every grid point's stages.
+    check_stage_tables(&src, &root)?;
+    let raw: RawDoc = RawDoc::deserialize(toml::de::Deserializer::from(Spanned::new(
+        doc_span,
+        root.clone(),
+    )))
+    .map_err(|e| src.toml_error(&e))?;
+    let points = cartesian(&axes)
+        .iter()
+        .map(|assignment| resolve_point(&src, &root, assignment))
+        .collect::<Result<Vec<_>, _>>()?;
+    check_outputs(&src, &raw, &points[0])?;
+
+    Ok(Experiment {
+        name: raw.experiment.name.0,
+        title: raw.experiment.title,
+        reproduces: raw.experiment.reproduces,
+        description: raw.experiment.description,
+        path: path.to_path_buf(),
+        profile,
+        points,
+        figures: raw.figure,
+        tables: raw.table,
+    })
+}
+
+/// Applies the chosen profile's overrides (`[profile.<name>]`), then `--set key.path=value`.
+fn apply_overrides(
+    src: &Source,
+    root: &mut DeTable<'_>,
+    profile: Profile,
+) -> Result<(), InputError> {
     let set_values = root.remove(SET_TABLE).map(|v| v.into_inner());
-    let profiles = root.remove("profile");
-
-    // 2. profile overrides, then --set overrides.
-    if let Some(profiles) = profiles {
+    if let Some(profiles) = root.remove("profile") {
         let DeValue::Table(profiles) = profiles.into_inner() else {
             return Err(src.error(None, "`profile` must be a table of profiles"));
         };
@@ -194,7 +233,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
             let mut leaves = Vec::new();
             flatten("", table, &mut leaves);
             for (key, key_span, value) in leaves {
-                set_path(&src, &mut root, &key, key_span, value)?;
+                set_path(src, root, &key, key_span, value)?;
             }
         }
     }
@@ -205,105 +244,113 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
                 .parse()
                 .expect("virtual --set keys are indices");
             let key = src.set_key(i).to_string();
-            set_path(&src, &mut root, &key, value.span(), value.clone())?;
+            set_path(src, root, &key, value.span(), value.clone())?;
         }
     }
+    Ok(())
+}
 
-    // 3. the grid (after the overrides, which may change it: `grid.seed = [0]`).
-    let axes = grid_axes(&src, root.remove("grid"))?;
-    for (axis, axis_span, _) in &axes {
-        if axis != "seed" {
-            check_path_prefix(&src, &root, axis, axis_span.clone())?;
-        }
-    }
-
-    // 4. typed tables.
-    let stages_table = match root.get("stage") {
+/// The document has a non-empty table of stages.
+fn check_stage_tables(src: &Source, root: &DeTable<'_>) -> Result<(), InputError> {
+    match root.get("stage") {
         Some(v) => match v.get_ref() {
-            DeValue::Table(t) => t.clone(),
-            _ => return Err(src.error(Some(v.span()), "`stage` must be a table of stages")),
-        },
-        None => {
-            return Err(src.error(
+            DeValue::Table(t) if t.is_empty() => Err(src.error(
                 None,
-                "missing `[stage.<name>]` tables, expected at least one stage",
-            ))
-        }
-    };
-    if stages_table.is_empty() {
-        return Err(src.error(
+                "no stages, expected at least one `[stage.<name>]` table",
+            )),
+            DeValue::Table(_) => Ok(()),
+            _ => Err(src.error(Some(v.span()), "`stage` must be a table of stages")),
+        },
+        None => Err(src.error(
             None,
-            "no stages, expected at least one `[stage.<name>]` table",
-        ));
+            "missing `[stage.<name>]` tables, expected at least one stage",
+        )),
     }
-    let raw: RawDoc = RawDoc::deserialize(toml::de::Deserializer::from(Spanned::new(
-        doc_span,
-        root.clone(),
-    )))
-    .map_err(|e| src.toml_error(&e))?;
+}
 
-    let mut points = Vec::new();
-    for assignment in cartesian(&axes) {
-        let mut tree = root.clone();
-        let mut seed = 0u64;
-        let mut label = Vec::new();
-        for (axis, key_span, value) in &assignment {
-            label.push((axis.clone(), value_label(value.get_ref())));
-            if axis == "seed" {
-                seed = match value
-                    .get_ref()
-                    .as_integer()
-                    .and_then(|i| i.as_str().parse::<u64>().ok())
-                {
-                    Some(s) => s,
-                    None => {
-                        return Err(
-                            src.error(Some(value.span()), "expected a seed: a whole number ≥ 0")
-                        )
-                    }
-                };
-            } else {
-                set_path(&src, &mut tree, axis, key_span.clone(), value.clone())?;
-            }
+/// One grid point: its values applied to the stage tables, every stage resolved, inputs
+/// checked (they exist and have an accepted kind), stages in dependency order.
+fn resolve_point(
+    src: &Source,
+    root: &DeTable<'_>,
+    assignment: &[(String, Range<usize>, Val<'_>)],
+) -> Result<GridPoint, InputError> {
+    let mut tree = root.clone();
+    let mut seed = 0u64;
+    let mut label = Vec::new();
+    for (axis, key_span, value) in assignment {
+        label.push((axis.clone(), value_label(value.get_ref())));
+        if axis == "seed" {
+            seed = value
+                .get_ref()
+                .as_integer()
+                .and_then(|i| i.as_str().parse::<u64>().ok())
+                .ok_or_else(|| {
+                    src.error(Some(value.span()), "expected a seed: a whole number ≥ 0")
+                })?;
+        } else {
+            set_path(src, &mut tree, axis, key_span.clone(), value.clone())?;
         }
-        let Some(DeValue::Table(stage_tables)) = tree.get("stage").map(|v| v.get_ref()) else {
-            unreachable!("checked above")
-        };
-        let mut stages = Vec::new();
-        let mut refs: Vec<(String, Spanned<String>)> = Vec::new();
-        for (name, table) in stage_tables.iter() {
-            let parsed = stage::parse(&src, name.get_ref(), table.clone())?;
-            for (_, input) in &parsed.inputs {
-                refs.push((name.get_ref().to_string(), input.clone()));
-            }
-            stages.push((name.get_ref().to_string(), parsed));
+    }
+    let Some(DeValue::Table(stage_tables)) = tree.get("stage").map(|v| v.get_ref()) else {
+        unreachable!("checked by check_stage_tables")
+    };
+    let mut stages = Vec::new();
+    for (name, table) in stage_tables.iter() {
+        let parsed = stage::parse(src, name.get_ref(), table.clone())?;
+        stages.push((name.get_ref().to_string(), parsed));
+    }
+    let names: Vec<&str> = stages.iter().map(|(n, _)| n.as_str()).collect();
+    let kind_of: BTreeMap<&str, &str> = stages
+        .iter()
+        .map(|(n, p)| (n.as_str(), p.config.kind()))
+        .collect();
+    for input in stages.iter().flat_map(|(_, p)| &p.inputs) {
+        let target = input.stage.get_ref();
+        if !kind_of.contains_key(target.as_str()) {
+            let hint = did_you_mean(target, names.iter().copied())
+                .map(|s| format!(" (did you mean `{s}`?)"))
+                .unwrap_or_default();
+            return Err(src.error(
+                Some(input.stage.span()),
+                format!(
+                    "unknown stage `{target}`{hint}, expected one of {}",
+                    quoted(&names)
+                ),
+            ));
         }
-        let names: Vec<&str> = stages.iter().map(|(n, _)| n.as_str()).collect();
-        for (_, input) in &refs {
-            if !names.contains(&input.get_ref().as_str()) {
-                let hint = did_you_mean(input.get_ref(), names.iter().copied())
-                    .map(|s| format!(" (did you mean `{s}`?)"))
-                    .unwrap_or_default();
-                return Err(src.error(
-                    Some(input.span()),
+    }
+    // Cycles before kinds: a cycle is the first thing to fix.
+    let mut wrong_kind = None;
+    for (user, parsed) in &stages {
+        for input in &parsed.inputs {
+            let target = input.stage.get_ref();
+            let kind = kind_of[target.as_str()];
+            if wrong_kind.is_none() && !input.kinds.contains(&kind) {
+                wrong_kind = Some(src.error(
+                    Some(input.stage.span()),
                     format!(
-                        "unknown stage `{}`{hint}, expected one of {}",
-                        input.get_ref(),
-                        quoted(&names)
+                        "input `{}` of stage `{user}` is `{target}`, a {kind} stage, expected a {} stage",
+                        input.role,
+                        input.kinds.join(" or ")
                     ),
                 ));
             }
         }
-        let ordered = order_stages(&src, stages)?;
-        points.push(GridPoint {
-            label,
-            seed,
-            stages: ordered,
-        });
     }
+    let ordered = order_stages(src, stages)?;
+    if let Some(e) = wrong_kind {
+        return Err(e);
+    }
+    Ok(GridPoint {
+        label,
+        seed,
+        stages: ordered,
+    })
+}
 
-    // Outputs refer to stages and their columns.
-    let first = &points[0];
+/// Figures and tables refer to existing stages, tables, columns and grid axes.
+fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), InputError> {
     let stage_columns =
         |s: &Spanned<String>, file: &Option<Spanned<String>>| -> Result<Vec<String>, InputError> {
             let Some(st) = first.stages.iter().find(|st| &st.name == s.get_ref()) else {
@@ -391,18 +438,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
             }
         }
     }
-
-    Ok(Experiment {
-        name: raw.experiment.name.0,
-        title: raw.experiment.title,
-        reproduces: raw.experiment.reproduces,
-        description: raw.experiment.description,
-        path: path.to_path_buf(),
-        profile,
-        points,
-        figures: raw.figure,
-        tables: raw.table,
-    })
+    Ok(())
 }
 
 fn quoted(names: &[&str]) -> String {
@@ -567,7 +603,7 @@ fn order_stages(
             .find(|(_, p)| {
                 p.inputs
                     .iter()
-                    .all(|(_, i)| done.iter().any(|d| &d.name == i.get_ref()))
+                    .all(|i| done.iter().any(|d| &d.name == i.stage.get_ref()))
             })
             .map(|(n, _)| n.clone());
         match ready {
@@ -579,20 +615,20 @@ fn order_stages(
                     inputs: parsed
                         .inputs
                         .into_iter()
-                        .map(|(r, i)| (r, i.into_inner()))
+                        .map(|i| (i.role.to_string(), i.stage.into_inner()))
                         .collect(),
                 });
             }
             None => {
                 let (name, parsed) = pending.iter().next().expect("non-empty");
                 let chain = cycle_from(&pending, name);
-                let (_, input) = parsed
+                let input = parsed
                     .inputs
                     .iter()
-                    .find(|(_, i)| pending.contains_key(i.get_ref()))
+                    .find(|i| pending.contains_key(i.stage.get_ref()))
                     .expect("a blocked stage waits on a pending one");
                 return Err(src.error(
-                    Some(input.span()),
+                    Some(input.stage.span()),
                     format!(
                         "cycle between stages: {}, expected stages to form a DAG",
                         chain.join(" → ")
@@ -611,7 +647,7 @@ fn cycle_from(pending: &BTreeMap<String, stage::Parsed>, start: &str) -> Vec<Str
         let next = pending[&current]
             .inputs
             .iter()
-            .map(|(_, i)| i.get_ref().clone())
+            .map(|i| i.stage.get_ref().clone())
             .find(|i| pending.contains_key(i))
             .expect("blocked");
         if let Some(pos) = chain.iter().position(|c| c == &next) {

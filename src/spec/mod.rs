@@ -10,12 +10,9 @@
 
 mod experiment;
 mod profile;
-mod source;
-pub mod value;
 
 pub use experiment::{
     load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, LineStyle, PanelSpec,
     SeriesSpec, StageInstance, TableSpec,
 };
 pub use profile::Profile;
-pub use source::{did_you_mean, Source};

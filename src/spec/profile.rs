@@ -40,7 +40,7 @@ impl FromStr for Profile {
             .into_iter()
             .find(|p| p.as_str() == s)
             .ok_or_else(|| {
-                let hint = super::source::did_you_mean(s, Profile::ALL.map(Profile::as_str))
+                let hint = crate::input::did_you_mean(s, Profile::ALL.map(Profile::as_str))
                     .map(|p| format!(" (did you mean `{p}`?)"))
                     .unwrap_or_default();
                 InputError::bare(format!(

@@ -10,24 +10,20 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Parsed, StageContext};
+use super::{Resolved, Stage, StageContext, Tables};
+use crate::artifact::{Frame, Values};
 use crate::env::Env;
 use crate::error::{InputError, Result};
 use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::input::value::{NonNegative, Positive};
+use crate::input::Source;
 use crate::metrics::Walk;
-use crate::report::frame::{Frame, Values};
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, Skeleton, SoftqEnv};
-use crate::spec::value::{NonNegative, Positive};
-use crate::spec::Source;
-
-pub const VERSION: u32 = 1;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Raw {
-    #[allow(dead_code)]
-    kind: String,
+pub struct Raw {
     /// Robot file, relative to the working directory.
     robot: String,
     #[serde(default)]
@@ -60,40 +56,55 @@ pub struct EvaluateConfig {
     pub snapshots_s: Vec<f64>,
 }
 
-pub(super) fn parse(
-    src: &Source,
-    de: toml::de::ValueDeserializer<'_>,
-) -> Result<Parsed, InputError> {
-    let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
-    let robot = Robot::load(&PathBuf::from(&raw.robot))?;
-    let duration_s = raw.duration.map_or(5.0, |d| d.0);
-    let snapshots_s = match raw.snapshots {
-        Some(s) => s.iter().map(|v| v.0.min(duration_s)).collect(),
-        None => {
-            let start = (duration_s - EXPERT_PERIOD_S).max(0.0);
-            (0..4)
-                .map(|k| start + k as f64 * EXPERT_PERIOD_S / 4.0)
-                .collect()
-        }
-    };
-    let mut options = EnvOptions::training(&robot);
-    options.noise = raw.noise;
-    Ok(Parsed {
-        config: super::StageConfig::Evaluate(Box::new(EvaluateConfig {
+impl Stage for EvaluateConfig {
+    const KIND: &'static str = "evaluate";
+    const VERSION: u32 = 2;
+    type Raw = Raw;
+
+    fn resolve(raw: Raw, _src: &Source) -> Result<Resolved<Self>, InputError> {
+        let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+        let duration_s = raw.duration.map_or(5.0, |d| d.0);
+        let snapshots_s = match raw.snapshots {
+            Some(s) => s.iter().map(|v| v.0.min(duration_s)).collect(),
+            None => {
+                let start = (duration_s - EXPERT_PERIOD_S).max(0.0);
+                (0..4)
+                    .map(|k| start + k as f64 * EXPERT_PERIOD_S / 4.0)
+                    .collect()
+            }
+        };
+        let mut options = EnvOptions::training(&robot);
+        options.noise = raw.noise;
+        Ok(Resolved::alone(EvaluateConfig {
             robot,
             controller: raw.controller,
             duration_s,
             options,
             snapshots_s,
-        })),
-        inputs: Vec::new(),
-    })
+        }))
+    }
+
+    /// Only the observation noise is random.
+    fn uses_seed(&self) -> bool {
+        self.options.noise
+    }
+
+    fn tables(&self) -> Tables {
+        files()
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        let (trace, metrics, skeleton) = evaluate(self, ctx.seed);
+        trace.write(ctx.out_dir, "trace")?;
+        metrics.write(ctx.out_dir, "table")?;
+        skeleton.write(ctx.out_dir, "skeleton")
+    }
 }
 
 const LEGS: [&str; 4] = ["fl", "fr", "rr", "rl"];
 
 /// Columns of each output file.
-pub(super) fn files() -> Vec<(&'static str, Vec<String>)> {
+fn files() -> Vec<(&'static str, Vec<String>)> {
     let mut trace: Vec<String> = [
         "t_s",
         "x_m",
@@ -157,13 +168,6 @@ fn action(controller: Controller, t: f64) -> Vec<f64> {
 
 /// Horizontal spacing of the robot pictures of successive instants, m.
 const PICTURE_SPACING: f64 = 0.35;
-
-pub(super) fn run(config: &EvaluateConfig, ctx: &StageContext) -> Result<()> {
-    let (trace, metrics, skeleton) = evaluate(config, ctx.seed);
-    trace.write(ctx.out_dir, "trace")?;
-    metrics.write(ctx.out_dir, "table")?;
-    skeleton.write(ctx.out_dir, "skeleton")
-}
 
 /// Runs the evaluation: (trace, metrics, skeleton) frames.
 pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {

@@ -6,22 +6,18 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Parsed, StageContext};
+use super::{Resolved, Stage, StageContext, Tables};
+use crate::artifact::Frame;
 use crate::error::{InputError, Result};
 use crate::gait::{expert_trot, Leg, EXPERT_PERIOD_S};
+use crate::input::value::{Count, Positive};
+use crate::input::Source;
 use crate::kinematics::tendon_displacements;
-use crate::report::frame::Frame;
 use crate::robot::{ActionGains, LegGeometry, Robot};
-use crate::spec::value::{Count, Positive};
-use crate::spec::Source;
-
-pub const VERSION: u32 = 1;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Raw {
-    #[allow(dead_code)]
-    kind: String,
+pub struct Raw {
     /// Robot file, relative to the working directory.
     robot: String,
     /// Which gait; only the expert trot exists so far.
@@ -66,30 +62,40 @@ pub struct GaitTableConfig {
     pub leg: LegGeometry,
 }
 
-pub(super) fn parse(
-    src: &Source,
-    de: toml::de::ValueDeserializer<'_>,
-) -> Result<Parsed, InputError> {
-    let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
-    let robot = Robot::load(&PathBuf::from(&raw.robot))?;
-    let config = GaitTableConfig {
-        gait: raw.gait,
-        period_s: raw.period.map_or(EXPERT_PERIOD_S, |p| p.0),
-        periods: raw.periods.map_or(2, |c| c.0),
-        ts_s: raw.ts.map_or(robot.ts, |t| t.0),
-        gains: match raw.gains {
-            GainSet::Training => robot.actions,
-            GainSet::Collection => robot.collect_actions,
-        },
-        leg: robot.leg,
-    };
-    Ok(Parsed {
-        config: super::StageConfig::GaitTable(config),
-        inputs: Vec::new(),
-    })
+impl Stage for GaitTableConfig {
+    const KIND: &'static str = "gait_table";
+    const VERSION: u32 = 1;
+    type Raw = Raw;
+
+    fn resolve(raw: Raw, _src: &Source) -> Result<Resolved<Self>, InputError> {
+        let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+        Ok(Resolved::alone(GaitTableConfig {
+            gait: raw.gait,
+            period_s: raw.period.map_or(EXPERT_PERIOD_S, |p| p.0),
+            periods: raw.periods.map_or(2, |c| c.0),
+            ts_s: raw.ts.map_or(robot.ts, |t| t.0),
+            gains: match raw.gains {
+                GainSet::Training => robot.actions,
+                GainSet::Collection => robot.collect_actions,
+            },
+            leg: robot.leg,
+        }))
+    }
+
+    fn uses_seed(&self) -> bool {
+        false
+    }
+
+    fn tables(&self) -> Tables {
+        vec![("table", columns())]
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        table(self).write(ctx.out_dir, "table")
+    }
 }
 
-pub(super) fn columns() -> Vec<String> {
+fn columns() -> Vec<String> {
     let mut c: Vec<String> = [
         "t_s",
         "a_alpha_b1",
@@ -139,8 +145,4 @@ pub fn table(config: &GaitTableConfig) -> Frame {
         frame.push_f64(name, values);
     }
     frame
-}
-
-pub(super) fn run(config: &GaitTableConfig, ctx: &StageContext) -> Result<()> {
-    table(config).write(ctx.out_dir, "table")
 }

@@ -1,197 +1,272 @@
 //! Stage kinds: what each stage of the pipeline is configured with and how it runs. A stage is a
-//! pure function of (resolved config, input artifacts, trial seed) that writes files into its
-//! output folder; the runner takes care of caching, hashing and atomic commits.
+//! pure function of (resolved config, input artifacts, stage seed) that writes files into its
+//! output folder; the runner takes care of caching, hashing, atomic commits, and checking that
+//! the stage wrote the tables it declares.
 //!
-//! Adding a kind: a module with its raw serde struct, its resolved config (`Serialize`: the
-//! JSON of it is hashed) and its `run`; a variant in [`StageConfig`]; a line in [`parse`].
-
-mod evaluate;
-mod gait_table;
-mod surrogate;
-mod tendon_inverse;
-mod train;
+//! **Adding a kind** is one file and one line: a module whose resolved config implements
+//! [`Stage`] (kind name, version, spec table, inputs, tables, `run`), and its line
+//! `Variant => module::Config,` in the `registry!` call below, which also declares the module.
+//! Spec parsing, hashing, the list of kinds in error messages and the runner all go through
+//! the registry.
 
 use std::collections::BTreeMap;
+use std::fmt::Debug;
 use std::path::{Path, PathBuf};
 
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use toml::de::DeValue;
 use toml::Spanned;
 
-pub use evaluate::{evaluate, EvaluateConfig};
-pub use gait_table::GaitTableConfig;
-pub use surrogate::{read_sequences, CollectStageConfig, FitStageConfig, ValidateStageConfig};
-pub use tendon_inverse::TendonInverseConfig;
-pub use train::{EnvConfig, TrainStageConfig};
+pub use collect::read_sequences;
+pub use evaluate::evaluate;
+pub use train::EnvConfig;
 
-use crate::error::{InputError, Result};
-use crate::spec::{did_you_mean, Source};
+use crate::error::{Error, InputError, Result};
+use crate::input::{did_you_mean, Source};
 
-/// Every stage kind, with its resolved config.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum StageConfig {
-    /// The expert gait as actions, poses and tendon displacements (paper Fig. expert).
-    GaitTable(GaitTableConfig),
-    /// Leg poses recovered from a gait table's tendon displacements (inverse of eq. 2).
-    TendonInverse(TendonInverseConfig),
-    /// A controller walking the simulated robot: trace, metrics, pictures (paper §5.2).
-    Evaluate(Box<EvaluateConfig>),
-    /// SAC on an environment, optionally from another stage's agent.
-    Train(Box<TrainStageConfig>),
-    /// Sequences on the simulator for the surrogate (paper §3.3).
-    Collect(Box<CollectStageConfig>),
-    /// A DNN or LSTM surrogate fitted on collected sequences.
-    Fit(FitStageConfig),
-    /// A surrogate's accuracy on a validation set (eqs. 6–9).
-    Validate(ValidateStageConfig),
+/// The tables a stage writes (`<name>.parquet` and `.csv`), each with its columns in order.
+/// The first is the default one, `table`.
+pub type Tables = Vec<(&'static str, Vec<String>)>;
+
+/// One stage kind. Implemented by the kind's resolved config, whose JSON is hashed.
+pub trait Stage: Debug + Clone + PartialEq + Serialize + Sized {
+    /// The name in specs (`kind = "..."`) and in the cache (`results/cache/<kind>/`).
+    const KIND: &'static str;
+    /// Version of the kind's algorithm and output format. Bump it when a change to the code
+    /// changes the stage's results: it goes into the stage hash, so old artifacts are not
+    /// reused. `tests/cache_contract.rs` fails when a result changes under an unchanged hash.
+    const VERSION: u32;
+    /// The `[stage.<name>]` table as written, without `kind` (unknown keys are rejected).
+    type Raw: DeserializeOwned;
+
+    /// Validates the raw table into the config (robot files loaded, defaults filled) and names
+    /// its inputs.
+    fn resolve(raw: Self::Raw, src: &Source) -> Result<Resolved<Self>, InputError>;
+
+    /// Whether the trial seed affects the result. Deterministic stages leave the seed out of
+    /// their hash, so every grid seed shares one artifact.
+    fn uses_seed(&self) -> bool;
+
+    /// The tables this stage writes, for validating specs' outputs before anything runs (and
+    /// checked by the runner after the stage ran).
+    fn tables(&self) -> Tables;
+
+    fn run(&self, ctx: &StageContext) -> Result<()>;
 }
 
-/// Names of the stage kinds, as written in specs.
-pub const KINDS: &[&str] = &[
-    "collect",
-    "evaluate",
-    "fit",
-    "gait_table",
-    "tendon_inverse",
-    "train",
-    "validate",
-];
-
-/// A parsed stage: its config and its input references `(role, stage name)`.
-pub struct Parsed {
-    pub config: StageConfig,
-    pub inputs: Vec<(String, Spanned<String>)>,
+/// A kind's config with the inputs its spec table names.
+pub struct Resolved<S> {
+    pub config: S,
+    pub inputs: Vec<InputRef>,
 }
 
-/// Parses `[stage.<name>]` into its kind's config.
-pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Parsed, InputError> {
-    if !matches!(table.get_ref(), DeValue::Table(_)) {
-        return Err(src.error(
-            Some(table.span()),
-            format!("stage `{name}` must be a table"),
-        ));
-    }
-    let span = table.span();
-    let kind = match table.get_ref().get("kind") {
-        Some(_) => {
-            KindOnly::deserialize(toml::de::ValueDeserializer::from(table.clone()))
-                .map_err(|e| src.toml_error(&e))?
-                .kind
-        }
-        None => {
-            return Err(src.error(
-                Some(span),
-                format!(
-                    "stage `{name}` has no `kind`, expected one of {}",
-                    KINDS.join(", ")
-                ),
-            ))
-        }
-    };
-    let de = toml::de::ValueDeserializer::from(table);
-    match kind.get_ref().as_str() {
-        "gait_table" => gait_table::parse(src, de),
-        "tendon_inverse" => tendon_inverse::parse(src, de),
-        "evaluate" => evaluate::parse(src, de),
-        "train" => train::parse(src, de),
-        "collect" => surrogate::parse_collect(src, de),
-        "fit" => surrogate::parse_fit(src, de),
-        "validate" => surrogate::parse_validate(src, de),
-        other => {
-            let hint = did_you_mean(other, KINDS.iter().copied())
-                .map(|s| format!(" (did you mean `{s}`?)"))
-                .unwrap_or_default();
-            Err(src.error(
-                Some(kind.span()),
-                format!(
-                    "unknown stage kind `{other}`{hint}, expected one of {}",
-                    KINDS.join(", ")
-                ),
-            ))
+impl<S> Resolved<S> {
+    /// A stage without inputs.
+    pub fn alone(config: S) -> Self {
+        Resolved {
+            config,
+            inputs: Vec::new(),
         }
     }
 }
 
-/// Reads only `kind`, ignoring the other keys (the kind's own struct rejects unknown ones).
-#[derive(Deserialize)]
-struct KindOnly {
-    kind: Spanned<String>,
+/// One input as written in a spec: its role, the stage it names, and the kinds it accepts.
+#[derive(Debug, Clone)]
+pub struct InputRef {
+    pub role: &'static str,
+    pub stage: Spanned<String>,
+    pub kinds: &'static [&'static str],
+}
+
+impl InputRef {
+    pub fn new(role: &'static str, stage: Spanned<String>, kinds: &'static [&'static str]) -> Self {
+        InputRef { role, stage, kinds }
+    }
+}
+
+/// A stage's input as the runner hands it over: its artifact folder and its resolved config.
+pub struct Input<'a> {
+    pub dir: PathBuf,
+    pub config: &'a StageConfig,
 }
 
 /// What a running stage sees.
 pub struct StageContext<'a> {
     /// Empty folder to write artifacts into (renamed into the cache when the stage succeeds).
     pub out_dir: &'a Path,
-    /// Trial seed for [`crate::rng::Stream`]s (only meaningful if the kind uses randomness).
+    /// Seed of this stage's [`crate::rng::Stream`]s: [`crate::rng::stage_seed`] of its hash.
     pub seed: u64,
-    /// Artifact folder of every input, by role.
-    pub inputs: BTreeMap<String, PathBuf>,
+    /// Every input, by role.
+    pub inputs: BTreeMap<String, Input<'a>>,
 }
 
-impl StageConfig {
-    pub fn kind(&self) -> &'static str {
-        match self {
-            StageConfig::GaitTable(_) => "gait_table",
-            StageConfig::TendonInverse(_) => "tendon_inverse",
-            StageConfig::Evaluate(_) => "evaluate",
-            StageConfig::Train(_) => "train",
-            StageConfig::Collect(_) => "collect",
-            StageConfig::Fit(_) => "fit",
-            StageConfig::Validate(_) => "validate",
+impl StageContext<'_> {
+    /// The artifact folder of input `role`.
+    pub fn dir(&self, role: &str) -> &Path {
+        &self.input_ref(role).dir
+    }
+
+    /// Input `role` as its kind's config, with its artifact folder.
+    pub fn input<S: Registered>(&self, role: &str) -> Result<(&Path, &S)> {
+        let input = self.input_ref(role);
+        match S::of(input.config) {
+            Some(config) => Ok((&input.dir, config)),
+            None => Err(Error::failed(format!(
+                "input `{role}` is a {} stage, expected {}",
+                input.config.kind(),
+                S::KIND
+            ))),
         }
     }
 
-    /// Version of the kind's algorithm and output format. Bump it when a change to the code
-    /// changes the stage's results: it goes into the stage hash, so old artifacts are not reused.
-    pub fn version(&self) -> u32 {
-        match self {
-            StageConfig::GaitTable(_) => gait_table::VERSION,
-            StageConfig::TendonInverse(_) => tendon_inverse::VERSION,
-            StageConfig::Evaluate(_) => evaluate::VERSION,
-            StageConfig::Train(_) => train::VERSION,
-            StageConfig::Collect(_) | StageConfig::Fit(_) | StageConfig::Validate(_) => {
-                surrogate::VERSION
+    fn input_ref(&self, role: &str) -> &Input<'_> {
+        self.inputs
+            .get(role)
+            .unwrap_or_else(|| panic!("the spec checks that input `{role}` exists"))
+    }
+}
+
+/// A parsed stage: its config and its inputs.
+pub struct Parsed {
+    pub config: StageConfig,
+    pub inputs: Vec<InputRef>,
+}
+
+/// A kind in the registry: its config can be taken back out of a [`StageConfig`].
+pub trait Registered: Stage {
+    fn of(config: &StageConfig) -> Option<&Self>;
+}
+
+/// Deserialises a stage table (without `kind`) into `S::Raw` and resolves it.
+fn parse_as<S: Stage>(
+    src: &Source,
+    table: Spanned<DeValue<'_>>,
+) -> Result<Resolved<S>, InputError> {
+    let raw = S::Raw::deserialize(toml::de::ValueDeserializer::from(table))
+        .map_err(|e| src.toml_error(&e))?;
+    S::resolve(raw, src)
+}
+
+/// Generates, from one list, the kinds' modules (`mod <module>;`, config re-exported),
+/// [`StageConfig`] (one variant per kind) and its dispatch.
+macro_rules! registry {
+    ($($(#[doc = $doc:literal])* $variant:ident => $module:ident :: $config:ident,)+) => {
+        $(
+            mod $module;
+            pub use $module::$config;
+        )+
+
+        /// Every stage kind, with its resolved config. Serialises as the kind's config alone
+        /// (the kind is hashed on its own line, see [`crate::plan`]).
+        #[derive(Debug, Clone, PartialEq, Serialize)]
+        #[serde(untagged)]
+        pub enum StageConfig {
+            $($(#[doc = $doc])* $variant(Box<$config>),)+
+        }
+
+        /// Names of the stage kinds as written in specs, sorted.
+        pub fn kinds() -> Vec<&'static str> {
+            let mut k = vec![$(<$config as Stage>::KIND),+];
+            k.sort_unstable();
+            k
+        }
+
+        fn dispatch(
+            kind: &str,
+            src: &Source,
+            table: Spanned<DeValue<'_>>,
+        ) -> Option<Result<Parsed, InputError>> {
+            $(
+                if kind == <$config as Stage>::KIND {
+                    return Some(parse_as::<$config>(src, table).map(|r| Parsed {
+                        config: StageConfig::$variant(Box::new(r.config)),
+                        inputs: r.inputs,
+                    }));
+                }
+            )+
+            None
+        }
+
+        impl StageConfig {
+            pub fn kind(&self) -> &'static str {
+                match self { $(StageConfig::$variant(_) => <$config as Stage>::KIND,)+ }
+            }
+            /// See [`Stage::VERSION`].
+            pub fn version(&self) -> u32 {
+                match self { $(StageConfig::$variant(_) => <$config as Stage>::VERSION,)+ }
+            }
+            /// See [`Stage::uses_seed`].
+            pub fn uses_seed(&self) -> bool {
+                match self { $(StageConfig::$variant(c) => c.uses_seed(),)+ }
+            }
+            /// See [`Stage::tables`].
+            pub fn files(&self) -> Tables {
+                match self { $(StageConfig::$variant(c) => c.tables(),)+ }
+            }
+            pub fn run(&self, ctx: &StageContext) -> Result<()> {
+                match self { $(StageConfig::$variant(c) => c.run(ctx),)+ }
             }
         }
-    }
 
-    /// Whether the trial seed affects the result. Deterministic stages leave the seed out of
-    /// their hash, so every grid seed shares one artifact.
-    pub fn uses_seed(&self) -> bool {
-        match self {
-            StageConfig::GaitTable(_) | StageConfig::TendonInverse(_) => false,
-            StageConfig::Evaluate(c) => c.options.noise,
-            StageConfig::Train(_) => true,
-            StageConfig::Collect(c) => c.data_seed.is_none(),
-            StageConfig::Fit(_) => true,
-            StageConfig::Validate(_) => false,
-        }
-    }
+        $(
+            impl Registered for $config {
+                fn of(config: &StageConfig) -> Option<&Self> {
+                    match config {
+                        StageConfig::$variant(c) => Some(c),
+                        #[allow(unreachable_patterns)]
+                        _ => None,
+                    }
+                }
+            }
+        )+
+    };
+}
 
-    /// The stage's tables (`<file>.parquet`) with their columns, for validating outputs
-    /// before anything runs. The first is the default, `table`.
-    pub fn files(&self) -> Vec<(&'static str, Vec<String>)> {
-        match self {
-            StageConfig::GaitTable(_) => vec![("table", gait_table::columns())],
-            StageConfig::TendonInverse(_) => vec![("table", tendon_inverse::columns())],
-            StageConfig::Evaluate(_) => evaluate::files(),
-            StageConfig::Train(_) => train::files(),
-            StageConfig::Collect(_) => surrogate::collect_files(),
-            StageConfig::Fit(_) => surrogate::fit_files(),
-            StageConfig::Validate(_) => surrogate::validate_files(),
-        }
-    }
+registry! {
+    /// The expert gait as actions, poses and tendon displacements (paper Fig. expert).
+    GaitTable => gait_table::GaitTableConfig,
+    /// Leg poses recovered from a gait table's tendon displacements (inverse of eq. 2).
+    TendonInverse => tendon_inverse::TendonInverseConfig,
+    /// A controller walking the simulated robot: trace, metrics, pictures (paper §5.2).
+    Evaluate => evaluate::EvaluateConfig,
+    /// Sequences on the simulator for the surrogate (paper §3.3).
+    Collect => collect::CollectStageConfig,
+    /// A DNN or LSTM surrogate fitted on collected sequences.
+    Fit => fit::FitStageConfig,
+    /// A surrogate's accuracy on a validation set (eqs. 6–9).
+    Validate => validate::ValidateStageConfig,
+    /// SAC on an environment, optionally from another stage's agent.
+    Train => train::TrainStageConfig,
+}
 
-    pub fn run(&self, ctx: &StageContext) -> Result<()> {
-        match self {
-            StageConfig::GaitTable(c) => gait_table::run(c, ctx),
-            StageConfig::TendonInverse(c) => tendon_inverse::run(c, ctx),
-            StageConfig::Evaluate(c) => evaluate::run(c, ctx),
-            StageConfig::Train(c) => train::run(c, ctx),
-            StageConfig::Collect(c) => surrogate::run_collect(c, ctx),
-            StageConfig::Fit(c) => surrogate::run_fit(c, ctx),
-            StageConfig::Validate(c) => surrogate::run_validate(c, ctx),
+/// Parses `[stage.<name>]` into its kind's config: reads `kind`, strips it, and hands the rest
+/// of the table to the kind.
+pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Parsed, InputError> {
+    let span = table.span();
+    let DeValue::Table(mut fields) = table.into_inner() else {
+        return Err(src.error(Some(span), format!("stage `{name}` must be a table")));
+    };
+    let kinds = kinds().join(", ");
+    let Some(kind) = fields.remove("kind") else {
+        return Err(src.error(
+            Some(span),
+            format!("stage `{name}` has no `kind`, expected one of {kinds}"),
+        ));
+    };
+    let kind_span = kind.span();
+    let kind: String = String::deserialize(toml::de::ValueDeserializer::from(kind))
+        .map_err(|e| src.toml_error(&e))?;
+    match dispatch(&kind, src, Spanned::new(span, DeValue::Table(fields))) {
+        Some(parsed) => parsed,
+        None => {
+            let hint = did_you_mean(&kind, self::kinds())
+                .map(|s| format!(" (did you mean `{s}`?)"))
+                .unwrap_or_default();
+            Err(src.error(
+                Some(kind_span),
+                format!("unknown stage kind `{kind}`{hint}, expected one of {kinds}"),
+            ))
         }
     }
 }

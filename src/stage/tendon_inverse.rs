@@ -5,21 +5,16 @@
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
-use super::{Parsed, StageContext};
-use crate::error::{Error, InputError, Result};
+use super::{GaitTableConfig, InputRef, Resolved, Stage, StageContext, Tables};
+use crate::artifact::Frame;
+use crate::error::{InputError, Result};
 use crate::gait::Leg;
+use crate::input::Source;
 use crate::kinematics::pose_from_tendons;
-use crate::report::frame::Frame;
-use crate::robot::LegGeometry;
-use crate::spec::Source;
-
-pub const VERSION: u32 = 1;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Raw {
-    #[allow(dead_code)]
-    kind: String,
+pub struct Raw {
     /// The `gait_table` stage to read.
     from: Spanned<String>,
 }
@@ -28,18 +23,33 @@ struct Raw {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TendonInverseConfig {}
 
-pub(super) fn parse(
-    src: &Source,
-    de: toml::de::ValueDeserializer<'_>,
-) -> Result<Parsed, InputError> {
-    let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
-    Ok(Parsed {
-        config: super::StageConfig::TendonInverse(TendonInverseConfig {}),
-        inputs: vec![("from".to_string(), raw.from)],
-    })
+impl Stage for TendonInverseConfig {
+    const KIND: &'static str = "tendon_inverse";
+    const VERSION: u32 = 1;
+    type Raw = Raw;
+
+    fn resolve(raw: Raw, _src: &Source) -> Result<Resolved<Self>, InputError> {
+        Ok(Resolved {
+            config: TendonInverseConfig {},
+            inputs: vec![InputRef::new("from", raw.from, &[GaitTableConfig::KIND])],
+        })
+    }
+
+    fn uses_seed(&self) -> bool {
+        false
+    }
+
+    fn tables(&self) -> Tables {
+        vec![("table", columns())]
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        let (dir, gait_config) = ctx.input::<GaitTableConfig>("from")?;
+        inverse(dir, &gait_config.leg)?.write(ctx.out_dir, "table")
+    }
 }
 
-pub(super) fn columns() -> Vec<String> {
+fn columns() -> Vec<String> {
     let mut c = vec!["t_s".to_string()];
     for leg in Leg::ALL {
         let l = leg.name().to_lowercase();
@@ -53,24 +63,10 @@ pub(super) fn columns() -> Vec<String> {
     c
 }
 
-pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<()> {
-    let dir = &ctx.inputs["from"];
+/// Every leg's pose from the gait table in `dir`, and the largest error against the poses the
+/// table was made from.
+fn inverse(dir: &std::path::Path, leg: &crate::robot::LegGeometry) -> Result<Frame> {
     let gait = Frame::read_parquet(&dir.join("table.parquet"))?;
-    let manifest: toml::Value = toml::from_str(
-        &std::fs::read_to_string(dir.join(crate::runner::MANIFEST))
-            .map_err(|e| Error::io(format!("reading manifest in {}", dir.display()), e))?,
-    )
-    .map_err(|e| InputError::at_path(dir, format!("corrupt manifest: {}", e.message())))?;
-    let leg: LegGeometry = manifest
-        .get("config")
-        .and_then(|c| c.get("leg"))
-        .and_then(|l| l.clone().try_into().ok())
-        .ok_or_else(|| {
-            InputError::at_path(
-                dir,
-                "input is not a gait_table (no config.leg in its manifest)",
-            )
-        })?;
     let col = |name: &str| {
         gait.f64(name)
             .ok_or_else(|| InputError::at_path(dir, format!("gait table has no column `{name}`")))
@@ -92,7 +88,7 @@ pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<(
             col(&format!("z_l{pair}_mm"))?,
         );
         for k in 0..t.len() {
-            let pose = pose_from_tendons([da[k] / 1000.0, db[k] / 1000.0, dc[k] / 1000.0], &leg);
+            let pose = pose_from_tendons([da[k] / 1000.0, db[k] / 1000.0, dc[k] / 1000.0], leg);
             // A negative bend in direction α_r is a positive bend in direction α_r + π.
             let signed_b = if libm::cos(pose.alpha_r - leg.alpha_r) < 0.0 {
                 -pose.alpha_b
@@ -115,5 +111,5 @@ pub(super) fn run(_config: &TendonInverseConfig, ctx: &StageContext) -> Result<(
     {
         frame.push_f64(name, values);
     }
-    frame.write(ctx.out_dir, "table")
+    Ok(frame)
 }

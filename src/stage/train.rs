@@ -14,11 +14,12 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
-use super::{Parsed, StageContext};
+use super::{InputRef, Resolved, Stage, StageContext, Tables};
+use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{Error, InputError, IoContext, Result};
+use crate::input::Source;
 use crate::nn::safetensors;
-use crate::report::frame::Frame;
 use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig};
@@ -26,15 +27,10 @@ use crate::rl::sac::{Sac, SacConfig};
 use crate::rl::train::{steps_to_threshold, train, Reward, TrainConfig};
 use crate::robot::Robot;
 use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
-use crate::spec::Source;
-
-pub const VERSION: u32 = 1;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Raw {
-    #[allow(dead_code)]
-    kind: String,
+pub struct Raw {
     env: RawEnv,
     sac: Option<Spanned<SacConfig>>,
     schedule: Option<Spanned<TrainConfig>>,
@@ -96,69 +92,83 @@ pub struct TrainStageConfig {
     pub keep_replay: bool,
 }
 
-pub(super) fn parse(
-    src: &Source,
-    de: toml::de::ValueDeserializer<'_>,
-) -> Result<Parsed, InputError> {
-    let raw = Raw::deserialize(de).map_err(|e| src.toml_error(&e))?;
-    let check = |span: std::ops::Range<usize>, problems: Vec<String>| {
-        if problems.is_empty() {
-            Ok(())
-        } else {
-            Err(src.error(Some(span), problems.join("; ")))
-        }
-    };
-    let sac = match raw.sac {
-        Some(s) => {
-            check(s.span(), s.get_ref().problems())?;
-            s.into_inner()
-        }
-        None => SacConfig::default(),
-    };
-    let schedule = match raw.schedule {
-        Some(s) => {
-            check(s.span(), s.get_ref().problems())?;
-            s.into_inner()
-        }
-        None => TrainConfig::default(),
-    };
-    let env = match raw.env {
-        RawEnv::PointMass { target } => EnvConfig::PointMass { target },
-        RawEnv::Softq {
-            robot,
-            action_space,
-            noise,
-            binary_contacts,
-            mut reward,
-        } => {
-            let robot = Robot::load(&PathBuf::from(&robot))?;
-            let mut options = EnvOptions::training(&robot);
-            options.action_space = action_space;
-            options.noise = noise;
-            options.binary_contacts = binary_contacts;
-            reward.ts = robot.ts;
-            EnvConfig::Softq {
-                robot: Box::new(robot),
-                options,
-                reward,
+impl Stage for TrainStageConfig {
+    const KIND: &'static str = "train";
+    const VERSION: u32 = 2;
+    type Raw = Raw;
+
+    fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
+        let check = |span: std::ops::Range<usize>, problems: Vec<String>| {
+            if problems.is_empty() {
+                Ok(())
+            } else {
+                Err(src.error(Some(span), problems.join("; ")))
             }
-        }
-    };
-    let inputs = raw
-        .from
-        .map(|f| ("from".to_string(), f))
-        .into_iter()
-        .collect();
-    Ok(Parsed {
-        config: super::StageConfig::Train(Box::new(TrainStageConfig {
-            env,
-            sac,
-            schedule,
-            threshold: raw.threshold,
-            keep_replay: raw.keep_replay,
-        })),
-        inputs,
-    })
+        };
+        let sac = match raw.sac {
+            Some(s) => {
+                check(s.span(), s.get_ref().problems())?;
+                s.into_inner()
+            }
+            None => SacConfig::default(),
+        };
+        let schedule = match raw.schedule {
+            Some(s) => {
+                check(s.span(), s.get_ref().problems())?;
+                s.into_inner()
+            }
+            None => TrainConfig::default(),
+        };
+        let env = match raw.env {
+            RawEnv::PointMass { target } => EnvConfig::PointMass { target },
+            RawEnv::Softq {
+                robot,
+                action_space,
+                noise,
+                binary_contacts,
+                mut reward,
+            } => {
+                let robot = Robot::load(&PathBuf::from(&robot))?;
+                let mut options = EnvOptions::training(&robot);
+                options.action_space = action_space;
+                options.noise = noise;
+                options.binary_contacts = binary_contacts;
+                reward.ts = robot.ts;
+                EnvConfig::Softq {
+                    robot: Box::new(robot),
+                    options,
+                    reward,
+                }
+            }
+        };
+        let inputs = raw
+            .from
+            .map(|f| InputRef::new("from", f, &[TrainStageConfig::KIND]))
+            .into_iter()
+            .collect();
+        Ok(Resolved {
+            config: TrainStageConfig {
+                env,
+                sac,
+                schedule,
+                threshold: raw.threshold,
+                keep_replay: raw.keep_replay,
+            },
+            inputs,
+        })
+    }
+
+    fn uses_seed(&self) -> bool {
+        true
+    }
+
+    fn tables(&self) -> Tables {
+        files()
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        run(self, ctx)
+    }
 }
 
 const EPISODE_COLUMNS: [&str; 10] = [
@@ -184,7 +194,7 @@ const SUMMARY_COLUMNS: [&str; 7] = [
     "final_alpha",
 ];
 
-pub(super) fn files() -> Vec<(&'static str, Vec<String>)> {
+fn files() -> Vec<(&'static str, Vec<String>)> {
     let s = |c: &[&str]| c.iter().map(|x| x.to_string()).collect();
     vec![
         ("table", s(&SUMMARY_COLUMNS)),
@@ -224,7 +234,7 @@ fn save_replay(dir: &Path, replay: &Replay) -> Result<()> {
     ] {
         t.insert(name.to_string(), (vec![rows, cols], data.clone()));
     }
-    crate::runner::write_atomic(
+    crate::artifact::write_atomic(
         &dir.join("replay.safetensors"),
         &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
     )?;
@@ -232,7 +242,7 @@ fn save_replay(dir: &Path, replay: &Replay) -> Result<()> {
         "capacity = {}\nobs_dim = {}\nact_dim = {}\nlen = {}\nhead = {}\n",
         replay.capacity, replay.obs_dim, replay.act_dim, replay.len, replay.head
     );
-    crate::runner::write_atomic(&dir.join("replay.toml"), meta.as_bytes())
+    crate::artifact::write_atomic(&dir.join("replay.toml"), meta.as_bytes())
 }
 
 #[derive(Deserialize)]
@@ -275,7 +285,7 @@ fn load_replay(dir: &Path) -> Result<Replay> {
     Ok(r)
 }
 
-pub(super) fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
+fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let (mut env, mut reward) = build(&config.env);
     let extra = if config.schedule.append_last_action {
         env.action_dim()
@@ -283,20 +293,17 @@ pub(super) fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         0
     };
     let obs_dim = env.obs_dim() + extra;
-    let (mut agent, mut replay) = match ctx.inputs.get("from") {
+    let (mut agent, mut replay) = match ctx.inputs.get("from").map(|i| &i.dir) {
         Some(dir) => {
             let mut agent = Sac::load(dir, ctx.seed)?;
             if (agent.obs_dim, agent.act_dim) != (obs_dim, env.action_dim()) {
-                return Err(Error::Stage {
-                    stage: "train".into(),
-                    message: format!(
-                        "the starting agent has {}×{} inputs×actions, this environment {}×{}",
-                        agent.obs_dim,
-                        agent.act_dim,
-                        obs_dim,
-                        env.action_dim()
-                    ),
-                });
+                return Err(Error::failed(format!(
+                    "the starting agent has {}×{} inputs×actions, this environment {}×{}",
+                    agent.obs_dim,
+                    agent.act_dim,
+                    obs_dim,
+                    env.action_dim()
+                )));
             }
             // The hyperparameters of this stage apply from here on.
             agent.config = config.sac;

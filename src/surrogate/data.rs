@@ -1,5 +1,6 @@
-//! Data collection for the surrogate (paper §3.3, PARAMETERS.md [S]): sequences of up to L
-//! control steps from the fixed initial state s0 on the simulator, with the data-collection
+//! Data collection for the surrogate (paper §3.3, and the authors' collection code [S]):
+//! sequences of up to L control steps from the fixed initial state s0 on the simulator, with
+//! the data-collection
 //! action gains and sensor noise, under stochastic actions, a fraction of them the expert gait.
 //!
 //! The random process (our choice; the [S] code draws each channel from its own random source):

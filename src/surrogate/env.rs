@@ -5,10 +5,10 @@
 
 use super::model::STATE;
 use super::Surrogate;
+use crate::env::{add_noise, termination};
 use crate::env::{Env, Info, Step};
 use crate::rng::{streams, Stream};
 use crate::robot::Robot;
-use crate::sim::{add_noise, termination};
 
 /// One copy's state: the window of (s, a) rows the network sees, and the current state.
 #[derive(Debug, Clone)]

@@ -146,7 +146,7 @@ impl Surrogate {
             norm: self.norm.clone(),
         })
         .expect("surrogate description serialises");
-        crate::runner::write_atomic(&dir.join("surrogate.toml"), text.as_bytes())
+        crate::artifact::write_atomic(&dir.join("surrogate.toml"), text.as_bytes())
     }
 
     pub fn load(dir: &Path) -> Result<Surrogate> {

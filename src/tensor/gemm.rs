@@ -59,18 +59,31 @@ impl Kernel {
 }
 
 /// Shape and strides of one product C (m×n, row-major, overwritten) = A (m×k) · B (k×n).
+/// The fields are private: the kernels read memory through raw pointers at offsets computed
+/// from them, and [`Gemm::run_with`] checks once, before any kernel runs, that every such
+/// offset is inside the slices it was given.
 #[derive(Debug, Clone, Copy)]
 pub struct Gemm {
-    pub m: usize,
-    pub k: usize,
-    pub n: usize,
-    pub rs_a: usize,
-    pub cs_a: usize,
-    pub rs_b: usize,
-    pub cs_b: usize,
+    m: usize,
+    k: usize,
+    n: usize,
+    rs_a: usize,
+    cs_a: usize,
+    rs_b: usize,
+    cs_b: usize,
 }
 
 impl Gemm {
+    pub fn m(&self) -> usize {
+        self.m
+    }
+    pub fn k(&self) -> usize {
+        self.k
+    }
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
     /// C = A·B with A (m×k) and B (k×n) row-major.
     pub fn nn(m: usize, k: usize, n: usize) -> Gemm {
         Gemm {
@@ -110,15 +123,23 @@ impl Gemm {
         }
     }
 
+    /// The bounds the kernels rely on: C holds exactly m·n elements, and the largest offset
+    /// of A, (m−1)·rs_a + (k−1)·cs_a, and of B, (k−1)·rs_b + (n−1)·cs_b, is inside its slice.
+    /// Checked arithmetic: a shape whose offsets overflow `usize` is refused, not wrapped.
     fn check(&self, a: &[f32], b: &[f32], c: &[f32]) {
-        assert_eq!(c.len(), self.m * self.n, "output size");
+        let last = |rows: usize, rs: usize, cols: usize, cs: usize| -> Option<usize> {
+            (rows - 1)
+                .checked_mul(rs)?
+                .checked_add((cols - 1).checked_mul(cs)?)
+        };
+        assert_eq!(Some(c.len()), self.m.checked_mul(self.n), "output size");
         if self.m > 0 && self.k > 0 {
-            let last = (self.m - 1) * self.rs_a + (self.k - 1) * self.cs_a;
-            assert!(last < a.len(), "left operand too small");
+            let end = last(self.m, self.rs_a, self.k, self.cs_a);
+            assert!(end.is_some_and(|e| e < a.len()), "left operand too small");
         }
         if self.k > 0 && self.n > 0 {
-            let last = (self.k - 1) * self.rs_b + (self.n - 1) * self.cs_b;
-            assert!(last < b.len(), "right operand too small");
+            let end = last(self.k, self.rs_b, self.n, self.cs_b);
+            assert!(end.is_some_and(|e| e < b.len()), "right operand too small");
         }
     }
 
@@ -134,19 +155,20 @@ impl Gemm {
             #[cfg(target_arch = "x86_64")]
             Kernel::Sse2 => {
                 assert!(std::arch::is_x86_feature_detected!("sse2"));
-                // SAFETY: the CPU supports SSE2 (checked above).
+                // SAFETY: the CPU supports SSE2 (asserted above) and `check` proved every
+                // offset the kernel computes from the shape inside `a`, `b` and `c`.
                 unsafe { x86::sse2(self, a, b, c) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx => {
                 assert!(std::arch::is_x86_feature_detected!("avx"));
-                // SAFETY: the CPU supports AVX (checked above).
+                // SAFETY: the CPU supports AVX (asserted above); offsets as for SSE2.
                 unsafe { x86::avx(self, a, b, c) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => {
                 assert!(std::arch::is_x86_feature_detected!("avx512f"));
-                // SAFETY: the CPU supports AVX-512F (checked above).
+                // SAFETY: the CPU supports AVX-512F (asserted above); offsets as for SSE2.
                 unsafe { x86::avx512(self, a, b, c) }
             }
             #[cfg(not(target_arch = "x86_64"))]
@@ -202,12 +224,23 @@ const KC: usize = 256;
 mod x86 {
     //! SIMD kernels. Each is the same generic register-tiled loop over a vector type; the
     //! `#[target_feature]` entry points compile it with that instruction set.
+    //!
+    //! Memory safety rests on two facts established by the caller, [`Gemm::run_with`]: the
+    //! CPU has the instruction set, and [`Gemm::check`] passed for (a, b, c), so every
+    //! `a[i·rs_a + k·cs_a]` (i < m, k < k) and `b[k·rs_b + j·cs_b]` (j < n) is in bounds and
+    //! C has m·n elements. Each unsafe block below says which offsets it touches.
+    #![deny(unsafe_op_in_unsafe_fn)]
 
     use std::arch::x86_64::*;
 
     use super::{pack_b, Gemm, KC};
 
     /// The operations a kernel needs: separate multiply and add (never fused).
+    ///
+    /// # Safety
+    /// Every method requires the CPU to support the vector's instruction set. `load` reads and
+    /// `store` writes `LANES` consecutive f32 at `p`, which must be valid for that (no
+    /// alignment needed).
     trait Vector: Copy {
         const LANES: usize;
         unsafe fn zero() -> Self;
@@ -229,27 +262,33 @@ mod x86 {
         const LANES: usize = 4;
         #[inline(always)]
         unsafe fn zero() -> Self {
-            V4(_mm_setzero_ps())
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V4(_mm_setzero_ps()) }
         }
         #[inline(always)]
         unsafe fn splat(x: f32) -> Self {
-            V4(_mm_set1_ps(x))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V4(_mm_set1_ps(x)) }
         }
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
-            V4(_mm_loadu_ps(p))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V4(_mm_loadu_ps(p)) }
         }
         #[inline(always)]
         unsafe fn store(self, p: *mut f32) {
-            _mm_storeu_ps(p, self.0)
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { _mm_storeu_ps(p, self.0) }
         }
         #[inline(always)]
         unsafe fn mul(self, o: Self) -> Self {
-            V4(_mm_mul_ps(self.0, o.0))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V4(_mm_mul_ps(self.0, o.0)) }
         }
         #[inline(always)]
         unsafe fn add(self, o: Self) -> Self {
-            V4(_mm_add_ps(self.0, o.0))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V4(_mm_add_ps(self.0, o.0)) }
         }
     }
 
@@ -257,27 +296,33 @@ mod x86 {
         const LANES: usize = 8;
         #[inline(always)]
         unsafe fn zero() -> Self {
-            V8(_mm256_setzero_ps())
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V8(_mm256_setzero_ps()) }
         }
         #[inline(always)]
         unsafe fn splat(x: f32) -> Self {
-            V8(_mm256_set1_ps(x))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V8(_mm256_set1_ps(x)) }
         }
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
-            V8(_mm256_loadu_ps(p))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V8(_mm256_loadu_ps(p)) }
         }
         #[inline(always)]
         unsafe fn store(self, p: *mut f32) {
-            _mm256_storeu_ps(p, self.0)
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { _mm256_storeu_ps(p, self.0) }
         }
         #[inline(always)]
         unsafe fn mul(self, o: Self) -> Self {
-            V8(_mm256_mul_ps(self.0, o.0))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V8(_mm256_mul_ps(self.0, o.0)) }
         }
         #[inline(always)]
         unsafe fn add(self, o: Self) -> Self {
-            V8(_mm256_add_ps(self.0, o.0))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V8(_mm256_add_ps(self.0, o.0)) }
         }
     }
 
@@ -285,27 +330,33 @@ mod x86 {
         const LANES: usize = 16;
         #[inline(always)]
         unsafe fn zero() -> Self {
-            V16(_mm512_setzero_ps())
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V16(_mm512_setzero_ps()) }
         }
         #[inline(always)]
         unsafe fn splat(x: f32) -> Self {
-            V16(_mm512_set1_ps(x))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V16(_mm512_set1_ps(x)) }
         }
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
-            V16(_mm512_loadu_ps(p))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V16(_mm512_loadu_ps(p)) }
         }
         #[inline(always)]
         unsafe fn store(self, p: *mut f32) {
-            _mm512_storeu_ps(p, self.0)
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { _mm512_storeu_ps(p, self.0) }
         }
         #[inline(always)]
         unsafe fn mul(self, o: Self) -> Self {
-            V16(_mm512_mul_ps(self.0, o.0))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V16(_mm512_mul_ps(self.0, o.0)) }
         }
         #[inline(always)]
         unsafe fn add(self, o: Self) -> Self {
-            V16(_mm512_add_ps(self.0, o.0))
+            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            unsafe { V16(_mm512_add_ps(self.0, o.0)) }
         }
     }
 
@@ -313,6 +364,12 @@ mod x86 {
     /// its accumulators in registers: started at zero for the first block (`first`), else at
     /// the partial sums in C. `FULL` tiles (rows = MR, cols = NV·LANES) have constant loop
     /// bounds, so the accumulators stay in registers, and load and store C directly.
+    ///
+    /// # Safety
+    /// The CPU supports `V`'s instruction set; [`Gemm::check`] passed for (a, c); rows
+    /// i0..i0 + rows and columns j0..j0 + cols are inside C (cols ≤ NV·LANES ≤ 64), with
+    /// cols = NV·LANES when `FULL`; k0 + kc ≤ k; and `bp` is valid for reading
+    /// `(kc − 1)·ldb + NV·LANES` f32 (a panel of B read in place, or a packed panel).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn tile<V: Vector, const MR: usize, const NV: usize, const FULL: bool>(
@@ -325,53 +382,64 @@ mod x86 {
         first: bool,
         c: &mut [f32],
     ) {
-        let rows = if FULL { MR } else { rows };
-        let cp = c.as_mut_ptr();
-        let mut buf = [0.0f32; 64];
-        let mut acc = [[V::zero(); NV]; MR];
-        if !first {
-            for (r, row) in acc.iter_mut().enumerate().take(rows) {
+        // SAFETY: C offsets (i0 + r)·n + j0 + v·LANES with r < rows and v·LANES < cols stay
+        // inside the tile, which is inside C; A offsets (i0 + r)·rs_a + (k0 + kk)·cs_a have
+        // i0 + r < m and k0 + kk < k, so `check` bounds them; B reads are at bp + kk·ldb +
+        // v·LANES with kk < kc, inside the panel the caller vouches for. Partial tiles go
+        // through the 64-float `buf`, never past `cols` elements of a C row.
+        unsafe {
+            let rows = if FULL { MR } else { rows };
+            let cp = c.as_mut_ptr();
+            let mut buf = [0.0f32; 64];
+            let mut acc = [[V::zero(); NV]; MR];
+            if !first {
+                for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                    let at = cp.add((i0 + r) * g.n + j0);
+                    if FULL {
+                        for (v, x) in row.iter_mut().enumerate() {
+                            *x = V::load(at.add(v * V::LANES));
+                        }
+                    } else {
+                        buf[..cols].copy_from_slice(std::slice::from_raw_parts(at, cols));
+                        for (v, x) in row.iter_mut().enumerate() {
+                            *x = V::load(buf.as_ptr().add(v * V::LANES));
+                        }
+                    }
+                }
+            }
+            let ap = a.as_ptr();
+            for kk in 0..kc {
+                let mut bv = [V::zero(); NV];
+                for (v, b) in bv.iter_mut().enumerate() {
+                    *b = V::load(bp.add(kk * ldb + v * V::LANES));
+                }
+                for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                    let av = V::splat(*ap.add((i0 + r) * g.rs_a + (k0 + kk) * g.cs_a));
+                    for v in 0..NV {
+                        row[v] = row[v].add(av.mul(bv[v]));
+                    }
+                }
+            }
+            for (r, row) in acc.iter().enumerate().take(rows) {
                 let at = cp.add((i0 + r) * g.n + j0);
                 if FULL {
-                    for (v, x) in row.iter_mut().enumerate() {
-                        *x = V::load(at.add(v * V::LANES));
+                    for (v, x) in row.iter().enumerate() {
+                        x.store(at.add(v * V::LANES));
                     }
                 } else {
-                    buf[..cols].copy_from_slice(std::slice::from_raw_parts(at, cols));
-                    for (v, x) in row.iter_mut().enumerate() {
-                        *x = V::load(buf.as_ptr().add(v * V::LANES));
+                    for (v, x) in row.iter().enumerate() {
+                        x.store(buf.as_mut_ptr().add(v * V::LANES));
                     }
+                    std::slice::from_raw_parts_mut(at, cols).copy_from_slice(&buf[..cols]);
                 }
-            }
-        }
-        let ap = a.as_ptr();
-        for kk in 0..kc {
-            let mut bv = [V::zero(); NV];
-            for (v, b) in bv.iter_mut().enumerate() {
-                *b = V::load(bp.add(kk * ldb + v * V::LANES));
-            }
-            for (r, row) in acc.iter_mut().enumerate().take(rows) {
-                let av = V::splat(*ap.add((i0 + r) * g.rs_a + (k0 + kk) * g.cs_a));
-                for v in 0..NV {
-                    row[v] = row[v].add(av.mul(bv[v]));
-                }
-            }
-        }
-        for (r, row) in acc.iter().enumerate().take(rows) {
-            let at = cp.add((i0 + r) * g.n + j0);
-            if FULL {
-                for (v, x) in row.iter().enumerate() {
-                    x.store(at.add(v * V::LANES));
-                }
-            } else {
-                for (v, x) in row.iter().enumerate() {
-                    x.store(buf.as_mut_ptr().add(v * V::LANES));
-                }
-                std::slice::from_raw_parts_mut(at, cols).copy_from_slice(&buf[..cols]);
             }
         }
     }
 
+    /// The whole product, k-blocked, tile by tile.
+    ///
+    /// # Safety
+    /// The CPU supports `V`'s instruction set and [`Gemm::check`] passed for (a, b, c).
     #[inline(always)]
     unsafe fn run<V: Vector, const MR: usize, const NV: usize>(
         g: &Gemm,
@@ -400,16 +468,24 @@ mod x86 {
                 let rows = MR.min(g.m - i0);
                 for p in 0..panels {
                     let cols = nr.min(g.n - p * nr);
+                    // A full panel p < n / nr read in place: its elements (k0 + kk, p·nr + jj)
+                    // with kk < kc, jj < nr are inside B by `check` (cs_b = 1). A packed
+                    // panel holds kc·nr floats at offset (p − full)·kc·nr of `packed`.
                     let src = if p < full {
-                        (b.as_ptr().add(k0 * g.rs_b + p * nr), g.rs_b)
+                        (b.as_ptr().wrapping_add(k0 * g.rs_b + p * nr), g.rs_b)
                     } else {
-                        (packed.as_ptr().add((p - full) * kc * nr), nr)
+                        (packed.as_ptr().wrapping_add((p - full) * kc * nr), nr)
                     };
                     let (ri, cj, kb) = ((i0, rows), (p * nr, cols), (k0, kc));
-                    if rows == MR && cols == nr {
-                        tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, c);
-                    } else {
-                        tile::<V, MR, NV, false>(g, a, src, ri, cj, kb, k0 == 0, c);
+                    // SAFETY: rows = min(MR, m − i0) and cols = min(nr, n − p·nr) keep the tile
+                    // inside C, k0 + kc ≤ k, `src` is a panel as described above, and the
+                    // caller's instruction-set guarantee carries over.
+                    unsafe {
+                        if rows == MR && cols == nr {
+                            tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, c);
+                        } else {
+                            tile::<V, MR, NV, false>(g, a, src, ri, cj, kb, k0 == 0, c);
+                        }
                     }
                 }
                 i0 += MR;
@@ -418,19 +494,34 @@ mod x86 {
         }
     }
 
+    /// The product with SSE2 vectors.
+    ///
+    /// # Safety
+    /// The CPU supports SSE2, and [`Gemm::check`] passed for (a, b, c).
     #[target_feature(enable = "sse2")]
     pub unsafe fn sse2(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
-        run::<V4, 4, 2>(g, a, b, c)
+        // SAFETY: forwarded from this function's contract.
+        unsafe { run::<V4, 4, 2>(g, a, b, c) }
     }
 
+    /// The product with AVX vectors.
+    ///
+    /// # Safety
+    /// The CPU supports AVX, and [`Gemm::check`] passed for (a, b, c).
     #[target_feature(enable = "avx")]
     pub unsafe fn avx(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
-        run::<V8, 6, 2>(g, a, b, c)
+        // SAFETY: forwarded from this function's contract.
+        unsafe { run::<V8, 6, 2>(g, a, b, c) }
     }
 
+    /// The product with AVX-512F vectors.
+    ///
+    /// # Safety
+    /// The CPU supports AVX-512F, and [`Gemm::check`] passed for (a, b, c).
     #[target_feature(enable = "avx512f")]
     pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
-        run::<V16, 8, 2>(g, a, b, c)
+        // SAFETY: forwarded from this function's contract.
+        unsafe { run::<V16, 8, 2>(g, a, b, c) }
     }
 }
 

@@ -70,8 +70,8 @@ impl Matrix {
         }
     }
 
-    /// Column sums, rows added in order (the gradient of a bias).
-    pub fn sum_rows(&self) -> Vec<f32> {
+    /// Column sums, rows added top to bottom (the gradient of a bias).
+    pub fn column_sums(&self) -> Vec<f32> {
         let mut out = vec![0.0f32; self.cols];
         for row in self.data.chunks_exact(self.cols) {
             for (o, x) in out.iter_mut().zip(row) {
@@ -79,14 +79,6 @@ impl Matrix {
             }
         }
         out
-    }
-
-    /// Row sums, each left to right.
-    pub fn sum_cols(&self) -> Vec<f32> {
-        self.data
-            .chunks_exact(self.cols)
-            .map(|row| row.iter().fold(0.0f32, |s, x| s + x))
-            .collect()
     }
 
     /// Elementwise map.

@@ -121,6 +121,15 @@ impl Frame {
             .map_err(|e| polars_error(path, e))
     }
 
+    /// The column names of a Parquet file, in order, read from its footer only.
+    pub fn parquet_columns(path: &Path) -> Result<Vec<String>> {
+        let file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
+        let schema = ParquetReader::new(file)
+            .schema()
+            .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")))?;
+        Ok(schema.iter_names().map(|n| n.to_string()).collect())
+    }
+
     /// Reads a Parquet file written by [`Frame::write`]. A file polars cannot read is an input
     /// error (a corrupt artifact).
     pub fn read_parquet(path: &Path) -> Result<Frame> {

@@ -9,7 +9,7 @@ use crate::error::{InputError, Place};
 
 /// Name of the virtual table that carries `--set` values. Not a valid spec key, so a file that
 /// uses it is rejected like any other unknown key.
-pub(crate) const SET_TABLE: &str = "__set__";
+pub const SET_TABLE: &str = "__set__";
 
 pub struct Source {
     pub path: PathBuf,

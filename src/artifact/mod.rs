@@ -1,0 +1,94 @@
+//! Leaf layer: the files a stage leaves behind. Column tables ([`Frame`], Parquet + CSV), atomic
+//! writes, SHA-256 of files, and the manifest every artifact folder carries. Domain code
+//! (`nn`, `rl`, `surrogate`) saves through here; the runner's store builds on it. Imports
+//! nothing of softq but [`crate::error`].
+
+mod frame;
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::Read;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+pub use frame::{sig4, Frame, Values};
+
+use crate::error::{IoContext, Result};
+
+/// The manifest's file name in every artifact folder.
+pub const MANIFEST: &str = "manifest.toml";
+
+/// What `manifest.toml` records about one artifact.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    pub kind: String,
+    pub hash: String,
+    pub code_version: String,
+    pub seed: Option<u64>,
+    /// Wall time of the stage in seconds (not part of any digest).
+    pub wall_time_s: f64,
+    /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files` except
+    /// measurements (`timing.*`, e.g. wall time per episode), which differ between runs of the
+    /// same result; they are still verified against their own SHA-256.
+    pub digest: String,
+    pub inputs: BTreeMap<String, String>,
+    /// SHA-256 of every artifact file.
+    pub files: BTreeMap<String, String>,
+    /// The stage's resolved config.
+    pub config: toml::Value,
+}
+
+/// Lower-case hex of a byte string.
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+pub fn file_sha256(path: &Path) -> Result<String> {
+    let mut file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = file
+            .read(&mut buf)
+            .ctx(|| format!("reading {}", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+/// Whether an artifact file is a measurement rather than a result (left out of the digest).
+pub fn is_measurement(name: &str) -> bool {
+    name.starts_with("timing.")
+}
+
+/// The artifact digest of a manifest's file list (see [`Manifest::digest`]).
+pub fn combined_digest(files: &BTreeMap<String, String>) -> String {
+    let mut h = Sha256::new();
+    for (name, sha) in files.iter().filter(|(n, _)| !is_measurement(n)) {
+        h.update(name.as_bytes());
+        h.update([0]);
+        h.update(sha.as_bytes());
+        h.update(b"\n");
+    }
+    hex(&h.finalize())
+}
+
+/// Writes a file atomically: into `<path>.tmp`, then renamed over `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    if let Some(parent) = path.parent() {
+        fs::create_dir_all(parent).ctx(|| format!("creating {}", parent.display()))?;
+    }
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension()
+            .map(|e| e.to_string_lossy().to_string())
+            .unwrap_or_default()
+    ));
+    fs::write(&tmp, bytes).ctx(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
+}

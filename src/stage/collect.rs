@@ -1,0 +1,199 @@
+//! `collect`: sequences on the simulator for the surrogate (paper §3.3) → `table` (seq, step,
+//! expert, s_t, a_t, s_{t+1}), `sequences` (per sequence: expert flag, length) and `initial`
+//! (the noise-free s0 every surrogate episode starts from).
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{Resolved, Stage, StageContext, Tables};
+use crate::artifact::Frame;
+use crate::env::Env;
+use crate::error::{InputError, Result};
+use crate::input::value::Count;
+use crate::input::Source;
+use crate::robot::Robot;
+use crate::sim::{EnvOptions, SoftqEnv};
+use crate::surrogate::data::{collect, CollectConfig, Sequence};
+use crate::surrogate::model::{ACTION, STATE};
+
+/// Names of the 10 state and 4 action components.
+pub const STATE_NAMES: [&str; STATE] = [
+    "roll", "pitch", "yaw", "vx", "vy", "vz", "f_fl", "f_fr", "f_rr", "f_rl",
+];
+pub const ACTION_NAMES: [&str; ACTION] = ["b1", "z1", "b2", "z2"];
+
+pub(super) fn transition_columns() -> Vec<String> {
+    let mut c: Vec<String> = ["seq", "step", "expert"].map(String::from).to_vec();
+    c.extend(STATE_NAMES.iter().map(|n| format!("s_{n}")));
+    c.extend(ACTION_NAMES.iter().map(|n| format!("a_{n}")));
+    c.extend(STATE_NAMES.iter().map(|n| format!("next_{n}")));
+    c
+}
+
+pub(super) fn initial_columns() -> Vec<String> {
+    STATE_NAMES.iter().map(|n| format!("s_{n}")).collect()
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCollect {
+    robot: String,
+    sequences: Count,
+    /// Control steps per sequence at most (100 = the paper's 5 s episodes).
+    steps: Count,
+    /// Fraction of expert-gait sequences (0.02 [P]).
+    expert_fraction: Option<f64>,
+    /// Hold time of each random action value, in control steps [min, max].
+    hold: Option<[Count; 2]>,
+    /// Sensor noise on (default true [P]).
+    noise: Option<bool>,
+    /// A fixed data seed (default: the trial seed).
+    data_seed: Option<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CollectStageConfig {
+    pub collect: CollectConfig,
+    pub data_seed: Option<u64>,
+}
+
+impl Stage for CollectStageConfig {
+    const KIND: &'static str = "collect";
+    const VERSION: u32 = 3;
+    type Raw = RawCollect;
+
+    fn resolve(raw: RawCollect, src: &Source) -> Result<Resolved<Self>, InputError> {
+        let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+        let fraction = raw.expert_fraction.unwrap_or(0.02);
+        let [lo, hi] = raw
+            .hold
+            .map_or([2, 10], |[a, b]| [a.0 as usize, b.0 as usize]);
+        if !(0.0..=1.0).contains(&fraction) || lo > hi {
+            return Err(src.error(
+                None,
+                "collect: expected 0 <= expert_fraction <= 1 and hold = [min, max] with min <= max",
+            ));
+        }
+        // Data collection uses the collection gains [S].
+        let mut options = EnvOptions::training(&robot);
+        options.gains = robot.collect_actions;
+        options.noise = raw.noise.unwrap_or(true);
+        Ok(Resolved::alone(CollectStageConfig {
+            collect: CollectConfig {
+                robot,
+                sequences: raw.sequences.0 as usize,
+                steps: raw.steps.0 as usize,
+                expert_fraction: fraction,
+                hold_min: lo,
+                hold_max: hi,
+                options,
+            },
+            data_seed: raw.data_seed,
+        }))
+    }
+
+    /// A fixed `data_seed` makes the data the same at every trial seed (e.g. one D_val).
+    fn uses_seed(&self) -> bool {
+        self.data_seed.is_none()
+    }
+
+    fn tables(&self) -> Tables {
+        files()
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        run(self, ctx)
+    }
+}
+
+fn files() -> Tables {
+    vec![
+        ("table", transition_columns()),
+        (
+            "sequences",
+            ["seq", "expert", "length"].map(String::from).to_vec(),
+        ),
+        ("initial", initial_columns()),
+    ]
+}
+
+fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
+    // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
+    let seed = ctx.seed;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let data = collect(&config.collect, seed, threads);
+    let names = transition_columns();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
+    for (i, seq) in data.iter().enumerate() {
+        for t in 0..seq.act.len() {
+            let mut row = vec![i as f64, t as f64, f64::from(u8::from(seq.expert))];
+            row.extend(&seq.obs[t]);
+            row.extend(&seq.act[t]);
+            row.extend(&seq.obs[t + 1]);
+            for (c, v) in cols.iter_mut().zip(row) {
+                c.push(v);
+            }
+        }
+    }
+    let mut table = Frame::new();
+    for (n, c) in names.iter().zip(cols) {
+        table.push_f64(n, c);
+    }
+    table.write(ctx.out_dir, "table")?;
+    let mut seqs = Frame::new();
+    seqs.push_f64("seq", (0..data.len()).map(|i| i as f64).collect());
+    seqs.push_f64(
+        "expert",
+        data.iter().map(|s| f64::from(u8::from(s.expert))).collect(),
+    );
+    seqs.push_f64("length", data.iter().map(|s| s.act.len() as f64).collect());
+    seqs.write(ctx.out_dir, "sequences")?;
+    // The noise-free s0 every episode starts from (for environments built on a surrogate).
+    let mut clean = config.collect.options;
+    clean.noise = false;
+    let s0 = SoftqEnv::new(&config.collect.robot, clean).reset(0);
+    let mut initial = Frame::new();
+    for (n, v) in initial_columns().iter().zip(s0) {
+        initial.push_f64(n, vec![v]);
+    }
+    initial.write(ctx.out_dir, "initial")
+}
+
+/// Reads the sequences of a `collect` artifact.
+pub fn read_sequences(dir: &Path) -> Result<Vec<Sequence>> {
+    let t = Frame::read_parquet(&dir.join("table.parquet"))?;
+    let col = |n: &str| -> Result<&[f64]> {
+        t.f64(n).ok_or_else(|| {
+            InputError::at_path(&dir.join("table.parquet"), format!("no column `{n}`")).into()
+        })
+    };
+    let seq = col("seq")?;
+    let expert = col("expert")?;
+    let s: Vec<&[f64]> = STATE_NAMES
+        .iter()
+        .map(|n| col(&format!("s_{n}")))
+        .collect::<Result<_>>()?;
+    let a: Vec<&[f64]> = ACTION_NAMES
+        .iter()
+        .map(|n| col(&format!("a_{n}")))
+        .collect::<Result<_>>()?;
+    let next: Vec<&[f64]> = STATE_NAMES
+        .iter()
+        .map(|n| col(&format!("next_{n}")))
+        .collect::<Result<_>>()?;
+    let mut out: Vec<Sequence> = Vec::new();
+    for r in 0..seq.len() {
+        let i = seq[r] as usize;
+        if out.len() <= i {
+            out.push(Sequence {
+                obs: vec![s.iter().map(|c| c[r]).collect()],
+                act: Vec::new(),
+                expert: expert[r] == 1.0,
+            });
+        }
+        out[i].act.push(a.iter().map(|c| c[r]).collect());
+        out[i].obs.push(next.iter().map(|c| c[r]).collect());
+    }
+    Ok(out)
+}
