@@ -1,7 +1,8 @@
 //! `cargo bench --bench nn [-- --json]`: throughput of softq's deterministic products on the
 //! SAC shapes next to the `matrixmultiply` crate's sgemm (FMA kernels, chosen at run time)
 //! measured in the same run, and the time of one forward + backward pass of the paper's
-//! networks. One thread throughout.
+//! networks. One thread throughout (matrixmultiply runs single-threaded by default; softq's
+//! products are pinned to one thread here).
 
 use std::time::Instant;
 
@@ -33,6 +34,7 @@ fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
 
 fn main() {
     let json = std::env::args().any(|a| a == "--json");
+    softq::tensor::gemm::set_threads(1);
     let mut rng = Stream::new(0, "bench-nn");
     let kernel = Kernel::best();
     let mut shapes = Vec::new();
@@ -153,7 +155,8 @@ fn main() {
         return;
     }
     println!(
-        "softq products ({} kernel, no FMA, fixed order) vs matrixmultiply sgemm, one thread\n",
+        "softq products ({} kernel, fused multiply-add, fixed order) vs matrixmultiply sgemm, \
+         one thread\n",
         kernel.name()
     );
     println!("| m | k | n | softq GFLOP/s | matrixmultiply GFLOP/s | ratio |");

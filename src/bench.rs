@@ -164,23 +164,46 @@ pub fn bench_sim(
     Ok(())
 }
 
+/// One measured configuration of `softq bench sac`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacRow {
+    pub batch: usize,
+    pub threads: usize,
+    /// Median over the timed updates.
+    pub ms_per_update: f64,
+    pub updates_per_s: f64,
+    /// Minor page faults per update (allocations the kernel had to map), mean.
+    pub page_faults_per_update: f64,
+}
+
 /// The report of `softq bench sac`.
 #[derive(Debug, Clone, Serialize)]
 pub struct SacBench {
-    pub batch_256_ms_per_update: f64,
-    pub batch_4096_ms_per_update: f64,
-    /// Stable-Baselines3 2.x on PyTorch CPU, one thread, similar networks, measured on a 2-core machine in December 2026:
-    /// about 9.8 ms at batch 256 and 81–89 ms at batch 4096.
-    pub sb3_reference_ms: [f64; 2],
     pub kernel: &'static str,
+    pub rows: Vec<SacRow>,
 }
 
-/// Median milliseconds per SAC update (critics, actor, temperature and targets, the actor
-/// every update) with the paper's networks, 14 observations and 4 actions, at `batch`.
-pub fn sac_update_ms(batch: usize, updates: usize) -> f64 {
+/// Minor page faults of this process so far (`/proc/self/stat` field 10; 0 where unknown).
+fn minor_faults() -> u64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            // Fields after the parenthesised command name, which may contain spaces.
+            let rest = &s[s.rfind(')')? + 2..];
+            rest.split_whitespace().nth(7)?.parse().ok()
+        })
+        .unwrap_or(0)
+}
+
+/// One SAC update (critics, actor, temperature and targets, the actor every update) with the
+/// paper's networks, 14 observations and 4 actions, at `batch` on `threads` threads:
+/// (median ms, minor page faults per update).
+pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64) {
     use crate::rl::replay::Replay;
     use crate::rl::sac::{Sac, SacConfig};
     use crate::rng::Stream;
+    let before = crate::tensor::gemm::threads();
+    crate::tensor::gemm::set_threads(threads);
     let config = SacConfig {
         batch,
         policy_every: 1,
@@ -203,45 +226,76 @@ pub fn sac_update_ms(batch: usize, updates: usize) -> f64 {
         replay.push(&o, &a, 0.5, &n, false);
     }
     agent.update(&replay);
+    let faults = minor_faults();
     let mut ms = Vec::with_capacity(updates);
     for _ in 0..updates {
         let start = Instant::now();
         agent.update(&replay);
         ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
+    let faults = (minor_faults() - faults) as f64 / updates as f64;
+    crate::tensor::gemm::set_threads(before);
     ms.sort_by(f64::total_cmp);
-    ms[ms.len() / 2]
+    (ms[ms.len() / 2], faults)
 }
 
-/// `softq bench sac`.
+/// `softq bench sac`: batch 256 and 4096, on one thread and on the `--threads` count (all
+/// cores by default), in this run. PyTorch's figures come from `benches/sac_torch.py`, which
+/// runs this command and times the same update in PyTorch beside it.
 pub fn bench_sac(json: bool) -> Result<()> {
+    let mut counts = vec![1, crate::tensor::gemm::threads()];
+    counts.dedup();
+    let mut rows = Vec::new();
+    for &threads in &counts {
+        for (batch, updates) in [(256, 41), (4096, 9)] {
+            let (ms, faults) = sac_update_ms(batch, updates, threads);
+            rows.push(SacRow {
+                batch,
+                threads,
+                ms_per_update: ms,
+                updates_per_s: 1e3 / ms,
+                page_faults_per_update: faults,
+            });
+        }
+    }
     let report = SacBench {
-        batch_256_ms_per_update: sac_update_ms(256, 41),
-        batch_4096_ms_per_update: sac_update_ms(4096, 9),
-        sb3_reference_ms: [9.8, 85.0],
         kernel: crate::tensor::gemm::Kernel::best().name(),
+        rows,
     };
     if json {
         return print_json(&report);
     }
     println!(
         "softq bench sac: one SAC update (twin critics, actor and temperature every update, \
-         Polyak targets), the paper's networks, 14 observations, 4 actions, one thread, \
-         {} kernel, median\n",
+         Polyak targets), the paper's networks, 14 observations, 4 actions, {} kernel, median\n",
         report.kernel
     );
-    println!("| batch | softq ms/update | updates/s | SB3 reference ms | speed-up |");
+    println!("| batch | threads | ms/update | updates/s | page faults/update |");
     println!("|---|---|---|---|---|");
-    for (batch, ms, sb3) in [
-        (256, report.batch_256_ms_per_update, 9.8),
-        (4096, report.batch_4096_ms_per_update, 85.0),
-    ] {
+    for r in &report.rows {
         println!(
-            "| {batch} | {ms:.2} | {:.1} | {sb3} | {:.2}x |",
-            1e3 / ms,
-            sb3 / ms
+            "| {} | {} | {:.2} | {:.1} | {:.0} |",
+            r.batch, r.threads, r.ms_per_update, r.updates_per_s, r.page_faults_per_update
         );
     }
+    let one = |batch| {
+        report
+            .rows
+            .iter()
+            .find(|r| r.batch == batch && r.threads == 1)
+            .map(|r| r.ms_per_update)
+    };
+    for r in report.rows.iter().filter(|r| r.threads > 1) {
+        if let Some(base) = one(r.batch) {
+            println!(
+                "batch {}: {} threads are {:.2}x one thread",
+                r.batch,
+                r.threads,
+                base / r.ms_per_update
+            );
+        }
+    }
+    println!("\nPyTorch beside it: python3 benches/sac_torch.py --softq <path of this binary>");
     Ok(())
 }
 

@@ -28,6 +28,10 @@ pub struct Cli {
     /// Folder of experiment specs used by `list`, `reproduce` and `report`.
     #[arg(long, global = true, default_value = "experiments")]
     pub experiments: PathBuf,
+    /// Threads inside a stage (products split by output rows; results do not depend on it).
+    /// One pool shared by every stage that runs at once (`--jobs`). Default: all cores.
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Args, Debug, Clone)]
@@ -134,7 +138,8 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// Milliseconds per SAC update with the paper's networks at batch 256 and 4096, one thread.
+    /// Milliseconds per SAC update with the paper's networks at batch 256 and 4096, on one
+    /// thread and on `--threads` (default all cores).
     Sac {
         /// One JSON object on stdout instead of the table.
         #[arg(long)]
@@ -257,6 +262,12 @@ fn render_all(
 }
 
 pub fn execute(cli: &Cli) -> Result<()> {
+    if let Some(n) = cli.threads {
+        if n == 0 {
+            return Err(InputError::bare("--threads: expected a whole number >= 1").into());
+        }
+        crate::tensor::gemm::set_threads(n);
+    }
     match &cli.command {
         Command::List => list(cli),
         Command::Check { files, spec } => check(files, spec),

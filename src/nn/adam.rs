@@ -82,23 +82,64 @@ impl Adam {
         let bias1 = 1.0 - libm::pow(c.beta1, t);
         let bias2 = 1.0 - libm::pow(c.beta2, t);
         let step_size = (c.lr / bias1) as f32;
-        let bias2_sqrt = bias2.sqrt() as f32;
-        let (b1, b2) = ((1.0 - c.beta1) as f32, c.beta2 as f32);
-        let one_minus_b2 = (1.0 - c.beta2) as f32;
-        let (wd, eps) = (c.weight_decay as f32, c.eps as f32);
+        let k = Scalars {
+            b1: (1.0 - c.beta1) as f32,
+            b2: c.beta2 as f32,
+            one_minus_b2: (1.0 - c.beta2) as f32,
+            bias2_sqrt: bias2.sqrt() as f32,
+            step_size,
+            eps: c.eps as f32,
+        };
+        let wd = c.weight_decay as f32;
+        // One pass per parameter, without bounds checks and with the weight-decay branch
+        // outside the loop, so that it vectorises. The operations and their order are the
+        // scalar formula's (IEEE square root and division are exact in every lane): same bits.
         for ((p, m), v) in params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
-            for i in 0..p.value.data.len() {
-                let mut g = p.d.data[i];
-                if wd != 0.0 {
-                    g += wd * p.value.data[i];
+            let p = &mut **p;
+            assert_eq!(
+                m.len(),
+                p.value.data.len(),
+                "same parameter sizes every step"
+            );
+            let lanes = p
+                .value
+                .data
+                .iter_mut()
+                .zip(&p.d.data)
+                .zip(m.iter_mut().zip(v.iter_mut()));
+            if wd != 0.0 {
+                for ((w, &g), (m, v)) in lanes {
+                    k.apply(w, g + wd * *w, m, v);
                 }
-                m[i] += b1 * (g - m[i]);
-                v[i] = v[i] * b2 + one_minus_b2 * g * g;
-                // IEEE square root (correctly rounded everywhere, so deterministic).
-                let denom = v[i].sqrt() / bias2_sqrt + eps;
-                p.value.data[i] += -step_size * (m[i] / denom);
+            } else {
+                for ((w, &g), (m, v)) in lanes {
+                    k.apply(w, g, m, v);
+                }
             }
         }
+    }
+}
+
+/// The per-step constants of one Adam update, as f32 (PyTorch's Python floats, rounded).
+struct Scalars {
+    b1: f32,
+    b2: f32,
+    one_minus_b2: f32,
+    bias2_sqrt: f32,
+    step_size: f32,
+    eps: f32,
+}
+
+impl Scalars {
+    /// One element: m ← m + (1 − β₁)(g − m); v ← β₂v + (1 − β₂)g²;
+    /// w ← w − step_size·m/(√v/√(1 − β₂ᵗ) + eps).
+    #[inline(always)]
+    fn apply(&self, w: &mut f32, g: f32, m: &mut f32, v: &mut f32) {
+        *m += self.b1 * (g - *m);
+        *v = *v * self.b2 + self.one_minus_b2 * g * g;
+        // IEEE square root (correctly rounded everywhere, so deterministic).
+        let denom = v.sqrt() / self.bias2_sqrt + self.eps;
+        *w += -self.step_size * (*m / denom);
     }
 }
 

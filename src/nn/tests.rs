@@ -352,6 +352,53 @@ fn adam_matches_the_python_reference() {
     );
 }
 
+/// The streamed Adam step gives the bits of the element-by-element formula it replaced
+/// (PyTorch's single-tensor step in f32), with and without weight decay, over several steps.
+#[test]
+fn adam_streamed_step_is_bit_identical_to_the_scalar_formula() {
+    let mut rng = Stream::new(8, "test-adam-bits");
+    for wd in [0.0, 2e-4] {
+        let c = AdamConfig {
+            lr: 2e-3,
+            weight_decay: wd,
+            ..AdamConfig::default()
+        };
+        let n = 1003;
+        let values: Vec<f32> = (0..n).map(|_| rng.uniform_in(-1.0, 1.0) as f32).collect();
+        let mut p = Param::new(Matrix::from_vec(1, n, values.clone()), TorchLayout::Vector);
+        let mut adam = Adam::new(c);
+        let (mut w, mut mm, mut vv) = (values, vec![0.0f32; n], vec![0.0f32; n]);
+        for step in 1..=5 {
+            let g: Vec<f32> = (0..n).map(|_| rng.uniform_in(-0.1, 0.1) as f32).collect();
+            p.d = Matrix::from_vec(1, n, g.clone());
+            adam.step(&mut [&mut p]);
+            let t = step as f64;
+            let step_size = (c.lr / (1.0 - libm::pow(c.beta1, t))) as f32;
+            let bias2_sqrt = (1.0 - libm::pow(c.beta2, t)).sqrt() as f32;
+            let (b1, b2, one_minus_b2) = (
+                (1.0 - c.beta1) as f32,
+                c.beta2 as f32,
+                (1.0 - c.beta2) as f32,
+            );
+            for i in 0..n {
+                let mut gi = g[i];
+                if wd != 0.0 {
+                    gi += wd as f32 * w[i];
+                }
+                mm[i] += b1 * (gi - mm[i]);
+                vv[i] = vv[i] * b2 + one_minus_b2 * gi * gi;
+                let denom = vv[i].sqrt() / bias2_sqrt + c.eps as f32;
+                w[i] += -step_size * (mm[i] / denom);
+            }
+            let same = w
+                .iter()
+                .zip(&p.value.data)
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "weight decay {wd}, step {step}");
+        }
+    }
+}
+
 #[test]
 fn clip_grad_norm_scales_to_the_limit() {
     // Gradients (3, 4) and (12): global norm 13; clipped to 1 they become /13 (up to 1e-6).

@@ -121,7 +121,7 @@ fn files() -> Tables {
 fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
     // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
     let seed = ctx.seed;
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = crate::tensor::gemm::threads();
     let data = collect(&config.collect, seed, threads);
     let names = transition_columns();
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); names.len()];

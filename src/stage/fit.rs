@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::{initial_columns, read_sequences};
-use super::{CollectStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
+use super::{names, CollectStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{Error, InputError, Result};
 use crate::input::value::Count;
@@ -38,7 +38,7 @@ pub struct FitStageConfig {
 
 impl Stage for FitStageConfig {
     const KIND: &'static str = "fit";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     type Raw = RawFit;
 
     fn resolve(raw: RawFit, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -76,12 +76,11 @@ impl Stage for FitStageConfig {
 }
 
 fn files() -> Tables {
-    let s = |c: &[&str]| c.iter().map(|x| x.to_string()).collect();
     vec![
-        ("table", s(&["epoch", "train_loss", "val_loss"])),
+        ("table", names(&["epoch", "train_loss", "val_loss"])),
         (
             "summary",
-            s(&["sequences", "samples", "final_train_loss", "final_val_loss"]),
+            names(&["sequences", "samples", "final_train_loss", "final_val_loss"]),
         ),
         ("initial", initial_columns()),
     ]

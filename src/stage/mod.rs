@@ -29,6 +29,11 @@ use crate::input::{did_you_mean, Source};
 /// The first is the default one, `table`.
 pub type Tables = Vec<(&'static str, Vec<String>)>;
 
+/// Column names as owned strings, for [`Stage::tables`].
+pub(crate) fn names(columns: &[&str]) -> Vec<String> {
+    columns.iter().map(|c| c.to_string()).collect()
+}
+
 /// One stage kind. Implemented by the kind's resolved config, whose JSON is hashed.
 pub trait Stage: Debug + Clone + PartialEq + Serialize + Sized {
     /// The name in specs (`kind = "..."`) and in the cache (`results/cache/<kind>/`).

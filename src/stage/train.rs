@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
-use super::{InputRef, Resolved, Stage, StageContext, Tables};
+use super::{names, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{Error, InputError, IoContext, Result};
@@ -94,7 +94,7 @@ pub struct TrainStageConfig {
 
 impl Stage for TrainStageConfig {
     const KIND: &'static str = "train";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -195,12 +195,11 @@ const SUMMARY_COLUMNS: [&str; 7] = [
 ];
 
 fn files() -> Vec<(&'static str, Vec<String>)> {
-    let s = |c: &[&str]| c.iter().map(|x| x.to_string()).collect();
     vec![
-        ("table", s(&SUMMARY_COLUMNS)),
-        ("episodes", s(&EPISODE_COLUMNS)),
-        ("evals", s(&["episode", "env_steps", "eval_return"])),
-        ("timing", s(&["episode", "wall_s"])),
+        ("table", names(&SUMMARY_COLUMNS)),
+        ("episodes", names(&EPISODE_COLUMNS)),
+        ("evals", names(&["episode", "env_steps", "eval_return"])),
+        ("timing", names(&["episode", "wall_s"])),
     ]
 }
 

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::read_sequences;
-use super::{CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
+use super::{names, CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::{Frame, Values};
 use crate::error::{InputError, Result};
 use crate::input::value::Count;
@@ -34,7 +34,7 @@ pub struct ValidateStageConfig {
 
 impl Stage for ValidateStageConfig {
     const KIND: &'static str = "validate";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     type Raw = RawValidate;
 
     fn resolve(raw: RawValidate, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -70,10 +70,9 @@ impl Stage for ValidateStageConfig {
 }
 
 fn files() -> Tables {
-    let s = |c: &[&str]| c.iter().map(|x| x.to_string()).collect();
     vec![(
         "table",
-        s(&[
+        names(&[
             "horizon_steps",
             "horizon_s",
             "train_sequences",

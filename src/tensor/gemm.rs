@@ -1,39 +1,54 @@
-//! Matrix products with a fixed summation order, so every kernel gives the same bits.
+//! Matrix products with a fixed summation order, so every kernel and every thread count gives
+//! the same bits.
 //!
-//! The contract: every output element is `c = 0; for k in 0..K { c = c + a_ik·b_kj }` in f32,
-//! a rounded product then a rounded sum, k ascending — no fused multiply-add, no reordering of
-//! the sum, no threads. The SIMD kernels vectorise across output columns j (each lane runs its
-//! own element's sum in that order) and tile rows and columns in registers; tiling changes
-//! speed, not bits. So the scalar reference and the SSE2, AVX and AVX-512 kernels agree bit for
-//! bit (tested), and run-time dispatch among them is safe.
+//! The contract: every output element is `c = 0; for k in 0..K { c = fma(a_ik, b_kj, c) }` in
+//! f32 — each step one fused multiply-add, rounded once, k ascending; no reordering of the sum.
+//! IEEE 754 defines fma exactly, so the hardware instruction (AVX2+FMA, AVX-512) and
+//! `libm::fmaf` in software give identical bits. The SIMD kernels vectorise across output
+//! columns j (each lane runs its own element's sum in that order) and tile rows and columns in
+//! registers; tiling changes speed, not bits. So the software reference and every hardware
+//! kernel agree bit for bit (tested), and run-time dispatch among them is safe. A CPU without
+//! FMA runs the software kernel: slow, identical.
+//!
+//! **Threads** split a product's output rows: each element is still summed by one thread in k
+//! order, so any thread count gives the same bits (tested with 1, 2 and 3). Products below
+//! [`PARALLEL_MIN_FLOPS`] run on the calling thread. The thread count is process-wide
+//! ([`set_threads`], the CLI's `--threads`); the workers are one shared pool, so stages that
+//! run at once (`--jobs`) share them instead of multiplying them.
 //!
 //! One routine serves the three products a backward pass needs through strides: element (i, k)
 //! of the left operand sits at `a[i·rs_a + k·cs_a]`, element (k, j) of the right operand at
-//! `b[k·rs_b + j·cs_b]`. The right operand is packed into column panels first.
+//! `b[k·rs_b + j·cs_b]`. The right operand is packed into column panels where it is not read in
+//! place.
 
+use std::cell::RefCell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
+
+use rayon::prelude::*;
 
 /// An instruction-set variant of the product kernel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kernel {
-    /// Plain loops, one element at a time (the reference).
-    Scalar,
-    Sse2,
-    Avx,
+    /// Plain loops with `libm::fmaf`, one element at a time (the reference, and the fallback
+    /// on a CPU without FMA).
+    SoftFma,
+    /// 8-lane AVX2 vectors with FMA3.
+    Avx2Fma,
+    /// 16-lane AVX-512F vectors (fused multiply-add is part of AVX-512F).
     Avx512,
 }
 
 impl Kernel {
     /// Every kernel this machine can run, the reference first.
     pub fn available() -> Vec<Kernel> {
-        let mut out = vec![Kernel::Scalar];
+        let mut out = vec![Kernel::SoftFma];
         #[cfg(target_arch = "x86_64")]
         {
-            if std::arch::is_x86_feature_detected!("sse2") {
-                out.push(Kernel::Sse2);
-            }
-            if std::arch::is_x86_feature_detected!("avx") {
-                out.push(Kernel::Avx);
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                out.push(Kernel::Avx2Fma);
             }
             if std::arch::is_x86_feature_detected!("avx512f") {
                 out.push(Kernel::Avx512);
@@ -45,18 +60,84 @@ impl Kernel {
     /// The widest kernel available (chosen once per process).
     pub fn best() -> Kernel {
         static BEST: OnceLock<Kernel> = OnceLock::new();
-        *BEST.get_or_init(|| *Kernel::available().last().expect("scalar is always there"))
+        *BEST.get_or_init(|| {
+            *Kernel::available()
+                .last()
+                .expect("the reference is always there")
+        })
     }
 
     pub fn name(self) -> &'static str {
         match self {
-            Kernel::Scalar => "scalar",
-            Kernel::Sse2 => "sse2",
-            Kernel::Avx => "avx",
+            Kernel::SoftFma => "soft-fma",
+            Kernel::Avx2Fma => "avx2-fma",
             Kernel::Avx512 => "avx512",
         }
     }
 }
+
+// ---- threads --------------------------------------------------------------------------------
+
+/// Products with fewer floating-point operations (2·m·k·n) than this run on one thread: below
+/// it, handing work to the pool costs more than it saves (measured on the SAC shapes).
+pub const PARALLEL_MIN_FLOPS: usize = 1 << 21;
+
+/// Rows of output a thread takes at least.
+const MIN_ROWS_PER_THREAD: usize = 16;
+
+static THREADS: AtomicUsize = AtomicUsize::new(0);
+
+/// Sets the number of threads products (and large element-wise maps) use, for the whole
+/// process. 0 means all cores. Results do not depend on it.
+pub fn set_threads(n: usize) {
+    THREADS.store(n, Ordering::Relaxed);
+}
+
+/// The thread count in effect.
+pub fn threads() -> usize {
+    match THREADS.load(Ordering::Relaxed) {
+        0 => cores(),
+        n => n,
+    }
+}
+
+/// The machine's cores, read once (`available_parallelism` reads cgroup files each call).
+fn cores() -> usize {
+    static CORES: OnceLock<usize> = OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// The shared worker pool (as many workers as cores, or more if more threads were asked for).
+fn pool() -> &'static rayon::ThreadPool {
+    static POOL: OnceLock<rayon::ThreadPool> = OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads().max(cores()))
+            .thread_name(|i| format!("softq-gemm-{i}"))
+            .build()
+            .expect("a thread pool")
+    })
+}
+
+/// Runs `f` on `parts` disjoint chunks of `out` (each `chunk` elements long, the last
+/// shorter), in the pool when `parts > 1`. Which thread runs a chunk never changes its bits:
+/// the chunks do not share any output element.
+pub fn for_chunks<F>(out: &mut [f32], chunk: usize, parts: usize, f: F)
+where
+    F: Fn(usize, &mut [f32]) + Sync,
+{
+    if parts <= 1 || out.len() <= chunk {
+        f(0, out);
+        return;
+    }
+    pool().install(|| {
+        out.par_chunks_mut(chunk)
+            .enumerate()
+            .for_each(|(i, c)| f(i, c));
+    });
+}
+
+// ---- the product ----------------------------------------------------------------------------
 
 /// Shape and strides of one product C (m×n, row-major, overwritten) = A (m×k) · B (k×n).
 /// The fields are private: the kernels read memory through raw pointers at offsets computed
@@ -143,32 +224,67 @@ impl Gemm {
         }
     }
 
-    /// Runs the product with `kernel`. Panics if the slices do not fit the shape or if the
-    /// machine lacks the kernel's instructions.
+    /// How many row blocks to split the product into with `threads` threads.
+    fn parts(&self, threads: usize) -> usize {
+        let flops = 2 * self.m * self.k * self.n;
+        if threads <= 1 || flops < PARALLEL_MIN_FLOPS {
+            return 1;
+        }
+        threads.min(self.m / MIN_ROWS_PER_THREAD).max(1)
+    }
+
+    /// Runs the product with `kernel` on the process's thread count. Panics if the slices do
+    /// not fit the shape or if the machine lacks the kernel's instructions.
     pub fn run_with(&self, kernel: Kernel, a: &[f32], b: &[f32], c: &mut [f32]) {
+        self.run_threads(kernel, threads(), a, b, c);
+    }
+
+    /// Runs the product with `kernel` split over `threads` threads (the same bits for any).
+    pub fn run_threads(&self, kernel: Kernel, threads: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
         self.check(a, b, c);
         if self.m == 0 || self.n == 0 {
             return;
         }
+        let parts = self.parts(threads);
+        if parts == 1 {
+            self.run_single(kernel, a, b, c);
+            return;
+        }
+        let rows = self.m.div_ceil(parts);
+        for_chunks(c, rows * self.n, parts, |i, c_part| {
+            // Rows i·rows.. of C are rows i·rows.. of A: the same sums, started at a later
+            // row of A. Checked again for the sub-product.
+            let sub = Gemm {
+                m: c_part.len() / self.n,
+                ..*self
+            };
+            sub.run_single(kernel, &a[i * rows * self.rs_a..], b, c_part);
+        });
+    }
+
+    /// One thread, after `check`.
+    fn run_single(&self, kernel: Kernel, a: &[f32], b: &[f32], c: &mut [f32]) {
+        self.check(a, b, c);
+        if self.k == 0 {
+            c.iter_mut().for_each(|x| *x = 0.0);
+            return;
+        }
         match kernel {
-            Kernel::Scalar => scalar(self, a, b, c),
+            Kernel::SoftFma => soft_fma(self, a, b, c),
             #[cfg(target_arch = "x86_64")]
-            Kernel::Sse2 => {
-                assert!(std::arch::is_x86_feature_detected!("sse2"));
-                // SAFETY: the CPU supports SSE2 (asserted above) and `check` proved every
-                // offset the kernel computes from the shape inside `a`, `b` and `c`.
-                unsafe { x86::sse2(self, a, b, c) }
-            }
-            #[cfg(target_arch = "x86_64")]
-            Kernel::Avx => {
-                assert!(std::arch::is_x86_feature_detected!("avx"));
-                // SAFETY: the CPU supports AVX (asserted above); offsets as for SSE2.
-                unsafe { x86::avx(self, a, b, c) }
+            Kernel::Avx2Fma => {
+                assert!(
+                    std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                );
+                // SAFETY: the CPU supports AVX2 and FMA (asserted above) and `check` proved
+                // every offset the kernel computes from the shape inside `a`, `b` and `c`.
+                unsafe { x86::avx2_fma(self, a, b, c) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => {
                 assert!(std::arch::is_x86_feature_detected!("avx512f"));
-                // SAFETY: the CPU supports AVX-512F (asserted above); offsets as for SSE2.
+                // SAFETY: the CPU supports AVX-512F (asserted above); offsets as for AVX2.
                 unsafe { x86::avx512(self, a, b, c) }
             }
             #[cfg(not(target_arch = "x86_64"))]
@@ -182,13 +298,17 @@ impl Gemm {
     }
 }
 
-/// The reference: one element at a time, k ascending.
-fn scalar(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+/// The reference: one element at a time, k ascending, each step `libm::fmaf`.
+fn soft_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
     for i in 0..g.m {
         for j in 0..g.n {
             let mut acc = 0.0f32;
             for kk in 0..g.k {
-                acc += a[i * g.rs_a + kk * g.cs_a] * b[kk * g.rs_b + j * g.cs_b];
+                acc = libm::fmaf(
+                    a[i * g.rs_a + kk * g.cs_a],
+                    b[kk * g.rs_b + j * g.cs_b],
+                    acc,
+                );
             }
             c[i * g.n + j] = acc;
         }
@@ -220,6 +340,11 @@ fn pack_b(g: &Gemm, b: &[f32], nr: usize, k0: usize, kc: usize, first: usize, ou
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 const KC: usize = 256;
 
+thread_local! {
+    /// Each thread's buffer for packed panels of B, reused across products.
+    static PACKED: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
 #[cfg(target_arch = "x86_64")]
 mod x86 {
     //! SIMD kernels. Each is the same generic register-tiled loop over a vector type; the
@@ -233,9 +358,9 @@ mod x86 {
 
     use std::arch::x86_64::*;
 
-    use super::{pack_b, Gemm, KC};
+    use super::{pack_b, Gemm, KC, PACKED};
 
-    /// The operations a kernel needs: separate multiply and add (never fused).
+    /// The operations a kernel needs.
     ///
     /// # Safety
     /// Every method requires the CPU to support the vector's instruction set. `load` reads and
@@ -247,82 +372,41 @@ mod x86 {
         unsafe fn splat(x: f32) -> Self;
         unsafe fn load(p: *const f32) -> Self;
         unsafe fn store(self, p: *mut f32);
-        unsafe fn mul(self, o: Self) -> Self;
-        unsafe fn add(self, o: Self) -> Self;
+        /// `self·b + c`, rounded once per lane (IEEE fusedMultiplyAdd).
+        unsafe fn fma(self, b: Self, c: Self) -> Self;
     }
 
-    #[derive(Clone, Copy)]
-    struct V4(__m128);
     #[derive(Clone, Copy)]
     struct V8(__m256);
     #[derive(Clone, Copy)]
     struct V16(__m512);
 
-    impl Vector for V4 {
-        const LANES: usize = 4;
-        #[inline(always)]
-        unsafe fn zero() -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V4(_mm_setzero_ps()) }
-        }
-        #[inline(always)]
-        unsafe fn splat(x: f32) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V4(_mm_set1_ps(x)) }
-        }
-        #[inline(always)]
-        unsafe fn load(p: *const f32) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V4(_mm_loadu_ps(p)) }
-        }
-        #[inline(always)]
-        unsafe fn store(self, p: *mut f32) {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { _mm_storeu_ps(p, self.0) }
-        }
-        #[inline(always)]
-        unsafe fn mul(self, o: Self) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V4(_mm_mul_ps(self.0, o.0)) }
-        }
-        #[inline(always)]
-        unsafe fn add(self, o: Self) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V4(_mm_add_ps(self.0, o.0)) }
-        }
-    }
-
     impl Vector for V8 {
         const LANES: usize = 8;
         #[inline(always)]
         unsafe fn zero() -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: the caller upholds the trait's contract (instruction set).
             unsafe { V8(_mm256_setzero_ps()) }
         }
         #[inline(always)]
         unsafe fn splat(x: f32) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: as for `zero`.
             unsafe { V8(_mm256_set1_ps(x)) }
         }
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: the caller vouches for 8 readable f32 at `p` and the instruction set.
             unsafe { V8(_mm256_loadu_ps(p)) }
         }
         #[inline(always)]
         unsafe fn store(self, p: *mut f32) {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: the caller vouches for 8 writable f32 at `p` and the instruction set.
             unsafe { _mm256_storeu_ps(p, self.0) }
         }
         #[inline(always)]
-        unsafe fn mul(self, o: Self) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V8(_mm256_mul_ps(self.0, o.0)) }
-        }
-        #[inline(always)]
-        unsafe fn add(self, o: Self) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V8(_mm256_add_ps(self.0, o.0)) }
+        unsafe fn fma(self, b: Self, c: Self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX2 and FMA).
+            unsafe { V8(_mm256_fmadd_ps(self.0, b.0, c.0)) }
         }
     }
 
@@ -330,33 +414,28 @@ mod x86 {
         const LANES: usize = 16;
         #[inline(always)]
         unsafe fn zero() -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: the caller upholds the trait's contract (instruction set).
             unsafe { V16(_mm512_setzero_ps()) }
         }
         #[inline(always)]
         unsafe fn splat(x: f32) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: as for `zero`.
             unsafe { V16(_mm512_set1_ps(x)) }
         }
         #[inline(always)]
         unsafe fn load(p: *const f32) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: the caller vouches for 16 readable f32 at `p` and the instruction set.
             unsafe { V16(_mm512_loadu_ps(p)) }
         }
         #[inline(always)]
         unsafe fn store(self, p: *mut f32) {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
+            // SAFETY: the caller vouches for 16 writable f32 at `p` and the instruction set.
             unsafe { _mm512_storeu_ps(p, self.0) }
         }
         #[inline(always)]
-        unsafe fn mul(self, o: Self) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V16(_mm512_mul_ps(self.0, o.0)) }
-        }
-        #[inline(always)]
-        unsafe fn add(self, o: Self) -> Self {
-            // SAFETY: the caller upholds the trait's contract (instruction set, pointer).
-            unsafe { V16(_mm512_add_ps(self.0, o.0)) }
+        unsafe fn fma(self, b: Self, c: Self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX-512F).
+            unsafe { V16(_mm512_fmadd_ps(self.0, b.0, c.0)) }
         }
     }
 
@@ -416,7 +495,7 @@ mod x86 {
                 for (r, row) in acc.iter_mut().enumerate().take(rows) {
                     let av = V::splat(*ap.add((i0 + r) * g.rs_a + (k0 + kk) * g.cs_a));
                     for v in 0..NV {
-                        row[v] = row[v].add(av.mul(bv[v]));
+                        row[v] = av.fma(bv[v], row[v]);
                     }
                 }
             }
@@ -436,7 +515,7 @@ mod x86 {
         }
     }
 
-    /// The whole product, k-blocked, tile by tile.
+    /// The whole product (k ≥ 1), k-blocked, tile by tile.
     ///
     /// # Safety
     /// The CPU supports `V`'s instruction set and [`Gemm::check`] passed for (a, b, c).
@@ -449,16 +528,14 @@ mod x86 {
     ) {
         let nr = NV * V::LANES;
         debug_assert!(nr <= 64);
-        if g.k == 0 {
-            c.iter_mut().for_each(|x| *x = 0.0);
-            return;
-        }
         let panels = g.n.div_ceil(nr);
         // With unit column stride, full panels are read from B in place (row stride rs_b);
         // only the last, partial panel is packed. Otherwise every panel is packed.
         let direct = g.cs_b == 1;
         let full = if direct { g.n / nr } else { 0 };
-        let mut packed = Vec::new();
+        // The thread's packing buffer, taken out for the product and put back after (no
+        // closure: the tiles must inline into this target-feature function).
+        let mut packed = PACKED.take();
         let mut k0 = 0;
         while k0 < g.k {
             let kc = KC.min(g.k - k0);
@@ -468,18 +545,18 @@ mod x86 {
                 let rows = MR.min(g.m - i0);
                 for p in 0..panels {
                     let cols = nr.min(g.n - p * nr);
-                    // A full panel p < n / nr read in place: its elements (k0 + kk, p·nr + jj)
-                    // with kk < kc, jj < nr are inside B by `check` (cs_b = 1). A packed
-                    // panel holds kc·nr floats at offset (p − full)·kc·nr of `packed`.
+                    // A full panel p < n / nr read in place: its elements (k0 + kk,
+                    // p·nr + jj) with kk < kc, jj < nr are inside B by `check` (cs_b = 1).
+                    // A packed panel holds kc·nr floats at offset (p − full)·kc·nr.
                     let src = if p < full {
                         (b.as_ptr().wrapping_add(k0 * g.rs_b + p * nr), g.rs_b)
                     } else {
                         (packed.as_ptr().wrapping_add((p - full) * kc * nr), nr)
                     };
                     let (ri, cj, kb) = ((i0, rows), (p * nr, cols), (k0, kc));
-                    // SAFETY: rows = min(MR, m − i0) and cols = min(nr, n − p·nr) keep the tile
-                    // inside C, k0 + kc ≤ k, `src` is a panel as described above, and the
-                    // caller's instruction-set guarantee carries over.
+                    // SAFETY: rows = min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
+                    // tile inside C, k0 + kc ≤ k, `src` is a panel as described above,
+                    // and the caller's instruction-set guarantee carries over.
                     unsafe {
                         if rows == MR && cols == nr {
                             tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, c);
@@ -492,24 +569,15 @@ mod x86 {
             }
             k0 += kc;
         }
+        PACKED.set(packed);
     }
 
-    /// The product with SSE2 vectors.
+    /// The product with AVX2 vectors and FMA3.
     ///
     /// # Safety
-    /// The CPU supports SSE2, and [`Gemm::check`] passed for (a, b, c).
-    #[target_feature(enable = "sse2")]
-    pub unsafe fn sse2(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
-        // SAFETY: forwarded from this function's contract.
-        unsafe { run::<V4, 4, 2>(g, a, b, c) }
-    }
-
-    /// The product with AVX vectors.
-    ///
-    /// # Safety
-    /// The CPU supports AVX, and [`Gemm::check`] passed for (a, b, c).
-    #[target_feature(enable = "avx")]
-    pub unsafe fn avx(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+    /// The CPU supports AVX2 and FMA, and [`Gemm::check`] passed for (a, b, c).
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
         // SAFETY: forwarded from this function's contract.
         unsafe { run::<V8, 6, 2>(g, a, b, c) }
     }
@@ -534,12 +602,17 @@ mod tests {
         (0..n).map(|_| rng.uniform_in(-2.0, 2.0) as f32).collect()
     }
 
+    fn same_bits(x: &[f32], y: &[f32]) -> bool {
+        x.len() == y.len() && x.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+
     #[test]
-    fn every_kernel_gives_the_reference_bits_for_all_three_products() {
+    fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products() {
         let mut rng = Stream::new(11, "test-gemm");
         let kernels = Kernel::available();
         eprintln!("kernels here: {:?}", kernels);
-        // Shapes with every kind of remainder (rows vs MR, columns vs vector width and panel).
+        // Shapes with every kind of remainder (rows vs MR, columns vs vector width and panel),
+        // and some large enough to be split over threads.
         for (m, k, n) in [
             (1, 1, 1),
             (3, 5, 7),
@@ -549,23 +622,36 @@ mod tests {
             (13, 3, 100),
             (2, 300, 31),
             (19, 600, 40),
+            (100, 300, 70),
+            (257, 64, 129),
         ] {
             let a = random(m * k, &mut rng);
             let b = random(k * n, &mut rng);
             for g in [Gemm::nn(m, k, n), Gemm::tn(m, k, n), Gemm::nt(m, k, n)] {
                 let mut reference = vec![0.0f32; m * n];
-                g.run_with(Kernel::Scalar, &a, &b, &mut reference);
-                for &kernel in &kernels[1..] {
-                    let mut c = vec![f32::NAN; m * n];
-                    g.run_with(kernel, &a, &b, &mut c);
-                    let same = c
-                        .iter()
-                        .zip(&reference)
-                        .all(|(x, y)| x.to_bits() == y.to_bits());
-                    assert!(same, "{} differs on {m}x{k}x{n} {g:?}", kernel.name());
+                g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut reference);
+                for &kernel in &kernels {
+                    for threads in [1, 2, 3] {
+                        let mut c = vec![f32::NAN; m * n];
+                        g.run_threads(kernel, threads, &a, &b, &mut c);
+                        assert!(
+                            same_bits(&c, &reference),
+                            "{} with {threads} thread(s) differs on {m}x{k}x{n} {g:?}",
+                            kernel.name()
+                        );
+                    }
                 }
             }
         }
+    }
+
+    #[test]
+    fn large_products_are_split_and_small_ones_are_not() {
+        assert_eq!(Gemm::nn(4096, 128, 128).parts(2), 2);
+        assert_eq!(Gemm::nn(4096, 128, 128).parts(3), 3);
+        assert_eq!(Gemm::nn(4096, 128, 128).parts(1), 1);
+        assert_eq!(Gemm::nn(1, 128, 128).parts(2), 1);
+        assert_eq!(Gemm::nn(256, 14, 4).parts(2), 1);
     }
 
     #[test]
@@ -588,9 +674,8 @@ mod tests {
     }
 
     #[test]
-    fn the_sum_runs_in_k_order_without_fusing() {
-        // 1e8 + 1 − 1e8 in f32 order gives 0 (1e8 + 1 rounds to 1e8); any reordering or an
-        // FMA-like extra precision would give 1 or a different value.
+    fn every_step_is_one_fused_multiply_add_in_k_order() {
+        // 1e8 + 1 − 1e8 in k order gives 0 (1e8 + 1 rounds to 1e8); a reordered sum gives 1.
         let a = [1.0e8f32, 1.0, -1.0e8];
         let b = [1.0f32, 1.0, 1.0];
         for kernel in Kernel::available() {
@@ -598,15 +683,17 @@ mod tests {
             Gemm::nn(1, 3, 1).run_with(kernel, &a, &b, &mut c);
             assert_eq!(c[0], 0.0, "{}", kernel.name());
         }
-        // A product that FMA would keep exact: (1 + 2⁻¹²)² − (1 + 2⁻¹¹) = 2⁻²⁴ exactly, but the
-        // rounded product 1 + 2⁻¹¹ + 2⁻²⁴ → 1 + 2⁻¹¹ in f32, so the unfused sum is 0.
+        // A product only a fused step keeps exact: x = 1 + 2⁻¹², x² = 1 + 2⁻¹¹ + 2⁻²⁴, which
+        // rounds to 1 + 2⁻¹¹ in f32. The first step rounds x·x; the second,
+        // fma(−(1 + 2⁻¹¹), 1, x·x rounded), is exact: 0. The other order (the unrounded x²
+        // inside an fma) shows that the step is fused: fma(x, x, −(1 + 2⁻¹¹)) = 2⁻²⁴.
         let x = 1.0f32 + 2f32.powi(-12);
-        let a = [x, -(1.0 + 2f32.powi(-11))];
-        let b = [x, 1.0];
+        let a = [-(1.0 + 2f32.powi(-11)), x];
+        let b = [1.0, x];
         for kernel in Kernel::available() {
             let mut c = [9.0f32];
             Gemm::nn(1, 2, 1).run_with(kernel, &a, &b, &mut c);
-            assert_eq!(c[0], 0.0, "{}", kernel.name());
+            assert_eq!(c[0], 2f32.powi(-24), "{}", kernel.name());
         }
     }
 }
