@@ -126,3 +126,44 @@ fn identical_stages_from_different_grid_points_are_one_node() {
         "{first}"
     );
 }
+
+/// A training run's weights do not depend on the thread count: products are split by output
+/// rows only (issue 12). Batch 1024 makes the products large enough to be split.
+#[test]
+fn threads_do_not_change_a_training_run() {
+    let run = |name: &str, threads: &str| {
+        let dir = scratch(name);
+        let out = softq(
+            &dir,
+            &[
+                "--threads",
+                threads,
+                "run",
+                "experiments/sac_point_mass.toml",
+                "--profile",
+                "quick",
+                "--set",
+                "stage.sac.sac.batch=1024",
+                "--set",
+                "stage.sac.schedule.warmup_steps=1024",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let d = digests(&dir.join("results"));
+        let actor = std::fs::read_dir(dir.join("results/cache/train"))
+            .unwrap()
+            .flatten()
+            .map(|e| std::fs::read(e.path().join("actor.safetensors")).unwrap())
+            .next()
+            .unwrap();
+        (d, actor)
+    };
+    let (d1, a1) = run("det_threads1", "1");
+    let (d3, a3) = run("det_threads3", "3");
+    assert_eq!(d1.len(), 1);
+    assert_eq!(d1, d3);
+    assert_eq!(
+        a1, a3,
+        "actor weights differ between --threads 1 and --threads 3"
+    );
+}
