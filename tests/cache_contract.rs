@@ -36,23 +36,10 @@ fn parse_ledger(text: &str) -> BTreeMap<String, (String, String)> {
 
 /// `hash → (kind, digest)` of every artifact a results folder holds.
 fn produced(results: &std::path::Path) -> BTreeMap<String, (String, String)> {
-    let mut out = BTreeMap::new();
-    for kind in std::fs::read_dir(results.join("cache")).unwrap().flatten() {
-        for stage in std::fs::read_dir(kind.path()).unwrap().flatten() {
-            let Ok(text) = std::fs::read_to_string(stage.path().join("manifest.toml")) else {
-                continue;
-            };
-            let m: toml::Value = toml::from_str(&text).unwrap();
-            out.insert(
-                m["hash"].as_str().unwrap().to_string(),
-                (
-                    m["kind"].as_str().unwrap().to_string(),
-                    m["digest"].as_str().unwrap().to_string(),
-                ),
-            );
-        }
-    }
-    out
+    common::artifacts(results)
+        .into_iter()
+        .map(|(kind, hash, digest)| (hash, (kind, digest)))
+        .collect()
 }
 
 /// What is wrong with `now` against `ledger`: changed digests under a known hash, then hashes

@@ -82,7 +82,7 @@ pub fn hash_text(config: &StageConfig, seed: Option<u64>, inputs: &[(String, Str
 
 pub fn stage_hash(config: &StageConfig, seed: Option<u64>, inputs: &[(String, String)]) -> String {
     let digest = Sha256::digest(hash_text(config, seed, inputs).as_bytes());
-    digest.iter().map(|b| format!("{b:02x}")).collect()
+    crate::artifact::hex(&digest)
 }
 
 impl Plan {

@@ -48,7 +48,8 @@ pub struct RawCollect {
     hold: Option<[Count; 2]>,
     /// Sensor noise on (default true [P]).
     noise: Option<bool>,
-    /// A fixed data seed (default: the trial seed).
+    /// A fixed data seed: it replaces the trial seed in the stage hash (and so in the stage's
+    /// streams), so every grid seed shares one collection (default: the trial seed).
     data_seed: Option<u64>,
 }
 
@@ -99,23 +100,19 @@ impl Stage for CollectStageConfig {
     }
 
     fn tables(&self) -> Tables {
-        files()
+        vec![
+            ("table", transition_columns()),
+            (
+                "sequences",
+                ["seq", "expert", "length"].map(String::from).to_vec(),
+            ),
+            ("initial", initial_columns()),
+        ]
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
         run(self, ctx)
     }
-}
-
-fn files() -> Tables {
-    vec![
-        ("table", transition_columns()),
-        (
-            "sequences",
-            ["seq", "expert", "length"].map(String::from).to_vec(),
-        ),
-        ("initial", initial_columns()),
-    ]
 }
 
 fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {

@@ -67,23 +67,19 @@ impl Stage for FitStageConfig {
     }
 
     fn tables(&self) -> Tables {
-        files()
+        vec![
+            ("table", names(&["epoch", "train_loss", "val_loss"])),
+            (
+                "summary",
+                names(&["sequences", "samples", "final_train_loss", "final_val_loss"]),
+            ),
+            ("initial", initial_columns()),
+        ]
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
         run(self, ctx)
     }
-}
-
-fn files() -> Tables {
-    vec![
-        ("table", names(&["epoch", "train_loss", "val_loss"])),
-        (
-            "summary",
-            names(&["sequences", "samples", "final_train_loss", "final_val_loss"]),
-        ),
-        ("initial", initial_columns()),
-    ]
 }
 
 fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {

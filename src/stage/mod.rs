@@ -107,11 +107,6 @@ pub struct StageContext<'a> {
 }
 
 impl StageContext<'_> {
-    /// The artifact folder of input `role`.
-    pub fn dir(&self, role: &str) -> &Path {
-        &self.input_ref(role).dir
-    }
-
     /// Input `role` as its kind's config, with its artifact folder.
     pub fn input<S: Registered>(&self, role: &str) -> Result<(&Path, &S)> {
         let input = self.input_ref(role);
@@ -252,11 +247,13 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
     let DeValue::Table(mut fields) = table.into_inner() else {
         return Err(src.error(Some(span), format!("stage `{name}` must be a table")));
     };
-    let kinds = kinds().join(", ");
     let Some(kind) = fields.remove("kind") else {
         return Err(src.error(
             Some(span),
-            format!("stage `{name}` has no `kind`, expected one of {kinds}"),
+            format!(
+                "stage `{name}` has no `kind`, expected one of {}",
+                kinds().join(", ")
+            ),
         ));
     };
     let kind_span = kind.span();
@@ -265,12 +262,15 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
     match dispatch(&kind, src, Spanned::new(span, DeValue::Table(fields))) {
         Some(parsed) => parsed,
         None => {
-            let hint = did_you_mean(&kind, self::kinds())
+            let hint = did_you_mean(&kind, kinds())
                 .map(|s| format!(" (did you mean `{s}`?)"))
                 .unwrap_or_default();
             Err(src.error(
                 Some(kind_span),
-                format!("unknown stage kind `{kind}`{hint}, expected one of {kinds}"),
+                format!(
+                    "unknown stage kind `{kind}`{hint}, expected one of {}",
+                    kinds().join(", ")
+                ),
             ))
         }
     }

@@ -163,7 +163,12 @@ impl Stage for TrainStageConfig {
     }
 
     fn tables(&self) -> Tables {
-        files()
+        vec![
+            ("table", names(&SUMMARY_COLUMNS)),
+            ("episodes", names(&EPISODE_COLUMNS)),
+            ("evals", names(&["episode", "env_steps", "eval_return"])),
+            ("timing", names(&["episode", "wall_s"])),
+        ]
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
@@ -193,15 +198,6 @@ const SUMMARY_COLUMNS: [&str; 7] = [
     "steps_to_threshold",
     "final_alpha",
 ];
-
-fn files() -> Vec<(&'static str, Vec<String>)> {
-    vec![
-        ("table", names(&SUMMARY_COLUMNS)),
-        ("episodes", names(&EPISODE_COLUMNS)),
-        ("evals", names(&["episode", "env_steps", "eval_return"])),
-        ("timing", names(&["episode", "wall_s"])),
-    ]
-}
 
 /// The environment and its reward.
 fn build(env: &EnvConfig) -> (Box<dyn Env>, Box<dyn Reward>) {

@@ -226,7 +226,11 @@ impl Gemm {
 
     /// How many row blocks to split the product into with `threads` threads.
     fn parts(&self, threads: usize) -> usize {
-        let flops = 2 * self.m * self.k * self.n;
+        let flops = self
+            .m
+            .saturating_mul(self.k)
+            .saturating_mul(self.n)
+            .saturating_mul(2);
         if threads <= 1 || flops < PARALLEL_MIN_FLOPS {
             return 1;
         }

@@ -40,8 +40,9 @@ pub fn stdout(out: &Output) -> String {
     String::from_utf8_lossy(&out.stdout).to_string()
 }
 
-/// `(hash, digest)` of every committed artifact under `results/cache`, sorted.
-pub fn digests(results: &Path) -> Vec<(String, String)> {
+/// `(kind, hash, digest)` of every committed artifact under `results/cache`, sorted by kind
+/// and hash.
+pub fn artifacts(results: &Path) -> Vec<(String, String, String)> {
     let mut out = Vec::new();
     let cache = results.join("cache");
     let Ok(kinds) = std::fs::read_dir(&cache) else {
@@ -52,13 +53,21 @@ pub fn digests(results: &Path) -> Vec<(String, String)> {
             let manifest = stage.path().join("manifest.toml");
             if let Ok(text) = std::fs::read_to_string(&manifest) {
                 let m: toml::Value = toml::from_str(&text).unwrap();
-                out.push((
-                    m["hash"].as_str().unwrap().to_string(),
-                    m["digest"].as_str().unwrap().to_string(),
-                ));
+                let field = |k: &str| m[k].as_str().unwrap().to_string();
+                out.push((field("kind"), field("hash"), field("digest")));
             }
         }
     }
+    out.sort();
+    out
+}
+
+/// `(hash, digest)` of every committed artifact under `results/cache`, sorted.
+pub fn digests(results: &Path) -> Vec<(String, String)> {
+    let mut out: Vec<(String, String)> = artifacts(results)
+        .into_iter()
+        .map(|(_, hash, digest)| (hash, digest))
+        .collect();
     out.sort();
     out
 }
