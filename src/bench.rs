@@ -13,6 +13,9 @@ use serde::Serialize;
 use crate::env::Env;
 use crate::error::Result;
 use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::rl::replay::Replay;
+use crate::rl::sac::{Sac, SacConfig};
+use crate::rng::Stream;
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, SoftqEnv};
 
@@ -199,18 +202,30 @@ fn minor_faults() -> u64 {
 /// paper's networks, 14 observations and 4 actions, at `batch` on `threads` threads:
 /// (median ms, minor page faults per update).
 pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64) {
-    use crate::rl::replay::Replay;
-    use crate::rl::sac::{Sac, SacConfig};
-    use crate::rng::Stream;
-    let before = crate::tensor::gemm::threads();
-    crate::tensor::gemm::set_threads(threads);
     let config = SacConfig {
         batch,
         policy_every: 1,
         ..SacConfig::default()
     };
-    let mut agent = Sac::new(14, 4, config, 0);
-    let mut replay = Replay::new(config.replay_capacity, 14, 4);
+    let (ms, faults) = update_times(config, 14, 4, updates, threads);
+    let mut sorted = ms.clone();
+    sorted.sort_by(f64::total_cmp);
+    (sorted[sorted.len() / 2], faults)
+}
+
+/// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
+/// transitions, after one untimed update, and the minor page faults per update.
+fn update_times(
+    config: SacConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    updates: usize,
+    threads: usize,
+) -> (Vec<f64>, f64) {
+    let before = crate::tensor::gemm::threads();
+    crate::tensor::gemm::set_threads(threads);
+    let mut agent = Sac::new(obs_dim, act_dim, config, 0);
+    let mut replay = Replay::new(config.replay_capacity, obs_dim, act_dim);
     let mut rng = Stream::new(0, "bench-replay");
     for _ in 0..config.replay_capacity {
         let mut v = |n: usize| {
@@ -219,9 +234,9 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64)
                 .collect::<Vec<_>>()
         };
         let (o, a, n) = (
-            v(14),
-            v(4).iter().map(|x| x.abs()).collect::<Vec<_>>(),
-            v(14),
+            v(obs_dim),
+            v(act_dim).iter().map(|x| x.abs()).collect::<Vec<_>>(),
+            v(obs_dim),
         );
         replay.push(&o, &a, 0.5, &n, false);
     }
@@ -235,8 +250,40 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64)
     }
     let faults = (minor_faults() - faults) as f64 / updates as f64;
     crate::tensor::gemm::set_threads(before);
-    ms.sort_by(f64::total_cmp);
-    (ms[ms.len() / 2], faults)
+    (ms, faults)
+}
+
+/// Measured costs behind a time estimate of training stages, on this machine now.
+#[derive(Default)]
+pub struct CostModel {
+    /// Mean ms per update on one thread (actor updates included at their rate), by agent
+    /// shape and config.
+    update_ms: Vec<((usize, usize, String), f64)>,
+    /// ms per simulator control step (physics and observation).
+    sim_step_ms: Option<f64>,
+}
+
+impl CostModel {
+    /// Mean ms per update of agents with `config` and these dimensions (measured once).
+    pub fn update_ms(&mut self, config: &SacConfig, obs_dim: usize, act_dim: usize) -> f64 {
+        let key = (obs_dim, act_dim, format!("{config:?}"));
+        if let Some((_, ms)) = self.update_ms.iter().find(|(k, _)| *k == key) {
+            return *ms;
+        }
+        // Whole cycles of the actor's period, so its share is counted at its rate.
+        let n = 2 * config.policy_every.max(1);
+        let (ms, _) = update_times(*config, obs_dim, act_dim, n, 1);
+        let mean = ms.iter().sum::<f64>() / n as f64;
+        self.update_ms.push((key, mean));
+        mean
+    }
+
+    /// ms per simulator control step of the nominal robot under the expert trot.
+    pub fn sim_step_ms(&mut self, robot: &Robot) -> f64 {
+        *self
+            .sim_step_ms
+            .get_or_insert_with(|| robot.ts * 1e3 / sim_run(robot, 1.0, 1).real_time_factor)
+    }
 }
 
 /// `softq bench sac`: batch 256 and 4096, on one thread and on the `--threads` count (all

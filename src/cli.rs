@@ -4,11 +4,14 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand};
 
+use crate::bench::CostModel;
 use crate::error::{InputError, IoContext, Result};
 use crate::plan::Plan;
 use crate::report::{self, Paths, ReportEntry};
 use crate::runner::{self, Lock, Outcome, RunOptions, Store};
 use crate::spec::{self, Experiment, Profile};
+use crate::stage::EnvConfig;
+use crate::stage::{Registered, TrainStageConfig};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -29,7 +32,9 @@ pub struct Cli {
     #[arg(long, global = true, default_value = "experiments")]
     pub experiments: PathBuf,
     /// Threads inside a stage (products split by output rows; results do not depend on it).
-    /// One pool shared by every stage that runs at once (`--jobs`). Default: all cores.
+    /// One pool shared by every stage that runs at once (`--jobs`). Default: the cores divided
+    /// by the jobs (at least 1): two jobs feeding one 2-thread pool spent a quarter of the
+    /// time in the kernel waking threads for small products.
     #[arg(long, global = true)]
     pub threads: Option<usize>,
 }
@@ -191,6 +196,14 @@ fn options(exec: &ExecArgs) -> RunOptions {
     opts
 }
 
+/// Without `--threads`, each of the `jobs` stages running at once gets its share of the cores.
+fn share_cores(cli: &Cli, jobs: usize) {
+    if cli.threads.is_none() {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        crate::tensor::gemm::set_threads((cores / jobs.max(1)).max(1));
+    }
+}
+
 /// Runs the plan of `experiments`, renders each complete experiment, optionally REPORT.md.
 fn run_and_render(
     cli: &Cli,
@@ -201,7 +214,9 @@ fn run_and_render(
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let _lock = Lock::acquire(&cli.results)?;
-    let summary = runner::run(&plan, &store, &options(exec));
+    let opts = options(exec);
+    share_cores(cli, opts.jobs);
+    let summary = runner::run(&plan, &store, &opts);
     let computed = summary.count(|o| matches!(o, Outcome::Computed { .. }));
     let cached = summary.count(|o| *o == Outcome::Cached);
     println!(
@@ -362,7 +377,47 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
             node.users.join("; ")
         );
     }
+    let training: Vec<&TrainStageConfig> = plan
+        .nodes
+        .iter()
+        .filter(|n| !store.has(n))
+        .filter_map(|n| TrainStageConfig::of(&n.config))
+        .collect();
+    if !training.is_empty() {
+        print_training_estimate(&training);
+    }
     Ok(())
+}
+
+/// The time the training stages still to run will take on this machine: their simulator
+/// steps and SAC updates (upper bounds: no episode ends early) times costs measured now.
+fn print_training_estimate(stages: &[&TrainStageConfig]) {
+    let mut costs = CostModel::default();
+    let (mut sim_steps, mut model_steps, mut updates) = (0.0, 0.0, 0.0);
+    let (mut sim_s, mut update_s) = (0.0, 0.0);
+    for t in stages {
+        let w = t.workload();
+        let (obs, act) = t.agent_dims();
+        let per_update = costs.update_ms(&t.sac, obs, act);
+        update_s += w.updates * per_update / 1e3;
+        if let EnvConfig::Softq { robot, .. } = &t.env {
+            sim_s += w.sim_steps * costs.sim_step_ms(robot) / 1e3;
+        }
+        sim_steps += w.sim_steps;
+        model_steps += w.model_steps;
+        updates += w.updates;
+    }
+    let hours = (sim_s + update_s) / 3600.0;
+    println!(
+        "estimate for the {} training stage(s) to run, from costs measured now on one core: \
+         {updates:.0} SAC updates ({:.2} h), {sim_steps:.0} simulator steps ({:.2} h), \
+         {model_steps:.0} surrogate steps (not timed, microseconds each): {hours:.1} h on one \
+         core, about {:.1} h with one job per core on 2 cores",
+        stages.len(),
+        update_s / 3600.0,
+        sim_s / 3600.0,
+        hours / 2.0_f64.min(stages.len() as f64).max(1.0),
+    );
 }
 
 fn bench(what: &BenchCommand) -> Result<()> {

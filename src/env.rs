@@ -23,6 +23,10 @@ pub struct Info {
     pub velocity: [f64; 3],
     /// Foot contact forces FL, FR, RR, RL, N (noise-free).
     pub foot_force: [f64; 4],
+    /// Normalised bending actions b1, b2 of the diagonal pairs (FL+RR, FR+RL) the last action
+    /// commanded, the b of eq. 12: a[0], a[2] in the trot space, and for the 12-motor space
+    /// the signed bend the three tendons of each leg produce (eq. 2 inverted), pair mean.
+    pub pair_bends: [f64; 2],
     /// Detail only a physical simulator has (`None` for a learned model).
     pub body: Option<BodyInfo>,
     /// Why the episode ended, if it did.
@@ -45,6 +49,8 @@ pub struct BodyInfo {
     pub mass: f64,
     /// Bending angle α_b each leg's tendons command now, rad.
     pub alpha_b: [f64; 4],
+    /// Bending angle α_b of each leg as measured from its joints, rad.
+    pub bend: [f64; 4],
 }
 
 /// A termination rule that fired.
@@ -87,6 +93,9 @@ pub trait Env {
     fn reset(&mut self, seed: u64) -> Vec<f64>;
     /// Applies `action` for one sampling period.
     fn step(&mut self, action: &[f64]) -> Step;
+    /// The action that holds s0 (straight, uncompressed legs for the robot): the "previous
+    /// action" before the first step, wherever one is needed.
+    fn rest_action(&self) -> Vec<f64>;
 }
 
 // ---- rules every environment shares ------------------------------------------------------
@@ -112,7 +121,7 @@ pub fn add_noise(obs: &mut [f64], sens: &Sensing, rng: &mut Stream) {
 }
 
 /// The termination rules of the robot file: |roll|, |pitch| and (when known) the largest
-/// commanded bend α_b.
+/// measured leg bend α_b.
 pub fn termination(
     rpy: [f64; 3],
     max_bend: Option<f64>,

@@ -105,6 +105,10 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("set_out_of_range", GOOD.to_string(), "run", vec!["--set", "stage.gait.ts=-1"]),
         ("set_without_value", GOOD.to_string(), "run", vec!["--set", "stage.gait.ts"]),
         ("missing_robot_file", with("robots/softq.toml", "robots/nope.toml"), "check", vec![]),
+        ("table_without_stage_or_rows", with("stage = \"inverse\"", "file = \"table\""), "check", vec![]),
+        ("summary_rows_without_columns", with("stage = \"inverse\"", "rows = [{ label = \"a\", from = [\"inverse\"] }]"), "check", vec![]),
+        ("summary_unknown_column", with("stage = \"inverse\"", "columns = [\"nope\"]\nrows = [{ label = \"a\", from = [\"inverse\", \"gait:table\"] }]"), "check", vec![]),
+        ("summary_unknown_source_file", with("stage = \"inverse\"", "columns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"gait:trace\"] }]"), "check", vec![]),
     ];
     let mut lines = Vec::new();
     for (name, text, cmd, extra) in &cases {
@@ -285,6 +289,17 @@ fn bad_evaluation_specs_and_robot_files_are_one_line_with_exit_code_2() {
             with("duration = 0.2", "duration = 0.2\ncontroller = \"mbrl\""),
         ),
         (
+            "agent_controller_without_agent",
+            with("duration = 0.2", "duration = 0.2\ncontroller = \"agent\""),
+        ),
+        (
+            "agent_is_not_a_train_stage",
+            with(
+                "duration = 0.2",
+                "duration = 0.2\ncontroller = \"agent\"\nagent = \"other\"",
+            ) + "\n[stage.other]\nkind = \"evaluate\"\nrobot = \"robots/softq.toml\"\n",
+        ),
+        (
             "robot_unknown_key",
             robot_with("a.toml", "friction = 0.30", "frictoin = 0.30"),
         ),
@@ -369,6 +384,31 @@ fn bad_training_specs_are_one_line_with_exit_code_2() {
         ),
         ("zero_batch", with("batch = 16", "batch = 0, gamma = 1.5")),
         ("zero_episodes", with("episodes = 1", "episodes = 0")),
+        (
+            "expert_steps_without_trot",
+            with("max_steps = 5 }", "max_steps = 5, expert_steps = 3 }"),
+        ),
+        (
+            "surrogate_model_not_a_fit",
+            with(
+                "env = { kind = \"point_mass\", target = 1.0 }",
+                "env = { kind = \"surrogate\", model = \"other\", data = \"other\" }",
+            ) + "\n[stage.other]\nkind = \"train\"\nenv = { kind = \"point_mass\" }\n",
+        ),
+        (
+            "grid_axis_without_sets",
+            with(
+                "[stage.sac]",
+                "[grid]\ntarget = { values = [1.0, 2.0] }\n\n[stage.sac]",
+            ),
+        ),
+        (
+            "grid_axis_into_unknown_stage",
+            with(
+                "[stage.sac]",
+                "[grid]\ntarget = { values = [1.0], sets = [\"stage.sac.env.target\", \"stage.nope.env.target\"] }\n\n[stage.sac]",
+            ),
+        ),
     ];
     let mut lines = Vec::new();
     for (name, text) in &cases {

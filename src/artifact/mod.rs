@@ -30,7 +30,7 @@ pub struct Manifest {
     /// Wall time of the stage in seconds (not part of any digest).
     pub wall_time_s: f64,
     /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files` except
-    /// measurements (`timing.*`, e.g. wall time per episode), which differ between runs of the
+    /// measurements (`timing.*`, `timing_*`: wall times), which differ between runs of the
     /// same result; they are still verified against their own SHA-256.
     pub digest: String,
     pub inputs: BTreeMap<String, String>,
@@ -63,7 +63,7 @@ pub fn file_sha256(path: &Path) -> Result<String> {
 
 /// Whether an artifact file is a measurement rather than a result (left out of the digest).
 pub fn is_measurement(name: &str) -> bool {
-    name.starts_with("timing.")
+    name.starts_with("timing.") || name.starts_with("timing_")
 }
 
 /// The artifact digest of a manifest's file list (see [`Manifest::digest`]).

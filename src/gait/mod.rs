@@ -44,6 +44,9 @@ impl Leg {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Trot4(pub [f64; 4]);
 
+/// The trot action that holds the settled start s0: straight, uncompressed legs.
+pub const REST_TROT: [f64; 4] = [0.5, 0.0, 0.5, 0.0];
+
 impl Trot4 {
     /// Normalised (bending, compression) of a leg's pair.
     pub fn of_leg(&self, leg: Leg) -> (f64, f64) {

@@ -64,6 +64,22 @@ impl Adam {
         (self.m, self.v) = moments.into_iter().unzip();
     }
 
+    /// Zeroes the moments of parameters whose gradient has stayed zero (see
+    /// [`super::flush_tiny`]): first moments below 2⁻⁶⁴ (their step, at most
+    /// lr·2⁻⁶⁴/eps ≈ 5e-12·lr, is negligible) and subnormal second moments.
+    pub fn flush_tiny_moments(&mut self) {
+        for x in self.m.iter_mut().flatten() {
+            if x.abs() < super::TINY {
+                *x = 0.0_f32.copysign(*x);
+            }
+        }
+        for x in self.v.iter_mut().flatten() {
+            if x.is_subnormal() {
+                *x = 0.0;
+            }
+        }
+    }
+
     /// One update of every parameter from its `d` buffer.
     pub fn step(&mut self, params: &mut [&mut Param]) {
         if self.m.is_empty() {

@@ -36,6 +36,31 @@ pub struct Param {
     pub layout: TorchLayout,
 }
 
+/// Below this magnitude (2⁻⁶⁴ ≈ 5.4e-20) a weight is set to zero by [`flush_tiny`].
+pub const TINY: f32 = 5.421_011e-20;
+
+/// Sets every weight of `params` with |w| < [`TINY`] to zero (keeping its sign).
+///
+/// SAC's critics carry L2 weight decay: the weights of units whose gradient is zero (dead
+/// ReLUs) decay geometrically towards zero, and once a unit's weights and bias are all below
+/// about 1e-30 its pre-activation sums run in the subnormal range, where every fused
+/// multiply-add takes a microcode assist. Measured on an MBRL run (batch 256, paper
+/// networks): 8 ms per step at episode 10, 20 ms at episode 39 with 12 042 subnormal critic
+/// weights; flushing only the subnormal ones still gave 20 ms (the tiny weights feed subnormal
+/// sums). A weight below 2⁻⁶⁴ changes no output by more than 2⁻⁶⁴·|x|, far below f32's
+/// resolution of any activation it is summed with, so zeroing it is, to f32 precision, no
+/// change; unlike the CPU's flush-to-zero modes it is explicit arithmetic, the same on every
+/// machine.
+pub fn flush_tiny(params: &mut [(String, &mut Param)]) {
+    for (_, p) in params.iter_mut() {
+        for v in p.value.data.iter_mut() {
+            if v.abs() < TINY {
+                *v = 0.0_f32.copysign(*v);
+            }
+        }
+    }
+}
+
 impl Param {
     pub fn new(value: Matrix, layout: TorchLayout) -> Param {
         let d = Matrix::zeros(value.rows, value.cols);

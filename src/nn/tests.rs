@@ -702,3 +702,18 @@ fn safetensors_round_trip_is_exact_and_bad_files_are_refused() {
     );
     assert!(safetensors::parse(&[1, 2, 3], path).is_err());
 }
+
+#[test]
+fn tiny_weights_and_moments_are_zeroed_with_their_sign() {
+    let values = vec![1e-3, -1e-19, 3e-20, -5e-21, 1e-40, -1e-40, 0.0, 2.0];
+    let mut p = Param::new(Matrix::from_vec(1, 8, values), TorchLayout::Vector);
+    flush_tiny(&mut [("w".to_string(), &mut p)]);
+    let bits: Vec<u32> = p.value.data.iter().map(|v| v.to_bits()).collect();
+    let want: Vec<u32> = [1e-3, -1e-19, 0.0, -0.0, 0.0, -0.0, 0.0, 2.0]
+        .iter()
+        .map(|v: &f32| v.to_bits())
+        .collect();
+    assert_eq!(bits, want);
+    // 2⁻⁶⁴: biased exponent 127 − 64, no mantissa.
+    assert_eq!(TINY.to_bits(), 63 << 23);
+}

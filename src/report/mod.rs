@@ -3,6 +3,7 @@
 
 mod figure;
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
@@ -10,6 +11,7 @@ use crate::artifact::{Frame, Values};
 
 use crate::artifact::write_atomic;
 use crate::error::{IoContext, Result};
+use crate::metrics::bootstrap_mean_ci;
 use crate::plan::{ExperimentPlan, Plan};
 use crate::runner::Store;
 use crate::spec::Experiment;
@@ -93,22 +95,10 @@ pub fn render_experiment(
     let mut md = String::new();
 
     for spec in &exp.tables {
-        let mut all = Frame::new();
-        let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
-        for f in stage_frame(exp, eplan, plan, store, spec.stage.get_ref(), file)? {
-            all.append(&f);
-        }
-        if let Some(columns) = &spec.columns {
-            let grid: Vec<String> = exp.points[0].label.iter().map(|(k, _)| k.clone()).collect();
-            let mut keep = Frame::new();
-            for name in grid.iter().chain(columns.iter().map(|c| c.get_ref())) {
-                keep.push(name, all.get(name).expect("validated column").clone());
-            }
-            all = keep;
-        }
-        if let Some(paper) = &spec.paper {
-            all = with_paper_row(&all, paper.get_ref());
-        }
+        let all = match &spec.rows {
+            Some(rows) => summary_table(eplan, plan, store, spec, rows.get_ref())?,
+            None => stage_table(exp, eplan, plan, store, spec)?,
+        };
         let csv = results_dir.join(format!("{}.csv", spec.name.0));
         let tmp = results_dir.join(format!(".{}.csv.tmp", spec.name.0));
         all.write_csv(&tmp)?;
@@ -124,13 +114,47 @@ pub fn render_experiment(
 
     for spec in &exp.figures {
         let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
-        let frames = stage_frame(exp, eplan, plan, store, spec.stage.get_ref(), file)?;
+        let points = selected_points(exp, &spec.only);
+        let mut frames: BTreeMap<String, Vec<Frame>> = BTreeMap::new();
+        let mut stages = vec![spec.stage.get_ref().clone()];
+        stages.extend(
+            spec.panel
+                .iter()
+                .flat_map(|p| &p.series)
+                .filter_map(|s| s.stage.as_ref().map(|s| s.get_ref().clone())),
+        );
+        for stage in stages {
+            if let std::collections::btree_map::Entry::Vacant(e) = frames.entry(stage) {
+                let f = stage_frame(exp, eplan, plan, store, e.key(), file)?;
+                e.insert(f);
+            }
+        }
         let mut panels = figure::Panels { panels: Vec::new() };
         for panel in &spec.panel {
-            let lines = match &spec.aggregate {
-                None => point_lines(exp, spec, panel, &frames),
-                Some(agg) => aggregate_lines(exp, spec, panel, &frames, agg),
-            };
+            let mut lines = Vec::new();
+            for (k, series) in panel.series.iter().enumerate() {
+                let stage = series.stage.as_ref().unwrap_or(&spec.stage).get_ref();
+                let mut members = points.clone();
+                if let Some(best) = &series.best {
+                    let tables = stage_frame(exp, eplan, plan, store, stage, None)?;
+                    members = best_point(&tables, &members, best.get_ref())
+                        .into_iter()
+                        .collect();
+                }
+                let ctx = SeriesContext {
+                    exp,
+                    spec,
+                    series,
+                    frames: &frames[stage],
+                    members: &members,
+                    index: k,
+                    per_panel: panel.series.len(),
+                };
+                match &spec.aggregate {
+                    None => lines.extend(point_lines(&ctx)),
+                    Some(agg) => lines.extend(aggregate_lines(&ctx, agg)),
+                }
+            }
             panels.panels.push(figure::Panel {
                 y_label: panel.y_label.clone(),
                 equal_aspect: panel.equal_aspect,
@@ -153,50 +177,224 @@ pub fn render_experiment(
     Ok(rendered)
 }
 
-/// One line per series and grid point.
-fn point_lines(
+/// A table straight from a stage: one block of rows per grid point.
+fn stage_table(
     exp: &Experiment,
-    spec: &crate::spec::FigureSpec,
-    panel: &crate::spec::PanelSpec,
-    frames: &[Frame],
-) -> Vec<figure::Line> {
-    let mut lines = Vec::new();
-    for (i, frame) in frames.iter().enumerate() {
-        let x = frame
-            .f64(spec.x.column.get_ref())
-            .expect("validated column");
-        for (k, series) in panel.series.iter().enumerate() {
-            let y = frame
-                .f64(series.column.get_ref())
-                .expect("validated column");
-            let x = match &series.x {
-                Some(c) => frame.f64(c.get_ref()).expect("validated column"),
-                None => x,
-            };
-            lines.push(figure::Line {
-                label: format!("{}{}", series.label, point_suffix(exp, i)),
-                points: x.iter().copied().zip(y.iter().copied()).collect(),
-                style: series.line,
-                color: series.color.unwrap_or(k) + i * panel.series.len(),
-                band: None,
-            });
-        }
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    spec: &crate::spec::TableSpec,
+) -> Result<Frame> {
+    let stage = spec.stage.as_ref().expect("validated: stage or rows");
+    let mut all = Frame::new();
+    let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
+    for f in stage_frame(exp, eplan, plan, store, stage.get_ref(), file)? {
+        all.append(&f);
     }
-    lines
+    if let Some(columns) = &spec.columns {
+        let grid: Vec<String> = exp.points[0].label.iter().map(|(k, _)| k.clone()).collect();
+        let mut keep = Frame::new();
+        for name in grid.iter().chain(columns.iter().map(|c| c.get_ref())) {
+            keep.push(name, all.get(name).expect("validated column").clone());
+        }
+        all = keep;
+    }
+    if let Some(paper) = &spec.paper {
+        all = with_paper_row(&all, paper.get_ref());
+    }
+    Ok(all)
 }
 
-/// Per series and value of the `lines_by` axes: the mean over every pooled row at each x
-/// (ascending), with the min–max band. NaN values are left out.
-fn aggregate_lines(
-    exp: &Experiment,
-    spec: &crate::spec::FigureSpec,
-    panel: &crate::spec::PanelSpec,
-    frames: &[Frame],
-    agg: &crate::spec::AggregateSpec,
-) -> Vec<figure::Line> {
+/// Bootstrap resamples of the summary tables' intervals.
+const BOOTSTRAP_RESAMPLES: usize = 10_000;
+
+/// A summary table: per row, every distinct computation of its sources over the grid points,
+/// and per column "[min, max] / mean" and "mean [95 % CI]"; the paper's row below each.
+fn summary_table(
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    spec: &crate::spec::TableSpec,
+    rows: &[crate::spec::SummaryRow],
+) -> Result<Frame> {
+    let columns: Vec<&str> = spec
+        .columns
+        .iter()
+        .flatten()
+        .map(|c| c.get_ref().as_str())
+        .collect();
+    let mut out: Vec<Vec<String>> = Vec::new();
+    for row in rows {
+        let sources = row.sources();
+        // One sample per distinct set of source stages (a stage no grid axis reaches is one
+        // computation, however many points share it).
+        let mut seen: Vec<Vec<&str>> = Vec::new();
+        let mut samples: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+        for hashes in &eplan.points {
+            let key: Vec<&str> = sources
+                .iter()
+                .map(|(stage, _)| hashes[stage.get_ref()].as_str())
+                .collect();
+            if seen.contains(&key) {
+                continue;
+            }
+            let mut joined = Frame::new();
+            for ((_, file), hash) in sources.iter().zip(&key) {
+                let node = plan.node(hash).expect("planned");
+                let name = file.as_ref().map_or("table", |f| f.get_ref().as_str());
+                let f = Frame::read_parquet(&store.dir_of(node).join(format!("{name}.parquet")))?;
+                joined.columns.extend(f.columns);
+            }
+            seen.push(key);
+            for c in &columns {
+                let v = joined.f64(c).and_then(|v| v.first().copied());
+                samples.entry(c).or_default().push(v.unwrap_or(f64::NAN));
+            }
+        }
+        let mut cells = vec![
+            row.label.clone(),
+            "softq".to_string(),
+            seen.len().to_string(),
+        ];
+        for c in &columns {
+            // One stream per row and column: the same numbers get the same interval in
+            // every table.
+            let mut rng = crate::rng::Stream::new(0, &format!("bootstrap/{}/{c}", row.label));
+            let v: Vec<f64> = samples[c]
+                .iter()
+                .copied()
+                .filter(|x| x.is_finite())
+                .collect();
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            match bootstrap_mean_ci(&v, BOOTSTRAP_RESAMPLES, &mut rng) {
+                Some((m, a, b)) => {
+                    cells.push(format!("[{}, {}] / {}", sig3(lo), sig3(hi), sig3(m)));
+                    cells.push(format!("{} [{}, {}]", sig3(m), sig3(a), sig3(b)));
+                }
+                None => cells.extend(["–".to_string(), "–".to_string()]),
+            }
+        }
+        out.push(cells);
+        if !row.paper.is_empty() {
+            let mut cells = vec![row.label.clone(), "paper".to_string(), String::new()];
+            for c in &columns {
+                cells.push(row.paper.get(*c).cloned().unwrap_or_default());
+                cells.push(String::new());
+            }
+            out.push(cells);
+        }
+    }
+    let mut names = vec!["row".to_string(), "source".to_string(), "n".to_string()];
+    for c in &columns {
+        names.push(format!("{c} [min, max] / mean"));
+        names.push(format!("{c} mean [95 % CI]"));
+    }
+    let mut frame = Frame::new();
+    for (i, name) in names.iter().enumerate() {
+        frame.push(
+            name,
+            Values::Str(out.iter().map(|r| r[i].clone()).collect()),
+        );
+    }
+    Ok(frame)
+}
+
+/// Three significant digits (plain notation).
+fn sig3(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    let digits = (2 - x.abs().log10().floor() as i32).max(0) as usize;
+    format!("{x:.digits$}")
+}
+
+/// Indices of the grid points whose labels match `only`.
+fn selected_points(exp: &Experiment, only: &BTreeMap<String, String>) -> Vec<usize> {
+    (0..exp.points.len())
+        .filter(|&i| {
+            only.iter().all(|(axis, value)| {
+                exp.points[i]
+                    .label
+                    .iter()
+                    .any(|(a, v)| a == axis && v == value)
+            })
+        })
+        .collect()
+}
+
+/// The member whose one-row `table` has the largest `column` (the first on ties; NaN never).
+fn best_point(tables: &[Frame], members: &[usize], column: &str) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for &i in members {
+        let v = tables[i].f64(column).and_then(|v| v.first().copied());
+        if let Some(v) = v.filter(|v| !v.is_nan()) {
+            if best.is_none_or(|(_, b)| v > b) {
+                best = Some((i, v));
+            }
+        }
+    }
+    best.map(|(i, _)| i)
+}
+
+/// One series of a figure, with the grid points it draws.
+struct SeriesContext<'a> {
+    exp: &'a Experiment,
+    spec: &'a crate::spec::FigureSpec,
+    series: &'a crate::spec::SeriesSpec,
+    /// The series' stage's frames, one per grid point.
+    frames: &'a [Frame],
+    members: &'a [usize],
+    /// Position of the series in its panel, and the panel's number of series (colours).
+    index: usize,
+    per_panel: usize,
+}
+
+impl SeriesContext<'_> {
+    fn xy(&self, i: usize) -> (&[f64], &[f64]) {
+        let f = &self.frames[i];
+        let x = match &self.series.x {
+            Some(c) => f.f64(c.get_ref()),
+            None => f.f64(self.spec.x.column.get_ref()),
+        }
+        .expect("validated column");
+        (
+            x,
+            f.f64(self.series.column.get_ref())
+                .expect("validated column"),
+        )
+    }
+}
+
+/// One line per grid point.
+fn point_lines(c: &SeriesContext) -> Vec<figure::Line> {
+    c.members
+        .iter()
+        .enumerate()
+        .map(|(j, &i)| {
+            let (x, y) = c.xy(i);
+            let suffix = if c.series.best.is_some() || c.members.len() > 1 {
+                point_suffix(c.exp, i)
+            } else {
+                String::new()
+            };
+            figure::Line {
+                label: format!("{}{suffix}", c.series.label),
+                points: x.iter().copied().zip(y.iter().copied()).collect(),
+                style: c.series.line,
+                color: c.series.color.unwrap_or(c.index) + j * c.per_panel,
+                band: None,
+            }
+        })
+        .collect()
+}
+
+/// Per value of the `lines_by` axes: the mean over every pooled row at each x (ascending),
+/// with the min–max band. NaN values are left out.
+fn aggregate_lines(c: &SeriesContext, agg: &crate::spec::AggregateSpec) -> Vec<figure::Line> {
     let by: Vec<&str> = agg.lines_by.iter().map(|a| a.get_ref().as_str()).collect();
     let key = |i: usize| -> Vec<String> {
-        exp.points[i]
+        c.exp.points[i]
             .label
             .iter()
             .filter(|(a, _)| by.contains(&a.as_str()))
@@ -204,7 +402,7 @@ fn aggregate_lines(
             .collect()
     };
     let mut groups: Vec<(Vec<String>, Vec<usize>)> = Vec::new();
-    for i in 0..frames.len() {
+    for &i in c.members {
         let k = key(i);
         match groups.iter_mut().find(|(g, _)| *g == k) {
             Some((_, members)) => members.push(i),
@@ -213,54 +411,46 @@ fn aggregate_lines(
     }
     let mut lines = Vec::new();
     for (gi, (k, members)) in groups.iter().enumerate() {
-        for (si, series) in panel.series.iter().enumerate() {
-            let mut pooled: Vec<(f64, f64)> = Vec::new();
-            for &i in members {
-                let f = &frames[i];
-                let x = match &series.x {
-                    Some(c) => f.f64(c.get_ref()),
-                    None => f.f64(spec.x.column.get_ref()),
-                }
-                .expect("validated column");
-                let y = f.f64(series.column.get_ref()).expect("validated column");
-                pooled.extend(
-                    x.iter()
-                        .copied()
-                        .zip(y.iter().copied())
-                        .filter(|(_, v)| !v.is_nan()),
-                );
-            }
-            pooled.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let mut points = Vec::new();
-            let mut band = Vec::new();
-            let mut j = 0;
-            while j < pooled.len() {
-                let x0 = pooled[j].0;
-                let group: Vec<f64> = pooled[j..]
-                    .iter()
-                    .take_while(|(x, _)| *x == x0)
-                    .map(|(_, y)| *y)
-                    .collect();
-                j += group.len();
-                let mean = group.iter().sum::<f64>() / group.len() as f64;
-                let lo = group.iter().copied().fold(f64::INFINITY, f64::min);
-                let hi = group.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                points.push((x0, mean));
-                band.push((x0, lo, hi));
-            }
-            let suffix = if k.is_empty() {
-                String::new()
-            } else {
-                format!(" [{}]", k.join(", "))
-            };
-            lines.push(figure::Line {
-                label: format!("{}{suffix}", series.label),
-                points,
-                style: series.line,
-                color: series.color.unwrap_or(si) + gi * panel.series.len(),
-                band: Some(band),
-            });
+        let mut pooled: Vec<(f64, f64)> = Vec::new();
+        for &i in members {
+            let (x, y) = c.xy(i);
+            pooled.extend(
+                x.iter()
+                    .copied()
+                    .zip(y.iter().copied())
+                    .filter(|(_, v)| !v.is_nan()),
+            );
         }
+        pooled.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut points = Vec::new();
+        let mut band = Vec::new();
+        let mut j = 0;
+        while j < pooled.len() {
+            let x0 = pooled[j].0;
+            let group: Vec<f64> = pooled[j..]
+                .iter()
+                .take_while(|(x, _)| *x == x0)
+                .map(|(_, y)| *y)
+                .collect();
+            j += group.len();
+            let mean = group.iter().sum::<f64>() / group.len() as f64;
+            let lo = group.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = group.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            points.push((x0, mean));
+            band.push((x0, lo, hi));
+        }
+        let suffix = if k.is_empty() {
+            String::new()
+        } else {
+            format!(" [{}]", k.join(", "))
+        };
+        lines.push(figure::Line {
+            label: format!("{}{suffix}", c.series.label),
+            points,
+            style: c.series.line,
+            color: c.series.color.unwrap_or(c.index) + gi * c.per_panel,
+            band: Some(band),
+        });
     }
     lines
 }

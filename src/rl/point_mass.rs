@@ -48,6 +48,11 @@ impl Env for PointMass {
         1
     }
 
+    /// Zero force.
+    fn rest_action(&self) -> Vec<f64> {
+        vec![0.5]
+    }
+
     fn ts(&self) -> f64 {
         TS
     }
@@ -73,6 +78,7 @@ impl Env for PointMass {
                 rates: [0.0; 3],
                 velocity: [self.v, 0.0, 0.0],
                 foot_force: [0.0; 4],
+                pair_bends: [0.5; 2],
                 body: Some(BodyInfo {
                     position: [self.x, 0.0, 0.0],
                     feet_body: [[0.0; 3]; 4],
@@ -81,6 +87,7 @@ impl Env for PointMass {
                     energy: 0.0,
                     mass: MASS,
                     alpha_b: [0.0; 4],
+                    bend: [0.0; 4],
                 }),
                 termination: None,
             },

@@ -5,7 +5,8 @@
 //!     (− v_y² in the post-training model)
 //!
 //! with ε = [5, 1/v_ref, 0.25, 10, 3] (ε4 = 100 in post-training [P]), b1, b2 the normalised
-//! bending actions (a[0], a[2]) and MA16 the mean of the last 16 (up to 16 at the start of an
+//! bending actions of the two diagonal pairs ([`crate::env::Info::pair_bends`]: a[0], a[2] in
+//! the trot space, the bends the 12 tendon commands produce in the 12-motor space) and MA16 the mean of the last 16 (up to 16 at the start of an
 //! episode) values, the current one included. The jerk term needs two earlier actions and is
 //! zero before. v_x, v_y are the step's noise-free heading-frame velocities. The 0.4 band is
 //! the code's σ_threshold (the paper gives no number).
@@ -55,6 +56,8 @@ impl Default for GaitRewardConfig {
 pub struct GaitReward {
     pub config: GaitRewardConfig,
     history: VecDeque<Vec<f64>>,
+    /// The last 16 pair bends (b1, b2), newest first.
+    bends: VecDeque<[f64; 2]>,
 }
 
 impl GaitReward {
@@ -62,6 +65,7 @@ impl GaitReward {
         GaitReward {
             config,
             history: VecDeque::new(),
+            bends: VecDeque::new(),
         }
     }
 }
@@ -69,12 +73,13 @@ impl GaitReward {
 impl Reward for GaitReward {
     fn reset(&mut self) {
         self.history.clear();
+        self.bends.clear();
     }
 
     fn reward(&mut self, step: &Step, action: &[f64]) -> f64 {
         let c = &self.config;
         self.history.push_front(action.to_vec());
-        self.history.truncate(16);
+        self.history.truncate(3);
         let v = step.info.velocity;
         let mut r = c.eps1 * c.ts / c.t_f + (1.0 - (v[0] - c.v_ref).abs() / c.v_ref);
         if self.history.len() >= 3 {
@@ -84,12 +89,16 @@ impl Reward for GaitReward {
                 .sum();
             r -= c.eps3 * jerk;
         }
-        let (b1, b2) = (action[0], action[2]);
-        r -= c.eps4 * ((b1 + b2 - 1.0).abs() - 0.4).max(0.0).powi(2);
-        let n = self.history.len() as f64;
-        let ma1 = self.history.iter().map(|a| a[0]).sum::<f64>() / n;
-        let ma2 = self.history.iter().map(|a| a[2]).sum::<f64>() / n;
-        r -= c.eps5 * ((0.5 - ma1).powi(2) + (ma2 - 0.5).powi(2));
+        let [b1, b2] = step.info.pair_bends;
+        self.bends.push_front([b1, b2]);
+        self.bends.truncate(16);
+        let band = ((b1 + b2 - 1.0).abs() - 0.4).max(0.0);
+        r -= c.eps4 * band * band;
+        let n = self.bends.len() as f64;
+        let ma1 = self.bends.iter().map(|b| b[0]).sum::<f64>() / n;
+        let ma2 = self.bends.iter().map(|b| b[1]).sum::<f64>() / n;
+        let (d1, d2) = (0.5 - ma1, ma2 - 0.5);
+        r -= c.eps5 * (d1 * d1 + d2 * d2);
         if c.lateral_penalty {
             r -= v[1] * v[1];
         }
@@ -102,7 +111,7 @@ mod tests {
     use super::*;
     use crate::env::Info;
 
-    fn step(vx: f64, vy: f64) -> Step {
+    fn step(vx: f64, vy: f64, a: &[f64]) -> Step {
         Step {
             obs: vec![],
             done: false,
@@ -112,6 +121,7 @@ mod tests {
                 rates: [0.0; 3],
                 velocity: [vx, vy, 0.0],
                 foot_force: [0.0; 4],
+                pair_bends: [a[0], a[2]],
                 body: None,
                 termination: None,
             },
@@ -123,17 +133,24 @@ mod tests {
         let mut r = GaitReward::new(GaitRewardConfig::default());
         // Step 1, a = [0.5, 0, 0.5, 0], v_x = v_ref: 5·0.05/5 + 1 = 1.05 (no jerk yet, b1 + b2 = 1,
         // MA = 0.5).
-        assert!((r.reward(&step(0.3, 0.0), &[0.5, 0.0, 0.5, 0.0]) - 1.05).abs() < 1e-12);
+        assert!(
+            (r.reward(
+                &step(0.3, 0.0, &[0.5, 0.0, 0.5, 0.0]),
+                &[0.5, 0.0, 0.5, 0.0]
+            ) - 1.05)
+                .abs()
+                < 1e-12
+        );
         // Step 2, a = [1, 1, 1, 1], v_x = 0.15: speed term 1 − 0.15/0.3 = 0.5;
         // band: |1 + 1 − 1| − 0.4 = 0.6 → −10·0.36 = −3.6; MA16(b1) = MA16(b2) = 0.75 →
         // −3·(0.0625 + 0.0625) = −0.375. Total 0.05 + 0.5 − 3.6 − 0.375 = −3.425.
-        let got = r.reward(&step(0.15, 0.0), &[1.0; 4]);
+        let got = r.reward(&step(0.15, 0.0, &[1.0; 4]), &[1.0; 4]);
         assert!((got + 3.425).abs() < 1e-12, "{got}");
         // Step 3, a = [0, 0, 0, 0]: jerk Σ|0 − 2 + 0.5| or |0 − 2 + 0| = 1.5 + 2 + 1.5 + 2 = 7
         // → −1.75; band |0 − 1| − 0.4 = 0.6 → −3.6; MA = 0.5 → 0; v_x = 0.3 → 1.
         // With the lateral penalty on and v_y = 0.1: −0.01 more.
         r.config.lateral_penalty = true;
-        let got = r.reward(&step(0.3, 0.1), &[0.0; 4]);
+        let got = r.reward(&step(0.3, 0.1, &[0.0; 4]), &[0.0; 4]);
         assert!(
             (got - (0.05 + 1.0 - 1.75 - 3.6 - 0.01)).abs() < 1e-12,
             "{got}"

@@ -12,6 +12,9 @@
 //!    temperature J(α) = −mean [ln α · (ln π(ã | s) + H')]   (Adam on ln α, lr_alpha)
 //! 4. targets θ'_j ← τ θ_j + (1 − τ) θ'_j (Polyak).
 //!
+//! After every optimiser step and target update, weights and Adam moments below 2⁻⁶⁴ are set
+//! to zero ([`crate::nn::flush_tiny`] says why).
+//!
 //! Randomness: the actor's ε from the `policy` stream, minibatches from the `replay` stream.
 
 use std::collections::BTreeMap;
@@ -23,7 +26,7 @@ use super::replay::Replay;
 use crate::error::{IoContext, Result};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
 use crate::nn::sac::{polyak, Actor, Critic, Join, Widths};
-use crate::nn::{safetensors, zero_grad, Module, Param, TorchLayout};
+use crate::nn::{flush_tiny, safetensors, zero_grad, Module, Param, TorchLayout};
 use crate::rng::{streams, Stream};
 use crate::tensor::Matrix;
 
@@ -225,6 +228,27 @@ impl Sac {
         self.replay = Stream::new(seed, streams::REPLAY);
     }
 
+    /// Applies new hyperparameters to a (loaded) agent, optimisers included: the Adam learning
+    /// rates and weight decays follow `config` from the next update on (post-training halves
+    /// them [P] §4.3); networks, moments and step counts are kept.
+    pub fn set_config(&mut self, config: SacConfig) {
+        self.config = config;
+        self.opt_actor.config.lr = config.lr_actor;
+        self.opt_actor.config.weight_decay = config.l2_actor;
+        self.opt_critic.config.lr = config.lr_critic;
+        self.opt_critic.config.weight_decay = config.l2_critic;
+        self.opt_alpha.config.lr = config.lr_alpha;
+    }
+
+    /// The rates the optimisers use now: actor, critics, temperature.
+    pub fn learning_rates(&self) -> [f64; 3] {
+        [
+            self.opt_actor.config.lr,
+            self.opt_critic.config.lr,
+            self.opt_alpha.config.lr,
+        ]
+    }
+
     pub fn alpha(&self) -> f64 {
         libm::exp(self.log_alpha.value.data[0] as f64)
     }
@@ -286,6 +310,8 @@ impl Sac {
             }
             self.opt_critic.step(&mut params);
         }
+        flush_tiny(&mut Pair(&mut self.critics).params());
+        self.opt_critic.flush_tiny_moments();
         self.updates += 1;
 
         // 3. Actor and temperature, every `policy_every` critic updates.
@@ -325,6 +351,8 @@ impl Sac {
                 clip_grad_norm(&mut params, clip as f32);
             }
             self.opt_actor.step(&mut params);
+            flush_tiny(&mut self.actor.params());
+            self.opt_actor.flush_tiny_moments();
 
             // J(α) = −mean(ln α·(ln π + H')): dJ/d ln α = −mean(ln π + H').
             let h = self.target_entropy();
@@ -338,6 +366,7 @@ impl Sac {
         // 4. Polyak averaging of the target critics.
         for (target, critic) in self.targets.iter_mut().zip(self.critics.iter_mut()) {
             polyak(target, critic, c.tau as f32);
+            flush_tiny(&mut target.params());
         }
         stats
     }

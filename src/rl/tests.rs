@@ -57,6 +57,7 @@ fn config() -> (SacConfig, TrainConfig) {
         eval_every: 2,
         eval_episodes: 1,
         append_last_action: false,
+        expert_steps: 0,
     };
     (sac, train)
 }
@@ -78,6 +79,7 @@ fn run() -> (Vec<super::train::EpisodeRecord>, Sac) {
         &mut replay,
         &train_cfg,
         7,
+        &mut |_| {},
     );
     (records, agent)
 }
@@ -130,6 +132,7 @@ fn a_saved_agent_restores_exactly() {
         &mut replay,
         &train_cfg,
         3,
+        &mut |_| {},
     );
     let dir = std::env::temp_dir().join(format!("softq-agent-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -150,5 +153,64 @@ fn a_saved_agent_restores_exactly() {
         values(&mut loaded) == values(&mut agent),
         "continued training differs"
     );
+
+    // Post-training: the halved rates reach the optimisers of a loaded agent, not only its
+    // config, and they change what an update does.
+    let mut halved = sac_cfg;
+    halved.lr_critic /= 2.0;
+    halved.lr_actor /= 2.0;
+    let mut post = Sac::load(&dir, 5).unwrap();
+    let mut same = Sac::load(&dir, 5).unwrap();
+    assert_eq!(post.learning_rates(), [1e-3, 2e-3, 1e-3]);
+    post.set_config(halved);
+    assert_eq!(post.learning_rates(), [5e-4, 1e-3, 1e-3]);
+    post.update(&replay);
+    same.update(&replay);
+    assert!(
+        values(&mut post) != values(&mut same),
+        "rates had no effect"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_first_previous_action_is_the_rest_action() {
+    let (sac_cfg, mut train_cfg) = config();
+    train_cfg.episodes = 1;
+    train_cfg.max_steps = 3;
+    train_cfg.warmup_steps = 10;
+    train_cfg.append_last_action = true;
+    let mut env = PointMass::new(1.0);
+    let mut agent = Sac::new(3, 1, sac_cfg, 3);
+    let mut replay = Replay::new(16, 3, 1);
+    train(
+        &mut env,
+        &mut DistanceReward,
+        &mut agent,
+        &mut replay,
+        &train_cfg,
+        3,
+        &mut |_| {},
+    );
+    // Observation (x − x*, v, previous action): the first is the rest action (zero force).
+    assert_eq!(replay.obs[2], 0.5);
+    // The next ones are the actions taken.
+    assert_eq!(replay.obs[5], replay.act[0]);
+}
+
+#[test]
+fn convergence_is_the_first_window_that_covers_the_fraction() {
+    use super::train::episodes_to_convergence;
+    // Windows of 2: means 0, 0, 5, 10, 10 (episodes 1..5); start 0, plateau 10, 90 % = 9:
+    // first reached by the window ending at episode 4.
+    let r = [0.0, 0.0, 0.0, 10.0, 10.0, 10.0];
+    assert_eq!(episodes_to_convergence(&r, 2, 0.9), Some(4));
+    // 50 %: the window (0, 10) ending at episode 3 has mean 5.
+    assert_eq!(episodes_to_convergence(&r, 2, 0.5), Some(3));
+    // Negative returns work the same way: −100 → −20.
+    let r = [-100.0, -100.0, -60.0, -20.0, -20.0];
+    assert_eq!(episodes_to_convergence(&r, 1, 0.9), Some(3));
+    // No improvement, too short.
+    assert_eq!(episodes_to_convergence(&[3.0, 2.0, 1.0], 1, 0.9), None);
+    assert_eq!(episodes_to_convergence(&[3.0], 2, 0.9), None);
 }

@@ -6,6 +6,14 @@
 //! Rewards are not part of an environment: a [`Reward`] turns each step into a number (the
 //! paper's eq. 12 for the robot, [`super::reward::GaitReward`]). Episodes that hit the step
 //! limit are truncated, not terminated, so their last transition still bootstraps.
+//!
+//! Post-training [P] §4.3, [S]: the expert gait drives the first `expert_steps` steps of every
+//! episode (training and evaluation alike); those transitions go into the replay buffer and
+//! the agent updates during them, as during its own steps.
+//!
+//! The previous action of the first step (in the observation and in the reward's history) is
+//! the environment's [`Env::rest_action`], the action that holds s0 — the same rule as the
+//! surrogate and the evaluation stage.
 
 use std::time::Instant;
 
@@ -14,6 +22,7 @@ use serde::{Deserialize, Serialize};
 use super::replay::Replay;
 use super::sac::Sac;
 use crate::env::{Env, Step};
+use crate::gait::{expert_trot, EXPERT_PERIOD_S};
 use crate::rng::Stream;
 
 /// Turns environment steps into rewards.
@@ -38,8 +47,11 @@ pub struct TrainConfig {
     pub eval_every: usize,
     pub eval_episodes: usize,
     /// Append the previous action to the observation (the paper's 14-dimensional RL state,
-    /// [P] §4.2); the previous action of the first step is all zeros.
+    /// [P] §4.2); the previous action of the first step is the rest action.
     pub append_last_action: bool,
+    /// Steps at the start of every episode driven by the expert trot (32 = 1.6 s in
+    /// post-training [P, S]; 0 otherwise). Needs the 4-action trot space.
+    pub expert_steps: usize,
 }
 
 impl Default for TrainConfig {
@@ -52,6 +64,7 @@ impl Default for TrainConfig {
             eval_every: 10,
             eval_episodes: 1,
             append_last_action: true,
+            expert_steps: 0,
         }
     }
 }
@@ -88,6 +101,8 @@ pub struct EpisodeRecord {
     pub updates: u64,
     /// Mean return of the evaluation run after this episode (NaN when none ran).
     pub eval_return: f64,
+    /// Mean forward speed v_x over that evaluation run's steps, m/s (NaN when none ran).
+    pub eval_speed: f64,
     /// Wall time of the episode (with its evaluation), s — a measurement, not a result.
     pub wall_s: f64,
 }
@@ -100,29 +115,42 @@ fn observe(obs: &[f64], last: &[f64], append: bool) -> Vec<f64> {
     o
 }
 
-/// Runs one episode with the deterministic policy and returns its return.
+/// The action at `step` of an episode: the expert trot while `step < expert_steps`, else
+/// `policy`'s.
+fn choose(cfg: &TrainConfig, ts: f64, step: usize, policy: impl FnOnce() -> Vec<f64>) -> Vec<f64> {
+    if step < cfg.expert_steps {
+        expert_trot(step as f64 * ts, EXPERT_PERIOD_S).0.to_vec()
+    } else {
+        policy()
+    }
+}
+
+/// Runs one episode with the deterministic policy: (return, mean forward speed).
 pub fn evaluate(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
     agent: &mut Sac,
     cfg: &TrainConfig,
     seed: u64,
-) -> f64 {
+) -> (f64, f64) {
     let mut obs = env.reset(seed);
     reward.reset();
-    let mut last = vec![0.0; env.action_dim()];
-    let mut ret = 0.0;
-    for _ in 0..cfg.max_steps {
-        let (action, _) = agent.act(&observe(&obs, &last, cfg.append_last_action), true);
+    let mut last = env.rest_action();
+    let (mut ret, mut speed, mut n) = (0.0, 0.0, 0);
+    for k in 0..cfg.max_steps {
+        let state = observe(&obs, &last, cfg.append_last_action);
+        let action = choose(cfg, env.ts(), k, || agent.act(&state, true).0);
         let step = env.step(&action);
         ret += reward.reward(&step, &action);
+        speed += step.info.velocity[0];
+        n += 1;
         obs = step.obs.clone();
         last = action;
         if step.done {
             break;
         }
     }
-    ret
+    (ret, speed / n as f64)
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -134,6 +162,7 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 /// Trains `agent` on `env`; `replay` may already hold transitions (post-training).
+/// `progress` sees every finished episode.
 pub fn train(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
@@ -141,6 +170,7 @@ pub fn train(
     replay: &mut Replay,
     cfg: &TrainConfig,
     seed: u64,
+    progress: &mut dyn FnMut(&EpisodeRecord),
 ) -> Vec<EpisodeRecord> {
     let mut episode_seeds = Stream::new(seed, "episodes");
     let mut eval_seeds = Stream::new(seed, "eval-episodes");
@@ -151,16 +181,18 @@ pub fn train(
         let start = Instant::now();
         let mut obs = env.reset(episode_seeds.next_u64());
         reward.reset();
-        let mut last = vec![0.0; env.action_dim()];
+        let mut last = env.rest_action();
         let mut state = observe(&obs, &last, cfg.append_last_action);
         let (mut ret, mut length) = (0.0, 0);
         let (mut critic, mut actor, mut entropy) = (Vec::new(), Vec::new(), Vec::new());
-        for _ in 0..cfg.max_steps {
-            let action = if env_steps < cfg.warmup_steps {
-                (0..env.action_dim()).map(|_| warmup.uniform()).collect()
-            } else {
-                agent.act(&state, false).0
-            };
+        for k in 0..cfg.max_steps {
+            let action = choose(cfg, env.ts(), k, || {
+                if env_steps < cfg.warmup_steps {
+                    (0..env.action_dim()).map(|_| warmup.uniform()).collect()
+                } else {
+                    agent.act(&state, false).0
+                }
+            });
             let step = env.step(&action);
             let r = reward.reward(&step, &action);
             let next = observe(&step.obs, &action, cfg.append_last_action);
@@ -187,13 +219,15 @@ pub fn train(
                 break;
             }
         }
-        let eval_return = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0 {
-            let returns: Vec<f64> = (0..cfg.eval_episodes.max(1))
+        let (eval_return, eval_speed) = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0
+        {
+            let runs: Vec<(f64, f64)> = (0..cfg.eval_episodes.max(1))
                 .map(|_| evaluate(env, reward, agent, cfg, eval_seeds.next_u64()))
                 .collect();
-            mean(&returns)
+            let (r, v): (Vec<f64>, Vec<f64>) = runs.into_iter().unzip();
+            (mean(&r), mean(&v))
         } else {
-            f64::NAN
+            (f64::NAN, f64::NAN)
         };
         records.push(EpisodeRecord {
             episode,
@@ -206,10 +240,37 @@ pub fn train(
             env_steps,
             updates: agent.updates,
             eval_return,
+            eval_speed,
             wall_s: start.elapsed().as_secs_f64(),
         });
+        progress(records.last().expect("just pushed"));
     }
     records
+}
+
+/// The episode (0-based) at which training converged: the first whose mean return over the
+/// `window` episodes ending there reaches `fraction` of the plateau, the plateau being the
+/// mean return of the last `window` episodes. Defined on returns shifted by the first
+/// window's mean (so that it also works for negative returns): the first episode that has
+/// covered `fraction` of the way from the start to the plateau. `None` when training did not
+/// improve on its start (plateau ≤ start) or ran fewer than `window` episodes.
+pub fn episodes_to_convergence(returns: &[f64], window: usize, fraction: f64) -> Option<usize> {
+    if window == 0 || returns.len() < window {
+        return None;
+    }
+    let means: Vec<f64> = returns
+        .windows(window)
+        .map(|w| w.iter().sum::<f64>() / window as f64)
+        .collect();
+    let (start, plateau) = (means[0], means[means.len() - 1]);
+    if plateau <= start {
+        return None;
+    }
+    let target = start + fraction * (plateau - start);
+    means
+        .iter()
+        .position(|&m| m >= target)
+        .map(|i| i + window - 1)
 }
 
 /// Environment steps at the end of the first episode whose evaluation reached `threshold`.

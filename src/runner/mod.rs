@@ -72,7 +72,12 @@ impl RunSummary {
 
 /// Runs one stage into the store (or checks its cached artifact). Inputs must be committed.
 /// Errors other than bad input (a corrupt artifact) come back as [`Error::Stage`] naming it.
-pub fn execute(store: &Store, plan: &Plan, node: &Node) -> Result<(Manifest, bool)> {
+pub fn execute(
+    store: &Store,
+    plan: &Plan,
+    node: &Node,
+    progress: &(dyn Fn(String) + Sync),
+) -> Result<(Manifest, bool)> {
     let attempt = || -> Result<(Manifest, bool)> {
         if store.has(node) {
             return Ok((store.verify(node)?, true));
@@ -96,6 +101,7 @@ pub fn execute(store: &Store, plan: &Plan, node: &Node) -> Result<(Manifest, boo
             out_dir: &tmp,
             seed: stage_seed(&node.hash),
             inputs,
+            progress,
         };
         let start = Instant::now();
         let ran = node
@@ -158,6 +164,9 @@ struct Shared {
     first_error: Option<Error>,
 }
 
+/// How often a running stage's progress is printed without a terminal.
+const STAGE_LINE_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
+
 /// Progress on a terminal (a bar) or as log lines.
 struct Progress {
     bar: Option<indicatif::ProgressBar>,
@@ -182,6 +191,21 @@ impl Progress {
         match &self.bar {
             Some(bar) => bar.set_message(line),
             None => eprintln!("{line}"),
+        }
+    }
+
+    /// A running stage's own progress: on the bar at once, as a log line at most every
+    /// [`STAGE_LINE_EVERY`] (`last`: when this stage last printed one).
+    fn stage_line(&self, who: &str, line: &str, last: &Mutex<Instant>) {
+        match &self.bar {
+            Some(bar) => bar.set_message(format!("{who}: {line}")),
+            None => {
+                let mut last = last.lock().expect("progress clock");
+                if last.elapsed() >= STAGE_LINE_EVERY {
+                    *last = Instant::now();
+                    eprintln!("         {who}: {line}");
+                }
+            }
         }
     }
 }
@@ -215,7 +239,11 @@ pub fn run(plan: &Plan, store: &Store, opts: &RunOptions) -> RunSummary {
         for _ in 0..opts.jobs.max(1).min(n.max(1)) {
             scope.spawn(|| {
                 while let Some(i) = next_ready(&shared, &wake, &deps) {
-                    let result = execute(store, plan, &plan.nodes[i]);
+                    let node = &plan.nodes[i];
+                    let who = format!("{} {} {}", node.kind(), node.short(), node.users[0]);
+                    let last = Mutex::new(Instant::now());
+                    let report = |line: String| progress.stage_line(&who, &line, &last);
+                    let result = execute(store, plan, node, &report);
                     let mut s = shared.lock().expect("runner state");
                     record(&mut s, plan, i, result, opts, &progress);
                     drop(s);

@@ -4,7 +4,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{Sim, State};
 use crate::env::{add_noise, termination, BodyInfo, Env, Info, Step, Termination};
-use crate::gait::Trot4;
+use crate::gait::{Trot4, REST_TROT};
+use crate::kinematics::pose_from_tendons;
 use crate::rng::{streams, Stream};
 use crate::robot::{ActionGains, Robot};
 
@@ -87,24 +88,41 @@ impl SoftqEnv {
         &self.sim
     }
 
-    fn command(&mut self, action: &[f64]) {
+    /// The range of tendon displacements a 12-motor action in [0, 1] spans, m.
+    fn motor_range(&self) -> (f64, f64) {
+        let g = &self.options.gains;
+        let r = self.robot.leg.r_d * self.robot.leg.bend_correction * g.gain_b;
+        (-r, r + g.gain_z)
+    }
+
+    /// Sends `action` to the servos; returns the pair bends b1, b2 it commands (eq. 12's b).
+    fn command(&mut self, action: &[f64]) -> [f64; 2] {
         assert_eq!(
             action.len(),
             self.options.action_space.dim(),
             "action length"
         );
         let a: Vec<f64> = action.iter().map(|v| v.clamp(0.0, 1.0)).collect();
-        let g = &self.options.gains;
+        let g = self.options.gains;
         match self.options.action_space {
             ActionSpace::Trot4 => {
-                let poses = Trot4([a[0], a[1], a[2], a[3]]).leg_poses(g, &self.robot.leg);
+                let poses = Trot4([a[0], a[1], a[2], a[3]]).leg_poses(&g, &self.robot.leg);
                 self.sim.set_pose_command(poses);
+                [a[0], a[2]]
             }
             ActionSpace::Motors12 => {
-                let r = self.robot.leg.r_d * self.robot.leg.bend_correction * g.gain_b;
-                let (lo, hi) = (-r, r + g.gain_z);
+                let (lo, hi) = self.motor_range();
                 let d = [0, 1, 2, 3].map(|leg| [0, 1, 2].map(|i| lo + a[3 * leg + i] * (hi - lo)));
                 self.sim.set_tendon_command(d);
+                // The bend along the trot direction α_r of each leg, as a trot action would
+                // have asked for it: b = α_b·cos(α_r − α_r,trot)/(2·gain_b) + 1/2.
+                let leg = &self.robot.leg;
+                let b = d.map(|d| {
+                    let p = pose_from_tendons(d, leg);
+                    p.alpha_b * libm::cos(p.alpha_r - leg.alpha_r) / (2.0 * g.gain_b) + 0.5
+                });
+                // Leg order FL, FR, RR, RL: pair 1 is FL + RR, pair 2 FR + RL.
+                [(b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0]
             }
         }
     }
@@ -130,8 +148,10 @@ impl SoftqEnv {
         obs
     }
 
+    /// Roll, pitch, and the legs' measured bend (the commanded bend cannot exceed gain_b +
+    /// the servos' lag, far below the π/3 of the rule, so the rule is about the real shape).
     fn termination(&self, s: &State) -> Option<Termination> {
-        let bend = s.poses.iter().map(|p| p.alpha_b).fold(0.0, f64::max);
+        let bend = s.bends.iter().copied().fold(0.0, f64::max);
         termination(s.rpy, Some(bend), &self.robot.termination)
     }
 }
@@ -156,8 +176,18 @@ impl Env for SoftqEnv {
         self.observe(&s)
     }
 
+    fn rest_action(&self) -> Vec<f64> {
+        match self.options.action_space {
+            ActionSpace::Trot4 => REST_TROT.to_vec(),
+            ActionSpace::Motors12 => {
+                let (lo, hi) = self.motor_range();
+                vec![-lo / (hi - lo); 12]
+            }
+        }
+    }
+
     fn step(&mut self, action: &[f64]) -> Step {
-        self.command(action);
+        let pair_bends = self.command(action);
         self.sim.step_control();
         let s = self.sim.state();
         let obs = self.observe(&s);
@@ -171,6 +201,7 @@ impl Env for SoftqEnv {
                 rates: s.rates,
                 velocity: s.velocity,
                 foot_force: s.foot_force,
+                pair_bends,
                 body: Some(BodyInfo {
                     position: s.position,
                     feet_body: s.feet_body,
@@ -179,6 +210,7 @@ impl Env for SoftqEnv {
                     energy: s.energy,
                     mass: self.robot.mass(),
                     alpha_b: s.poses.map(|p| p.alpha_b),
+                    bend: s.bends,
                 }),
                 termination,
             },
@@ -315,6 +347,20 @@ mod tests {
         for k in 0..4 {
             assert!((p4.alpha_b[k] - p12.alpha_b[k]).abs() < 1e-6);
         }
+        // Eq. 12's pair bends: the trot's a[0], a[2], recovered from the 12 tendon commands.
+        let (b4, b12) = (
+            trot.step(&a4).info.pair_bends,
+            motors.step(&a12).info.pair_bends,
+        );
+        assert_eq!(b4, [0.9, 0.2]);
+        for k in 0..2 {
+            assert!((b12[k] - b4[k]).abs() < 1e-9, "{b12:?} vs {b4:?}");
+        }
+        // The rest actions hold the same straight, uncompressed legs.
+        let rest = motors.rest_action();
+        let (lo, hi) = motors.motor_range();
+        assert!((lo + rest[0] * (hi - lo)).abs() < 1e-15);
+        assert_eq!(trot.rest_action(), REST_TROT);
     }
 
     #[test]
@@ -329,11 +375,14 @@ mod tests {
         s.rpy[1] = 0.151;
         assert_eq!(env.termination(&s), Some(Termination::Pitch));
         s.rpy[1] = 0.149;
+        // The commanded bend does not count, the measured one does.
         s.poses[2] = LegPose {
             alpha_b: 1.05,
             alpha_r: 0.0,
             z_l: 0.0,
         };
+        assert_eq!(env.termination(&s), None);
+        s.bends[2] = 1.05;
         assert_eq!(env.termination(&s), Some(Termination::Bend));
     }
 }

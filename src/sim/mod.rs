@@ -26,7 +26,7 @@ use rapier3d::prelude::*;
 
 use crate::kinematics::{tendon_displacements, LegPose};
 use crate::robot::Robot;
-pub use env::{ActionSpace, EnvOptions, SoftqEnv};
+pub use env::{ActionSpace, EnvOptions, SoftqEnv, OBS_DIM};
 use tendon::{drive_stiffness, leg_tensions, spring_load, JointLoad, Servos};
 
 /// Build options beyond the robot file.
@@ -64,6 +64,8 @@ pub struct State {
     pub energy: f64,
     /// Leg poses the servos' tendon displacements command now.
     pub poses: [LegPose; 4],
+    /// Each leg's bend α_b measured from its joints (the sum of their bends), rad.
+    pub bends: [f64; 4],
     /// Deepest foot penetration into the ground during the last control step, m (≥ 0).
     pub penetration: f64,
 }
@@ -489,6 +491,7 @@ impl Sim {
             power_loss: self.last_power.1,
             energy: self.energy,
             poses: self.servos.poses(&self.robot.leg),
+            bends: self.leg_shapes().map(|p| p.alpha_b),
             penetration: self.last_penetration.max(0.0),
         }
     }

@@ -91,6 +91,9 @@ pub struct FigureSpec {
     /// Pool the rows of every grid point and draw, per value of the `lines_by` axes, the mean
     /// over the rest (e.g. seeds) at each x, with a band from the minimum to the maximum.
     pub aggregate: Option<AggregateSpec>,
+    /// Only the grid points with these axis values (`{ v_ref = "0.2" }`; default: all).
+    #[serde(default)]
+    pub only: BTreeMap<String, String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -123,6 +126,11 @@ pub struct PanelSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SeriesSpec {
+    /// Stage of this series (default: the figure's); same table `file`.
+    pub stage: Option<Spanned<String>>,
+    /// Draw only the grid point whose `best` column of this stage's `table` is largest (e.g.
+    /// the fastest agent: `best = "speed_m_s"`).
+    pub best: Option<Spanned<String>>,
     pub column: Spanned<String>,
     /// x column of this series (default: the figure's).
     pub x: Option<Spanned<String>>,
@@ -141,13 +149,18 @@ pub enum LineStyle {
     Dashed,
 }
 
-/// A table output: the stage's table, one block of rows per grid point (grid columns added),
-/// written as `results/<experiment>/<name>.csv` and `.md`.
+/// A table output, written as `results/<experiment>/<name>.csv` and `.md`: either the stage's
+/// table, one block of rows per grid point (grid columns added), or with `rows` a summary over
+/// the grid points: per row and column "[min, max] / mean" and the mean with its 95 %
+/// bootstrap interval.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TableSpec {
     pub name: Name,
-    pub stage: Spanned<String>,
+    /// The stage (without `rows`).
+    pub stage: Option<Spanned<String>>,
+    /// Summary rows over the grid points (instead of `stage`).
+    pub rows: Option<Spanned<Vec<SummaryRow>>>,
     /// Which of the stage's tables (default `table`).
     pub file: Option<Spanned<String>>,
     /// Columns to keep, in this order (default: all).
@@ -155,6 +168,35 @@ pub struct TableSpec {
     /// The paper's values for some columns: written as a last row with `source = "paper"`
     /// (computed rows say `softq`), so every table shows the paper's numbers beside ours.
     pub paper: Option<Spanned<BTreeMap<String, f64>>>,
+}
+
+/// One row of a summary table: the one-row tables of `from` (`"stage"` for its `table`,
+/// `"stage:file"` for another), side by side, over every grid point (stages that do not
+/// depend on a grid axis count once per distinct stage).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SummaryRow {
+    pub label: String,
+    pub from: Vec<Spanned<String>>,
+    /// The paper's figures for this row, as it prints them (a row `source = "paper"` below).
+    #[serde(default)]
+    pub paper: BTreeMap<String, String>,
+}
+
+impl SummaryRow {
+    /// `(stage, file)` of every source.
+    pub fn sources(&self) -> Vec<(Spanned<String>, Option<Spanned<String>>)> {
+        self.from
+            .iter()
+            .map(|f| match f.get_ref().split_once(':') {
+                Some((stage, file)) => (
+                    Spanned::new(f.span(), stage.to_string()),
+                    Some(Spanned::new(f.span(), file.to_string())),
+                ),
+                None => (f.clone(), None),
+            })
+            .collect()
+    }
 }
 
 /// Reads, overrides, expands and validates one spec file (the phases of the module docs).
@@ -171,9 +213,11 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
 
     // 3. the grid (after the overrides, which may change it: `grid.seed = [0]`).
     let axes = grid_axes(&src, root.remove("grid"))?;
-    for (axis, axis_span, _) in &axes {
-        if axis != "seed" {
-            check_path_prefix(&src, &root, axis, axis_span.clone())?;
+    for axis in &axes {
+        if axis.name != "seed" {
+            for path in &axis.sets {
+                check_path_prefix(&src, &root, path, axis.span.clone())?;
+            }
         }
     }
 
@@ -186,7 +230,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
     .map_err(|e| src.toml_error(&e))?;
     let points = cartesian(&axes)
         .iter()
-        .map(|assignment| resolve_point(&src, &root, assignment))
+        .map(|assignment| resolve_point(&src, &root, &axes, assignment))
         .collect::<Result<Vec<_>, _>>()?;
     check_outputs(&src, &raw, &points[0])?;
 
@@ -270,17 +314,19 @@ fn check_stage_tables(src: &Source, root: &DeTable<'_>) -> Result<(), InputError
 
 /// One grid point: its values applied to the stage tables, every stage resolved, inputs
 /// checked (they exist and have an accepted kind), stages in dependency order.
-fn resolve_point(
+fn resolve_point<'i>(
     src: &Source,
-    root: &DeTable<'_>,
-    assignment: &[(String, Range<usize>, Val<'_>)],
+    root: &DeTable<'i>,
+    axes: &[Axis<'i>],
+    assignment: &[(usize, Val<'i>)],
 ) -> Result<GridPoint, InputError> {
     let mut tree = root.clone();
     let mut seed = 0u64;
     let mut label = Vec::new();
-    for (axis, key_span, value) in assignment {
-        label.push((axis.clone(), value_label(value.get_ref())));
-        if axis == "seed" {
+    for (i, value) in assignment {
+        let axis = &axes[*i];
+        label.push((axis.name.clone(), value_label(value.get_ref())));
+        if axis.name == "seed" {
             seed = value
                 .get_ref()
                 .as_integer()
@@ -289,7 +335,9 @@ fn resolve_point(
                     src.error(Some(value.span()), "expected a seed: a whole number ≥ 0")
                 })?;
         } else {
-            set_path(src, &mut tree, axis, key_span.clone(), value.clone())?;
+            for path in &axis.sets {
+                set_path(src, &mut tree, path, axis.span.clone(), value.clone())?;
+            }
         }
     }
     let Some(DeValue::Table(stage_tables)) = tree.get("stage").map(|v| v.get_ref()) else {
@@ -330,7 +378,7 @@ fn resolve_point(
                 wrong_kind = Some(src.error(
                     Some(input.stage.span()),
                     format!(
-                        "input `{}` of stage `{user}` is `{target}`, a {kind} stage, expected a {} stage",
+                        "input `{}` of stage `{user}` is `{target}`, a stage of kind {kind}, expected one of kind {}",
                         input.role,
                         input.kinds.join(" or ")
                     ),
@@ -409,17 +457,63 @@ fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), In
                 ));
             }
         }
+        for axis in fig.only.keys() {
+            if !axes.contains(axis) {
+                let names: Vec<&str> = axes.iter().map(String::as_str).collect();
+                return Err(src.error(
+                    None,
+                    format!(
+                        "figure `{}`: `only` names unknown grid axis `{axis}`, expected one of {}",
+                        fig.name.0,
+                        quoted(&names)
+                    ),
+                ));
+            }
+        }
         let columns = stage_columns(&fig.stage, &fig.file)?;
         check_column(&columns, &fig.x.column)?;
         for series in fig.panel.iter().flat_map(|p| &p.series) {
+            let columns = match &series.stage {
+                Some(stage) => stage_columns(stage, &fig.file)?,
+                None => columns.clone(),
+            };
             check_column(&columns, &series.column)?;
             if let Some(x) = &series.x {
                 check_column(&columns, x)?;
             }
+            if let Some(best) = &series.best {
+                let stage = series.stage.as_ref().unwrap_or(&fig.stage);
+                check_column(&stage_columns(stage, &None)?, best)?;
+            }
         }
     }
     for table in &raw.table {
-        let columns = stage_columns(&table.stage, &table.file)?;
+        if let Some(rows) = &table.rows {
+            let Some(wanted) = &table.columns else {
+                return Err(src.error(
+                    Some(rows.span()),
+                    format!("table `{}`: `rows` needs `columns`", table.name.0),
+                ));
+            };
+            // Every column from some row (a row without it shows "–").
+            let mut have = Vec::new();
+            for row in rows.get_ref() {
+                for (stage, file) in row.sources() {
+                    have.extend(stage_columns(&stage, &file)?);
+                }
+            }
+            for c in wanted {
+                check_column(&have, c)?;
+            }
+            continue;
+        }
+        let Some(stage) = &table.stage else {
+            return Err(src.error(
+                None,
+                format!("table `{}`: expected `stage` or `rows`", table.name.0),
+            ));
+        };
+        let columns = stage_columns(stage, &table.file)?;
         for c in table.columns.iter().flatten() {
             check_column(&columns, c)?;
         }
@@ -454,7 +548,10 @@ fn flatten<'i>(prefix: &str, table: &DeTable<'i>, out: &mut Vec<(String, Range<u
     for (key, value) in table.iter() {
         let path = format!("{prefix}{}", key.get_ref());
         match value.get_ref() {
-            DeValue::Table(inner) => flatten(&format!("{path}."), inner, out),
+            // A named grid axis is one value (a profile may replace it whole).
+            DeValue::Table(inner) if !is_named_axis(inner) => {
+                flatten(&format!("{path}."), inner, out)
+            }
             _ => out.push((path, key.span(), value.clone())),
         }
     }
@@ -532,7 +629,20 @@ fn check_path_prefix(
     )
 }
 
-type Axis<'i> = (String, Range<usize>, Vec<Val<'i>>);
+/// A grid axis: its name (the label in tables and figures), its key's span, its values, and
+/// the stage keys each value is written to (the name itself for a plain `"stage.x.y" = [...]`
+/// axis; several for a named axis `v_ref = { values = [...], sets = ["stage.a.v", ...] }`).
+struct Axis<'i> {
+    name: String,
+    span: Range<usize>,
+    values: Vec<Val<'i>>,
+    sets: Vec<String>,
+}
+
+/// `{ values = [...], sets = [...] }` (or a wrong attempt at one, reported by `grid_axes`).
+fn is_named_axis(t: &DeTable<'_>) -> bool {
+    t.contains_key("values") || t.contains_key("sets")
+}
 
 fn grid_axes<'i>(src: &Source, grid: Option<Val<'i>>) -> Result<Vec<Axis<'i>>, InputError> {
     let Some(grid) = grid else {
@@ -542,9 +652,17 @@ fn grid_axes<'i>(src: &Source, grid: Option<Val<'i>>) -> Result<Vec<Axis<'i>>, I
         return Err(src.error(Some(grid.span()), "`grid` must be a table of arrays"));
     };
     let mut leaves = Vec::new();
-    flatten("", table, &mut leaves);
-    let mut axes = Vec::new();
-    for (key, key_span, value) in leaves {
+    let mut named = Vec::new();
+    for (key, value) in table.iter() {
+        match value.get_ref() {
+            DeValue::Table(t) if is_named_axis(t) => {
+                named.push((key.get_ref().to_string(), key.span(), value.clone()))
+            }
+            DeValue::Table(t) => flatten(&format!("{}.", key.get_ref()), t, &mut leaves),
+            _ => leaves.push((key.get_ref().to_string(), key.span(), value.clone())),
+        }
+    }
+    let array = |key: &str, value: &Val<'i>| -> Result<Vec<Val<'i>>, InputError> {
         let DeValue::Array(values) = value.get_ref() else {
             return Err(src.error(
                 Some(value.span()),
@@ -557,20 +675,62 @@ fn grid_axes<'i>(src: &Source, grid: Option<Val<'i>>) -> Result<Vec<Axis<'i>>, I
                 format!("grid axis `{key}` is empty, expected at least one value"),
             ));
         }
-        axes.push((key, key_span, values.iter().cloned().collect()));
+        Ok(values.iter().cloned().collect())
+    };
+    let mut axes = Vec::new();
+    for (key, key_span, value) in leaves {
+        axes.push(Axis {
+            values: array(&key, &value)?,
+            sets: vec![key.clone()],
+            name: key,
+            span: key_span,
+        });
     }
+    for (key, key_span, value) in named {
+        let DeValue::Table(t) = value.get_ref() else {
+            unreachable!("matched a table")
+        };
+        let expected = || {
+            src.error(
+                Some(value.span()),
+                format!(
+                    "grid axis `{key}`: expected {{ values = [...], sets = [\"stage.<name>.<key>\", ...] }}"
+                ),
+            )
+        };
+        if t.len() != 2 {
+            return Err(expected());
+        }
+        let (Some(values), Some(sets)) = (t.get("values"), t.get("sets")) else {
+            return Err(expected());
+        };
+        let mut paths = Vec::new();
+        for p in array(&key, sets)? {
+            match p.get_ref() {
+                DeValue::String(path) => paths.push(path.to_string()),
+                _ => return Err(expected()),
+            }
+        }
+        axes.push(Axis {
+            name: key.clone(),
+            span: key_span,
+            values: array(&key, values)?,
+            sets: paths,
+        });
+    }
+    axes.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(axes)
 }
 
-/// Every combination of axis values; the last axis varies fastest.
-fn cartesian<'i>(axes: &[Axis<'i>]) -> Vec<Vec<(String, Range<usize>, Val<'i>)>> {
+/// Every combination of axis values (axis index, value); the last axis varies fastest.
+fn cartesian<'i>(axes: &[Axis<'i>]) -> Vec<Vec<(usize, Val<'i>)>> {
     let mut points = vec![Vec::new()];
-    for (name, span, values) in axes {
+    for (i, axis) in axes.iter().enumerate() {
         let mut next = Vec::new();
         for point in &points {
-            for v in values {
-                let mut p = point.clone();
-                p.push((name.clone(), span.clone(), v.clone()));
+            for v in &axis.values {
+                let mut p: Vec<(usize, Val<'i>)> = point.clone();
+                p.push((i, v.clone()));
                 next.push(p);
             }
         }

@@ -13,6 +13,6 @@ mod profile;
 
 pub use experiment::{
     load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, LineStyle, PanelSpec,
-    SeriesSpec, StageInstance, TableSpec,
+    SeriesSpec, StageInstance, SummaryRow, TableSpec,
 };
 pub use profile::Profile;

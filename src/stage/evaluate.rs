@@ -1,19 +1,24 @@
-//! `evaluate`: runs a controller on a robot for a given duration (default 5 s, as the paper's
-//! benchmark, §5.2) and writes
+//! `evaluate`: runs a controller — the expert trot, or a `train` stage's agent with its mean
+//! action — on a robot for a given duration (default 5 s, as the paper's benchmark, §5.2) and
+//! writes
 //! - `trace`: one row per control step (t, body position, roll/pitch/yaw and their rates,
 //!   velocities, feet relative to their mounts, foot forces and contacts, power, actions);
 //! - `table`: the metrics of [`crate::metrics`] (speed, distance, stability, COT, swing
 //!   period, time before failure), one row;
 //! - `skeleton`: the robot's body outline and legs at a few instants, for pictures.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use super::{Resolved, Stage, StageContext, Tables};
+use toml::Spanned;
+
+use super::train::EnvConfig;
+use super::{InputRef, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::{Frame, Values};
 use crate::env::Env;
-use crate::error::{InputError, Result};
+use crate::error::{Error, InputError, Result};
+use crate::rl::sac::Sac;
 use crate::gait::{expert_trot, EXPERT_PERIOD_S};
 use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
@@ -26,8 +31,7 @@ use crate::sim::{EnvOptions, Skeleton, SoftqEnv};
 pub struct Raw {
     /// Robot file, relative to the working directory.
     robot: String,
-    #[serde(default)]
-    controller: Controller,
+    controller: Option<Spanned<Controller>>,
     /// Simulated time in s (default 5, the paper's evaluation length).
     duration: Option<Positive>,
     /// Observation noise on (the controller sees it; the metrics use true values).
@@ -35,6 +39,11 @@ pub struct Raw {
     noise: bool,
     /// Instants (s) of the robot pictures (default: four, evenly over the last gait period).
     snapshots: Option<Vec<NonNegative>>,
+    /// With `controller = "agent"`: the `train` stage whose agent drives.
+    agent: Option<Spanned<String>>,
+    /// Steps the expert trot drives first (default: the agent's training schedule, 32 after
+    /// post-training [P, S]).
+    expert_steps: Option<usize>,
 }
 
 /// Which controller drives the robot.
@@ -44,6 +53,8 @@ pub enum Controller {
     /// The expert trot gait [S] (period 0.8 s), open loop.
     #[default]
     ExpertTrot,
+    /// A trained agent's deterministic (mean) action, closed loop on its observations.
+    Agent,
 }
 
 /// Resolved config: the whole robot is part of it (and of the hash).
@@ -54,14 +65,15 @@ pub struct EvaluateConfig {
     pub duration_s: f64,
     pub options: EnvOptions,
     pub snapshots_s: Vec<f64>,
+    pub expert_steps: Option<usize>,
 }
 
 impl Stage for EvaluateConfig {
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     type Raw = Raw;
 
-    fn resolve(raw: Raw, _src: &Source) -> Result<Resolved<Self>, InputError> {
+    fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
         let robot = Robot::load(&PathBuf::from(&raw.robot))?;
         let duration_s = raw.duration.map_or(5.0, |d| d.0);
         let snapshots_s = match raw.snapshots {
@@ -75,13 +87,37 @@ impl Stage for EvaluateConfig {
         };
         let mut options = EnvOptions::training(&robot);
         options.noise = raw.noise;
-        Ok(Resolved::alone(EvaluateConfig {
-            robot,
-            controller: raw.controller,
-            duration_s,
-            options,
-            snapshots_s,
-        }))
+        let controller_span = raw.controller.as_ref().map(|c| c.span());
+        let controller = raw.controller.map_or(Controller::default(), |c| c.into_inner());
+        let inputs = match (controller, raw.agent) {
+            (Controller::Agent, Some(agent)) => {
+                vec![InputRef::new("agent", agent, &[TrainStageConfig::KIND])]
+            }
+            (Controller::Agent, None) => {
+                return Err(src.error(
+                    controller_span,
+                    "controller = \"agent\" needs `agent = \"<train stage>\"`",
+                ))
+            }
+            (Controller::ExpertTrot, Some(agent)) => {
+                return Err(src.error(
+                    Some(agent.span()),
+                    "`agent` is only read with controller = \"agent\"",
+                ))
+            }
+            (Controller::ExpertTrot, None) => Vec::new(),
+        };
+        Ok(Resolved {
+            config: EvaluateConfig {
+                robot,
+                controller,
+                duration_s,
+                options,
+                snapshots_s,
+                expert_steps: raw.expert_steps,
+            },
+            inputs,
+        })
     }
 
     /// Only the observation noise is random.
@@ -94,7 +130,14 @@ impl Stage for EvaluateConfig {
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
-        let (trace, metrics, skeleton) = evaluate(self, ctx.seed);
+        let driver = match self.controller {
+            Controller::ExpertTrot => Driver::Expert,
+            Controller::Agent => {
+                let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
+                Driver::agent(self, dir, train, ctx.seed)?
+            }
+        };
+        let (trace, metrics, skeleton) = evaluate(self, driver, ctx.seed);
         trace.write(ctx.out_dir, "trace")?;
         metrics.write(ctx.out_dir, "table")?;
         skeleton.write(ctx.out_dir, "skeleton")
@@ -159,10 +202,68 @@ fn files() -> Vec<(&'static str, Vec<String>)> {
     vec![("table", table), ("trace", trace), ("skeleton", skeleton)]
 }
 
-/// The controller's action at step k (applied from t = k·T_s to (k+1)·T_s).
-fn action(controller: Controller, t: f64) -> Vec<f64> {
-    match controller {
-        Controller::ExpertTrot => expert_trot(t, EXPERT_PERIOD_S).0.to_vec(),
+/// What chooses the actions.
+pub enum Driver {
+    Expert,
+    Agent {
+        agent: Box<Sac>,
+        /// The environment options the agent was trained with (action space, contacts).
+        options: EnvOptions,
+        append_last_action: bool,
+        expert_steps: usize,
+    },
+}
+
+impl Driver {
+    /// A `train` stage's agent, on the observations and actions it was trained with. Agents
+    /// trained on the surrogate act on the simulator with the RL training gains (as the
+    /// authors' post-training does [S]).
+    fn agent(
+        config: &EvaluateConfig,
+        dir: &Path,
+        train: &TrainStageConfig,
+        seed: u64,
+    ) -> Result<Driver> {
+        let mut options = match &train.env {
+            EnvConfig::Softq { options, .. } => *options,
+            EnvConfig::Surrogate { .. } => EnvOptions::training(&config.robot),
+            EnvConfig::PointMass { .. } => {
+                return Err(Error::failed(
+                    "the agent was trained on the point mass, not on the robot",
+                ))
+            }
+        };
+        options.noise = config.options.noise;
+        Ok(Driver::Agent {
+            agent: Box::new(Sac::load(dir, seed)?),
+            options,
+            append_last_action: train.schedule.append_last_action,
+            expert_steps: config
+                .expert_steps
+                .unwrap_or(train.schedule.expert_steps),
+        })
+    }
+
+    /// The action at step k (applied from t = k·T_s to (k+1)·T_s) on observation `obs`, with
+    /// the previous action `last`.
+    fn action(&mut self, k: usize, t: f64, obs: &[f64], last: &[f64]) -> Vec<f64> {
+        match self {
+            Driver::Expert => expert_trot(t, EXPERT_PERIOD_S).0.to_vec(),
+            Driver::Agent { expert_steps, .. } if k < *expert_steps => {
+                expert_trot(t, EXPERT_PERIOD_S).0.to_vec()
+            }
+            Driver::Agent {
+                agent,
+                append_last_action,
+                ..
+            } => {
+                let mut o = obs.to_vec();
+                if *append_last_action {
+                    o.extend_from_slice(last);
+                }
+                agent.act(&o, true).0
+            }
+        }
     }
 }
 
@@ -170,10 +271,14 @@ fn action(controller: Controller, t: f64) -> Vec<f64> {
 const PICTURE_SPACING: f64 = 0.35;
 
 /// Runs the evaluation: (trace, metrics, skeleton) frames.
-pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
+pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Frame, Frame, Frame) {
     let robot = &config.robot;
-    let mut env = SoftqEnv::new(robot, config.options);
-    env.reset(seed);
+    let options = match &driver {
+        Driver::Expert => config.options,
+        Driver::Agent { options, .. } => *options,
+    };
+    let mut env = SoftqEnv::new(robot, options);
+    let mut obs = env.reset(seed);
     let steps = (config.duration_s / robot.ts).round() as usize;
     let mounts = crate::sim::mounts(robot);
     let names = files();
@@ -184,7 +289,7 @@ pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
     };
     let mut snapshots: Vec<Skeleton> = Vec::new();
     let mut next_snapshot = 0;
-    let mut last_action = vec![0.5, 0.0, 0.5, 0.0];
+    let mut last_action = env.rest_action();
     for k in 0..=steps {
         let s = env.sim().state();
         let t = s.t;
@@ -208,8 +313,13 @@ pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
         row.push(s.power_mech + s.power_loss);
         row.push(s.power_mech);
         row.push(s.energy);
-        // The action that produced this state (the neutral pose at t = 0).
-        row.extend(&last_action);
+        // The action that produced this state (the rest action at t = 0); the four trot
+        // actions (NaN for the 12-motor space).
+        if last_action.len() == 4 {
+            row.extend(&last_action);
+        } else {
+            row.extend([f64::NAN; 4]);
+        }
         for (c, v) in cols.iter_mut().zip(row) {
             c.push(v);
         }
@@ -224,8 +334,9 @@ pub fn evaluate(config: &EvaluateConfig, seed: u64) -> (Frame, Frame, Frame) {
         if k == steps || walk.failed_at.is_some() {
             break;
         }
-        last_action = action(config.controller, k as f64 * robot.ts);
+        last_action = driver.action(k, k as f64 * robot.ts, &obs, &last_action);
         let step = env.step(&last_action);
+        obs = step.obs.clone();
         walk.energy_mech += step.info.body.as_ref().map_or(0.0, |b| b.power_mech) * robot.ts;
         if step.done {
             walk.failed_at = Some(step.info.t);

@@ -104,6 +104,9 @@ pub struct StageContext<'a> {
     pub seed: u64,
     /// Every input, by role.
     pub inputs: BTreeMap<String, Input<'a>>,
+    /// Where a long stage says how far it is (one line; the runner shows it on its progress
+    /// bar on a terminal, or prints it at most every 30 s otherwise).
+    pub progress: &'a (dyn Fn(String) + Sync),
 }
 
 impl StageContext<'_> {

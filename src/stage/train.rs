@@ -1,15 +1,19 @@
-//! `train`: SAC on an environment named in the spec, optionally starting from another `train`
-//! stage's agent (`from`, for post-training), writing
+//! `train`: SAC on an environment named in the spec — the point mass, the simulated SoftQ, or
+//! a `fit` stage's surrogate of it (MBRL) — optionally starting from another `train` stage's
+//! agent (`from`, for post-training), writing
 //! - `episodes`: one row per episode (return, length, entropy estimate, temperature, losses,
-//!   environment steps, updates, evaluation return or NaN);
+//!   environment steps, updates, evaluation return and speed or NaN);
 //! - `evals`: the evaluated episodes only (for learning curves);
-//! - `timing`: wall time per episode (a measurement: left out of the artifact digest);
-//! - `table`: a one-row summary (final and best evaluation return, steps to the threshold);
+//! - `timing`: wall time per episode, `timing_total` the stage's and the agent's whole wall
+//!   time (measurements: left out of the artifact digest);
+//! - `table`: a one-row summary (final and best evaluation return, steps to the threshold,
+//!   episodes to convergence, simulator and surrogate steps of the agent's whole history);
 //! - the agent: `actor.safetensors`, `critics.safetensors`, `optimiser.safetensors`,
 //!   `agent.toml`, and its replay buffer (`replay.safetensors`, `replay.toml`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
@@ -24,14 +28,20 @@ use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig};
 use crate::rl::sac::{Sac, SacConfig};
-use crate::rl::train::{steps_to_threshold, train, Reward, TrainConfig};
+use crate::rl::train::{
+    episodes_to_convergence, steps_to_threshold, train, EpisodeRecord, Reward, TrainConfig,
+};
 use crate::robot::Robot;
 use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
+use crate::surrogate::env::SurrogateEnv;
+use crate::surrogate::Surrogate;
+use super::collect::initial_columns;
+use super::{CollectStageConfig, FitStageConfig};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Raw {
-    env: RawEnv,
+    env: Spanned<RawEnv>,
     sac: Option<Spanned<SacConfig>>,
     schedule: Option<Spanned<TrainConfig>>,
     /// Evaluation return counted as "learned" (for `steps_to_threshold`).
@@ -50,6 +60,16 @@ enum RawEnv {
     PointMass {
         #[serde(default = "one")]
         target: f64,
+    },
+    /// A `fit` stage's surrogate of SoftQ (MBRL [P] §4.2) with the gait reward, started from
+    /// the noise-free s0 of the `data` collection the model learned from.
+    Surrogate {
+        model: String,
+        data: String,
+        #[serde(default)]
+        noise: bool,
+        #[serde(default)]
+        reward: GaitRewardConfig,
     },
     /// The simulated SoftQ with the paper's gait reward (eq. 12).
     Softq {
@@ -81,6 +101,11 @@ pub enum EnvConfig {
         options: EnvOptions,
         reward: GaitRewardConfig,
     },
+    /// Robot, gains and T_s come from the `data` collection (inputs `model` and `data`).
+    Surrogate {
+        noise: bool,
+        reward: GaitRewardConfig,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -94,7 +119,7 @@ pub struct TrainStageConfig {
 
 impl Stage for TrainStageConfig {
     const KIND: &'static str = "train";
-    const VERSION: u32 = 3;
+    const VERSION: u32 = 4;
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -112,6 +137,7 @@ impl Stage for TrainStageConfig {
             }
             None => SacConfig::default(),
         };
+        let schedule_span = raw.schedule.as_ref().map(|s| s.span());
         let schedule = match raw.schedule {
             Some(s) => {
                 check(s.span(), s.get_ref().problems())?;
@@ -119,8 +145,22 @@ impl Stage for TrainStageConfig {
             }
             None => TrainConfig::default(),
         };
-        let env = match raw.env {
+        let mut inputs = Vec::new();
+        let env_span = raw.env.span();
+        let env = match raw.env.into_inner() {
             RawEnv::PointMass { target } => EnvConfig::PointMass { target },
+            RawEnv::Surrogate {
+                model,
+                data,
+                noise,
+                reward,
+            } => {
+                // Spans inside an internally tagged enum are lost: point at the env table.
+                let at = |name: String| Spanned::new(env_span.clone(), name);
+                inputs.push(InputRef::new("model", at(model), &[FitStageConfig::KIND]));
+                inputs.push(InputRef::new("data", at(data), &[CollectStageConfig::KIND]));
+                EnvConfig::Surrogate { noise, reward }
+            }
             RawEnv::Softq {
                 robot,
                 action_space,
@@ -141,11 +181,22 @@ impl Stage for TrainStageConfig {
                 }
             }
         };
-        let inputs = raw
-            .from
-            .map(|f| InputRef::new("from", f, &[TrainStageConfig::KIND]))
-            .into_iter()
-            .collect();
+        let trot = match &env {
+            EnvConfig::Softq { options, .. } => options.action_space == ActionSpace::Trot4,
+            EnvConfig::Surrogate { .. } => true,
+            EnvConfig::PointMass { .. } => false,
+        };
+        if schedule.expert_steps > 0 && !trot {
+            return Err(src.error(
+                schedule_span,
+                "schedule.expert_steps needs the trot action space of the robot (the expert gait \
+                 is a trot), expected expert_steps = 0",
+            ));
+        }
+        inputs.extend(
+            raw.from
+                .map(|f| InputRef::new("from", f, &[TrainStageConfig::KIND])),
+        );
         Ok(Resolved {
             config: TrainStageConfig {
                 env,
@@ -168,6 +219,10 @@ impl Stage for TrainStageConfig {
             ("episodes", names(&EPISODE_COLUMNS)),
             ("evals", names(&["episode", "env_steps", "eval_return"])),
             ("timing", names(&["episode", "wall_s"])),
+            (
+                "timing_total",
+                names(&["wall_s", "agent_wall_s", "updates_per_s"]),
+            ),
         ]
     }
 
@@ -176,7 +231,7 @@ impl Stage for TrainStageConfig {
     }
 }
 
-const EPISODE_COLUMNS: [&str; 10] = [
+const EPISODE_COLUMNS: [&str; 11] = [
     "episode",
     "return",
     "length",
@@ -187,21 +242,81 @@ const EPISODE_COLUMNS: [&str; 10] = [
     "env_steps",
     "updates",
     "eval_return",
+    "eval_speed",
 ];
 
-const SUMMARY_COLUMNS: [&str; 7] = [
+const SUMMARY_COLUMNS: [&str; 12] = [
     "episodes",
     "env_steps",
     "updates",
     "final_eval_return",
     "best_eval_return",
+    "final_eval_speed",
     "steps_to_threshold",
+    "episodes_to_convergence",
     "final_alpha",
+    "sim_steps",
+    "model_steps",
+    "sim_seconds",
 ];
 
+/// Convergence: the first episode whose 10-episode mean return covers 90 % of the way from
+/// the first 10 episodes' mean to the last 10's (see [`episodes_to_convergence`]).
+const CONVERGENCE_WINDOW: usize = 10;
+const CONVERGENCE_FRACTION: f64 = 0.9;
+
+/// What a `train` stage will compute, at most (episodes that end early do less).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Workload {
+    /// Control steps on the simulator and on the surrogate, evaluation episodes included.
+    pub sim_steps: f64,
+    pub model_steps: f64,
+    pub updates: f64,
+}
+
+impl TrainStageConfig {
+    pub fn workload(&self) -> Workload {
+        let s = &self.schedule;
+        let train_steps = (s.episodes * s.max_steps) as f64;
+        let evaluations = s.episodes.checked_div(s.eval_every).unwrap_or(0);
+        let evals = (evaluations * s.eval_episodes.max(1) * s.max_steps) as f64;
+        let updates = (train_steps - s.warmup_steps as f64 + 1.0).clamp(0.0, train_steps)
+            * s.updates_per_step as f64;
+        let (sim_steps, model_steps) = match self.env {
+            EnvConfig::Softq { .. } => (train_steps + evals, 0.0),
+            EnvConfig::Surrogate { .. } => (0.0, train_steps + evals),
+            EnvConfig::PointMass { .. } => (0.0, 0.0),
+        };
+        Workload {
+            sim_steps,
+            model_steps,
+            updates,
+        }
+    }
+
+    /// (observation, action) lengths of the agent.
+    pub fn agent_dims(&self) -> (usize, usize) {
+        let act = match &self.env {
+            EnvConfig::Softq { options, .. } => options.action_space.dim(),
+            EnvConfig::Surrogate { .. } => 4,
+            EnvConfig::PointMass { .. } => 1,
+        };
+        let obs = match &self.env {
+            EnvConfig::PointMass { target } => PointMass::new(*target).obs_dim(),
+            _ => crate::sim::OBS_DIM,
+        };
+        let extra = if self.schedule.append_last_action {
+            act
+        } else {
+            0
+        };
+        (obs + extra, act)
+    }
+}
+
 /// The environment and its reward.
-fn build(env: &EnvConfig) -> (Box<dyn Env>, Box<dyn Reward>) {
-    match env {
+fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>, Box<dyn Reward>)> {
+    Ok(match env {
         EnvConfig::PointMass { target } => {
             (Box::new(PointMass::new(*target)), Box::new(DistanceReward))
         }
@@ -213,7 +328,64 @@ fn build(env: &EnvConfig) -> (Box<dyn Env>, Box<dyn Reward>) {
             Box::new(SoftqEnv::new(robot, *options)),
             Box::new(GaitReward::new(*reward)),
         ),
+        EnvConfig::Surrogate { noise, reward } => {
+            let (model_dir, _) = ctx.input::<FitStageConfig>("model")?;
+            let (data_dir, data) = ctx.input::<CollectStageConfig>("data")?;
+            let robot = &data.collect.robot;
+            let initial = Frame::read_parquet(&data_dir.join("initial.parquet"))?;
+            let s0: Vec<f64> = initial_columns()
+                .iter()
+                .map(|c| initial.f64(c).map(|v| v[0]))
+                .collect::<Option<_>>()
+                .ok_or_else(|| Error::failed("the collection's `initial` table lacks s0"))?;
+            let mut reward = *reward;
+            reward.ts = robot.ts;
+            (
+                Box::new(SurrogateEnv::new(
+                    Surrogate::load(model_dir)?,
+                    robot,
+                    s0,
+                    *noise,
+                )),
+                Box::new(GaitReward::new(reward)),
+            )
+        }
+    })
+}
+
+/// Environment steps of an agent's whole history: (simulator, surrogate).
+fn history_steps(
+    env: &EnvConfig,
+    steps: usize,
+    start: Option<&Path>,
+) -> Result<(f64, f64)> {
+    let (mut sim, mut model) = match start {
+        Some(dir) => {
+            let t = Frame::read_parquet(&dir.join("table.parquet"))?;
+            let get = |c: &str| t.f64(c).map_or(0.0, |v| v[0]);
+            (get("sim_steps"), get("model_steps"))
+        }
+        None => (0.0, 0.0),
+    };
+    match env {
+        EnvConfig::Softq { .. } => sim += steps as f64,
+        EnvConfig::Surrogate { .. } => model += steps as f64,
+        EnvConfig::PointMass { .. } => {}
     }
+    Ok((sim, model))
+}
+
+/// Reports progress lines: episode k of n, last return, updates/s, ETA.
+fn progress_line(r: &EpisodeRecord, episodes: usize, start: Instant, updates0: u64) -> String {
+    let elapsed = start.elapsed().as_secs_f64();
+    let done = r.episode + 1;
+    let eta = elapsed / done as f64 * (episodes - done) as f64;
+    format!(
+        "episode {done}/{episodes}, return {:.1}, {:.0} updates/s, ETA {:.0} s",
+        r.episode_return,
+        (r.updates - updates0) as f64 / elapsed.max(1e-9),
+        eta
+    )
 }
 
 /// Saves a replay buffer next to an agent.
@@ -281,7 +453,7 @@ fn load_replay(dir: &Path) -> Result<Replay> {
 }
 
 fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
-    let (mut env, mut reward) = build(&config.env);
+    let (mut env, mut reward) = build(&config.env, ctx)?;
     let extra = if config.schedule.append_last_action {
         env.action_dim()
     } else {
@@ -300,8 +472,8 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
                     env.action_dim()
                 )));
             }
-            // The hyperparameters of this stage apply from here on.
-            agent.config = config.sac;
+            // The hyperparameters of this stage apply from here on, optimisers included.
+            agent.set_config(config.sac);
             let replay = if config.keep_replay {
                 load_replay(dir)?
             } else {
@@ -314,6 +486,9 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
             Replay::new(config.sac.replay_capacity, obs_dim, env.action_dim()),
         ),
     };
+    let start = Instant::now();
+    let updates0 = agent.updates;
+    let episodes = config.schedule.episodes;
     let records = train(
         env.as_mut(),
         reward.as_mut(),
@@ -321,13 +496,15 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         &mut replay,
         &config.schedule,
         ctx.seed,
+        &mut |r| (ctx.progress)(progress_line(r, episodes, start, updates0)),
     );
+    let wall_s = start.elapsed().as_secs_f64();
 
     let mut episodes = Frame::new();
-    let col = |f: &dyn Fn(&crate::rl::train::EpisodeRecord) -> f64| -> Vec<f64> {
+    let col = |f: &dyn Fn(&EpisodeRecord) -> f64| -> Vec<f64> {
         records.iter().map(f).collect()
     };
-    let values: [Vec<f64>; 10] = [
+    let values: [Vec<f64>; 11] = [
         col(&|r| r.episode as f64),
         col(&|r| r.episode_return),
         col(&|r| r.length as f64),
@@ -338,6 +515,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         col(&|r| r.env_steps as f64),
         col(&|r| r.updates as f64),
         col(&|r| r.eval_return),
+        col(&|r| r.eval_speed),
     ];
     for (name, v) in EPISODE_COLUMNS.iter().zip(values) {
         episodes.push_f64(name, v);
@@ -363,29 +541,49 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     timing.push_f64("wall_s", col(&|r| r.wall_s));
     timing.write(ctx.out_dir, "timing")?;
 
-    let evals: Vec<f64> = records
-        .iter()
-        .map(|r| r.eval_return)
-        .filter(|v| !v.is_nan())
-        .collect();
+    let evals: Vec<&EpisodeRecord> = records.iter().filter(|r| !r.eval_return.is_nan()).collect();
     let last = records.last();
+    let env_steps = last.map_or(0, |r| r.env_steps);
+    let start_dir = ctx.inputs.get("from").map(|i| i.dir.as_path());
+    let (sim_steps, model_steps) = history_steps(&config.env, env_steps, start_dir)?;
+    let returns: Vec<f64> = records.iter().map(|r| r.episode_return).collect();
     let summary = [
         records.len() as f64,
-        last.map_or(0.0, |r| r.env_steps as f64),
+        env_steps as f64,
         agent.updates as f64,
-        evals.last().copied().unwrap_or(f64::NAN),
-        evals.iter().copied().fold(f64::NAN, f64::max),
+        evals.last().map_or(f64::NAN, |r| r.eval_return),
+        evals.iter().map(|r| r.eval_return).fold(f64::NAN, f64::max),
+        evals.last().map_or(f64::NAN, |r| r.eval_speed),
         config
             .threshold
             .and_then(|t| steps_to_threshold(&records, t))
             .map_or(f64::NAN, |s| s as f64),
+        episodes_to_convergence(&returns, CONVERGENCE_WINDOW, CONVERGENCE_FRACTION)
+            .map_or(f64::NAN, |e| e as f64),
         agent.alpha(),
+        sim_steps,
+        model_steps,
+        sim_steps * env.ts(),
     ];
     let mut table = Frame::new();
     for (name, v) in SUMMARY_COLUMNS.iter().zip(summary) {
         table.push_f64(name, vec![v]);
     }
     table.write(ctx.out_dir, "table")?;
+    let before = match start_dir {
+        Some(dir) => Frame::read_parquet(&dir.join("timing_total.parquet"))?
+            .f64("agent_wall_s")
+            .map_or(0.0, |v| v[0]),
+        None => 0.0,
+    };
+    let mut total = Frame::new();
+    total.push_f64("wall_s", vec![wall_s]);
+    total.push_f64("agent_wall_s", vec![before + wall_s]);
+    total.push_f64(
+        "updates_per_s",
+        vec![(agent.updates - updates0) as f64 / wall_s.max(1e-9)],
+    );
+    total.write(ctx.out_dir, "timing_total")?;
     agent.save(ctx.out_dir)?;
     save_replay(ctx.out_dir, &replay)
 }

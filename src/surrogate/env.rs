@@ -7,6 +7,7 @@ use super::model::STATE;
 use super::Surrogate;
 use crate::env::{add_noise, termination};
 use crate::env::{Env, Info, Step};
+use crate::gait::REST_TROT;
 use crate::rng::{streams, Stream};
 use crate::robot::Robot;
 
@@ -29,9 +30,6 @@ pub struct SurrogateBatch {
     lanes: Vec<Lane>,
 }
 
-/// The neutral action (straight, uncompressed legs) that precedes t = 0.
-const NEUTRAL: [f64; 4] = [0.5, 0.0, 0.5, 0.0];
-
 impl SurrogateBatch {
     /// `lanes` copies starting from observation `s0` (the simulator's settled start).
     pub fn new(model: Surrogate, robot: &Robot, s0: Vec<f64>, noise: bool, lanes: usize) -> Self {
@@ -49,7 +47,7 @@ impl SurrogateBatch {
 
     fn fresh(&self, seed: u64) -> Lane {
         let mut row = self.s0.clone();
-        row.extend_from_slice(&NEUTRAL);
+        row.extend_from_slice(&REST_TROT);
         Lane {
             history: vec![row; self.model.arch.window()],
             state: self.s0.clone(),
@@ -114,6 +112,7 @@ impl SurrogateBatch {
                     rates: [0.0; 3],
                     velocity,
                     foot_force,
+                    pair_bends: [actions[i][0], actions[i][2]].map(|v| v.clamp(0.0, 1.0)),
                     body: None,
                     termination,
                 },
@@ -151,5 +150,9 @@ impl Env for SurrogateEnv {
 
     fn step(&mut self, action: &[f64]) -> Step {
         self.0.step_all(&[action.to_vec()]).pop().expect("one lane")
+    }
+
+    fn rest_action(&self) -> Vec<f64> {
+        REST_TROT.to_vec()
     }
 }
