@@ -33,8 +33,8 @@ pub struct Cli {
     pub experiments: PathBuf,
     /// Threads inside a stage (products split by output rows; results do not depend on it).
     /// One pool shared by every stage that runs at once (`--jobs`). Default: the cores divided
-    /// by the jobs (at least 1): two jobs feeding one 2-thread pool spent a quarter of the
-    /// time in the kernel waking threads for small products.
+    /// by the stages running at that moment (at least 1): two stages feeding one 2-thread pool
+    /// spent a quarter of the time in the kernel waking threads for small products.
     #[arg(long, global = true)]
     pub threads: Option<usize>,
 }
@@ -196,14 +196,6 @@ fn options(exec: &ExecArgs) -> RunOptions {
     opts
 }
 
-/// Without `--threads`, each of the `jobs` stages running at once gets its share of the cores.
-fn share_cores(cli: &Cli, jobs: usize) {
-    if cli.threads.is_none() {
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        crate::tensor::gemm::set_threads((cores / jobs.max(1)).max(1));
-    }
-}
-
 /// Runs the plan of `experiments`, renders each complete experiment, optionally REPORT.md.
 fn run_and_render(
     cli: &Cli,
@@ -214,9 +206,7 @@ fn run_and_render(
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let _lock = Lock::acquire(&cli.results)?;
-    let opts = options(exec);
-    share_cores(cli, opts.jobs);
-    let summary = runner::run(&plan, &store, &opts);
+    let summary = runner::run(&plan, &store, &options(exec));
     let computed = summary.count(|o| matches!(o, Outcome::Computed { .. }));
     let cached = summary.count(|o| *o == Outcome::Cached);
     println!(

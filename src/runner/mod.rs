@@ -104,6 +104,7 @@ pub fn execute(
             progress,
         };
         let start = Instant::now();
+        let _running = crate::tensor::gemm::Running::start();
         let ran = node
             .config
             .run(&ctx)

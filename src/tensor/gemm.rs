@@ -93,10 +93,33 @@ pub fn set_threads(n: usize) {
     THREADS.store(n, Ordering::Relaxed);
 }
 
-/// The thread count in effect.
+/// Stages running now (kept by the runner); without an explicit thread count each gets its
+/// share of the cores.
+static RUNNING: AtomicUsize = AtomicUsize::new(0);
+
+/// Marks a stage as running until the guard drops.
+pub struct Running(());
+
+impl Running {
+    pub fn start() -> Running {
+        RUNNING.fetch_add(1, Ordering::Relaxed);
+        Running(())
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        RUNNING.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// The thread count in effect: the one set, or else the cores divided among the stages
+/// running now (at least 1). Two stages feeding one 2-thread pool with SAC-sized products
+/// spent a quarter of their time in the kernel waking workers (6–15 updates/s each); with a
+/// thread each, 60–90. Results do not depend on it.
 pub fn threads() -> usize {
     match THREADS.load(Ordering::Relaxed) {
-        0 => cores(),
+        0 => (cores() / RUNNING.load(Ordering::Relaxed).max(1)).max(1),
         n => n,
     }
 }
