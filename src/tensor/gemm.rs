@@ -88,7 +88,8 @@ const MIN_ROWS_PER_THREAD: usize = 16;
 static THREADS: AtomicUsize = AtomicUsize::new(0);
 
 /// Sets the number of threads products (and large element-wise maps) use, for the whole
-/// process. 0 means all cores. Results do not depend on it.
+/// process. 0 (the default) means the cores shared among the stages running (see
+/// [`threads`]). Results do not depend on it.
 pub fn set_threads(n: usize) {
     THREADS.store(n, Ordering::Relaxed);
 }
