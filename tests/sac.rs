@@ -121,3 +121,28 @@ fn post_training_starts_from_the_saved_agent_and_replay() {
         stderr(&out)
     );
 }
+
+#[test]
+fn plan_estimates_the_training_still_to_run_from_its_counts() {
+    // Quick point mass: 12 episodes of 100 steps, updates from the step that ends the 500-step
+    // warm-up on: 1200 − 500 + 1 = 701 updates (the number the run's summary reports), no
+    // simulator steps.
+    let dir = scratch("sac_plan_estimate");
+    let out = softq(
+        &dir,
+        &[
+            "plan",
+            "experiments/sac_point_mass.toml",
+            "--profile",
+            "quick",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = common::stdout(&out);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("estimate for the 1 training stage(s)"))
+        .unwrap_or_else(|| panic!("no estimate in {text}"));
+    assert!(line.contains(" 701 SAC updates ("), "{line}");
+    assert!(line.contains(" 0 simulator steps ("), "{line}");
+}
