@@ -398,15 +398,18 @@ fn print_training_estimate(stages: &[&TrainStageConfig]) {
         updates += w.updates;
     }
     let hours = (sim_s + update_s) / 3600.0;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    // One job per core, as far as there are stages (dependencies ignored).
+    let parallel = cores.min(stages.len()).max(1);
     println!(
         "estimate for the {} training stage(s) to run, from costs measured now on one core: \
          {updates:.0} SAC updates ({:.2} h), {sim_steps:.0} simulator steps ({:.2} h), \
          {model_steps:.0} surrogate steps (not timed, microseconds each): {hours:.1} h on one \
-         core, about {:.1} h with one job per core on 2 cores",
+         core, about {:.1} h with one job per core on {cores} cores",
         stages.len(),
         update_s / 3600.0,
         sim_s / 3600.0,
-        hours / 2.0_f64.min(stages.len() as f64).max(1.0),
+        hours / parallel as f64,
     );
 }
 
