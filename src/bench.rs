@@ -259,8 +259,8 @@ pub struct CostModel {
     /// Mean ms per update on one thread (actor updates included at their rate), by agent
     /// shape and config.
     update_ms: Vec<((usize, usize, String), f64)>,
-    /// ms per simulator control step (physics and observation).
-    sim_step_ms: Option<f64>,
+    /// ms per simulator control step (physics and observation), by robot.
+    sim_step_ms: Vec<(String, f64)>,
 }
 
 impl CostModel {
@@ -278,11 +278,15 @@ impl CostModel {
         mean
     }
 
-    /// ms per simulator control step of the nominal robot under the expert trot.
+    /// ms per simulator control step of `robot` under the expert trot (measured once).
     pub fn sim_step_ms(&mut self, robot: &Robot) -> f64 {
-        *self
-            .sim_step_ms
-            .get_or_insert_with(|| robot.ts * 1e3 / sim_run(robot, 1.0, 1).real_time_factor)
+        let key = format!("{robot:?}");
+        if let Some((_, ms)) = self.sim_step_ms.iter().find(|(k, _)| *k == key) {
+            return *ms;
+        }
+        let ms = robot.ts * 1e3 / sim_run(robot, 1.0, 1).real_time_factor;
+        self.sim_step_ms.push((key, ms));
+        ms
     }
 }
 

@@ -129,17 +129,26 @@ pub fn render_experiment(
                 e.insert(f);
             }
         }
+        // The best point of each (stage, column), its `table` read once per figure.
+        let mut best: BTreeMap<(String, String), Option<usize>> = BTreeMap::new();
         let mut panels = figure::Panels { panels: Vec::new() };
         for panel in &spec.panel {
             let mut lines = Vec::new();
             for (k, series) in panel.series.iter().enumerate() {
                 let stage = series.stage.as_ref().unwrap_or(&spec.stage).get_ref();
                 let mut members = points.clone();
-                if let Some(best) = &series.best {
-                    let tables = stage_frame(exp, eplan, plan, store, stage, None)?;
-                    members = best_point(&tables, &members, best.get_ref())
-                        .into_iter()
-                        .collect();
+                if let Some(column) = &series.best {
+                    let key = (stage.clone(), column.get_ref().clone());
+                    let pick = match best.get(&key) {
+                        Some(pick) => *pick,
+                        None => {
+                            let tables = stage_frame(exp, eplan, plan, store, stage, None)?;
+                            let pick = best_point(&tables, &points, column.get_ref());
+                            best.insert(key, pick);
+                            pick
+                        }
+                    };
+                    members = pick.into_iter().collect();
                 }
                 let ctx = SeriesContext {
                     exp,

@@ -67,20 +67,30 @@ fn config() -> (SacConfig, TrainConfig) {
 /// is near −19). The threshold asks for clearly purposeful control.
 const THRESHOLD: f64 = -35.0;
 
-fn run() -> (Vec<super::train::EpisodeRecord>, Sac) {
-    let (sac_cfg, train_cfg) = config();
+/// Trains `agent` on the point mass (target 1 m) with the distance reward.
+fn train_point_mass(
+    agent: &mut Sac,
+    replay: &mut Replay,
+    cfg: &TrainConfig,
+    seed: u64,
+) -> Vec<super::train::EpisodeRecord> {
     let mut env = PointMass::new(1.0);
-    let mut agent = Sac::new(2, 1, sac_cfg, 7);
-    let mut replay = Replay::new(sac_cfg.replay_capacity, 2, 1);
-    let records = train(
+    train(
         &mut env,
         &mut DistanceReward,
-        &mut agent,
-        &mut replay,
-        &train_cfg,
-        7,
+        agent,
+        replay,
+        cfg,
+        seed,
         &mut |_| {},
-    );
+    )
+}
+
+fn run() -> (Vec<super::train::EpisodeRecord>, Sac) {
+    let (sac_cfg, train_cfg) = config();
+    let mut agent = Sac::new(2, 1, sac_cfg, 7);
+    let mut replay = Replay::new(sac_cfg.replay_capacity, 2, 1);
+    let records = train_point_mass(&mut agent, &mut replay, &train_cfg, 7);
     (records, agent)
 }
 
@@ -122,18 +132,9 @@ fn a_saved_agent_restores_exactly() {
     let (sac_cfg, mut train_cfg) = config();
     train_cfg.episodes = 6;
     train_cfg.warmup_steps = 200;
-    let mut env = PointMass::new(1.0);
     let mut agent = Sac::new(2, 1, sac_cfg, 3);
     let mut replay = Replay::new(sac_cfg.replay_capacity, 2, 1);
-    train(
-        &mut env,
-        &mut DistanceReward,
-        &mut agent,
-        &mut replay,
-        &train_cfg,
-        3,
-        &mut |_| {},
-    );
+    train_point_mass(&mut agent, &mut replay, &train_cfg, 3);
     let dir = std::env::temp_dir().join(format!("softq-agent-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     agent.save(&dir).unwrap();
@@ -180,18 +181,9 @@ fn the_first_previous_action_is_the_rest_action() {
     train_cfg.max_steps = 3;
     train_cfg.warmup_steps = 10;
     train_cfg.append_last_action = true;
-    let mut env = PointMass::new(1.0);
     let mut agent = Sac::new(3, 1, sac_cfg, 3);
     let mut replay = Replay::new(16, 3, 1);
-    train(
-        &mut env,
-        &mut DistanceReward,
-        &mut agent,
-        &mut replay,
-        &train_cfg,
-        3,
-        &mut |_| {},
-    );
+    train_point_mass(&mut agent, &mut replay, &train_cfg, 3);
     // Observation (x − x*, v, previous action): the first is the rest action (zero force).
     assert_eq!(replay.obs[2], 0.5);
     // The next ones are the actions taken.

@@ -294,7 +294,8 @@ impl TrainStageConfig {
         }
     }
 
-    /// (observation, action) lengths of the agent.
+    /// (observation, action) lengths of the agent (the environment's, plus the previous action
+    /// when the schedule appends it): what `run` builds and `plan` prices.
     pub fn agent_dims(&self) -> (usize, usize) {
         let act = match &self.env {
             EnvConfig::Softq { options, .. } => options.action_space.dim(),
@@ -454,22 +455,15 @@ fn load_replay(dir: &Path) -> Result<Replay> {
 
 fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let (mut env, mut reward) = build(&config.env, ctx)?;
-    let extra = if config.schedule.append_last_action {
-        env.action_dim()
-    } else {
-        0
-    };
-    let obs_dim = env.obs_dim() + extra;
+    let (obs_dim, act_dim) = config.agent_dims();
+    debug_assert_eq!(act_dim, env.action_dim(), "agent_dims follows the environment");
     let (mut agent, mut replay) = match ctx.inputs.get("from").map(|i| &i.dir) {
         Some(dir) => {
             let mut agent = Sac::load(dir, ctx.seed)?;
-            if (agent.obs_dim, agent.act_dim) != (obs_dim, env.action_dim()) {
+            if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim) {
                 return Err(Error::failed(format!(
                     "the starting agent has {}×{} inputs×actions, this environment {}×{}",
-                    agent.obs_dim,
-                    agent.act_dim,
-                    obs_dim,
-                    env.action_dim()
+                    agent.obs_dim, agent.act_dim, obs_dim, act_dim
                 )));
             }
             // The hyperparameters of this stage apply from here on, optimisers included.
@@ -477,13 +471,13 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
             let replay = if config.keep_replay {
                 load_replay(dir)?
             } else {
-                Replay::new(config.sac.replay_capacity, obs_dim, env.action_dim())
+                Replay::new(config.sac.replay_capacity, obs_dim, act_dim)
             };
             (agent, replay)
         }
         None => (
-            Sac::new(obs_dim, env.action_dim(), config.sac, ctx.seed),
-            Replay::new(config.sac.replay_capacity, obs_dim, env.action_dim()),
+            Sac::new(obs_dim, act_dim, config.sac, ctx.seed),
+            Replay::new(config.sac.replay_capacity, obs_dim, act_dim),
         ),
     };
     let start = Instant::now();
