@@ -1,12 +1,13 @@
-//! The command line: `softq list | check | plan | run | reproduce | report | clean`.
+//! The command line: `softq list | check | plan | run | reproduce | report | diff | clean`.
 
 use std::path::{Path, PathBuf};
 
 use clap::{Args, Parser, Subcommand};
 
 use crate::bench::CostModel;
-use crate::error::{InputError, IoContext, Result};
+use crate::error::{Error, InputError, IoContext, Result};
 use crate::plan::Plan;
+use crate::report::diff::Run;
 use crate::report::{self, Paths, ReportEntry};
 use crate::runner::{self, Lock, Outcome, RunOptions, Store};
 use crate::spec::{self, Experiment, Profile};
@@ -95,6 +96,22 @@ pub enum Command {
         profile: String,
         #[command(flatten)]
         exec: ExecArgs,
+        /// Afterwards compare with the reference run (`softq diff`) and exit 1 when a stage
+        /// digest or a claim verdict differs.
+        #[arg(long)]
+        check: bool,
+        /// The reference of `--check`: a results folder, or `git:REV` for the results folder as
+        /// committed at REV.
+        #[arg(long, default_value = "git:HEAD", value_name = "RUN")]
+        reference: String,
+    },
+    /// Compare two runs: stage digests, claim verdicts and every table cell, as Markdown.
+    Diff {
+        /// The reference: a results folder or `git:REV` (default: the committed results).
+        #[arg(default_value = "git:HEAD")]
+        a: String,
+        /// The run compared with it (default: the results folder).
+        b: Option<String>,
     },
     /// Render tables, figures and REPORT.md from what is already computed.
     Report {
@@ -281,9 +298,36 @@ pub fn execute(cli: &Cli) -> Result<()> {
             let experiments = load_all(files, &spec.profile, &spec.sets)?;
             run_and_render(cli, experiments, exec, false)
         }
-        Command::Reproduce { profile, exec } => {
+        Command::Reproduce {
+            profile,
+            exec,
+            check,
+            reference,
+        } => {
             let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
-            run_and_render(cli, experiments, exec, true)
+            run_and_render(cli, experiments, exec, true)?;
+            if *check {
+                let reference = Run::parse(reference, &cli.results);
+                let d = report::diff::diff(&reference, &Run::Dir(cli.results.clone()))?;
+                print!("{}", d.markdown);
+                if d.differs() {
+                    return Err(Error::Failed(format!(
+                        "reproduce --check: {} stage(s) and {} claim verdict(s) differ from the reference",
+                        d.stages_changed, d.verdicts_changed
+                    )));
+                }
+                println!("reproduce --check: identical to the reference");
+            }
+            Ok(())
+        }
+        Command::Diff { a, b } => {
+            let a = Run::parse(a, &cli.results);
+            let b = match b {
+                Some(b) => Run::parse(b, &cli.results),
+                None => Run::Dir(cli.results.clone()),
+            };
+            print!("{}", report::diff::diff(&a, &b)?.markdown);
+            Ok(())
         }
         Command::Report { profile } => {
             let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
@@ -349,6 +393,11 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     );
     for node in &plan.nodes {
         let state = if store.has(node) { "cached" } else { "to run" };
+        let why = if store.has(node) {
+            String::new()
+        } else {
+            format!("\n      why: {}", store.why_run(node))
+        };
         let inputs: Vec<String> = node
             .inputs
             .iter()
@@ -360,7 +409,7 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
             format!(" ← {}", inputs.join(", "))
         };
         println!(
-            "  {:<12} {}  {:<7} {}{inputs}",
+            "  {:<12} {}  {:<7} {}{inputs}{why}",
             node.kind(),
             node.short(),
             state,

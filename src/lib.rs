@@ -11,7 +11,7 @@
 //! 0. leaf — [`error`], [`rng`], [`artifact`] (tables, atomic writes, hashes, manifests),
 //!    [`input`] (source positions for errors, validated values);
 //! 1. domain — [`tensor`], [`nn`], [`gait`], [`kinematics`], [`robot`], [`env`], [`metrics`],
-//!    [`sim`], [`surrogate`], [`rl`];
+//!    [`stats`], [`sim`], [`surrogate`], [`rl`];
 //! 2. orchestration — [`spec`], [`plan`], [`runner`], [`stage`], [`report`], [`bench`], [`cli`].
 
 pub mod artifact;
@@ -33,6 +33,7 @@ pub mod runner;
 pub mod sim;
 pub mod spec;
 pub mod stage;
+pub mod stats;
 pub mod surrogate;
 pub mod tensor;
 

@@ -119,54 +119,9 @@ pub fn swing_period(t: &[f64], x: &[f64]) -> Option<f64> {
     Some((crossings[crossings.len() - 1] - crossings[0]) / (crossings.len() - 1) as f64)
 }
 
-/// Mean of `values` with its 95 % percentile-bootstrap interval: `resamples` resamples of the
-/// same size drawn with replacement from `rng`, the 2.5th and 97.5th percentiles of their means
-/// (nearest rank). `None` for no values.
-pub fn bootstrap_mean_ci(
-    values: &[f64],
-    resamples: usize,
-    rng: &mut crate::rng::Stream,
-) -> Option<(f64, f64, f64)> {
-    if values.is_empty() {
-        return None;
-    }
-    let n = values.len();
-    let mean = values.iter().sum::<f64>() / n as f64;
-    let mut means: Vec<f64> = (0..resamples)
-        .map(|_| {
-            (0..n)
-                .map(|_| values[rng.below(n as u64) as usize])
-                .sum::<f64>()
-                / n as f64
-        })
-        .collect();
-    means.sort_by(f64::total_cmp);
-    let rank = |q: f64| means[((q * resamples as f64).ceil() as usize).clamp(1, resamples) - 1];
-    Some((mean, rank(0.025), rank(0.975)))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bootstrap_interval_brackets_the_mean_and_collapses_for_constants() {
-        let mut rng = crate::rng::Stream::new(0, "bootstrap");
-        assert_eq!(
-            bootstrap_mean_ci(&[2.0; 5], 200, &mut rng),
-            Some((2.0, 2.0, 2.0))
-        );
-        let v = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0];
-        let (m, lo, hi) = bootstrap_mean_ci(&v, 4000, &mut rng).unwrap();
-        assert_eq!(m, 5.0);
-        // Standard error of the mean: sd/√n = 2.74/3 ≈ 0.91 (population sd √(60/9) = 2.58,
-        // the bootstrap's); ±1.96·0.86 ≈ ±1.7 around 5.
-        assert!(
-            (lo - 3.3).abs() < 0.35 && (hi - 6.7).abs() < 0.35,
-            "{lo} {hi}"
-        );
-        assert_eq!(bootstrap_mean_ci(&[], 10, &mut rng), None);
-    }
 
     /// A hand-made walk: 2 s at T_s = 0.05, x = 0.1·t, v_y peaking at 0.03, yaw rate at −0.2,
     /// feet swinging sinusoidally with period 0.8 s, 40 J drawn (10 J mechanical), m = 2 kg.

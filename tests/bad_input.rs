@@ -34,6 +34,10 @@ stage = "inverse"
 "stage.gait.ts" = 0.1
 "#;
 
+/// A claim with one check, to be completed by each case.
+const CLAIM: &str =
+    "\n[[claim]]\nid = \"c\"\nsays = \"s\"\nat = \"§1\"\npaper = \"1\"\n\n[[claim.check]]\n";
+
 /// Runs `check`/`run` on a spec text with extra args; returns the one error line, with the
 /// scratch path replaced by `<dir>`.
 fn fails(name: &str, text: &str, cmd: &str, extra: &[&str]) -> String {
@@ -108,6 +112,15 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("table_without_stage_or_rows", with("stage = \"inverse\"", "file = \"table\""), "check", vec![]),
         ("summary_rows_without_columns", with("stage = \"inverse\"", "rows = [{ label = \"a\", from = [\"inverse\"] }]"), "check", vec![]),
         ("summary_unknown_column", with("stage = \"inverse\"", "columns = [\"nope\"]\nrows = [{ label = \"a\", from = [\"inverse\", \"gait:table\"] }]"), "check", vec![]),
+        ("claim_test_needs_expected", format!("{GOOD}{CLAIM}test = \"value\"\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("claim_unknown_test", format!("{GOOD}{CLAIM}test = \"bigger\"\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("claim_unknown_column", format!("{GOOD}{CLAIM}test = \"above\"\nthreshold = 0.0\na = {{ stage = \"inverse\", column = \"nope\" }}\n"), "check", vec![]),
+        ("claim_order_without_b", format!("{GOOD}{CLAIM}test = \"greater\"\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("claim_only_matches_nothing", format!("{GOOD}{CLAIM}test = \"above\"\nthreshold = 0.0\na = {{ stage = \"inverse\", column = \"t_s\", only = {{ \"stage.gait.gains\" = \"fast\" }} }}\n"), "check", vec![]),
+        ("claim_without_checks", format!("{GOOD}\n[[claim]]\nid = \"c\"\nsays = \"s\"\nat = \"§1\"\npaper = \"1\"\n"), "check", vec![]),
+        ("claim_duplicate_id", format!("{GOOD}{CLAIM}test = \"above\"\nthreshold = 0.0\na = {{ stage = \"inverse\", column = \"t_s\" }}\n{CLAIM}test = \"above\"\nthreshold = 0.0\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("config_table_unknown_key", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"nope.x\", label = \"l\", paper = [\"1\"] }}]\n"), "check", vec![]),
+        ("config_table_paper_count", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\", \"2\"] }}]\n"), "check", vec![]),
         ("summary_unknown_source_file", with("stage = \"inverse\"", "columns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"gait:trace\"] }]"), "check", vec![]),
     ];
     let mut lines = Vec::new();

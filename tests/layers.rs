@@ -3,8 +3,8 @@
 //!
 //! 0. leaf: `error`, `rng`, `artifact` (tables, atomic writes, hashing, manifests), `input`
 //!    (source positions, validated values) — import only each other;
-//! 1. domain: `tensor`, `nn`, `gait`, `kinematics`, `robot`, `env`, `metrics`, `sim`,
-//!    `surrogate`, `rl` — import leaf and domain modules only;
+//! 1. domain: `tensor`, `nn`, `gait`, `kinematics`, `robot`, `env`, `metrics`, `stats`,
+//!    `sim`, `surrogate`, `rl` — import leaf and domain modules only;
 //! 2. orchestration: `spec`, `plan`, `runner`, `stage`, `report`, `bench`, `cli` — anything.
 //!
 //! Run alone with `cargo test --release --test layers`.
@@ -20,6 +20,7 @@ const DOMAIN: &[&str] = &[
     "robot",
     "env",
     "metrics",
+    "stats",
     "sim",
     "surrogate",
     "rl",

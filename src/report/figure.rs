@@ -107,7 +107,7 @@ fn draw<DB: DrawingBackend>(
     let root = root.titled(&spec.title, ("sans-serif", 20))?;
     let areas = root.split_evenly((panels.panels.len(), 1));
     for (area, panel) in areas.iter().zip(&panels.panels) {
-        let (y_label, lines) = (&panel.y_label, &panel.lines);
+        let lines = &panel.lines;
         let band_points: Vec<(f64, f64)> = lines
             .iter()
             .flat_map(|l| l.band.iter().flatten())
@@ -134,76 +134,96 @@ fn draw<DB: DrawingBackend>(
             // Widen the shorter range so that a metre is as long on both axes (the plotting
             // area is the panel minus the label areas and margins below).
             let (w, h) = area.dim_in_pixel();
-            let (pw, ph) = ((w as f64 - 76.0).max(1.0), (h as f64 - 56.0).max(1.0));
+            let (pw, ph) = ((w as f64 - 92.0).max(1.0), (h as f64 - 56.0).max(1.0));
             let scale = ((x1 - x0) / pw).max((y1 - y0) / ph);
             let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
             (x0, x1) = (cx - scale * pw / 2.0, cx + scale * pw / 2.0);
             (y0, y1) = (cy - scale * ph / 2.0, cy + scale * ph / 2.0);
         }
-        let mut chart = ChartBuilder::on(area)
+        let mut builder = ChartBuilder::on(area);
+        // A right margin wide enough for the last tick label's second half.
+        builder
             .margin(8)
+            .margin_right(24)
             .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(x0..x1, y0..y1)?;
-        chart
-            .configure_mesh()
-            .x_desc(spec.x.label.as_str())
-            .y_desc(y_label.as_str())
-            .label_style(("sans-serif", 13))
-            .axis_desc_style(("sans-serif", 14))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()?;
-        for line in lines {
-            if let Some(band) = &line.band {
-                let color = PALETTE[line.color % PALETTE.len()];
-                let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
-                poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
-                chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
-            }
+            .y_label_area_size(60);
+        if spec.x.log && x0 > 0.0 {
+            let chart = builder.build_cartesian_2d((x0..x1).log_scale(), y0..y1)?;
+            draw_panel(chart, spec, panel)?;
+        } else {
+            let chart = builder.build_cartesian_2d(x0..x1, y0..y1)?;
+            draw_panel(chart, spec, panel)?;
         }
-        for line in lines {
-            let color = PALETTE[line.color % PALETTE.len()];
-            let style = color.stroke_width(2);
-            // Every piece but the first is drawn unlabelled; the first carries the legend.
-            let mut parts = pieces(&line.points);
-            let first = if parts.is_empty() {
-                Vec::new()
-            } else {
-                parts.remove(0)
-            };
-            for points in parts {
-                match line.style {
-                    LineStyle::Solid => chart.draw_series(LineSeries::new(points, style))?,
-                    LineStyle::Dashed => {
-                        chart.draw_series(DashedLineSeries::new(points, 7, 5, style))?
-                    }
-                };
-            }
-            let anno = match line.style {
-                LineStyle::Solid => chart.draw_series(LineSeries::new(first, style))?,
-                LineStyle::Dashed => {
-                    chart.draw_series(DashedLineSeries::new(first, 7, 5, style))?
-                }
-            };
-            // Two segments, touching for a solid line and apart for a dashed one.
-            let gap = if line.style == LineStyle::Dashed {
-                5
-            } else {
-                0
-            };
-            anno.label(line.label.as_str()).legend(move |(x, y)| {
-                EmptyElement::at((x, y))
-                    + PathElement::new(vec![(0, 0), (8, 0)], style)
-                    + PathElement::new(vec![(8 + gap, 0), (20, 0)], style)
-            });
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .label_font(("sans-serif", 12))
-            .draw()?;
     }
     root.present()
+}
+
+/// Axes, bands, lines and legend of one panel, on a linear or logarithmic x axis.
+fn draw_panel<'a, DB, X>(
+    mut chart: ChartContext<'a, DB, Cartesian2d<X, plotters::coord::types::RangedCoordf64>>,
+    spec: &FigureSpec,
+    panel: &Panel,
+) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>>
+where
+    DB: DrawingBackend + 'a,
+    X: Ranged<ValueType = f64> + plotters::coord::ranged1d::ValueFormatter<f64>,
+{
+    chart
+        .configure_mesh()
+        .x_desc(spec.x.label.as_str())
+        .y_desc(panel.y_label.as_str())
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 14))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()?;
+    for line in &panel.lines {
+        if let Some(band) = &line.band {
+            let color = PALETTE[line.color % PALETTE.len()];
+            let mut poly: Vec<(f64, f64)> = band.iter().map(|&(x, lo, _)| (x, lo)).collect();
+            poly.extend(band.iter().rev().map(|&(x, _, hi)| (x, hi)));
+            chart.draw_series(std::iter::once(Polygon::new(poly, color.mix(0.2).filled())))?;
+        }
+    }
+    for line in &panel.lines {
+        let color = PALETTE[line.color % PALETTE.len()];
+        let style = color.stroke_width(2);
+        // Every piece but the first is drawn unlabelled; the first carries the legend.
+        let mut parts = pieces(&line.points);
+        let first = if parts.is_empty() {
+            Vec::new()
+        } else {
+            parts.remove(0)
+        };
+        for points in parts {
+            match line.style {
+                LineStyle::Solid => chart.draw_series(LineSeries::new(points, style))?,
+                LineStyle::Dashed => {
+                    chart.draw_series(DashedLineSeries::new(points, 7, 5, style))?
+                }
+            };
+        }
+        let anno = match line.style {
+            LineStyle::Solid => chart.draw_series(LineSeries::new(first, style))?,
+            LineStyle::Dashed => chart.draw_series(DashedLineSeries::new(first, 7, 5, style))?,
+        };
+        // Two segments, touching for a solid line and apart for a dashed one.
+        let gap = if line.style == LineStyle::Dashed {
+            5
+        } else {
+            0
+        };
+        anno.label(line.label.as_str()).legend(move |(x, y)| {
+            EmptyElement::at((x, y))
+                + PathElement::new(vec![(0, 0), (8, 0)], style)
+                + PathElement::new(vec![(8 + gap, 0), (20, 0)], style)
+        });
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .label_font(("sans-serif", 12))
+        .draw()?;
+    Ok(())
 }

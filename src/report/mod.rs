@@ -1,6 +1,8 @@
 //! Reports: an experiment's tables (CSV + Markdown) and figures (SVG + PNG) rendered from the
 //! artifact store, its summary, and `results/REPORT.md` over every experiment.
 
+pub mod claims;
+pub mod diff;
 mod figure;
 
 use std::collections::BTreeMap;
@@ -11,10 +13,10 @@ use crate::artifact::{Frame, Values};
 
 use crate::artifact::write_atomic;
 use crate::error::{IoContext, Result};
-use crate::metrics::bootstrap_mean_ci;
 use crate::plan::{ExperimentPlan, Plan};
 use crate::runner::Store;
 use crate::spec::Experiment;
+use crate::stats;
 
 /// Where reports go: `results/<experiment>/` and `figures/<experiment>/`.
 #[derive(Debug, Clone)]
@@ -31,6 +33,12 @@ pub struct Rendered {
     pub summary: PathBuf,
     /// The summary's Markdown, as written to `summary`.
     pub summary_md: String,
+    /// The experiment's claims, decided.
+    pub claims: Vec<claims::ClaimResult>,
+    /// Per table: its name, Markdown and number of rows (REPORT.md inlines short ones).
+    pub tables_md: Vec<(String, String, usize)>,
+    /// Per figure: its name and title.
+    pub figure_titles: Vec<(String, String)>,
 }
 
 /// The table `file` (default `table`) of stage `stage` for every grid point of an experiment, grid columns in front
@@ -91,13 +99,17 @@ pub fn render_experiment(
         figures: Vec::new(),
         summary: results_dir.join("summary.md"),
         summary_md: String::new(),
+        claims: Vec::new(),
+        tables_md: Vec::new(),
+        figure_titles: Vec::new(),
     };
     let mut md = String::new();
 
     for spec in &exp.tables {
-        let all = match &spec.rows {
-            Some(rows) => summary_table(eplan, plan, store, spec, rows.get_ref())?,
-            None => stage_table(exp, eplan, plan, store, spec)?,
+        let all = match (&spec.rows, &spec.config) {
+            (Some(rows), _) => summary_table(exp, eplan, plan, store, spec, rows.get_ref())?,
+            (None, Some(stages)) => config_table(exp, stages, spec),
+            (None, None) => stage_table(exp, eplan, plan, store, spec)?,
         };
         let csv = results_dir.join(format!("{}.csv", spec.name.0));
         let tmp = results_dir.join(format!(".{}.csv.tmp", spec.name.0));
@@ -110,6 +122,9 @@ pub fn render_experiment(
         )?;
         writeln!(md, "\n### Table `{}`\n\n{table_md}", spec.name.0).expect("string");
         rendered.tables.push(csv);
+        rendered
+            .tables_md
+            .push((spec.name.0.clone(), table_md, all.n_rows()));
     }
 
     for spec in &exp.figures {
@@ -179,9 +194,28 @@ pub fn render_experiment(
         )
         .expect("string");
         rendered.figures.push(stem.with_extension("svg"));
+        rendered
+            .figure_titles
+            .push((spec.name.0.clone(), spec.title.clone()));
     }
 
+    if !exp.claims.is_empty() {
+        rendered.claims = claims::evaluate(exp, eplan, plan, store)?;
+        let csv = results_dir.join("claims.csv");
+        let tmp = results_dir.join(".claims.csv.tmp");
+        claims::frame(&rendered.claims).write_csv(&tmp)?;
+        std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
+        let mut claims_md = String::from("\n## Claims\n\n");
+        claims_md.push_str(&claims_table(&rendered.claims));
+        claims_md.push_str(&claims::detail_markdown(&rendered.claims));
+        md.insert_str(0, &claims_md);
+    }
     rendered.summary_md = summary_text(exp, eplan, plan, store, &md)?;
+    let digests = digests_frame(exp, eplan, plan, store)?;
+    let tmp = results_dir.join(".digests.csv.tmp");
+    digests.write_csv(&tmp)?;
+    let csv = results_dir.join("digests.csv");
+    std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
     write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
     Ok(rendered)
 }
@@ -214,12 +248,86 @@ fn stage_table(
     Ok(all)
 }
 
-/// Bootstrap resamples of the summary tables' intervals.
-const BOOTSTRAP_RESAMPLES: usize = 10_000;
+/// The resolved configs of `stages` (distinct values over the grid points joined by " / "),
+/// each beside the paper's value; `≠` marks ours where they differ.
+fn config_table(
+    exp: &Experiment,
+    stages: &[toml::Spanned<String>],
+    spec: &crate::spec::TableSpec,
+) -> Frame {
+    let rows = spec
+        .hyperparameters
+        .as_deref()
+        .expect("validated: config has rows");
+    let mut frame = Frame::new();
+    frame.push(
+        "parameter",
+        Values::Str(rows.iter().map(|r| r.label.clone()).collect()),
+    );
+    frame.push(
+        "key",
+        Values::Str(rows.iter().map(|r| r.key.get_ref().clone()).collect()),
+    );
+    for (j, stage) in stages.iter().enumerate() {
+        let mut ours = Vec::new();
+        let mut paper = Vec::new();
+        for row in rows {
+            let mut values: Vec<String> = Vec::new();
+            for point in &exp.points {
+                let st = point
+                    .stages
+                    .iter()
+                    .find(|s| &s.name == stage.get_ref())
+                    .expect("validated stage");
+                let v = toml::Value::try_from(&st.config).expect("configs serialise");
+                let leaf = row
+                    .key
+                    .get_ref()
+                    .split('.')
+                    .try_fold(&v, |v, k| v.get(k))
+                    .map_or("–".to_string(), |v| {
+                        v.to_string().trim_matches('"').to_string()
+                    });
+                if !values.contains(&leaf) {
+                    values.push(leaf);
+                }
+            }
+            let theirs = row.paper.get_ref()[j].clone();
+            let same = theirs.is_empty()
+                || values
+                    .iter()
+                    .all(|v| match (v.parse::<f64>(), theirs.parse::<f64>()) {
+                        (Ok(a), Ok(b)) => a == b,
+                        _ => *v == theirs,
+                    });
+            let mut text = values.join(" / ");
+            if !same {
+                text.push_str(" ≠");
+            }
+            ours.push(text);
+            paper.push(theirs);
+        }
+        frame.push(stage.get_ref(), Values::Str(ours));
+        frame.push(&format!("{} (paper)", stage.get_ref()), Values::Str(paper));
+    }
+    frame
+}
+
+/// A grid point's label without its seed: the stratum its runs are resampled in.
+pub(crate) fn stratum_of(point: &crate::spec::GridPoint) -> String {
+    let parts: Vec<String> = point
+        .label
+        .iter()
+        .filter(|(a, _)| a != "seed")
+        .map(|(a, v)| format!("{a}={v}"))
+        .collect();
+    parts.join(", ")
+}
 
 /// A summary table: per row, every distinct computation of its sources over the grid points,
 /// and per column "[min, max] / mean" and "mean [95 % CI]"; the paper's row below each.
 fn summary_table(
+    exp: &Experiment,
     eplan: &ExperimentPlan,
     plan: &Plan,
     store: &Store,
@@ -238,8 +346,8 @@ fn summary_table(
         // One sample per distinct set of source stages (a stage no grid axis reaches is one
         // computation, however many points share it).
         let mut seen: Vec<Vec<&str>> = Vec::new();
-        let mut samples: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
-        for hashes in &eplan.points {
+        let mut samples: BTreeMap<&str, Vec<(String, f64)>> = BTreeMap::new();
+        for (point, hashes) in exp.points.iter().zip(&eplan.points) {
             let key: Vec<&str> = sources
                 .iter()
                 .map(|(stage, _)| hashes[stage.get_ref()].as_str())
@@ -255,9 +363,13 @@ fn summary_table(
                 joined.columns.extend(f.columns);
             }
             seen.push(key);
+            let stratum = stratum_of(point);
             for c in &columns {
                 let v = joined.f64(c).and_then(|v| v.first().copied());
-                samples.entry(c).or_default().push(v.unwrap_or(f64::NAN));
+                samples
+                    .entry(c)
+                    .or_default()
+                    .push((stratum.clone(), v.unwrap_or(f64::NAN)));
             }
         }
         let mut cells = vec![
@@ -267,19 +379,32 @@ fn summary_table(
         ];
         for c in &columns {
             // One stream per row and column: the same numbers get the same interval in
-            // every table.
+            // every table. Resampled within each grid cell (seeds of one v_ref together).
             let mut rng = crate::rng::Stream::new(0, &format!("bootstrap/{}/{c}", row.label));
-            let v: Vec<f64> = samples[c]
-                .iter()
-                .copied()
-                .filter(|x| x.is_finite())
-                .collect();
+            let mut strata: Vec<(String, Vec<f64>)> = Vec::new();
+            for (stratum, x) in samples[c].iter().filter(|(_, x)| x.is_finite()) {
+                match strata.iter_mut().find(|(s, _)| s == stratum) {
+                    Some((_, v)) => v.push(*x),
+                    None => strata.push((stratum.clone(), vec![*x])),
+                }
+            }
+            let strata: Vec<Vec<f64>> = strata.into_iter().map(|(_, v)| v).collect();
+            let v = stats::pooled(&strata);
             let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            match bootstrap_mean_ci(&v, BOOTSTRAP_RESAMPLES, &mut rng) {
-                Some((m, a, b)) => {
-                    cells.push(format!("[{}, {}] / {}", sig3(lo), sig3(hi), sig3(m)));
-                    cells.push(format!("{} [{}, {}]", sig3(m), sig3(a), sig3(b)));
+            match stats::bootstrap(&strata, stats::mean, stats::RESAMPLES, &mut rng) {
+                Some(e) if v.len() > 1 => {
+                    cells.push(format!("[{}, {}] / {}", sig3(lo), sig3(hi), sig3(e.point)));
+                    cells.push(format!(
+                        "{} [{}, {}]",
+                        sig3(e.point),
+                        sig3(e.lo),
+                        sig3(e.hi)
+                    ));
+                }
+                Some(e) => {
+                    cells.push(sig3(e.point));
+                    cells.push(format!("{} (one run)", sig3(e.point)));
                 }
                 None => cells.extend(["–".to_string(), "–".to_string()]),
             }
@@ -309,10 +434,13 @@ fn summary_table(
     Ok(frame)
 }
 
-/// Three significant digits (plain notation).
+/// Three significant digits: plain notation, scientific below 10⁻⁴ (`1.11e-16`).
 fn sig3(x: f64) -> String {
     if x == 0.0 || !x.is_finite() {
         return format!("{x}");
+    }
+    if x.abs() < 1e-4 {
+        return format!("{x:.2e}");
     }
     let digits = (2 - x.abs().log10().floor() as i32).max(0) as usize;
     format!("{x:.digits$}")
@@ -375,6 +503,23 @@ impl SeriesContext<'_> {
     }
 }
 
+/// A grid point in a legend: its axes' values, named by the figure's `labels` where it has
+/// them (`DNN, seed 0`).
+fn legend_suffix(exp: &Experiment, spec: &crate::spec::FigureSpec, i: usize) -> String {
+    let parts: Vec<String> = exp.points[i]
+        .label
+        .iter()
+        .map(
+            |(axis, value)| match spec.labels.get(axis).and_then(|m| m.get(value)) {
+                Some(name) => name.clone(),
+                None if axis == "seed" => format!("seed {value}"),
+                None => format!("{axis} = {value}"),
+            },
+        )
+        .collect();
+    format!(" ({})", parts.join(", "))
+}
+
 /// One line per grid point.
 fn point_lines(c: &SeriesContext) -> Vec<figure::Line> {
     c.members
@@ -383,7 +528,7 @@ fn point_lines(c: &SeriesContext) -> Vec<figure::Line> {
         .map(|(j, &i)| {
             let (x, y) = c.xy(i);
             let suffix = if c.series.best.is_some() || c.members.len() > 1 {
-                point_suffix(c.exp, i)
+                legend_suffix(c.exp, c.spec, i)
             } else {
                 String::new()
             };
@@ -407,7 +552,10 @@ fn aggregate_lines(c: &SeriesContext, agg: &crate::spec::AggregateSpec) -> Vec<f
             .label
             .iter()
             .filter(|(a, _)| by.contains(&a.as_str()))
-            .map(|(a, v)| format!("{a}={v}"))
+            .map(|(a, v)| match c.spec.labels.get(a).and_then(|m| m.get(v)) {
+                Some(name) => name.clone(),
+                None => format!("{a} = {v}"),
+            })
             .collect()
     };
     let mut groups: Vec<(Vec<String>, Vec<usize>)> = Vec::new();
@@ -451,7 +599,7 @@ fn aggregate_lines(c: &SeriesContext, agg: &crate::spec::AggregateSpec) -> Vec<f
         let suffix = if k.is_empty() {
             String::new()
         } else {
-            format!(" [{}]", k.join(", "))
+            format!(" ({})", k.join(", "))
         };
         lines.push(figure::Line {
             label: format!("{}{suffix}", c.series.label),
@@ -526,27 +674,143 @@ fn summary_text(
     Ok(s)
 }
 
-/// One line of REPORT.md per experiment.
+/// Every stage of an experiment with its hash and result digest (what `softq diff` compares).
+fn digests_frame(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+) -> Result<Frame> {
+    let mut cols: [Vec<String>; 5] = Default::default();
+    for (i, hashes) in eplan.points.iter().enumerate() {
+        for (name, hash) in hashes {
+            let node = plan.node(hash).expect("planned");
+            let manifest = store.manifest(node)?;
+            let row = [
+                name.clone(),
+                point_suffix(exp, i).trim().to_string(),
+                node.kind().to_string(),
+                hash.clone(),
+                manifest.digest.clone(),
+            ];
+            for (c, v) in cols.iter_mut().zip(row) {
+                c.push(v);
+            }
+        }
+    }
+    let mut f = Frame::new();
+    for (name, c) in ["stage", "point", "kind", "hash", "digest"]
+        .iter()
+        .zip(cols)
+    {
+        f.push(name, Values::Str(c));
+    }
+    Ok(f)
+}
+
+/// Markdown-safe table cell.
+fn cell(s: &str) -> String {
+    s.replace('|', "\\|").replace('\n', " ")
+}
+
+/// The claims table: claim, where, the paper's figure, ours, verdict.
+fn claims_table(results: &[claims::ClaimResult]) -> String {
+    let mut s = String::from(
+        "| claim | paper says | where | paper | ours | verdict |\n|---|---|---|---|---|---|\n",
+    );
+    for r in results {
+        writeln!(
+            s,
+            "| `{}` | “{}” | {} | {} | {} | {} |",
+            r.spec.id.0,
+            cell(&r.spec.says),
+            cell(&r.spec.at),
+            cell(&r.spec.paper),
+            cell(&r.ours()),
+            cell(&r.verdict.text())
+        )
+        .expect("string");
+    }
+    s
+}
+
+/// Rows of a table REPORT.md shows inline; longer ones are linked.
+const INLINE_ROWS: usize = 15;
+
+/// One experiment of REPORT.md.
 pub struct ReportEntry {
     pub experiment: Experiment,
     /// `None` when some stage is not computed yet.
     pub rendered: Option<Rendered>,
 }
 
-/// Writes `results/REPORT.md`: every experiment, what it reproduces, and its outputs.
+/// Writes `results/REPORT.md`, first screen first: the claims and their verdicts over every
+/// experiment, then per experiment its figures, its key table and links to the rest.
 pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
-    let mut s = String::from(
-        "# softq reproduction report\n\nGenerated by `softq report`. Each experiment's summary holds its stage hashes,\n\
-         result digests, tables and figures.\n\n| experiment | reproduces | profile | status |\n|---|---|---|---|\n",
+    let mut s = String::from("# softq reproduction report\n\n");
+    let all: Vec<&claims::ClaimResult> = entries
+        .iter()
+        .filter_map(|e| e.rendered.as_ref())
+        .flat_map(|r| &r.claims)
+        .collect();
+    let profiles: Vec<String> = {
+        let mut p: Vec<String> = entries
+            .iter()
+            .map(|e| format!("`{}`", e.experiment.profile))
+            .collect();
+        p.dedup();
+        p
+    };
+    writeln!(
+        s,
+        "Generated by `softq report` from the run's artifacts (profile {}). Each claim of the paper is \
+         decided on our numbers: means with 95 % percentile-bootstrap intervals (10 000 resamples, \
+         stratified by grid point, seeded from the spec, so this file is bit-identical across \
+         renders); order claims on the interval of the difference of means, with the probability of \
+         improvement P(a > b). With 3 seeds per cell an interval is coarse: details under each \
+         experiment's summary.\n",
+        profiles.join(", ")
+    )
+    .expect("string");
+    let count = |label: &str| all.iter().filter(|c| c.verdict.label() == label).count();
+    writeln!(
+        s,
+        "## Claims\n\n{} claims: **{} reproduced**, {} partly, {} not reproduced, {} not comparable.\n",
+        all.len(),
+        count("reproduced"),
+        count("partly"),
+        count("not reproduced"),
+        count("not comparable")
+    )
+    .expect("string");
+    s.push_str("| experiment | claim | paper says | where | paper | ours | verdict |\n|---|---|---|---|---|---|---|\n");
+    for c in &all {
+        writeln!(
+            s,
+            "| [{}]({}/summary.md#claims) | `{}` | “{}” | {} | {} | {} | {} |",
+            c.experiment,
+            c.experiment,
+            c.spec.id.0,
+            cell(&c.spec.says),
+            cell(&c.spec.at),
+            cell(&c.spec.paper),
+            cell(&c.ours()),
+            cell(&c.verdict.text())
+        )
+        .expect("string");
+    }
+    s.push_str(
+        "\n## Experiments\n\n| experiment | reproduces | profile | outputs |\n|---|---|---|---|\n",
     );
     for e in entries {
         let exp = &e.experiment;
         let status = match &e.rendered {
             Some(r) => format!(
-                "[summary]({}/summary.md): {} table(s), {} figure(s)",
+                "[summary]({}/summary.md) (stage hashes, digests, every table): {} table(s), {} figure(s), {} claim(s)",
                 exp.name,
                 r.tables.len(),
-                r.figures.len()
+                r.figures.len(),
+                r.claims.len()
             ),
             None => "not run yet".to_string(),
         };
@@ -560,11 +824,28 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
         .expect("string");
     }
     for e in entries {
-        if let Some(r) = &e.rendered {
-            // Figure links in a summary are relative to results/<experiment>/.
-            let summary = r.summary_md.replace("](../../figures/", "](../figures/");
-            writeln!(s, "\n---\n\n{}", summary.replacen("# ", "## ", 1)).expect("string");
+        let Some(r) = &e.rendered else { continue };
+        let exp = &e.experiment;
+        writeln!(s, "\n---\n\n## {}\n\nReproduces {}. [Summary]({}/summary.md): stage hashes, result digests, every table, claims in detail.\n", exp.title, exp.reproduces.join(", "), exp.name).expect("string");
+        for (name, title) in &r.figure_titles {
+            writeln!(s, "![{title}](../figures/{}/{name}.svg)\n", exp.name).expect("string");
         }
+        if let Some((name, md, rows)) = r.tables_md.first() {
+            if *rows <= INLINE_ROWS {
+                writeln!(s, "Table `{name}`:\n\n{md}").expect("string");
+            }
+        }
+        let links: Vec<String> = r
+            .tables_md
+            .iter()
+            .map(|(name, _, rows)| {
+                format!(
+                    "`{name}` ([csv]({0}/{name}.csv), [md]({0}/{name}.md), {rows} rows)",
+                    exp.name
+                )
+            })
+            .collect();
+        writeln!(s, "Tables: {}.", links.join(", ")).expect("string");
     }
     let path = paths.results.join("REPORT.md");
     write_atomic(&path, s.as_bytes())?;

@@ -61,6 +61,80 @@ impl Store {
         })
     }
 
+    /// The manifests of every committed artifact of `kind` (unreadable ones skipped), sorted
+    /// by hash.
+    pub fn manifests_of_kind(&self, kind: &str) -> Vec<Manifest> {
+        let dir = self.cache().join(kind);
+        let mut dirs: Vec<PathBuf> = fs::read_dir(&dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.join(MANIFEST).is_file())
+            .collect();
+        dirs.sort();
+        dirs.iter()
+            .filter_map(|d| fs::read_to_string(d.join(MANIFEST)).ok())
+            .filter_map(|t| toml::from_str(&t).ok())
+            .collect()
+    }
+
+    /// Why `node` has to run: the cached artifact of its kind closest to it (fewest differing
+    /// config keys, seed, inputs, code version) and what differs, or that there is none.
+    pub fn why_run(&self, node: &Node) -> String {
+        let want = toml::Value::try_from(&node.config).expect("stage configs serialise to TOML");
+        let mut want_leaves = BTreeMap::new();
+        leaves("", &want, &mut want_leaves);
+        let mut best: Option<(usize, String, Vec<String>)> = None;
+        for m in self.manifests_of_kind(node.kind()) {
+            let mut have = BTreeMap::new();
+            leaves("", &m.config, &mut have);
+            let mut diffs = Vec::new();
+            let keys: std::collections::BTreeSet<&String> =
+                want_leaves.keys().chain(have.keys()).collect();
+            for k in keys {
+                let (a, b) = (have.get(k), want_leaves.get(k));
+                if a != b {
+                    let show = |v: Option<&String>| v.map_or("–".to_string(), |v| v.clone());
+                    diffs.push(format!("{k}: {} → {}", show(a), show(b)));
+                }
+            }
+            if m.seed != node.seed {
+                diffs.push(format!("seed: {:?} → {:?}", m.seed, node.seed));
+            }
+            for (role, hash) in &node.inputs {
+                if m.inputs.get(role) != Some(hash) {
+                    diffs.push(format!("input `{role}` (recomputed upstream)"));
+                }
+            }
+            if m.code_version != crate::plan::CODE_VERSION {
+                diffs.push(format!(
+                    "code {} → {}",
+                    m.code_version,
+                    crate::plan::CODE_VERSION
+                ));
+            }
+            if diffs.is_empty() {
+                diffs.push("the kind's version (its code changed)".to_string());
+            }
+            if best.as_ref().is_none_or(|(n, _, _)| diffs.len() < *n) {
+                best = Some((diffs.len(), m.hash.clone(), diffs));
+            }
+        }
+        match best {
+            None => format!("no cached {} artifact", node.kind()),
+            Some((n, hash, diffs)) => {
+                let shown: Vec<&str> = diffs.iter().take(3).map(String::as_str).collect();
+                let more = if n > 3 {
+                    format!(" and {} more", n - 3)
+                } else {
+                    String::new()
+                };
+                format!("closest cached {}: {}{more}", &hash[..12], shown.join("; "))
+            }
+        }
+    }
+
     /// Checks every file of a committed artifact against its manifest. A mismatch (an edited,
     /// truncated, added or removed file) is an input error naming the file.
     pub fn verify(&self, node: &Node) -> Result<Manifest> {
@@ -159,6 +233,25 @@ impl Lock {
             )
             .into()),
             Err(fs::TryLockError::Error(e)) => Err(Error::io(format!("locking {}", path.display()), e)),
+        }
+    }
+}
+
+/// Dotted leaf paths of a TOML value with their values as TOML text.
+fn leaves(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                leaves(&key, v, out);
+            }
+        }
+        other => {
+            out.insert(prefix.to_string(), other.to_string());
         }
     }
 }

@@ -9,6 +9,7 @@ use serde::Deserialize;
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
+use super::claim::{ClaimSpec, MetricSpec, Test};
 use super::Profile;
 use crate::error::InputError;
 use crate::input::value::Name;
@@ -32,6 +33,8 @@ pub struct Experiment {
     pub points: Vec<GridPoint>,
     pub figures: Vec<FigureSpec>,
     pub tables: Vec<TableSpec>,
+    /// The paper's claims this experiment decides, in spec order.
+    pub claims: Vec<ClaimSpec>,
 }
 
 #[derive(Debug, Clone)]
@@ -73,6 +76,8 @@ struct RawDoc {
     figure: Vec<FigureSpec>,
     #[serde(default)]
     table: Vec<TableSpec>,
+    #[serde(default)]
+    claim: Vec<ClaimSpec>,
 }
 
 /// A line figure: panels stacked vertically sharing the x axis, each with a list of series.
@@ -94,6 +99,10 @@ pub struct FigureSpec {
     /// Only the grid points with these axis values (`{ v_ref = "0.2" }`; default: all).
     #[serde(default)]
     pub only: BTreeMap<String, String>,
+    /// Legend names of grid values, per axis: `{ "stage.fit.arch.kind" = { dnn = "DNN" } }`
+    /// (default `axis=value`).
+    #[serde(default)]
+    pub labels: BTreeMap<String, BTreeMap<String, String>>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -110,6 +119,9 @@ pub struct AxisSpec {
     pub column: Spanned<String>,
     /// Axis label, with its unit.
     pub label: String,
+    /// Logarithmic scale (e.g. dataset sizes from 25 to 2500).
+    #[serde(default)]
+    pub log: bool,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -168,6 +180,23 @@ pub struct TableSpec {
     /// The paper's values for some columns: written as a last row with `source = "paper"`
     /// (computed rows say `softq`), so every table shows the paper's numbers beside ours.
     pub paper: Option<Spanned<BTreeMap<String, f64>>>,
+    /// A table of resolved stage configs instead (the paper's Table hyperpara or structure
+    /// rendered from what ran): these stages, one column each beside the paper's value.
+    pub config: Option<Vec<Spanned<String>>>,
+    /// With `config`: the rows, each a dotted config key with the paper's value per stage.
+    pub hyperparameters: Option<Vec<HyperRow>>,
+}
+
+/// One row of a config table.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HyperRow {
+    /// Dotted key in the stage's resolved config, e.g. `sac.batch`.
+    pub key: Spanned<String>,
+    /// The paper's name for it, e.g. `batch size`.
+    pub label: String,
+    /// The paper's value for each stage of `config`, as it prints it ("" where it gives none).
+    pub paper: Spanned<Vec<String>>,
 }
 
 /// One row of a summary table: the one-row tables of `from` (`"stage"` for its `table`,
@@ -232,7 +261,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         .iter()
         .map(|assignment| resolve_point(&src, &root, &axes, assignment))
         .collect::<Result<Vec<_>, _>>()?;
-    check_outputs(&src, &raw, &points[0])?;
+    check_outputs(&src, &raw, &points)?;
 
     Ok(Experiment {
         name: raw.experiment.name.0,
@@ -244,6 +273,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         points,
         figures: raw.figure,
         tables: raw.table,
+        claims: raw.claim,
     })
 }
 
@@ -398,7 +428,8 @@ fn resolve_point<'i>(
 }
 
 /// Figures and tables refer to existing stages, tables, columns and grid axes.
-fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), InputError> {
+fn check_outputs(src: &Source, raw: &RawDoc, points: &[GridPoint]) -> Result<(), InputError> {
+    let first = &points[0];
     let stage_columns =
         |s: &Spanned<String>, file: &Option<Spanned<String>>| -> Result<Vec<String>, InputError> {
             let Some(st) = first.stages.iter().find(|st| &st.name == s.get_ref()) else {
@@ -457,13 +488,13 @@ fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), In
                 ));
             }
         }
-        for axis in fig.only.keys() {
+        for axis in fig.only.keys().chain(fig.labels.keys()) {
             if !axes.contains(axis) {
                 let names: Vec<&str> = axes.iter().map(String::as_str).collect();
                 return Err(src.error(
                     None,
                     format!(
-                        "figure `{}`: `only` names unknown grid axis `{axis}`, expected one of {}",
+                        "figure `{}`: `only` or `labels` names unknown grid axis `{axis}`, expected one of {}",
                         fig.name.0,
                         quoted(&names)
                     ),
@@ -488,6 +519,53 @@ fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), In
         }
     }
     for table in &raw.table {
+        if let Some(stages) = &table.config {
+            let Some(rows) = &table.hyperparameters else {
+                return Err(src.error(
+                    None,
+                    format!("table `{}`: `config` needs `hyperparameters`", table.name.0),
+                ));
+            };
+            for stage in stages {
+                stage_columns(stage, &None)?;
+            }
+            for row in rows {
+                if row.paper.get_ref().len() != stages.len() {
+                    return Err(src.error(
+                        Some(row.paper.span()),
+                        format!(
+                            "expected {} paper value(s), one per stage of `config`, found {}",
+                            stages.len(),
+                            row.paper.get_ref().len()
+                        ),
+                    ));
+                }
+                for stage in stages {
+                    let st = first
+                        .stages
+                        .iter()
+                        .find(|s| &s.name == stage.get_ref())
+                        .expect("checked above");
+                    let value = toml::Value::try_from(&st.config).expect("configs serialise");
+                    let found = row
+                        .key
+                        .get_ref()
+                        .split('.')
+                        .try_fold(&value, |v, k| v.get(k));
+                    if found.is_none() {
+                        return Err(src.error(
+                            Some(row.key.span()),
+                            format!(
+                                "stage `{}` has no config key `{}`",
+                                stage.get_ref(),
+                                row.key.get_ref()
+                            ),
+                        ));
+                    }
+                }
+            }
+            continue;
+        }
         if let Some(rows) = &table.rows {
             let Some(wanted) = &table.columns else {
                 return Err(src.error(
@@ -510,7 +588,10 @@ fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), In
         let Some(stage) = &table.stage else {
             return Err(src.error(
                 None,
-                format!("table `{}`: expected `stage` or `rows`", table.name.0),
+                format!(
+                    "table `{}`: expected `stage`, `rows` or `config`",
+                    table.name.0
+                ),
             ));
         };
         let columns = stage_columns(stage, &table.file)?;
@@ -530,6 +611,123 @@ fn check_outputs(src: &Source, raw: &RawDoc, first: &GridPoint) -> Result<(), In
                     ));
                 }
             }
+        }
+    }
+    let mut ids: Vec<&str> = Vec::new();
+    for claim in &raw.claim {
+        if ids.contains(&claim.id.0.as_str()) {
+            return Err(src.error(None, format!("two claims have the id `{}`", claim.id.0)));
+        }
+        ids.push(&claim.id.0);
+        if claim.checks.is_empty() && claim.not_comparable.is_none() {
+            return Err(src.error(
+                None,
+                format!(
+                    "claim `{}` has no `[[claim.check]]`, expected at least one (or `not_comparable = \"why\"`)",
+                    claim.id.0
+                ),
+            ));
+        }
+        for check in &claim.checks {
+            let test = *check.test.get_ref();
+            let at = Some(check.test.span());
+            let need = |ok: bool, what: &str| -> Result<(), InputError> {
+                if ok {
+                    Ok(())
+                } else {
+                    Err(src.error(
+                        at.clone(),
+                        format!(
+                            "claim `{}`: test `{}` needs {what}",
+                            claim.id.0,
+                            test.as_str()
+                        ),
+                    ))
+                }
+            };
+            let one_tolerance = check.tolerance.is_some() != check.rel_tolerance.is_some();
+            match test {
+                Test::Value => {
+                    need(check.expected.is_some(), "`expected`")?;
+                    need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?;
+                }
+                Test::Close => need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?,
+                Test::Flat => need(check.tolerance.is_some(), "`tolerance`")?,
+                Test::Above | Test::Below => need(check.threshold.is_some(), "`threshold`")?,
+                _ => {}
+            }
+            need(
+                test.needs_b() == check.b.is_some(),
+                if test.needs_b() {
+                    "`b`, the group to compare with"
+                } else {
+                    "no `b`"
+                },
+            )?;
+            need(
+                test.is_trend() == check.x.is_some(),
+                if test.is_trend() {
+                    "`x`, the column the trend runs along"
+                } else {
+                    "no `x`"
+                },
+            )?;
+            for metric in std::iter::once(&check.a).chain(&check.b) {
+                check_metric(src, points, &axes, metric, &stage_columns, &check_column)?;
+                if let Some(x) = &check.x {
+                    check_column(&stage_columns(&metric.stage, &metric.file)?, x)?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The columns of a stage's table (`None`: `table`), or an error at the reference.
+type StageColumns<'a> =
+    dyn Fn(&Spanned<String>, &Option<Spanned<String>>) -> Result<Vec<String>, InputError> + 'a;
+/// Whether a column is among these, with a "did you mean" error if not.
+type CheckColumn<'a> = dyn Fn(&[String], &Spanned<String>) -> Result<(), InputError> + 'a;
+
+/// A claim's metric names an existing stage, table, column, grid axis values and row columns.
+fn check_metric(
+    src: &Source,
+    points: &[GridPoint],
+    axes: &[String],
+    metric: &MetricSpec,
+    stage_columns: &StageColumns,
+    check_column: &CheckColumn,
+) -> Result<(), InputError> {
+    let columns = stage_columns(&metric.stage, &metric.file)?;
+    check_column(&columns, &metric.column)?;
+    if let Some(rows) = &metric.rows {
+        for key in rows.get_ref().keys() {
+            check_column(&columns, &Spanned::new(rows.span(), key.clone()))?;
+        }
+    }
+    if let Some(only) = &metric.only {
+        for axis in only.get_ref().keys() {
+            if !axes.contains(axis) {
+                let names: Vec<&str> = axes.iter().map(String::as_str).collect();
+                return Err(src.error(
+                    Some(only.span()),
+                    format!(
+                        "`only` names unknown grid axis `{axis}`, expected one of {}",
+                        quoted(&names)
+                    ),
+                ));
+            }
+        }
+        let matches = points.iter().any(|p| {
+            only.get_ref()
+                .iter()
+                .all(|(axis, value)| p.label.iter().any(|(a, v)| a == axis && v == value))
+        });
+        if !matches {
+            return Err(src.error(
+                Some(only.span()),
+                "`only` matches no grid point, expected values as the grid writes them (e.g. \"0.2\")",
+            ));
         }
     }
     Ok(())

@@ -8,11 +8,13 @@
 //! 4. deserialise every table into its raw serde struct (unknown keys rejected) and resolve it
 //!    into a stage config (robot files loaded, defaults filled, ranges checked).
 
+mod claim;
 mod experiment;
 mod profile;
 
+pub use claim::{CheckSpec, ClaimSpec, MetricSpec, Stat, Test};
 pub use experiment::{
-    load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, LineStyle, PanelSpec,
-    SeriesSpec, StageInstance, SummaryRow, TableSpec,
+    load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, HyperRow, LineStyle,
+    PanelSpec, SeriesSpec, StageInstance, SummaryRow, TableSpec,
 };
 pub use profile::Profile;

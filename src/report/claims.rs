@@ -1,0 +1,732 @@
+//! The paper's claims (`[[claim]]` in a spec) decided on the run's own artifacts.
+//!
+//! Each check gives `holds`, `fails` or `inconclusive`; a claim is **reproduced** when every
+//! check holds, **not reproduced** when none holds and none is inconclusive, **partly** otherwise
+//! (naming the parts), and **not comparable** when the spec says why the run cannot decide it.
+//! Order tests decide on the stratified bootstrap interval of the difference of the two groups'
+//! means (holds: the interval excludes 0 on the claimed side; inconclusive: only the point
+//! estimate does); value and threshold tests on the interval of the statistic likewise; trend
+//! tests on the per-x means (no interval).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use crate::artifact::{Frame, Values};
+use crate::error::Result;
+use crate::plan::{ExperimentPlan, Plan};
+use crate::runner::Store;
+use crate::spec::{CheckSpec, ClaimSpec, Experiment, MetricSpec, Stat, Test};
+use crate::stats::{self, Estimate};
+
+/// One value of a metric: its stratum (grid point without the seed), x (trend tests) and value.
+struct Value {
+    stratum: String,
+    x: f64,
+    v: f64,
+}
+
+/// The values of `metric` over the selected grid points, one per distinct stage computation
+/// and matching row; non-finite values are dropped and counted.
+fn metric_values(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    metric: &MetricSpec,
+    x: Option<&str>,
+) -> Result<(Vec<Value>, usize, bool)> {
+    let stage = metric.stage.get_ref();
+    let mut seeded = false;
+    let file = metric
+        .file
+        .as_ref()
+        .map_or("table", |f| f.get_ref().as_str());
+    let mut seen: Vec<&str> = Vec::new();
+    let mut out = Vec::new();
+    let mut dropped = 0;
+    for (point, hashes) in exp.points.iter().zip(&eplan.points) {
+        let wanted = metric.only.as_ref().is_none_or(|only| {
+            only.get_ref()
+                .iter()
+                .all(|(axis, value)| point.label.iter().any(|(a, v)| a == axis && v == value))
+        });
+        let hash = hashes[stage].as_str();
+        if !wanted || seen.contains(&hash) {
+            continue;
+        }
+        seen.push(hash);
+        let node = plan.node(hash).expect("planned");
+        seeded |= node.seed.is_some();
+        let frame = Frame::read_parquet(&store.dir_of(node).join(format!("{file}.parquet")))?;
+        let column = frame
+            .f64(metric.column.get_ref())
+            .expect("validated numeric column");
+        let xs = x.map(|c| frame.f64(c).expect("validated numeric column"));
+        let stratum = super::stratum_of(point);
+        for (row, &v) in column.iter().enumerate() {
+            let matches = metric.rows.as_ref().is_none_or(|rows| {
+                rows.get_ref().iter().all(|(c, want)| {
+                    let have = frame.f64(c).expect("validated")[row];
+                    (have - want).abs() <= 1e-9 * want.abs().max(1.0)
+                })
+            });
+            if !matches {
+                continue;
+            }
+            if !v.is_finite() {
+                dropped += 1;
+                continue;
+            }
+            out.push(Value {
+                stratum: stratum.clone(),
+                x: xs.map_or(f64::NAN, |xs| xs[row]),
+                v,
+            });
+        }
+    }
+    Ok((out, dropped, seeded))
+}
+
+/// Values grouped by stratum, strata in order of first appearance.
+fn strata(values: &[Value]) -> Vec<Vec<f64>> {
+    let mut names: Vec<&str> = Vec::new();
+    let mut groups: Vec<Vec<f64>> = Vec::new();
+    for v in values {
+        match names.iter().position(|n| *n == v.stratum) {
+            Some(i) => groups[i].push(v.v),
+            None => {
+                names.push(&v.stratum);
+                groups.push(vec![v.v]);
+            }
+        }
+    }
+    groups
+}
+
+/// A check's outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Holds,
+    Fails,
+    /// The direction holds, the 95 % interval does not exclude the other side.
+    Inconclusive,
+    /// It would hold, but on one run of a seeded stage: no interval to trust.
+    OneRun,
+    /// No finite value to decide on.
+    NoData,
+}
+
+impl Outcome {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Outcome::Holds => "holds",
+            Outcome::Fails => "fails",
+            Outcome::Inconclusive => "inconclusive",
+            Outcome::OneRun => "holds on one run (no interval)",
+            Outcome::NoData => "no data",
+        }
+    }
+}
+
+/// A statistic of one group, with the numbers a reader needs to trust it.
+#[derive(Debug, Clone)]
+pub struct Group {
+    pub est: Estimate,
+    pub n: usize,
+    pub min: f64,
+    pub max: f64,
+    pub iqm: f64,
+    pub distinct: u64,
+    pub dropped: usize,
+    /// One value of a seeded stage per stratum: the interval is a point, not a certainty.
+    pub single_run: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct CheckResult {
+    pub part: String,
+    pub test: Test,
+    pub outcome: Outcome,
+    pub a: Option<Group>,
+    pub b: Option<Group>,
+    /// a − b (order and close tests).
+    pub diff: Option<Estimate>,
+    /// P(a > b) (order tests with two values or more on each side).
+    pub poi: Option<Estimate>,
+    /// Per-x means (trend tests).
+    pub trend: Vec<(f64, f64)>,
+    /// Short form for the claims table.
+    pub ours: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Verdict {
+    Reproduced,
+    NotReproduced,
+    /// Which parts hold and which do not.
+    Partly(String),
+    NotComparable(String),
+}
+
+impl Verdict {
+    pub fn label(&self) -> &'static str {
+        match self {
+            Verdict::Reproduced => "reproduced",
+            Verdict::NotReproduced => "not reproduced",
+            Verdict::Partly(_) => "partly",
+            Verdict::NotComparable(_) => "not comparable",
+        }
+    }
+
+    /// The label with its reason (`partly: ...`, `not comparable: ...`).
+    pub fn text(&self) -> String {
+        match self {
+            Verdict::Partly(why) | Verdict::NotComparable(why) => {
+                format!("**{}**: {why}", self.label())
+            }
+            _ => format!("**{}**", self.label()),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct ClaimResult {
+    pub experiment: String,
+    pub spec: ClaimSpec,
+    pub checks: Vec<CheckResult>,
+    pub verdict: Verdict,
+}
+
+impl ClaimResult {
+    /// Our numbers, one clause per check.
+    pub fn ours(&self) -> String {
+        let parts: Vec<String> = self
+            .checks
+            .iter()
+            .map(|c| {
+                if self.checks.len() > 1 {
+                    format!("{}: {}", c.part, c.ours)
+                } else {
+                    c.ours.clone()
+                }
+            })
+            .collect();
+        parts.join("; ")
+    }
+}
+
+/// Evaluates every claim of `exp`. All its stages must be in the store.
+pub fn evaluate(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+) -> Result<Vec<ClaimResult>> {
+    let mut out = Vec::new();
+    for claim in &exp.claims {
+        let mut checks = Vec::new();
+        for (k, check) in claim.checks.iter().enumerate() {
+            let mut rng = crate::rng::Stream::indexed(
+                0,
+                &format!("claim/{}/{}", exp.name, claim.id.0),
+                k as u64,
+            );
+            checks.push(evaluate_check(exp, eplan, plan, store, check, &mut rng)?);
+        }
+        let verdict = match &claim.not_comparable {
+            Some(why) => Verdict::NotComparable(why.trim().to_string()),
+            None => verdict_of(&checks),
+        };
+        out.push(ClaimResult {
+            experiment: exp.name.clone(),
+            spec: claim.clone(),
+            checks,
+            verdict,
+        });
+    }
+    Ok(out)
+}
+
+fn verdict_of(checks: &[CheckResult]) -> Verdict {
+    let with = |o: Outcome| -> Vec<&str> {
+        checks
+            .iter()
+            .filter(|c| c.outcome == o)
+            .map(|c| c.part.as_str())
+            .collect()
+    };
+    let (holds, fails, open, one, none) = (
+        with(Outcome::Holds),
+        with(Outcome::Fails),
+        with(Outcome::Inconclusive),
+        with(Outcome::OneRun),
+        with(Outcome::NoData),
+    );
+    if holds.len() == checks.len() {
+        return Verdict::Reproduced;
+    }
+    if none.len() == checks.len() {
+        return Verdict::NotComparable(
+            "no finite value in this run (e.g. the profile's grid lacks the rows the claim reads)"
+                .to_string(),
+        );
+    }
+    if holds.is_empty() && open.is_empty() && one.is_empty() && none.is_empty() {
+        return Verdict::NotReproduced;
+    }
+    let mut why = Vec::new();
+    for (list, what) in [
+        (&holds, "holds"),
+        (&open, "direction only, not significant at 95 %"),
+        (&one, "holds on one run only (no interval)"),
+        (&fails, "fails"),
+        (&none, "no data"),
+    ] {
+        if !list.is_empty() {
+            why.push(format!("{} {what}", list.join(", ")));
+        }
+    }
+    Verdict::Partly(why.join("; "))
+}
+
+fn group(
+    values: &[Value],
+    dropped: usize,
+    seeded: bool,
+    stat: Stat,
+    rng: &mut crate::rng::Stream,
+) -> Option<Group> {
+    let strata = strata(values);
+    let all = stats::pooled(&strata);
+    if all.is_empty() {
+        return None;
+    }
+    let min = all.iter().copied().fold(f64::INFINITY, f64::min);
+    let max = all.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let est = match stat {
+        Stat::Mean => stats::bootstrap(&strata, stats::mean, stats::RESAMPLES, rng)?,
+        Stat::Max => Estimate {
+            point: max,
+            lo: max,
+            hi: max,
+        },
+        Stat::Min => Estimate {
+            point: min,
+            lo: min,
+            hi: min,
+        },
+    };
+    Some(Group {
+        est,
+        n: all.len(),
+        min,
+        max,
+        iqm: stats::iqm(&all),
+        distinct: stats::distinct_resamples(&strata),
+        dropped,
+        single_run: seeded && strata.iter().all(|s| s.len() == 1),
+    })
+}
+
+/// `point [lo, hi]`, or the point alone when the interval is a point.
+pub fn estimate_text(e: &Estimate) -> String {
+    if e.lo == e.hi {
+        super::sig3(e.point)
+    } else {
+        format!(
+            "{} [{}, {}]",
+            super::sig3(e.point),
+            super::sig3(e.lo),
+            super::sig3(e.hi)
+        )
+    }
+}
+
+fn group_text(g: &Group, stat: Stat) -> String {
+    let what = match stat {
+        Stat::Mean => "",
+        Stat::Max => "max ",
+        Stat::Min => "min ",
+    };
+    format!("{what}{} (n = {})", estimate_text(&g.est), g.n)
+}
+
+fn evaluate_check(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    check: &CheckSpec,
+    rng: &mut crate::rng::Stream,
+) -> Result<CheckResult> {
+    let test = *check.test.get_ref();
+    let x = check.x.as_ref().map(|x| x.get_ref().as_str());
+    let (a_values, a_dropped, a_seeded) = metric_values(exp, eplan, plan, store, &check.a, x)?;
+    let b_values = match &check.b {
+        Some(b) => Some(metric_values(exp, eplan, plan, store, b, x)?),
+        None => None,
+    };
+    let a = group(&a_values, a_dropped, a_seeded, check.a.stat, rng);
+    let b = match (&b_values, &check.b) {
+        (Some((v, d, seeded)), Some(spec)) => group(v, *d, *seeded, spec.stat, rng),
+        _ => None,
+    };
+    let part = check.part.clone().unwrap_or_else(|| {
+        match test {
+            Test::Value => "value",
+            Test::Close => "a ≈ b",
+            Test::Greater => "a > b",
+            Test::Less => "a < b",
+            Test::Above => "a > threshold",
+            Test::Below => "a < threshold",
+            Test::Increasing => "rising trend",
+            Test::Decreasing => "falling trend",
+            Test::Flat => "flat trend",
+        }
+        .to_string()
+    });
+    let mut result = CheckResult {
+        part,
+        test,
+        outcome: Outcome::NoData,
+        a: a.clone(),
+        b: b.clone(),
+        diff: None,
+        poi: None,
+        trend: Vec::new(),
+        ours: "no finite value".to_string(),
+    };
+    let decide = |lo_ok: bool, point_ok: bool| {
+        if lo_ok {
+            Outcome::Holds
+        } else if point_ok {
+            Outcome::Inconclusive
+        } else {
+            Outcome::Fails
+        }
+    };
+    match test {
+        Test::Value | Test::Above | Test::Below => {
+            let Some(a) = &a else { return Ok(result) };
+            let e = a.est;
+            result.outcome = match test {
+                Test::Value => {
+                    let expected = check.expected.expect("validated");
+                    let tol = check.tolerance.unwrap_or_else(|| {
+                        check.rel_tolerance.expect("validated") * expected.abs()
+                    });
+                    let (lo, hi) = (expected - tol, expected + tol);
+                    decide(e.point >= lo && e.point <= hi, e.hi >= lo && e.lo <= hi)
+                }
+                Test::Above => {
+                    let t = check.threshold.expect("validated");
+                    decide(e.lo > t, e.point > t)
+                }
+                _ => {
+                    let t = check.threshold.expect("validated");
+                    decide(e.hi < t, e.point < t)
+                }
+            };
+            result.ours = group_text(a, check.a.stat);
+        }
+        Test::Close | Test::Greater | Test::Less => {
+            let (Some(ga), Some(gb), Some((bv, _, _))) = (&a, &b, &b_values) else {
+                return Ok(result);
+            };
+            let sa = strata(&a_values);
+            let sb = strata(bv);
+            let both_mean = check.a.stat == Stat::Mean
+                && check.b.as_ref().is_some_and(|b| b.stat == Stat::Mean);
+            let d = if both_mean {
+                stats::bootstrap_pair(&sa, &sb, stats::mean_difference, stats::RESAMPLES, rng)
+                    .expect("non-empty")
+            } else {
+                let p = ga.est.point - gb.est.point;
+                Estimate {
+                    point: p,
+                    lo: p,
+                    hi: p,
+                }
+            };
+            if both_mean && ga.n >= 2 && gb.n >= 2 {
+                result.poi = stats::bootstrap_pair(
+                    &sa,
+                    &sb,
+                    stats::probability_of_improvement,
+                    stats::RESAMPLES,
+                    rng,
+                );
+            }
+            result.outcome = match test {
+                Test::Greater => decide(d.lo > 0.0, d.point > 0.0),
+                Test::Less => decide(d.hi < 0.0, d.point < 0.0),
+                _ => {
+                    let tol = check.tolerance.unwrap_or_else(|| {
+                        check.rel_tolerance.expect("validated") * gb.est.point.abs()
+                    });
+                    decide(d.point.abs() <= tol, d.hi >= -tol && d.lo <= tol)
+                }
+            };
+            let mut ours = format!(
+                "{} vs {}",
+                group_text(ga, check.a.stat),
+                group_text(gb, check.b.as_ref().expect("validated").stat)
+            );
+            if let Some(p) = &result.poi {
+                write!(ours, ", P(a > b) = {}", estimate_text(p)).expect("string");
+            }
+            result.ours = ours;
+            result.diff = Some(d);
+        }
+        Test::Increasing | Test::Decreasing | Test::Flat => {
+            let mut by_x: BTreeMap<u64, (f64, f64, usize)> = BTreeMap::new();
+            for v in &a_values {
+                let in_range = check.x_range.is_none_or(|[lo, hi]| v.x >= lo && v.x <= hi);
+                if in_range && v.x.is_finite() {
+                    let key = order_key(v.x);
+                    let e = by_x.entry(key).or_insert((v.x, 0.0, 0));
+                    e.1 += v.v;
+                    e.2 += 1;
+                }
+            }
+            result.trend = by_x.values().map(|(x, s, n)| (*x, s / *n as f64)).collect();
+            if result.trend.len() < 2 {
+                return Ok(result);
+            }
+            let tol = check.tolerance.unwrap_or(0.0);
+            let steps: Vec<f64> = result.trend.windows(2).map(|w| w[1].1 - w[0].1).collect();
+            let ys: Vec<f64> = result.trend.iter().map(|t| t.1).collect();
+            let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let (first, last) = (result.trend[0], *result.trend.last().expect("≥ 2"));
+            let ok = match test {
+                Test::Increasing => steps.iter().all(|s| *s >= -tol),
+                Test::Decreasing => steps.iter().all(|s| *s <= tol),
+                _ => hi - lo <= tol,
+            };
+            result.outcome = if ok { Outcome::Holds } else { Outcome::Fails };
+            result.ours = match test {
+                Test::Flat => format!(
+                    "means {}–{} (band {}) over x = {}–{}",
+                    super::sig3(lo),
+                    super::sig3(hi),
+                    super::sig3(hi - lo),
+                    super::sig3(first.0),
+                    super::sig3(last.0)
+                ),
+                _ => {
+                    let rising = steps.iter().filter(|s| **s > 0.0).count();
+                    format!(
+                        "{} → {} from x = {} to {}, {rising} of {} steps rise",
+                        super::sig3(first.1),
+                        super::sig3(last.1),
+                        super::sig3(first.0),
+                        super::sig3(last.0),
+                        steps.len()
+                    )
+                }
+            };
+        }
+    }
+    // An interval from one run of a seeded stage is a point: nothing to be sure of.
+    let one_run = [&result.a, &result.b]
+        .iter()
+        .any(|g| g.as_ref().is_some_and(|g| g.single_run));
+    if one_run && result.outcome == Outcome::Holds && !test.is_trend() {
+        result.outcome = Outcome::OneRun;
+    }
+    Ok(result)
+}
+
+/// A key whose unsigned order is the numeric order of finite floats.
+fn order_key(x: f64) -> u64 {
+    let b = x.to_bits();
+    if b >> 63 == 1 {
+        !b
+    } else {
+        b | (1 << 63)
+    }
+}
+
+/// `claims.md`: every claim with its checks in full (groups, intervals, IQM, how coarse).
+pub fn detail_markdown(results: &[ClaimResult]) -> String {
+    let mut s = String::new();
+    for r in results {
+        writeln!(
+            s,
+            "\n#### `{}`: {}\n\n> “{}” ({}; paper: {})\n",
+            r.spec.id.0,
+            r.verdict.text(),
+            r.spec.says,
+            r.spec.at,
+            r.spec.paper
+        )
+        .expect("string");
+        for c in &r.checks {
+            writeln!(
+                s,
+                "- **{}** (`{}`): {}",
+                c.part,
+                c.test.as_str(),
+                c.outcome.as_str()
+            )
+            .expect("string");
+            for (name, g) in [("a", &c.a), ("b", &c.b)] {
+                if let Some(g) = g {
+                    let mut line = format!(
+                        "  - {name}: {} over n = {}, range [{}, {}]",
+                        estimate_text(&g.est),
+                        g.n,
+                        super::sig3(g.min),
+                        super::sig3(g.max)
+                    );
+                    if g.n >= 4 {
+                        write!(line, ", IQM {}", super::sig3(g.iqm)).expect("string");
+                    }
+                    if g.n > 1 && g.distinct < 1000 {
+                        write!(
+                            line,
+                            "; the bootstrap can draw only {} distinct resamples, so the interval is coarse",
+                            g.distinct
+                        )
+                        .expect("string");
+                    }
+                    if g.dropped > 0 {
+                        write!(line, "; {} non-finite value(s) left out", g.dropped)
+                            .expect("string");
+                    }
+                    writeln!(s, "{line}").expect("string");
+                }
+            }
+            if let Some(d) = &c.diff {
+                writeln!(s, "  - a − b: {}", estimate_text(d)).expect("string");
+            }
+            if let Some(p) = &c.poi {
+                writeln!(
+                    s,
+                    "  - probability of improvement P(a > b): {}",
+                    estimate_text(p)
+                )
+                .expect("string");
+            }
+            if !c.trend.is_empty() {
+                let pts: Vec<String> = c
+                    .trend
+                    .iter()
+                    .map(|(x, y)| format!("{}: {}", super::sig3(*x), super::sig3(*y)))
+                    .collect();
+                writeln!(s, "  - mean per x: {}", pts.join(", ")).expect("string");
+            }
+        }
+    }
+    s
+}
+
+/// `claims.csv`: one row per check, every number of its decision (NaN where a test has none).
+pub fn frame(results: &[ClaimResult]) -> Frame {
+    let mut cols: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    let mut text: Vec<(&str, Vec<String>)> = ["id", "verdict", "part", "test", "outcome"]
+        .iter()
+        .map(|n| (*n, Vec::new()))
+        .collect();
+    let names = [
+        "a", "a_lo", "a_hi", "a_n", "b", "b_lo", "b_hi", "b_n", "diff", "diff_lo", "diff_hi",
+        "poi", "poi_lo", "poi_hi",
+    ];
+    for r in results {
+        let rows: Vec<Option<&CheckResult>> = if r.checks.is_empty() {
+            vec![None]
+        } else {
+            r.checks.iter().map(Some).collect()
+        };
+        for c in rows {
+            let strings = [
+                r.spec.id.0.clone(),
+                r.verdict.label().to_string(),
+                c.map_or(String::new(), |c| c.part.clone()),
+                c.map_or(String::new(), |c| c.test.as_str().to_string()),
+                c.map_or(String::new(), |c| c.outcome.as_str().to_string()),
+            ];
+            for ((_, col), v) in text.iter_mut().zip(strings) {
+                col.push(v);
+            }
+            let g = |g: Option<&Group>| match g {
+                Some(g) => [g.est.point, g.est.lo, g.est.hi, g.n as f64],
+                None => [f64::NAN; 4],
+            };
+            let e = |e: Option<&Estimate>| match e {
+                Some(e) => [e.point, e.lo, e.hi],
+                None => [f64::NAN; 3],
+            };
+            let mut values = Vec::new();
+            values.extend(g(c.and_then(|c| c.a.as_ref())));
+            values.extend(g(c.and_then(|c| c.b.as_ref())));
+            values.extend(e(c.and_then(|c| c.diff.as_ref())));
+            values.extend(e(c.and_then(|c| c.poi.as_ref())));
+            for (name, v) in names.iter().zip(values) {
+                cols.entry(name).or_default().push(v);
+            }
+        }
+    }
+    let mut f = Frame::new();
+    for (name, col) in text {
+        f.push(name, Values::Str(col));
+    }
+    for name in names {
+        f.push(name, Values::F64(cols.remove(name).unwrap_or_default()));
+    }
+    f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check(part: &str, outcome: Outcome) -> CheckResult {
+        CheckResult {
+            part: part.into(),
+            test: Test::Greater,
+            outcome,
+            a: None,
+            b: None,
+            diff: None,
+            poi: None,
+            trend: Vec::new(),
+            ours: String::new(),
+        }
+    }
+
+    #[test]
+    fn verdicts_follow_the_checks() {
+        use Outcome::*;
+        assert_eq!(
+            verdict_of(&[check("x", Holds), check("y", Holds)]),
+            Verdict::Reproduced
+        );
+        assert_eq!(verdict_of(&[check("x", Fails)]), Verdict::NotReproduced);
+        assert_eq!(
+            verdict_of(&[check("x", Holds), check("y", Fails)]),
+            Verdict::Partly("x holds; y fails".into())
+        );
+        assert_eq!(
+            verdict_of(&[check("x", Inconclusive)]),
+            Verdict::Partly("x direction only, not significant at 95 %".into())
+        );
+        assert!(matches!(
+            verdict_of(&[check("x", NoData)]),
+            Verdict::NotComparable(_)
+        ));
+        assert_eq!(
+            verdict_of(&[check("x", OneRun), check("y", Fails)]).label(),
+            "partly"
+        );
+    }
+
+    #[test]
+    fn order_keys_sort_like_the_numbers() {
+        let xs = [-2.5, -0.0, 0.0, 1e-300, 0.05, 1.0, 2500.0];
+        for w in xs.windows(2) {
+            assert!(order_key(w[0]) <= order_key(w[1]), "{w:?}");
+        }
+    }
+}

@@ -1,0 +1,410 @@
+//! `softq diff`: two runs' rendered results compared — stage digests (`digests.csv`), claim
+//! verdicts (`claims.csv`) and every cell of every table — as Markdown. A run is a results
+//! folder, or `git:REV` for the results folder as committed at a revision (default `git:HEAD`,
+//! the committed reference run).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::error::{InputError, Result};
+
+/// A run to compare.
+#[derive(Debug, Clone)]
+pub enum Run {
+    Dir(PathBuf),
+    /// The results folder `dir` as committed at `rev`.
+    Git {
+        dir: PathBuf,
+        rev: String,
+    },
+}
+
+impl Run {
+    /// `git:REV` (the results folder `results` at that revision) or a folder.
+    pub fn parse(arg: &str, results: &Path) -> Run {
+        match arg.strip_prefix("git:") {
+            Some(rev) => Run::Git {
+                dir: results.to_path_buf(),
+                rev: rev.to_string(),
+            },
+            None => Run::Dir(PathBuf::from(arg)),
+        }
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            Run::Dir(d) => format!("`{}`", d.display()),
+            Run::Git { dir, rev } => format!("`{}` at git `{rev}`", dir.display()),
+        }
+    }
+
+    /// The rendered CSV files, `<experiment>/<name>.csv`, sorted.
+    fn files(&self) -> Result<Vec<String>> {
+        let mut out: Vec<String> = match self {
+            Run::Dir(d) => {
+                let entries = std::fs::read_dir(d).map_err(|e| {
+                    InputError::at_path(d, format!("cannot read results folder: {e}"))
+                })?;
+                let mut files = Vec::new();
+                for exp in entries.flatten() {
+                    let name = exp.file_name().to_string_lossy().to_string();
+                    if name == "cache" || !exp.path().is_dir() {
+                        continue;
+                    }
+                    for f in std::fs::read_dir(exp.path())
+                        .into_iter()
+                        .flatten()
+                        .flatten()
+                    {
+                        let file = f.file_name().to_string_lossy().to_string();
+                        if file.ends_with(".csv") && !file.starts_with('.') {
+                            files.push(format!("{name}/{file}"));
+                        }
+                    }
+                }
+                files
+            }
+            Run::Git { dir, rev } => git(dir, &["ls-tree", "-r", "--name-only", rev, "--", "."])?
+                .lines()
+                .filter(|l| l.ends_with(".csv") && l.matches('/').count() == 1)
+                .filter(|l| !l.starts_with("cache/"))
+                .map(str::to_string)
+                .collect(),
+        };
+        out.sort();
+        Ok(out)
+    }
+
+    fn read(&self, rel: &str) -> Result<String> {
+        match self {
+            Run::Dir(d) => {
+                let path = d.join(rel);
+                std::fs::read_to_string(&path)
+                    .map_err(|e| InputError::at_path(&path, format!("cannot read: {e}")).into())
+            }
+            Run::Git { dir, rev } => git(dir, &["show", &format!("{rev}:./{rel}")]),
+        }
+    }
+}
+
+fn git(dir: &Path, args: &[&str]) -> Result<String> {
+    let out = Command::new("git")
+        .arg("-C")
+        .arg(dir)
+        .args(args)
+        .output()
+        .map_err(|e| InputError::at_path(dir, format!("cannot run git: {e}")))?;
+    if !out.status.success() {
+        return Err(InputError::at_path(
+            dir,
+            format!(
+                "git {} failed: {}, expected a results folder inside a git repository with that revision",
+                args.join(" "),
+                String::from_utf8_lossy(&out.stderr).trim()
+            ),
+        )
+        .into());
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).to_string())
+}
+
+/// Rows of a CSV file as written by polars (fields quoted when they contain a comma or quote).
+fn parse_csv(text: &str) -> Vec<Vec<String>> {
+    let mut rows = Vec::new();
+    for line in text.lines().filter(|l| !l.is_empty()) {
+        let mut fields = Vec::new();
+        let mut field = String::new();
+        let mut quoted = false;
+        let mut chars = line.chars().peekable();
+        while let Some(c) = chars.next() {
+            match (c, quoted) {
+                ('"', true) if chars.peek() == Some(&'"') => {
+                    field.push('"');
+                    chars.next();
+                }
+                ('"', _) => quoted = !quoted,
+                (',', false) => fields.push(std::mem::take(&mut field)),
+                _ => field.push(c),
+            }
+        }
+        fields.push(field);
+        rows.push(fields);
+    }
+    rows
+}
+
+/// What two runs differ in.
+#[derive(Debug, Default)]
+pub struct Diff {
+    pub markdown: String,
+    /// Stages whose digest or hash differs, or that only one run has.
+    pub stages_changed: usize,
+    /// Claims whose verdict differs (or that only one run has).
+    pub verdicts_changed: usize,
+    pub cells_changed: usize,
+}
+
+impl Diff {
+    /// What `reproduce --check` fails on.
+    pub fn differs(&self) -> bool {
+        self.stages_changed > 0 || self.verdicts_changed > 0
+    }
+}
+
+/// `(key columns) → row` of a CSV with a header.
+fn keyed(text: &str, key: &[&str]) -> BTreeMap<Vec<String>, BTreeMap<String, String>> {
+    let rows = parse_csv(text);
+    let Some((header, body)) = rows.split_first() else {
+        return BTreeMap::new();
+    };
+    let mut out = BTreeMap::new();
+    for row in body {
+        let map: BTreeMap<String, String> =
+            header.iter().cloned().zip(row.iter().cloned()).collect();
+        let k = key
+            .iter()
+            .map(|c| map.get(*c).cloned().unwrap_or_default())
+            .collect();
+        out.insert(k, map);
+    }
+    out
+}
+
+/// Compares run `a` (the reference) with run `b`.
+pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
+    let (fa, fb) = (a.files()?, b.files()?);
+    let mut d = Diff::default();
+    let mut md = String::new();
+    writeln!(
+        md,
+        "# softq diff\n\n- reference (a): {}\n- run (b): {}\n",
+        a.describe(),
+        b.describe()
+    )
+    .expect("string");
+
+    // 1. Stage digests.
+    let mut stage_rows = Vec::new();
+    let mut equal = 0;
+    let experiments: Vec<&str> = {
+        let mut e: Vec<&str> = fa
+            .iter()
+            .chain(&fb)
+            .filter(|f| f.ends_with("/digests.csv"))
+            .map(|f| f.split('/').next().expect("experiment"))
+            .collect();
+        e.sort();
+        e.dedup();
+        e
+    };
+    for exp in &experiments {
+        let file = format!("{exp}/digests.csv");
+        let read = |run: &Run, files: &[String]| -> Result<String> {
+            if files.contains(&file) {
+                run.read(&file)
+            } else {
+                Ok(String::new())
+            }
+        };
+        let ka = keyed(&read(a, &fa)?, &["stage", "point"]);
+        let kb = keyed(&read(b, &fb)?, &["stage", "point"]);
+        let keys: std::collections::BTreeSet<&Vec<String>> = ka.keys().chain(kb.keys()).collect();
+        for k in keys {
+            let get = |m: &BTreeMap<Vec<String>, BTreeMap<String, String>>, c: &str| {
+                m.get(k)
+                    .and_then(|r| r.get(c))
+                    .cloned()
+                    .unwrap_or_else(|| "–".into())
+            };
+            let (ha, hb) = (get(&ka, "hash"), get(&kb, "hash"));
+            let (da, db) = (get(&ka, "digest"), get(&kb, "digest"));
+            if ha == hb && da == db {
+                equal += 1;
+                continue;
+            }
+            let why = if ha == "–" {
+                "only in b"
+            } else if hb == "–" {
+                "only in a"
+            } else if ha == hb {
+                "same inputs, different result: not deterministic, or a code change"
+            } else {
+                "different config, input or code version"
+            };
+            stage_rows.push(format!(
+                "| {exp} | {} | {} | `{}` | `{}` | `{}` | `{}` | {why} |",
+                k[0],
+                k[1],
+                short(&ha),
+                short(&hb),
+                short(&da),
+                short(&db)
+            ));
+        }
+    }
+    d.stages_changed = stage_rows.len();
+    writeln!(
+        md,
+        "## Stages\n\n{} stage(s) identical, {} differ.\n",
+        equal, d.stages_changed
+    )
+    .expect("string");
+    if !stage_rows.is_empty() {
+        md.push_str("| experiment | stage | grid point | hash a | hash b | digest a | digest b | why |\n|---|---|---|---|---|---|---|---|\n");
+        for r in &stage_rows {
+            writeln!(md, "{r}").expect("string");
+        }
+    }
+
+    // 2. Claim verdicts.
+    let mut claim_rows = Vec::new();
+    for exp in &experiments {
+        let file = format!("{exp}/claims.csv");
+        let read = |run: &Run, files: &[String]| -> Result<String> {
+            if files.contains(&file) {
+                run.read(&file)
+            } else {
+                Ok(String::new())
+            }
+        };
+        let verdicts = |text: &str| -> BTreeMap<String, String> {
+            keyed(text, &["id", "part"])
+                .into_values()
+                .map(|r| (r["id"].clone(), r["verdict"].clone()))
+                .collect()
+        };
+        let (va, vb) = (verdicts(&read(a, &fa)?), verdicts(&read(b, &fb)?));
+        let ids: std::collections::BTreeSet<&String> = va.keys().chain(vb.keys()).collect();
+        for id in ids {
+            let (x, y) = (
+                va.get(id).map_or("–", String::as_str),
+                vb.get(id).map_or("–", String::as_str),
+            );
+            if x != y {
+                claim_rows.push(format!("| {exp} | `{id}` | {x} | {y} |"));
+            }
+        }
+    }
+    d.verdicts_changed = claim_rows.len();
+    writeln!(
+        md,
+        "\n## Claims\n\n{} verdict(s) changed.\n",
+        d.verdicts_changed
+    )
+    .expect("string");
+    if !claim_rows.is_empty() {
+        md.push_str("| experiment | claim | verdict a | verdict b |\n|---|---|---|---|\n");
+        for r in &claim_rows {
+            writeln!(md, "{r}").expect("string");
+        }
+    }
+
+    // 3. Table cells.
+    md.push_str("\n## Tables\n\n");
+    let mut any = false;
+    for file in fa.iter().chain(fb.iter().filter(|f| !fa.contains(f))) {
+        if file.ends_with("/digests.csv") {
+            continue;
+        }
+        let (ta, tb) = (
+            if fa.contains(file) {
+                parse_csv(&a.read(file)?)
+            } else {
+                Vec::new()
+            },
+            if fb.contains(file) {
+                parse_csv(&b.read(file)?)
+            } else {
+                Vec::new()
+            },
+        );
+        if ta.is_empty() || tb.is_empty() {
+            writeln!(
+                md,
+                "- `{file}`: only in {}",
+                if ta.is_empty() { "b" } else { "a" }
+            )
+            .expect("string");
+            any = true;
+            continue;
+        }
+        let (ha, hb) = (&ta[0], &tb[0]);
+        let mut changes = Vec::new();
+        let mut max_rel: f64 = 0.0;
+        for (r, (ra, rb)) in ta.iter().zip(&tb).enumerate().skip(1) {
+            for (c, name) in ha.iter().enumerate() {
+                let Some(cb) = hb.iter().position(|n| n == name) else {
+                    continue;
+                };
+                let (x, y) = (
+                    ra.get(c).map_or("", String::as_str),
+                    rb.get(cb).map_or("", String::as_str),
+                );
+                if x == y {
+                    continue;
+                }
+                if let (Ok(p), Ok(q)) = (x.parse::<f64>(), y.parse::<f64>()) {
+                    let rel = (q - p).abs() / p.abs().max(q.abs()).max(f64::MIN_POSITIVE);
+                    max_rel = max_rel.max(rel);
+                    changes.push(format!(
+                        "row {r}, `{name}`: {x} → {y} (Δ {:+.3e}, {:.2} %)",
+                        q - p,
+                        100.0 * rel
+                    ));
+                } else {
+                    changes.push(format!("row {r}, `{name}`: `{x}` → `{y}`"));
+                }
+            }
+        }
+        let shape = ta.len() != tb.len() || ha != hb;
+        if changes.is_empty() && !shape {
+            continue;
+        }
+        any = true;
+        d.cells_changed += changes.len();
+        write!(md, "- `{file}`: {} cell(s) changed", changes.len()).expect("string");
+        if max_rel > 0.0 {
+            write!(md, ", largest numeric change {:.2} %", 100.0 * max_rel).expect("string");
+        }
+        if shape {
+            write!(
+                md,
+                "; shape {}×{} → {}×{}",
+                ta.len() - 1,
+                ha.len(),
+                tb.len() - 1,
+                hb.len()
+            )
+            .expect("string");
+        }
+        md.push('\n');
+        for c in changes.iter().take(8) {
+            writeln!(md, "  - {c}").expect("string");
+        }
+        if changes.len() > 8 {
+            writeln!(md, "  - … {} more", changes.len() - 8).expect("string");
+        }
+    }
+    if !any {
+        md.push_str("Every table cell identical.\n");
+    }
+    d.markdown = md;
+    Ok(d)
+}
+
+fn short(s: &str) -> &str {
+    &s[..s.len().min(12)]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_fields_with_quotes_and_commas() {
+        let rows = parse_csv("a,b,c\nx,\"[1, 2] / 3\",\"say \"\"hi\"\"\"\n");
+        assert_eq!(rows[1], vec!["x", "[1, 2] / 3", "say \"hi\""]);
+    }
+}

@@ -1,0 +1,132 @@
+//! `[[claim]]`: a statement of the paper, where it is, what it says in numbers, and the checks
+//! that decide on the run's own artifacts whether it holds (evaluated by `report::claims`).
+//!
+//! ```toml
+//! [[claim]]
+//! id = "pt_faster_than_mfrl"
+//! says = "MBRL+PT outperformed MFRL in terms of walking speed"
+//! at = "§5.2, Table comp_benchmark"
+//! paper = "0.26 vs 0.003 m/s (means)"
+//! [[claim.check]]
+//! test = "greater"
+//! a = { stage = "eval_pt", column = "speed_m_s" }
+//! b = { stage = "eval_mfrl", column = "speed_m_s" }
+//! ```
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::input::value::Name;
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClaimSpec {
+    pub id: Name,
+    /// The paper's words, quoted short.
+    pub says: String,
+    /// Where in the paper (section, figure or table).
+    pub at: String,
+    /// The paper's figure as it prints it.
+    pub paper: String,
+    /// Why the run cannot decide this claim (e.g. a metric defined differently); the checks,
+    /// if any, are still shown.
+    pub not_comparable: Option<String>,
+    #[serde(default, rename = "check")]
+    pub checks: Vec<CheckSpec>,
+}
+
+/// The tests a check can make. Each decides `holds`, `fails` or `inconclusive` (the direction
+/// holds but the 95 % interval does not exclude the other side).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Test {
+    /// `a`'s statistic within `tolerance` (absolute) or `rel_tolerance` of `expected`.
+    Value,
+    /// `a` and `b` within `tolerance` of each other (or `rel_tolerance` × |b|).
+    Close,
+    /// `a` > `b` (difference of the statistics, bootstrap interval above 0).
+    Greater,
+    /// `a` < `b`.
+    Less,
+    /// `a` > `threshold`.
+    Above,
+    /// `a` < `threshold`.
+    Below,
+    /// The mean of `a` at each value of column `x` rises (each step ≥ −`tolerance`).
+    Increasing,
+    /// ... falls (each step ≤ `tolerance`).
+    Decreasing,
+    /// ... stays within a band of width `tolerance` over `x_range`.
+    Flat,
+}
+
+impl Test {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Test::Value => "value",
+            Test::Close => "close",
+            Test::Greater => "greater",
+            Test::Less => "less",
+            Test::Above => "above",
+            Test::Below => "below",
+            Test::Increasing => "increasing",
+            Test::Decreasing => "decreasing",
+            Test::Flat => "flat",
+        }
+    }
+
+    pub fn is_trend(self) -> bool {
+        matches!(self, Test::Increasing | Test::Decreasing | Test::Flat)
+    }
+
+    pub fn needs_b(self) -> bool {
+        matches!(self, Test::Close | Test::Greater | Test::Less)
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckSpec {
+    /// What this part of the claim is ("at 1 s", "stability"); shown when a claim holds in part.
+    pub part: Option<String>,
+    pub test: Spanned<Test>,
+    pub a: MetricSpec,
+    pub b: Option<MetricSpec>,
+    pub expected: Option<f64>,
+    pub tolerance: Option<f64>,
+    pub rel_tolerance: Option<f64>,
+    pub threshold: Option<f64>,
+    /// Trend tests: the column along which `a` rises or falls.
+    pub x: Option<Spanned<String>>,
+    /// Flat: the x interval (inclusive) the band covers (default: all).
+    pub x_range: Option<[f64; 2]>,
+}
+
+/// A set of numbers from the run: column `column` of stage `stage`'s table `file` (default
+/// `table`), over the grid points matching `only`, the rows matching `rows` (column = value),
+/// one value per distinct computation and row; `stat` of them is what a test compares.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetricSpec {
+    pub stage: Spanned<String>,
+    pub file: Option<Spanned<String>>,
+    pub column: Spanned<String>,
+    pub only: Option<Spanned<BTreeMap<String, String>>>,
+    pub rows: Option<Spanned<BTreeMap<String, f64>>>,
+    #[serde(default)]
+    pub stat: Stat,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stat {
+    /// The mean, with its stratified bootstrap interval.
+    #[default]
+    Mean,
+    /// The largest value (the best agent); a point, no interval.
+    Max,
+    /// The smallest value; a point, no interval.
+    Min,
+}

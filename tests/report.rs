@@ -1,0 +1,187 @@
+//! The report a reviewer reads (issue 13): the claims table of the quick profile, its
+//! bit-identity across renders, `softq diff` and `reproduce --check` against a reference.
+
+mod common;
+
+use std::path::Path;
+
+use common::{repo, scratch, softq, stderr, stdout};
+
+/// REPORT.md's claims section: from `## Claims` to the experiments table.
+fn claims_section(report: &str) -> String {
+    let start = report.find("## Claims").expect("a claims section");
+    let end = report
+        .find("## Experiments")
+        .expect("an experiments section");
+    report[start..end].trim().to_string()
+}
+
+/// Every rendered CSV and Markdown file under `results/` (not the cache), with its bytes.
+fn rendered(results: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    for exp in std::fs::read_dir(results).unwrap().flatten() {
+        if exp.file_name() == "cache" || !exp.path().is_dir() {
+            continue;
+        }
+        for f in std::fs::read_dir(exp.path()).unwrap().flatten() {
+            out.push((
+                f.path().display().to_string(),
+                std::fs::read(f.path()).unwrap(),
+            ));
+        }
+    }
+    out.push((
+        "REPORT.md".into(),
+        std::fs::read(results.join("REPORT.md")).unwrap(),
+    ));
+    out.sort();
+    out
+}
+
+fn copy_tables(from: &Path, to: &Path) {
+    for exp in std::fs::read_dir(from).unwrap().flatten() {
+        if exp.file_name() == "cache" || !exp.path().is_dir() {
+            continue;
+        }
+        let dest = to.join(exp.file_name());
+        std::fs::create_dir_all(&dest).unwrap();
+        for f in std::fs::read_dir(exp.path()).unwrap().flatten() {
+            std::fs::copy(f.path(), dest.join(f.file_name())).unwrap();
+        }
+    }
+}
+
+#[test]
+fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
+    let dir = scratch("report");
+    let results = dir.join("results");
+    let out = softq(&dir, &["reproduce", "--profile", "quick", "--jobs", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let report = std::fs::read_to_string(results.join("REPORT.md")).unwrap();
+    let claims = claims_section(&report);
+    // Every experiment with claims shows up, every claim gets one of the four verdicts.
+    for id in [
+        "stable_from_200_to_2000",
+        "dnn_beats_lstm_at_1s",
+        "expert_speed",
+        "pt_faster_than_mfrl",
+        "mbrl_return_180",
+        "sac_solves_point_mass",
+        "inverse_kinematics_exact",
+    ] {
+        assert!(
+            claims.contains(&format!("`{id}`")),
+            "{id} missing:\n{claims}"
+        );
+    }
+    assert!(claims.contains("**not comparable**: eq. 12"), "{claims}");
+    insta::assert_snapshot!("report_quick_claims", claims);
+
+    // A second render from the cache is bit-identical (bootstrap streams seeded from the spec).
+    let before = rendered(&results);
+    let out = softq(&dir, &["report", "--profile", "quick"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(before == rendered(&results), "a second render differs");
+
+    // The run against a copy of itself: nothing differs, --check passes.
+    let reference = dir.join("reference");
+    copy_tables(&results, &reference);
+    let reference_arg = reference.to_str().unwrap();
+    let out = softq(&dir, &["diff", reference_arg]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(text.contains(" 0 differ."), "{text}");
+    assert!(text.contains("0 verdict(s) changed"), "{text}");
+    assert!(text.contains("Every table cell identical."), "{text}");
+    let out = softq(
+        &dir,
+        &[
+            "reproduce",
+            "--profile",
+            "quick",
+            "--check",
+            "--reference",
+            reference_arg,
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stdout(&out).contains("identical to the reference"));
+
+    // The default reference is the results folder as committed (`git:HEAD`).
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .current_dir(&dir)
+            .args(["-c", "user.name=softq", "-c", "user.email=softq@localhost"])
+            .args(args)
+            .output()
+    };
+    if git(&["init", "-q"]).is_ok_and(|o| o.status.success()) {
+        std::fs::write(dir.join(".gitignore"), "results/cache/\n").unwrap();
+        assert!(git(&["add", "results", ".gitignore"])
+            .unwrap()
+            .status
+            .success());
+        assert!(git(&["commit", "-qm", "reference"])
+            .unwrap()
+            .status
+            .success());
+        let out = softq(&dir, &["diff"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let text = stdout(&out);
+        assert!(
+            text.contains("at git `HEAD`") && text.contains(" 0 differ."),
+            "{text}"
+        );
+    } else {
+        eprintln!("git is not available: the git:HEAD reference is not tested here");
+    }
+
+    // One spec value changed in a scratch copy of the experiments: the walk's stage differs,
+    // its tables change, and --check fails with exit code 1.
+    let experiments = dir.join("experiments");
+    std::fs::create_dir_all(&experiments).unwrap();
+    for f in std::fs::read_dir(repo().join("experiments"))
+        .unwrap()
+        .flatten()
+    {
+        std::fs::copy(f.path(), experiments.join(f.file_name())).unwrap();
+    }
+    let walk = experiments.join("expert_walk.toml");
+    let text = std::fs::read_to_string(&walk).unwrap();
+    let changed = text.replace(
+        "\"stage.walk.duration\" = 2.0",
+        "\"stage.walk.duration\" = 1.5",
+    );
+    assert_ne!(changed, text);
+    std::fs::write(&walk, changed).unwrap();
+    let exp_arg = experiments.to_str().unwrap();
+    let out = softq(
+        &dir,
+        &[
+            "--experiments",
+            exp_arg,
+            "reproduce",
+            "--profile",
+            "quick",
+            "--check",
+            "--reference",
+            reference_arg,
+        ],
+    );
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(
+        text.contains("| expert_walk | walk |") && text.contains("different config"),
+        "{text}"
+    );
+    assert!(
+        text.contains("`expert_walk/benchmark_expert.csv`"),
+        "{text}"
+    );
+    assert!(
+        stderr(&out).contains("reproduce --check"),
+        "{}",
+        stderr(&out)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
