@@ -247,7 +247,7 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
     d.stages_changed = stage_rows.len();
     writeln!(
         md,
-        "## Stages\n\n{} stage(s) identical, {} differ.\n",
+        "## Stages\n\n{} stage instance(s) (stage × grid point) identical, {} differ.\n",
         equal, d.stages_changed
     )
     .expect("string");
