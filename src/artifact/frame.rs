@@ -108,7 +108,10 @@ impl Frame {
             .with_compression(ParquetCompression::Uncompressed)
             .finish(&mut df)
             .map_err(|e| polars_error(&pq, e))?;
-        self.write_csv(&dir.join(format!("{stem}.csv")))
+        super::fault_point();
+        self.write_csv(&dir.join(format!("{stem}.csv")))?;
+        super::fault_point();
+        Ok(())
     }
 
     /// Writes only a CSV file (full precision, shortest round-trip representation).

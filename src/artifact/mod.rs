@@ -78,6 +78,32 @@ pub fn combined_digest(files: &BTreeMap<String, String>) -> String {
     hex(&h.finalize())
 }
 
+/// Testing aid for the fault-injection test (`tests/faults.rs`): with `SOFTQ_FAULT_AT=k` the
+/// process aborts — no unwinding, no cleanup, as `kill -9` would — at the k-th fault point it
+/// passes: inside atomic writes, between the files of a table, before a stage's commit.
+/// Without the variable this is one relaxed load.
+pub fn fault_point() {
+    use std::sync::atomic::Ordering;
+    static AT: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
+    let at = *AT.get_or_init(|| {
+        std::env::var("SOFTQ_FAULT_AT")
+            .ok()
+            .and_then(|v| v.parse().ok())
+    });
+    if let Some(k) = at {
+        if FAULT_POINTS.fetch_add(1, Ordering::SeqCst) + 1 == k {
+            std::process::abort();
+        }
+    }
+}
+
+static FAULT_POINTS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Fault points passed so far (counted only under `SOFTQ_FAULT_AT`).
+pub fn fault_points_passed() -> usize {
+    FAULT_POINTS.load(std::sync::atomic::Ordering::SeqCst)
+}
+
 /// Writes a file atomically: into `<path>.tmp`, then renamed over `path`.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     if let Some(parent) = path.parent() {
@@ -90,5 +116,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             .unwrap_or_default()
     ));
     fs::write(&tmp, bytes).ctx(|| format!("writing {}", tmp.display()))?;
+    fault_point();
     fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
 }

@@ -208,7 +208,9 @@ impl Store {
         };
         let text = toml::to_string(&manifest).expect("manifests serialise");
         let path = tmp.join(MANIFEST);
+        crate::artifact::fault_point();
         fs::write(&path, text).ctx(|| format!("writing {}", path.display()))?;
+        crate::artifact::fault_point();
         let dest = self.dir_of(node);
         fs::rename(tmp, &dest).ctx(|| format!("committing {}", dest.display()))?;
         Ok(manifest)

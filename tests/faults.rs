@@ -1,0 +1,132 @@
+//! Nothing lost under faults (issue 14): the quick profile of every experiment, killed at many
+//! points — by SIGKILL at seeded random moments and by an abort at seeded random fault points
+//! inside artifact writes and commits — and resumed each time, ends with the digests of an
+//! uninterrupted run and no temporary files left behind.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{digests, repo, scratch};
+
+fn reproduce(dir: &Path, fault_at: Option<usize>) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
+    cmd.current_dir(repo())
+        .arg("--results")
+        .arg(dir.join("results"))
+        .arg("--figures")
+        .arg(dir.join("figures"))
+        .args(["reproduce", "--profile", "quick", "--jobs", "2"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    if let Some(k) = fault_at {
+        cmd.env("SOFTQ_FAULT_AT", k.to_string());
+    }
+    cmd
+}
+
+/// Temporary files or folders anywhere under `dir` (`.tmp-<hash>` stage folders, `*.tmp`).
+fn strays(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    fn walk(d: &Path, out: &mut Vec<String>) {
+        for e in std::fs::read_dir(d).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if name.starts_with(".tmp-") || name.ends_with(".tmp") || name.contains(".tmp.") {
+                out.push(e.path().display().to_string());
+            }
+            if e.path().is_dir() {
+                walk(&e.path(), out);
+            }
+        }
+    }
+    walk(dir, &mut out);
+    out
+}
+
+/// A small xorshift generator: the kill points are seeded, so a failure can be replayed.
+struct Rng(u64);
+impl Rng {
+    fn below(&mut self, n: u64) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0 % n.max(1)
+    }
+}
+
+#[test]
+fn killed_anywhere_the_run_resumes_to_the_same_bits() {
+    // The uninterrupted run: its digests, its wall time and how many fault points it passes.
+    let reference = scratch("faults-reference");
+    let start = Instant::now();
+    let out = reproduce(&reference, Some(0)).output().unwrap();
+    let wall = start.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{err}");
+    let points: usize = err
+        .lines()
+        .find_map(|l| l.strip_prefix("fault points passed: "))
+        .expect("the count of fault points")
+        .parse()
+        .unwrap();
+    let want = digests(&reference.join("results"));
+    assert!(
+        want.len() >= 10 && points >= 50,
+        "{} stages, {points} points",
+        want.len()
+    );
+
+    let dir = scratch("faults");
+    let mut rng = Rng(0x5eed_2026_1215);
+    let (mut kills, mut aborts, mut runs, mut rounds) = (0, 0, 0, 0);
+    while kills + aborts < 20 {
+        // One event: an abort at a random fault point, or SIGKILL at a random moment.
+        runs += 1;
+        let finished = if rng.below(2) == 0 {
+            let k = 1 + rng.below(points as u64) as usize;
+            let out = reproduce(&dir, Some(k)).output().unwrap();
+            if !out.status.success() {
+                aborts += 1;
+            }
+            out.status.success()
+        } else {
+            let mut child = reproduce(&dir, None).spawn().unwrap();
+            // Within the first half of a full run's time: most resumed runs have work left.
+            let after = Duration::from_millis(rng.below(wall.as_millis() as u64 / 2 + 1));
+            std::thread::sleep(after);
+            let done = child.try_wait().unwrap().is_some_and(|s| s.success());
+            if !done {
+                child.kill().unwrap(); // SIGKILL
+                kills += 1;
+            }
+            child.wait().unwrap();
+            done
+        };
+        if finished {
+            // A round ended in a complete run: it must equal the reference; start over.
+            assert_eq!(digests(&dir.join("results")), want, "round {rounds}");
+            assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
+            rounds += 1;
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).unwrap();
+        }
+    }
+    // Resume the last round to the end.
+    runs += 1;
+    let out = reproduce(&dir, None).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(digests(&dir.join("results")), want);
+    assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
+    eprintln!(
+        "{kills} SIGKILLs and {aborts} aborts at fault points ({points} points per run), \
+         {runs} runs, {rounds} rounds completed before the last; digests equal"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&reference);
+}
