@@ -79,6 +79,10 @@ pub enum Command {
         file: PathBuf,
         #[command(flatten)]
         spec: SpecArgs,
+        /// Instead, print a script that submits the stages to run to a cluster: `slurm` (one
+        /// job array per dependency wave, `afterok` between waves, then a job that renders).
+        #[arg(long, value_name = "SCHEDULER")]
+        emit: Option<String>,
     },
     /// Run experiments and render their tables and figures.
     Run {
@@ -88,6 +92,11 @@ pub enum Command {
         spec: SpecArgs,
         #[command(flatten)]
         exec: ExecArgs,
+        /// Run exactly this one stage of the plan (a hash or a unique prefix of one), whose
+        /// inputs must be in the store; nothing is rendered. What a cluster job runs: no lock
+        /// on the results folder, one lock per stage, so jobs on a shared folder run side by side.
+        #[arg(long, value_name = "HASH")]
+        stage: Option<String>,
     },
     /// Run every experiment in the experiments folder, then write the report.
     Reproduce {
@@ -293,8 +302,30 @@ pub fn execute(cli: &Cli) -> Result<()> {
     match &cli.command {
         Command::List => list(cli),
         Command::Check { files, spec } => check(files, spec),
-        Command::Plan { file, spec } => plan(cli, file, spec),
-        Command::Run { files, spec, exec } => {
+        Command::Plan { file, spec, emit } => match emit.as_deref() {
+            None => plan(cli, file, spec),
+            Some("slurm") => emit_slurm(cli, file, spec),
+            Some(other) => Err(InputError::bare(format!(
+                "--emit: unknown scheduler `{other}`, expected `slurm`"
+            ))
+            .into()),
+        },
+        Command::Run {
+            files,
+            spec,
+            exec,
+            stage: Some(hash),
+        } => {
+            let _ = exec;
+            let experiments = load_all(files, &spec.profile, &spec.sets)?;
+            run_one_stage(cli, &experiments, hash)
+        }
+        Command::Run {
+            files,
+            spec,
+            exec,
+            stage: None,
+        } => {
             let experiments = load_all(files, &spec.profile, &spec.sets)?;
             run_and_render(cli, experiments, exec, false)
         }
@@ -425,6 +456,150 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     if !training.is_empty() {
         print_training_estimate(&training);
     }
+    Ok(())
+}
+
+/// `run --stage HASH`: the one stage, under a lock of its own (a job that finds it locked waits,
+/// then finds it committed), its inputs already in the store.
+fn run_one_stage(cli: &Cli, experiments: &[Experiment], hash: &str) -> Result<()> {
+    let plan = Plan::build(experiments);
+    let matches: Vec<&crate::plan::Node> = plan
+        .nodes
+        .iter()
+        .filter(|n| n.hash.starts_with(hash))
+        .collect();
+    let node = match matches.as_slice() {
+        [one] => *one,
+        [] => {
+            return Err(InputError::bare(format!(
+            "--stage {hash}: no stage of this plan has that hash, expected one `softq plan` lists"
+        ))
+            .into())
+        }
+        _ => {
+            return Err(InputError::bare(format!(
+                "--stage {hash}: {} stages start with it, expected a longer prefix",
+                matches.len()
+            ))
+            .into())
+        }
+    };
+    let store = Store::new(&cli.results);
+    for (role, input) in &node.inputs {
+        let input = plan.node(input).expect("inputs are planned");
+        if !store.has(input) {
+            return Err(InputError::bare(format!(
+                "--stage {}: input `{role}` ({} {}) is not in {}, expected it computed first (its job must end before this one starts)",
+                node.short(),
+                input.kind(),
+                input.short(),
+                store.cache().display()
+            ))
+            .into());
+        }
+    }
+    let _lock = Lock::acquire_stage(&store, node)?;
+    let progress = |line: String| eprintln!("{line}");
+    let (manifest, cached) = runner::execute(&store, &plan, node, &progress)?;
+    println!(
+        "{} {} {}: {} (digest {})",
+        node.kind(),
+        node.short(),
+        node.users[0],
+        if cached { "cached" } else { "computed" },
+        &manifest.digest[..16]
+    );
+    Ok(())
+}
+
+/// `plan --emit slurm`: a bash script that submits the uncached stages as one job array per
+/// dependency wave (a stage's wave is one more than its latest uncached input's), each wave
+/// `afterok` on the one before, then one job that renders the experiment. Paths are the ones
+/// of this invocation, so run the script from the same folder on a shared file system. Job
+/// commands are POSIX sh (`sbatch --wrap` runs `/bin/sh`): the wave's hashes are the positional
+/// parameters, shifted by the array index.
+fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
+    let experiments = load_all(&[file.to_path_buf()], &spec.profile, &spec.sets)?;
+    let plan = Plan::build(&experiments);
+    let store = Store::new(&cli.results);
+    let mut wave: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
+    let mut waves: Vec<Vec<&crate::plan::Node>> = Vec::new();
+    for node in plan.nodes.iter().filter(|n| !store.has(n)) {
+        // Nodes come in dependency order: every input's wave is known.
+        let w = node
+            .inputs
+            .iter()
+            .filter_map(|(_, h)| wave.get(h.as_str()))
+            .map(|w| w + 1)
+            .max()
+            .unwrap_or(0);
+        wave.insert(&node.hash, w);
+        if waves.len() <= w {
+            waves.resize(w + 1, Vec::new());
+        }
+        waves[w].push(node);
+    }
+    let quote = |s: &str| format!("'{}'", s.replace('\'', "'\\''"));
+    let mut args = vec![
+        "--results".to_string(),
+        quote(&cli.results.display().to_string()),
+        "--figures".to_string(),
+        quote(&cli.figures.display().to_string()),
+        "run".to_string(),
+        quote(&file.display().to_string()),
+        "--profile".to_string(),
+        spec.profile.clone(),
+    ];
+    for set in &spec.sets {
+        args.push("--set".to_string());
+        args.push(quote(set));
+    }
+    let args = args.join(" ");
+    let mut s = String::new();
+    use std::fmt::Write as _;
+    writeln!(
+        s,
+        "#!/usr/bin/env bash\n# softq plan {} --profile {} --emit slurm: {} stage(s) to run in {} wave(s).\n\
+         # Submit from this folder on a shared file system: `bash this-script`. Set SOFTQ to the\n\
+         # binary, SBATCH_ARGS for partition, time and memory (e.g. \"--partition=cpu --time=24:00:00\"),\n\
+         # CPUS for the threads of each stage (results do not depend on it).\n\
+         set -euo pipefail\nSOFTQ=${{SOFTQ:-softq}}\nCPUS=${{CPUS:-2}}\nSBATCH_ARGS=${{SBATCH_ARGS:-}}\nprev=\"\"",
+        file.display(),
+        spec.profile,
+        wave.len(),
+        waves.len()
+    )
+    .expect("string");
+    for (w, nodes) in waves.iter().enumerate() {
+        let hashes: Vec<&str> = nodes.iter().map(|n| &n.hash[..16]).collect();
+        writeln!(
+            s,
+            "\n# wave {}: {} stage(s): {}",
+            w + 1,
+            nodes.len(),
+            nodes
+                .iter()
+                .map(|n| format!("{} {}", n.kind(), n.short()))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+        .expect("string");
+        writeln!(
+            s,
+            "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-wave{} \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=softq-wave{}-%a.log \\\n  --wrap=\"set -- {}; shift \\$SLURM_ARRAY_TASK_ID; exec $SOFTQ --threads $CPUS {args} --stage \\$1\")",
+            w + 1,
+            nodes.len() - 1,
+            w + 1,
+            hashes.join(" ")
+        )
+        .expect("string");
+    }
+    writeln!(
+        s,
+        "\n# every stage done: render the tables and figures\nsbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-render \\\n  --output=softq-render.log --wrap=\"exec $SOFTQ {args}\""
+    )
+    .expect("string");
+    print!("{s}");
     Ok(())
 }
 

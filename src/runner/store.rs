@@ -223,6 +223,18 @@ pub struct Lock {
 }
 
 impl Lock {
+    /// The lock of one stage (`cache/<kind>/.lock-<hash>`), waited for: two cluster jobs that
+    /// race to the same stage compute it once; the folder-wide lock is not taken.
+    pub fn acquire_stage(store: &Store, node: &Node) -> Result<Lock> {
+        let dir = store.cache().join(node.kind());
+        fs::create_dir_all(&dir).ctx(|| format!("creating {}", dir.display()))?;
+        let path = dir.join(format!(".lock-{}", node.hash));
+        let file = File::create(&path).ctx(|| format!("creating {}", path.display()))?;
+        file.lock()
+            .map_err(|e| Error::io(format!("locking {}", path.display()), e))?;
+        Ok(Lock { _file: file })
+    }
+
     pub fn acquire(results: &Path) -> Result<Lock> {
         fs::create_dir_all(results).ctx(|| format!("creating {}", results.display()))?;
         let path = results.join(".lock");

@@ -1,0 +1,117 @@
+//! `plan --emit slurm` end to end without a cluster: a stand-in `sbatch` on PATH runs each
+//! submitted job array's tasks in order (waves are submitted in dependency order, so `afterok`
+//! holds), and the digests equal a local run's. The real Slurm test is not done yet (issue 14).
+
+mod common;
+
+use std::os::unix::fs::PermissionsExt;
+use std::process::Command;
+
+use common::{digests, repo, scratch, softq, stderr, stdout};
+
+/// Runs `--wrap` once per index of `--array=0-N` (or once), SLURM_ARRAY_TASK_ID set; prints a
+/// job id like `sbatch --parsable`; logs every submission.
+const FAKE_SBATCH: &str = r#"#!/usr/bin/env bash
+set -euo pipefail
+array=""; wrap=""; dep=""
+for a in "$@"; do
+  case "$a" in
+    --array=*) array="${a#--array=}" ;;
+    --wrap=*) wrap="${a#--wrap=}" ;;
+    --dependency=*) dep="${a#--dependency=}" ;;
+  esac
+done
+n=0; if [ -f "$SBATCH_LOG" ]; then n=$(wc -l < "$SBATCH_LOG"); fi
+echo "job $n array=${array:-none} dependency=${dep:-none}" >> "$SBATCH_LOG"
+if [ -n "$array" ]; then
+  for i in $(seq "${array%-*}" "${array#*-}"); do SLURM_ARRAY_TASK_ID=$i sh -c "$wrap" >&2; done
+else
+  sh -c "$wrap" >&2
+fi
+echo "$n"
+"#;
+
+#[test]
+fn the_emitted_slurm_script_runs_every_stage_in_waves() {
+    let dir = scratch("slurm");
+    let spec = "experiments/gait_training.toml";
+    let out = softq(
+        &dir,
+        &["plan", spec, "--profile", "quick", "--emit", "slurm"],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let script = stdout(&out);
+    let waves = script.matches("# wave ").count();
+    assert!(
+        waves >= 4,
+        "data → fit → mbrl → pt → eval_pt is 5 waves:\n{script}"
+    );
+
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let sbatch = bin.join("sbatch");
+    std::fs::write(&sbatch, FAKE_SBATCH).unwrap();
+    std::fs::set_permissions(&sbatch, std::fs::Permissions::from_mode(0o755)).unwrap();
+    std::fs::write(dir.join("submit.sh"), &script).unwrap();
+    let log = dir.join("sbatch.log");
+    let out = Command::new("bash")
+        .arg(dir.join("submit.sh"))
+        .current_dir(repo())
+        .env(
+            "PATH",
+            format!("{}:{}", bin.display(), std::env::var("PATH").unwrap()),
+        )
+        .env("SOFTQ", env!("CARGO_BIN_EXE_softq"))
+        .env("CPUS", "1")
+        .env("SBATCH_LOG", &log)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let submissions = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(submissions.lines().count(), waves + 1, "{submissions}");
+    // Each wave after the first waits for the one before.
+    for (i, line) in submissions.lines().enumerate().skip(1) {
+        assert!(
+            line.ends_with(&format!("dependency=afterok:{}", i - 1)),
+            "{line}"
+        );
+    }
+    assert!(dir
+        .join("results/gait_training/comp_benchmark.csv")
+        .is_file());
+
+    // The same stages run locally give the same digests.
+    let local = scratch("slurm-local");
+    let out = softq(&local, &["run", spec, "--profile", "quick", "--jobs", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        digests(&dir.join("results")),
+        digests(&local.join("results"))
+    );
+
+    // A stage whose inputs are missing is refused, naming the input.
+    let fresh = scratch("slurm-fresh");
+    let last = script
+        .lines()
+        .rev()
+        .find_map(|l| l.strip_prefix("  --wrap=\"set -- "))
+        .and_then(|l| l.split(';').next())
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .to_string();
+    let out = softq(
+        &fresh,
+        &["run", spec, "--profile", "quick", "--stage", &last],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("is not in"), "{}", stderr(&out));
+    for d in [dir, local, fresh] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
