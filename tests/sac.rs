@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{csv_row, digest_lines, digests, scratch, softq, stderr};
+use common::{csv_row, digest_lines, digests, scratch, softq, stderr, stdout};
 
 #[test]
 fn quick_point_mass_run_snapshot_and_digest() {
@@ -145,4 +145,54 @@ fn plan_estimates_the_training_still_to_run_from_its_counts() {
         .unwrap_or_else(|| panic!("no estimate in {text}"));
     assert!(line.contains(" 701 SAC updates ("), "{line}");
     assert!(line.contains(" 0 simulator steps ("), "{line}");
+}
+
+/// A learning rate no one would choose makes SAC diverge: that stage stops with an error naming
+/// it, its grid point, the episode and the quantity; with --keep-going the other seed finishes.
+#[test]
+fn a_diverging_trial_fails_alone_with_a_clear_message() {
+    let spec = r#"
+[experiment]
+name = "diverge_fixture"
+title = "One trial with an absurd critic learning rate"
+reproduces = ["divergence handling"]
+
+[grid]
+"stage.sac.sac.lr_critic" = [1e-3, 1e38]
+
+[stage.sac]
+kind = "train"
+env = { kind = "point_mass" }
+sac = { batch = 16, widths = { critic_obs = [8, 8], critic_act = 8, critic_head = 4, actor_body = [8, 8], actor_branch = 4 } }
+schedule = { episodes = 4, max_steps = 20, warmup_steps = 20, eval_every = 1, append_last_action = true }
+
+[[table]]
+name = "summary"
+stage = "sac"
+"#;
+    let dir = scratch("sac_diverge");
+    let path = dir.join("diverge.toml");
+    std::fs::write(&path, spec).unwrap();
+    let out = softq(
+        &dir,
+        &["run", path.to_str().unwrap(), "--jobs", "2", "--keep-going"],
+    );
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("diverge_fixture/sac [stage.sac.sac.lr_critic=1e38]")
+            && err.contains("diverged at episode")
+            && (err.contains("is NaN") || err.contains("is inf")),
+        "{err}"
+    );
+    assert!(
+        stdout(&out).contains("2 stage(s): 1 computed"),
+        "{}",
+        stdout(&out)
+    );
+    assert_eq!(
+        digests(&dir.join("results")).len(),
+        1,
+        "the sane trial finished"
+    );
 }

@@ -84,6 +84,7 @@ fn train_point_mass(
         seed,
         &mut |_| {},
     )
+    .expect("the point mass does not diverge")
 }
 
 fn run() -> (Vec<super::train::EpisodeRecord>, Sac) {

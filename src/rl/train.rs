@@ -161,8 +161,39 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
+/// Training stopped on a non-finite number: where, and which quantity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Divergence {
+    /// 0-based episode and step within it.
+    pub episode: usize,
+    pub step: usize,
+    /// `observation`, `reward`, `critic loss`, `actor loss`, `temperature` or `action`.
+    pub quantity: &'static str,
+    pub value: f64,
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "diverged at episode {}, step {}: {} is {} (a learning rate too large, or an \
+             unstable environment; the weights are no longer finite from here on)",
+            self.episode + 1,
+            self.step + 1,
+            self.quantity,
+            self.value
+        )
+    }
+}
+
+/// The first non-finite value of `values`, if any.
+fn non_finite(values: &[f64]) -> Option<f64> {
+    values.iter().copied().find(|v| !v.is_finite())
+}
+
 /// Trains `agent` on `env`; `replay` may already hold transitions (post-training).
-/// `progress` sees every finished episode.
+/// `progress` sees every finished episode. Stops with a [`Divergence`] at the first
+/// non-finite action, observation, reward, loss or temperature: nothing after it means anything.
 pub fn train(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
@@ -171,7 +202,7 @@ pub fn train(
     cfg: &TrainConfig,
     seed: u64,
     progress: &mut dyn FnMut(&EpisodeRecord),
-) -> Vec<EpisodeRecord> {
+) -> Result<Vec<EpisodeRecord>, Divergence> {
     let mut episode_seeds = Stream::new(seed, "episodes");
     let mut eval_seeds = Stream::new(seed, "eval-episodes");
     let mut warmup = Stream::new(seed, "warmup");
@@ -193,8 +224,23 @@ pub fn train(
                     agent.act(&state, false).0
                 }
             });
+            let diverged = |quantity, value| Divergence {
+                episode,
+                step: k,
+                quantity,
+                value,
+            };
+            if let Some(v) = non_finite(&action) {
+                return Err(diverged("action", v));
+            }
             let step = env.step(&action);
             let r = reward.reward(&step, &action);
+            if let Some(v) = non_finite(&step.obs) {
+                return Err(diverged("observation", v));
+            }
+            if !r.is_finite() {
+                return Err(diverged("reward", r));
+            }
             let next = observe(&step.obs, &action, cfg.append_last_action);
             replay.push(&state, &action, r, &next, step.done);
             ret += r;
@@ -203,6 +249,15 @@ pub fn train(
             if env_steps >= cfg.warmup_steps {
                 for _ in 0..cfg.updates_per_step {
                     let s = agent.update(replay);
+                    if !s.critic_loss.is_finite() {
+                        return Err(diverged("critic loss", s.critic_loss));
+                    }
+                    if let Some(a) = s.actor_loss.filter(|a| !a.is_finite()) {
+                        return Err(diverged("actor loss", a));
+                    }
+                    if !s.alpha.is_finite() {
+                        return Err(diverged("temperature", s.alpha));
+                    }
                     critic.push(s.critic_loss);
                     if let Some(a) = s.actor_loss {
                         actor.push(a);
@@ -245,7 +300,7 @@ pub fn train(
         });
         progress(records.last().expect("just pushed"));
     }
-    records
+    Ok(records)
 }
 
 /// The episode (0-based) at which training converged: the first whose mean return over the

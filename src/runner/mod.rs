@@ -121,7 +121,8 @@ pub fn execute(
     attempt().map_err(|e| match e {
         Error::Input(_) => e,
         other => Error::Stage {
-            stage: format!("{} {}", node.kind(), node.short()),
+            // Kind, hash and the experiment, stage and grid point that reach it.
+            stage: format!("{} {} ({})", node.kind(), node.short(), node.users[0]),
             source: Box::new(other),
         },
     })

@@ -491,7 +491,8 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         &config.schedule,
         ctx.seed,
         &mut |r| (ctx.progress)(progress_line(r, episodes, start, updates0)),
-    );
+    )
+    .map_err(|d| Error::Failed(d.to_string()))?;
     let wall_s = start.elapsed().as_secs_f64();
 
     let mut episodes = Frame::new();
