@@ -78,8 +78,12 @@ impl SacConfig {
             self.lr_critic > 0.0 && self.lr_actor > 0.0 && self.lr_alpha > 0.0,
             "learning rates > 0",
         );
-        want(self.batch >= 1, "batch >= 1");
-        want(self.replay_capacity >= 1, "replay_capacity >= 1");
+        // Upper bounds keep absurd sizes from becoming allocation failures at run time.
+        want((1..=1 << 20).contains(&self.batch), "1 <= batch <= 1048576");
+        want(
+            (1..=1 << 24).contains(&self.replay_capacity),
+            "1 <= replay_capacity <= 16777216",
+        );
         want(self.policy_every >= 1, "policy_every >= 1");
         want(self.initial_alpha > 0.0, "initial_alpha > 0");
         want(
@@ -89,11 +93,12 @@ impl SacConfig {
         want(self.grad_clip.is_none_or(|c| c > 0.0), "grad_clip > 0");
         let w = &self.widths;
         want(
-            w.critic_obs.iter().chain(&w.actor_body).all(|&v| v >= 1)
-                && w.critic_act >= 1
-                && w.critic_head >= 1
-                && w.actor_branch >= 1,
-            "every width >= 1",
+            w.critic_obs
+                .iter()
+                .chain(&w.actor_body)
+                .chain([&w.critic_act, &w.critic_head, &w.actor_branch])
+                .all(|v| (1..=1 << 14).contains(v)),
+            "every width from 1 to 16384",
         );
         want(
             self.join == JoinKind::Concat || w.critic_obs[1] == w.critic_act,

@@ -257,6 +257,21 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         root.clone(),
     )))
     .map_err(|e| src.toml_error(&e))?;
+    // Each grid point is a set of resolved stages: a grid is bounded before it is expanded.
+    let size = axes
+        .iter()
+        .try_fold(1usize, |n, a| n.checked_mul(a.values.len()))
+        .filter(|&n| n <= MAX_GRID_POINTS);
+    if size.is_none() {
+        let sizes: Vec<String> = axes.iter().map(|a| a.values.len().to_string()).collect();
+        return Err(src.error(
+            axes.first().map(|a| a.span.clone()),
+            format!(
+                "the grid has {} points, expected at most {MAX_GRID_POINTS}",
+                sizes.join(" × ")
+            ),
+        ));
+    }
     let points = cartesian(&axes)
         .iter()
         .map(|assignment| resolve_point(&src, &root, &axes, assignment))
@@ -919,6 +934,9 @@ fn grid_axes<'i>(src: &Source, grid: Option<Val<'i>>) -> Result<Vec<Axis<'i>>, I
     axes.sort_by(|a, b| a.name.cmp(&b.name));
     Ok(axes)
 }
+
+/// The most grid points a spec may expand to (the paper's sweep has 9).
+const MAX_GRID_POINTS: usize = 100_000;
 
 /// Every combination of axis values (axis index, value); the last axis varies fastest.
 fn cartesian<'i>(axes: &[Axis<'i>]) -> Vec<Vec<(usize, Val<'i>)>> {
