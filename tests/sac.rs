@@ -196,3 +196,54 @@ stage = "sac"
         "the sane trial finished"
     );
 }
+
+/// A flipped byte in any file of a cached artifact — Parquet, safetensors, the manifest — is
+/// refused with the file named and exit code 2; restoring the byte makes the run pass again.
+#[test]
+fn corrupted_cache_files_are_refused_with_the_path() {
+    let dir = scratch("sac_corrupt");
+    let run = || {
+        softq(
+            &dir,
+            &[
+                "run",
+                "experiments/sac_point_mass.toml",
+                "--profile",
+                "quick",
+            ],
+        )
+    };
+    let out = run();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let cache = dir.join("results/cache/train");
+    let stage = std::fs::read_dir(&cache)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.join("manifest.toml").is_file())
+        .unwrap();
+    for file in [
+        "episodes.parquet",
+        "actor.safetensors",
+        "replay.safetensors",
+        "manifest.toml",
+    ] {
+        let path = stage.join(file);
+        let good = std::fs::read(&path).unwrap();
+        let mut bad = good.clone();
+        let at = bad.len() / 2;
+        bad[at] ^= 0x20;
+        std::fs::write(&path, &bad).unwrap();
+        let out = run();
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{file}: {err}");
+        // A flipped manifest may still parse: then the files it lists differ, and the error
+        // names the artifact's folder.
+        let named = err.contains(file)
+            || (file == "manifest.toml" && err.contains(&*stage.display().to_string()));
+        assert!(named, "{file}: {err}");
+        std::fs::write(&path, &good).unwrap();
+    }
+    let out = run();
+    assert!(out.status.success(), "{}", stderr(&out));
+}
