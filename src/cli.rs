@@ -61,6 +61,10 @@ pub struct ExecArgs {
     /// Testing aid: abort after this many stages were computed, as a kill would.
     #[arg(long, hide = true)]
     pub halt_after: Option<usize>,
+    /// Training stages save a checkpoint every N episodes (0: never); a stage restarted after
+    /// a kill continues from its last one, to the same bits.
+    #[arg(long, value_name = "N", default_value_t = runner::DEFAULT_CHECKPOINT_EVERY)]
+    pub checkpoint_every: usize,
 }
 
 #[derive(Subcommand, Debug)]
@@ -214,6 +218,7 @@ fn options(exec: &ExecArgs) -> RunOptions {
     let mut opts = RunOptions {
         keep_going: exec.keep_going,
         halt_after: exec.halt_after,
+        checkpoint_every: exec.checkpoint_every,
         ..RunOptions::default()
     };
     if let Some(j) = exec.jobs {
@@ -316,9 +321,8 @@ pub fn execute(cli: &Cli) -> Result<()> {
             exec,
             stage: Some(hash),
         } => {
-            let _ = exec;
             let experiments = load_all(files, &spec.profile, &spec.sets)?;
-            run_one_stage(cli, &experiments, hash)
+            run_one_stage(cli, &experiments, hash, exec.checkpoint_every)
         }
         Command::Run {
             files,
@@ -461,7 +465,12 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
 
 /// `run --stage HASH`: the one stage, under a lock of its own (a job that finds it locked waits,
 /// then finds it committed), its inputs already in the store.
-fn run_one_stage(cli: &Cli, experiments: &[Experiment], hash: &str) -> Result<()> {
+fn run_one_stage(
+    cli: &Cli,
+    experiments: &[Experiment],
+    hash: &str,
+    checkpoint_every: usize,
+) -> Result<()> {
     let plan = Plan::build(experiments);
     let matches: Vec<&crate::plan::Node> = plan
         .nodes
@@ -500,7 +509,7 @@ fn run_one_stage(cli: &Cli, experiments: &[Experiment], hash: &str) -> Result<()
     }
     let _lock = Lock::acquire_stage(&store, node)?;
     let progress = |line: String| eprintln!("{line}");
-    let (manifest, cached) = runner::execute(&store, &plan, node, &progress)?;
+    let (manifest, cached) = runner::execute(&store, &plan, node, &progress, checkpoint_every)?;
     println!(
         "{} {} {}: {} (digest {})",
         node.kind(),

@@ -70,6 +70,16 @@ impl Stream {
         Stream::new(seed, &format!("{name}/{index}"))
     }
 
+    /// How far the stream has run, in 32-bit words (with [`Stream::seek`]: checkpoints).
+    pub fn position(&self) -> u128 {
+        self.rng.get_word_pos()
+    }
+
+    /// Continues the stream from a [`Stream::position`].
+    pub fn seek(&mut self, position: u128) {
+        self.rng.set_word_pos(position);
+    }
+
     pub fn next_u64(&mut self) -> u64 {
         self.rng.next_u64()
     }

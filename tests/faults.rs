@@ -27,13 +27,15 @@ fn reproduce(dir: &Path, fault_at: Option<usize>) -> Command {
     cmd
 }
 
-/// Temporary files or folders anywhere under `dir` (`.tmp-<hash>` stage folders, `*.tmp`).
+/// Temporary files or folders anywhere under `dir` (`.tmp-<hash>` stage folders, `.ckpt-<hash>`
+/// checkpoints of committed stages, `*.tmp`).
 fn strays(dir: &Path) -> Vec<String> {
     let mut out = Vec::new();
     fn walk(d: &Path, out: &mut Vec<String>) {
         for e in std::fs::read_dir(d).into_iter().flatten().flatten() {
             let name = e.file_name().to_string_lossy().to_string();
-            if name.starts_with(".tmp-") || name.ends_with(".tmp") || name.contains(".tmp.") {
+            let temporary = name.starts_with(".tmp-") || name.starts_with(".ckpt-");
+            if temporary || name.ends_with(".tmp") || name.contains(".tmp.") {
                 out.push(e.path().display().to_string());
             }
             if e.path().is_dir() {

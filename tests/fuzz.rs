@@ -180,6 +180,9 @@ fn mutated_specs_and_robots_give_errors_never_panics() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A spec text and `--set` overrides.
+type Case = (String, Vec<String>);
+
 #[test]
 fn extreme_specs_are_refused_quickly() {
     let dir = scratch().join("extremes");
@@ -201,7 +204,7 @@ fn extreme_specs_are_refused_quickly() {
             )
         })
         .collect();
-    let cases: Vec<(&str, (String, Vec<String>), &str)> = vec![
+    let cases: Vec<(&str, Case, &str)> = vec![
         ("grid of 10^9 points", text(base.replacen("[grid]\n", &format!("[grid]\n{named}"), 1)), "expected at most 100000"),
         ("batch of 2^40", sac("batch = 1099511627776"), "batch <= 1048576"),
         ("replay of 2^40", sac("replay_capacity = 1099511627776"), "replay_capacity <= 16777216"),

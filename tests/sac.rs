@@ -247,3 +247,88 @@ fn corrupted_cache_files_are_refused_with_the_path() {
     let out = run();
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+const CHECKPOINTED: &str = r#"
+[experiment]
+name = "ckpt_fixture"
+title = "A training stage long enough for checkpoints"
+reproduces = ["checkpoint mechanics"]
+
+[stage.sac]
+kind = "train"
+env = { kind = "point_mass" }
+sac = { batch = 16, widths = { critic_obs = [8, 8], critic_act = 8, critic_head = 4, actor_body = [8, 8], actor_branch = 4 } }
+schedule = { episodes = 12, max_steps = 20, warmup_steps = 20, eval_every = 3, append_last_action = true }
+
+[[table]]
+name = "summary"
+stage = "sac"
+"#;
+
+/// `softq run` of the checkpoint fixture in `dir`, with a checkpoint cadence and optionally an
+/// abort at the k-th fault point.
+fn run_checkpointed(
+    dir: &std::path::Path,
+    every: &str,
+    fault: Option<usize>,
+) -> std::process::Output {
+    let spec = dir.join("ckpt.toml");
+    std::fs::write(&spec, CHECKPOINTED).unwrap();
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_softq"));
+    cmd.current_dir(common::repo())
+        .arg("--results")
+        .arg(dir.join("results"))
+        .arg("--figures")
+        .arg(dir.join("figures"))
+        .args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
+    if let Some(k) = fault {
+        cmd.env("SOFTQ_FAULT_AT", k.to_string());
+    }
+    cmd.output().unwrap()
+}
+
+/// A training stage killed inside its run resumes from its last checkpoint (every 2 of 12
+/// episodes here) and ends with the bits of an uninterrupted run, with or without checkpoints.
+#[test]
+fn a_killed_training_stage_resumes_from_its_checkpoint_bit_identically() {
+    let plain = scratch("ckpt_plain");
+    let out = run_checkpointed(&plain, "0", None);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let want = digests(&plain.join("results"));
+
+    // Checkpoints on, uninterrupted: the same bits, and no checkpoint left once committed.
+    // Its count of fault points sizes the kill below.
+    let with = scratch("ckpt_with");
+    let out = run_checkpointed(&with, "2", Some(0));
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(digests(&with.join("results")), want);
+    let left: Vec<_> = std::fs::read_dir(with.join("results/cache/train"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".ckpt-"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    let points: usize = stderr(&out)
+        .lines()
+        .find_map(|l| l.strip_prefix("fault points passed: "))
+        .unwrap()
+        .parse()
+        .unwrap();
+
+    // Killed at 80 % of those points (inside a late checkpoint), then resumed.
+    let dir = scratch("ckpt_killed");
+    let out = run_checkpointed(&dir, "2", Some(points * 4 / 5));
+    assert!(!out.status.success(), "the kill did not happen");
+    let out = run_checkpointed(&dir, "2", None);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    let at: usize = err
+        .lines()
+        .find_map(|l| l.split(" after episode ").nth(1))
+        .and_then(|l| l.split(' ').next())
+        .unwrap_or_else(|| panic!("no resume: {err}"))
+        .parse()
+        .unwrap();
+    assert!(at >= 4 && at.is_multiple_of(2) && at < 12, "{err}");
+    assert_eq!(digests(&dir.join("results")), want);
+}

@@ -425,6 +425,17 @@ impl Sac {
         crate::artifact::write_atomic(&dir.join("agent.toml"), text.as_bytes())
     }
 
+    /// Positions of the agent's policy and replay-sampling streams (checkpoints).
+    pub fn stream_positions(&self) -> [u128; 2] {
+        [self.policy.position(), self.replay.position()]
+    }
+
+    /// Continues both streams from [`Sac::stream_positions`].
+    pub fn seek_streams(&mut self, positions: [u128; 2]) {
+        self.policy.seek(positions[0]);
+        self.replay.seek(positions[1]);
+    }
+
     /// Loads an agent saved by [`Sac::save`]; its streams start from `seed`.
     pub fn load(dir: &Path, seed: u64) -> Result<Sac> {
         let path = dir.join("agent.toml");

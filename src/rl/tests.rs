@@ -83,6 +83,8 @@ fn train_point_mass(
         cfg,
         seed,
         &mut |_| {},
+        None,
+        None,
     )
     .expect("the point mass does not diverge")
 }

@@ -87,7 +87,7 @@ impl TrainConfig {
 }
 
 /// What one training episode recorded.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     pub episode: usize,
     pub episode_return: f64,
@@ -194,9 +194,37 @@ fn non_finite(values: &[f64]) -> Option<f64> {
     values.iter().copied().find(|v| !v.is_finite())
 }
 
+/// Where the loop stands between two episodes: with the agent and the replay buffer, all a
+/// resumed run needs to continue bit for bit (environments restart from their seed each
+/// episode, rewards reset).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LoopState {
+    /// Episodes done.
+    pub episodes: usize,
+    pub env_steps: usize,
+    /// Positions of the `episodes`, `eval-episodes` and `warmup` streams (decimal text: TOML
+    /// has no 128-bit integers).
+    pub streams: [String; 3],
+    pub records: Vec<EpisodeRecord>,
+}
+
+/// Saves the loop's state every `every()` episodes (the stage decides where and how).
+pub trait Checkpoint {
+    fn every(&self) -> usize;
+    fn save(
+        &mut self,
+        agent: &mut Sac,
+        replay: &Replay,
+        state: &LoopState,
+    ) -> crate::error::Result<()>;
+}
+
 /// Trains `agent` on `env`; `replay` may already hold transitions (post-training).
 /// `progress` sees every finished episode. Stops with a [`Divergence`] at the first
 /// non-finite action, observation, reward, loss or temperature: nothing after it means anything.
+/// With `resume` (and the agent and replay restored with it) the loop continues where that
+/// state was saved; `checkpoint` saves such states as it goes.
+#[allow(clippy::too_many_arguments)]
 pub fn train(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
@@ -205,13 +233,31 @@ pub fn train(
     cfg: &TrainConfig,
     seed: u64,
     progress: &mut dyn FnMut(&EpisodeRecord),
-) -> Result<Vec<EpisodeRecord>, Divergence> {
+    resume: Option<LoopState>,
+    mut checkpoint: Option<&mut dyn Checkpoint>,
+) -> Result<Vec<EpisodeRecord>, TrainError> {
     let mut episode_seeds = Stream::new(seed, "episodes");
     let mut eval_seeds = Stream::new(seed, "eval-episodes");
     let mut warmup = Stream::new(seed, "warmup");
     let mut records = Vec::with_capacity(cfg.episodes);
     let mut env_steps = 0usize;
-    for episode in 0..cfg.episodes {
+    let mut first = 0;
+    if let Some(state) = resume {
+        for (stream, pos) in [&mut episode_seeds, &mut eval_seeds, &mut warmup]
+            .into_iter()
+            .zip(&state.streams)
+        {
+            stream.seek(pos.parse().map_err(|_| {
+                TrainError::Checkpoint(crate::error::Error::failed(format!(
+                    "checkpoint stream position `{pos}` is not a number"
+                )))
+            })?);
+        }
+        first = state.episodes;
+        env_steps = state.env_steps;
+        records = state.records;
+    }
+    for episode in first..cfg.episodes {
         let start = Instant::now();
         let mut obs = env.reset(episode_seeds.next_u64());
         reward.reset();
@@ -234,15 +280,15 @@ pub fn train(
                 value,
             };
             if let Some(v) = non_finite(&action) {
-                return Err(diverged("action", v));
+                return Err(TrainError::Diverged(diverged("action", v)));
             }
             let step = env.step(&action);
             let r = reward.reward(&step, &action);
             if let Some(v) = non_finite(&step.obs) {
-                return Err(diverged("observation", v));
+                return Err(TrainError::Diverged(diverged("observation", v)));
             }
             if !r.is_finite() {
-                return Err(diverged("reward", r));
+                return Err(TrainError::Diverged(diverged("reward", r)));
             }
             let next = observe(&step.obs, &action, cfg.append_last_action);
             replay.push(&state, &action, r, &next, step.done);
@@ -253,13 +299,13 @@ pub fn train(
                 for _ in 0..cfg.updates_per_step {
                     let s = agent.update(replay);
                     if !s.critic_loss.is_finite() {
-                        return Err(diverged("critic loss", s.critic_loss));
+                        return Err(TrainError::Diverged(diverged("critic loss", s.critic_loss)));
                     }
                     if let Some(a) = s.actor_loss.filter(|a| !a.is_finite()) {
-                        return Err(diverged("actor loss", a));
+                        return Err(TrainError::Diverged(diverged("actor loss", a)));
                     }
                     if !s.alpha.is_finite() {
-                        return Err(diverged("temperature", s.alpha));
+                        return Err(TrainError::Diverged(diverged("temperature", s.alpha)));
                     }
                     critic.push(s.critic_loss);
                     if let Some(a) = s.actor_loss {
@@ -302,8 +348,36 @@ pub fn train(
             wall_s: start.elapsed().as_secs_f64(),
         });
         progress(records.last().expect("just pushed"));
+        if let Some(c) = checkpoint.as_deref_mut() {
+            let done = episode + 1;
+            if c.every() > 0 && done.is_multiple_of(c.every()) && done < cfg.episodes {
+                let state = LoopState {
+                    episodes: done,
+                    env_steps,
+                    streams: [&episode_seeds, &eval_seeds, &warmup]
+                        .map(|s| s.position().to_string()),
+                    records: records.clone(),
+                };
+                c.save(agent, replay, &state)
+                    .map_err(TrainError::Checkpoint)?;
+            }
+        }
     }
     Ok(records)
+}
+
+/// Why training stopped early.
+#[derive(Debug)]
+pub enum TrainError {
+    Diverged(Divergence),
+    /// A checkpoint could not be written or read.
+    Checkpoint(crate::error::Error),
+}
+
+impl From<Divergence> for TrainError {
+    fn from(d: Divergence) -> TrainError {
+        TrainError::Diverged(d)
+    }
 }
 
 /// The episode (0-based) at which training converged: the first whose mean return over the

@@ -29,6 +29,9 @@ pub struct RunOptions {
     pub halt_after: Option<usize>,
     /// Progress bar (on a terminal) instead of log lines.
     pub progress: bool,
+    /// Long stages save a checkpoint every this many episodes (0: never). Not part of any
+    /// hash: a resumed stage ends with the bits of an uninterrupted one.
+    pub checkpoint_every: usize,
 }
 
 impl Default for RunOptions {
@@ -37,6 +40,7 @@ impl Default for RunOptions {
             jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
             keep_going: false,
             halt_after: None,
+            checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
             progress: std::io::stderr().is_terminal(),
         }
     }
@@ -72,14 +76,32 @@ impl RunSummary {
 
 /// Runs one stage into the store (or checks its cached artifact). Inputs must be committed.
 /// Errors other than bad input (a corrupt artifact) come back as [`Error::Stage`] naming it.
+/// Episodes between checkpoints of a training stage by default: at the paper's budgets one
+/// costs about a second (agent, optimiser, a 16384-transition replay), ten episodes minutes.
+pub const DEFAULT_CHECKPOINT_EVERY: usize = 10;
+
 pub fn execute(
     store: &Store,
     plan: &Plan,
     node: &Node,
     progress: &(dyn Fn(String) + Sync),
+    checkpoint_every: usize,
 ) -> Result<(Manifest, bool)> {
     let attempt = || -> Result<(Manifest, bool)> {
+        let ckpt_dir = store
+            .cache()
+            .join(node.kind())
+            .join(format!(".ckpt-{}", node.hash));
+        let spent = || {
+            for dir in [ckpt_dir.clone(), ckpt_dir.with_extension("new")] {
+                if dir.exists() {
+                    let _ = std::fs::remove_dir_all(&dir);
+                }
+            }
+        };
         if store.has(node) {
+            // A kill between the commit and this cleanup leaves a spent checkpoint behind.
+            spent();
             return Ok((store.verify(node)?, true));
         }
         let tmp = store.temp_dir(node)?;
@@ -102,6 +124,10 @@ pub fn execute(
             seed: stage_seed(&node.hash),
             inputs,
             progress,
+            checkpoint: (checkpoint_every > 0).then(|| crate::stage::Checkpointing {
+                dir: ckpt_dir.clone(),
+                every: checkpoint_every,
+            }),
         };
         let start = Instant::now();
         let _running = crate::tensor::gemm::Running::start();
@@ -113,10 +139,9 @@ pub fn execute(
             let _ = std::fs::remove_dir_all(&tmp);
             return Err(e);
         }
-        Ok((
-            store.commit(node, &tmp, start.elapsed().as_secs_f64())?,
-            false,
-        ))
+        let manifest = store.commit(node, &tmp, start.elapsed().as_secs_f64())?;
+        spent();
+        Ok((manifest, false))
     };
     attempt().map_err(|e| match e {
         Error::Input(_) => e,
@@ -245,7 +270,7 @@ pub fn run(plan: &Plan, store: &Store, opts: &RunOptions) -> RunSummary {
                     let who = format!("{} {} {}", node.kind(), node.short(), node.users[0]);
                     let last = Mutex::new(Instant::now());
                     let report = |line: String| progress.stage_line(&who, &line, &last);
-                    let result = execute(store, plan, node, &report);
+                    let result = execute(store, plan, node, &report, opts.checkpoint_every);
                     let mut s = shared.lock().expect("runner state");
                     record(&mut s, plan, i, result, opts, &progress);
                     drop(s);

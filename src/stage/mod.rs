@@ -107,6 +107,17 @@ pub struct StageContext<'a> {
     /// Where a long stage says how far it is (one line; the runner shows it on its progress
     /// bar on a terminal, or prints it at most every 30 s otherwise).
     pub progress: &'a (dyn Fn(String) + Sync),
+    /// Where a long stage keeps its checkpoints, and how often (a runner setting, not part of
+    /// the stage hash); `None`: no checkpoints.
+    pub checkpoint: Option<Checkpointing>,
+}
+
+/// A stage's checkpoint folder (`cache/<kind>/.ckpt-<hash>`, replaced atomically by each
+/// save) and cadence (every `every` episodes, for `train`).
+#[derive(Debug, Clone)]
+pub struct Checkpointing {
+    pub dir: std::path::PathBuf,
+    pub every: usize,
 }
 
 impl StageContext<'_> {

@@ -28,9 +28,7 @@ use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig};
 use crate::rl::sac::{Sac, SacConfig};
-use crate::rl::train::{
-    episodes_to_convergence, steps_to_threshold, train, EpisodeRecord, Reward, TrainConfig,
-};
+use crate::rl::train::{episodes_to_convergence, steps_to_threshold, train, EpisodeRecord, Reward, TrainConfig, Checkpoint, LoopState, TrainError};
 use crate::robot::Robot;
 use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
 use crate::surrogate::env::SurrogateEnv;
@@ -453,11 +451,15 @@ fn load_replay(dir: &Path) -> Result<Replay> {
     Ok(r)
 }
 
-fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
-    let (mut env, mut reward) = build(&config.env, ctx)?;
-    let (obs_dim, act_dim) = config.agent_dims();
-    debug_assert_eq!(act_dim, env.action_dim(), "agent_dims follows the environment");
-    let (mut agent, mut replay) = match ctx.inputs.get("from").map(|i| &i.dir) {
+/// The agent and replay a training stage starts from: its `from` input's (post-training) or
+/// new ones.
+fn fresh_agent(
+    config: &TrainStageConfig,
+    ctx: &StageContext,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(Sac, Replay)> {
+    Ok(match ctx.inputs.get("from").map(|i| &i.dir) {
         Some(dir) => {
             let mut agent = Sac::load(dir, ctx.seed)?;
             if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim) {
@@ -479,10 +481,113 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
             Sac::new(obs_dim, act_dim, config.sac, ctx.seed),
             Replay::new(config.sac.replay_capacity, obs_dim, act_dim),
         ),
+    })
+}
+
+/// A checkpoint of a training stage: the agent (as `Sac::save`), its stream positions, the
+/// replay buffer and the loop's state; `loop.toml` is written last, so a folder with it is
+/// complete. Each save goes to `<dir>.new`, which then replaces `<dir>`.
+struct StageCheckpoint {
+    dir: std::path::PathBuf,
+    every: usize,
+}
+
+#[derive(Serialize, Deserialize)]
+struct LoopToml {
+    agent_streams: [String; 2],
+    state: LoopState,
+}
+
+impl Checkpoint for StageCheckpoint {
+    fn every(&self) -> usize {
+        self.every
+    }
+
+    fn save(&mut self, agent: &mut Sac, replay: &Replay, state: &LoopState) -> Result<()> {
+        let new = self.dir.with_extension("new");
+        if new.exists() {
+            std::fs::remove_dir_all(&new).ctx(|| format!("removing {}", new.display()))?;
+        }
+        std::fs::create_dir_all(&new).ctx(|| format!("creating {}", new.display()))?;
+        agent.save(&new)?;
+        save_replay(&new, replay)?;
+        let text = toml::to_string(&LoopToml {
+            agent_streams: agent.stream_positions().map(|p| p.to_string()),
+            state: state.clone(),
+        })
+        .expect("loop state serialises");
+        crate::artifact::write_atomic(&new.join("loop.toml"), text.as_bytes())?;
+        if self.dir.exists() {
+            std::fs::remove_dir_all(&self.dir)
+                .ctx(|| format!("removing {}", self.dir.display()))?;
+        }
+        crate::artifact::fault_point();
+        std::fs::rename(&new, &self.dir).ctx(|| format!("renaming {}", new.display()))
+    }
+}
+
+/// The newest complete checkpoint in `dir` (or in `<dir>.new`, when a kill fell between
+/// removing the old one and renaming the new one), restored.
+fn load_checkpoint(
+    dir: &Path,
+    seed: u64,
+    config: &TrainStageConfig,
+) -> Result<Option<(Sac, Replay, LoopState)>> {
+    let Some(dir) = [dir.to_path_buf(), dir.with_extension("new")]
+        .into_iter()
+        .find(|d| d.join("loop.toml").is_file())
+    else {
+        return Ok(None);
+    };
+    let path = dir.join("loop.toml");
+    let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+    let saved: LoopToml = toml::from_str(&text)
+        .map_err(|e| InputError::at_path(&path, format!("not a checkpoint: {e}")))?;
+    let mut agent = Sac::load(&dir, seed)?;
+    agent.set_config(config.sac);
+    let mut positions = [0u128; 2];
+    for (p, text) in positions.iter_mut().zip(&saved.agent_streams) {
+        *p = text
+            .parse()
+            .map_err(|_| InputError::at_path(&path, "stream position is not a number"))?;
+    }
+    agent.seek_streams(positions);
+    let replay = load_replay(&dir)?;
+    Ok(Some((agent, replay, saved.state)))
+}
+
+fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
+    let (mut env, mut reward) = build(&config.env, ctx)?;
+    let (obs_dim, act_dim) = config.agent_dims();
+    debug_assert_eq!(act_dim, env.action_dim(), "agent_dims follows the environment");
+    let resumed = match &ctx.checkpoint {
+        Some(c) => load_checkpoint(&c.dir, ctx.seed, config)?,
+        None => None,
+    };
+    let (mut agent, mut replay, resume) = match resumed {
+        Some((agent, replay, state)) => {
+            // Always said, whatever the progress display: the run did not start over.
+            eprintln!(
+                "         resuming from {} after episode {} of {}",
+                ctx.checkpoint.as_ref().expect("resumed from one").dir.display(),
+                state.episodes,
+                config.schedule.episodes
+            );
+            (agent, replay, Some(state))
+        }
+        None => {
+            let (agent, replay) = fresh_agent(config, ctx, obs_dim, act_dim)?;
+            (agent, replay, None)
+        }
     };
     let start = Instant::now();
+
     let updates0 = agent.updates;
     let episodes = config.schedule.episodes;
+    let mut checkpointer = ctx.checkpoint.as_ref().map(|c| StageCheckpoint {
+        dir: c.dir.clone(),
+        every: c.every,
+    });
     let records = train(
         env.as_mut(),
         reward.as_mut(),
@@ -491,8 +596,13 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         &config.schedule,
         ctx.seed,
         &mut |r| (ctx.progress)(progress_line(r, episodes, start, updates0)),
+        resume,
+        checkpointer.as_mut().map(|c| c as &mut dyn Checkpoint),
     )
-    .map_err(|d| Error::Failed(d.to_string()))?;
+    .map_err(|e| match e {
+        TrainError::Diverged(d) => Error::Failed(d.to_string()),
+        TrainError::Checkpoint(e) => e,
+    })?;
     let wall_s = start.elapsed().as_secs_f64();
 
     let mut episodes = Frame::new();
