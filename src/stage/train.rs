@@ -375,10 +375,18 @@ fn history_steps(
 }
 
 /// Reports progress lines: episode k of n, last return, updates/s, ETA.
-fn progress_line(r: &EpisodeRecord, episodes: usize, start: Instant, updates0: u64) -> String {
+/// `first`: the episode this run started at (after a resume, the checkpoint's), so that the
+/// rate and the ETA count only this run's episodes.
+fn progress_line(
+    r: &EpisodeRecord,
+    episodes: usize,
+    first: usize,
+    start: Instant,
+    updates0: u64,
+) -> String {
     let elapsed = start.elapsed().as_secs_f64();
     let done = r.episode + 1;
-    let eta = elapsed / done as f64 * (episodes - done) as f64;
+    let eta = elapsed / (done - first).max(1) as f64 * (episodes - done) as f64;
     format!(
         "episode {done}/{episodes}, return {:.1}, {:.0} updates/s, ETA {:.0} s",
         r.episode_return,
@@ -584,6 +592,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
 
     let updates0 = agent.updates;
     let episodes = config.schedule.episodes;
+    let first = resume.as_ref().map_or(0, |s| s.episodes);
     let mut checkpointer = ctx.checkpoint.as_ref().map(|c| StageCheckpoint {
         dir: c.dir.clone(),
         every: c.every,
@@ -595,7 +604,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         &mut replay,
         &config.schedule,
         ctx.seed,
-        &mut |r| (ctx.progress)(progress_line(r, episodes, start, updates0)),
+        &mut |r| (ctx.progress)(progress_line(r, episodes, first, start, updates0)),
         resume,
         checkpointer.as_mut().map(|c| c as &mut dyn Checkpoint),
     )
