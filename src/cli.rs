@@ -571,8 +571,8 @@ fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
         "#!/usr/bin/env bash\n# softq plan {} --profile {} --emit slurm: {} stage(s) to run in {} wave(s).\n\
          # Submit from this folder on a shared file system: `bash this-script`. Set SOFTQ to the\n\
          # binary, SBATCH_ARGS for partition, time and memory (e.g. \"--partition=cpu --time=24:00:00\"),\n\
-         # CPUS for the threads of each stage (results do not depend on it).\n\
-         set -euo pipefail\nSOFTQ=${{SOFTQ:-softq}}\nCPUS=${{CPUS:-2}}\nSBATCH_ARGS=${{SBATCH_ARGS:-}}\nprev=\"\"",
+         # CPUS for the threads of each stage (results do not depend on it), LOGS for job logs.\n\
+         set -euo pipefail\nSOFTQ=${{SOFTQ:-softq}}\nCPUS=${{CPUS:-2}}\nSBATCH_ARGS=${{SBATCH_ARGS:-}}\nLOGS=${{LOGS:-.}}\nprev=\"\"",
         file.display(),
         spec.profile,
         wave.len(),
@@ -595,7 +595,7 @@ fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
         .expect("string");
         writeln!(
             s,
-            "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-wave{} \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=softq-wave{}-%a.log \\\n  --wrap=\"set -- {}; shift \\$SLURM_ARRAY_TASK_ID; exec $SOFTQ --threads $CPUS {args} --stage \\$1\")",
+            "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-wave{} \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=\"$LOGS/softq-wave{}-%a.log\" \\\n  --wrap=\"set -- {}; shift \\$SLURM_ARRAY_TASK_ID; exec $SOFTQ --threads $CPUS {args} --stage \\$1\")",
             w + 1,
             nodes.len() - 1,
             w + 1,
@@ -605,7 +605,7 @@ fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     }
     writeln!(
         s,
-        "\n# every stage done: render the tables and figures\nsbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-render \\\n  --output=softq-render.log --wrap=\"exec $SOFTQ {args}\""
+        "\n# every stage done: render the tables and figures\nsbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-render \\\n  --output=\"$LOGS/softq-render.log\" --wrap=\"exec $SOFTQ {args}\""
     )
     .expect("string");
     print!("{s}");
