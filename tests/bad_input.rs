@@ -434,3 +434,55 @@ fn bad_training_specs_are_one_line_with_exit_code_2() {
     let out = softq(&dir, &["check", spec.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
 }
+
+/// A full or a read-only results folder (tmpfs mounts, so root only: elsewhere the test says it
+/// is skipped) is one clear error naming the path and the cause, and a full disk leaves no
+/// half-written file behind.
+#[test]
+fn a_full_or_read_only_results_folder_is_a_clear_error() {
+    let dir = scratch("full_or_ro");
+    let mount = |opts: &str, at: &Path| {
+        std::fs::create_dir_all(at).unwrap();
+        std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", opts, "tmpfs"])
+            .arg(at)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    let umount = |at: &Path| {
+        let _ = std::process::Command::new("umount").arg(at).status();
+    };
+    let full = dir.join("full");
+    if !mount("size=300k", &full) {
+        eprintln!("skipped: cannot mount a tmpfs here (needs root)");
+        return;
+    }
+    let out = softq(
+        &full,
+        &["run", "experiments/expert_walk.toml", "--profile", "quick"],
+    );
+    let err = stderr(&out);
+    let strays: Vec<_> = snapshot_tree(&full)
+        .into_iter()
+        .map(|(p, _)| p.display().to_string())
+        .filter(|p| p.contains(".tmp"))
+        .collect();
+    umount(&full);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("No space left on device"), "{err}");
+    assert!(strays.is_empty(), "{strays:?}");
+
+    let ro = dir.join("ro");
+    assert!(mount("ro,size=64k", &ro));
+    let out = softq(
+        &ro,
+        &["run", "experiments/expert_walk.toml", "--profile", "quick"],
+    );
+    umount(&ro);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("Read-only file system") && err.contains(&*ro.display().to_string()),
+        "{err}"
+    );
+}

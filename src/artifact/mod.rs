@@ -115,7 +115,13 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
             .map(|e| e.to_string_lossy().to_string())
             .unwrap_or_default()
     ));
-    fs::write(&tmp, bytes).ctx(|| format!("writing {}", tmp.display()))?;
+    if let Err(e) = fs::write(&tmp, bytes) {
+        let _ = fs::remove_file(&tmp);
+        return Err(crate::error::Error::io(
+            format!("writing {}", tmp.display()),
+            e,
+        ));
+    }
     fault_point();
     fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
 }

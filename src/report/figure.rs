@@ -90,9 +90,14 @@ pub fn render(spec: &FigureSpec, panels: &Panels, stem: &Path) -> Result<()> {
 
     let png_path = stem.with_extension("png");
     let tmp = stem.with_extension("tmp.png");
-    {
+    let drawn = {
         let root = BitMapBackend::new(&tmp, (WIDTH, height)).into_drawing_area();
-        draw(root, spec, panels).map_err(|e| plot_error(&png_path, e))?;
+        draw(root, spec, panels).map_err(|e| plot_error(&png_path, e))
+    };
+    if let Err(e) = drawn {
+        // A full disk leaves half an image: nothing half-written stays behind.
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
     }
     std::fs::rename(&tmp, &png_path)
         .map_err(|e| Error::io(format!("renaming {}", tmp.display()), e))

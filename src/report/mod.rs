@@ -113,7 +113,9 @@ pub fn render_experiment(
         };
         let csv = results_dir.join(format!("{}.csv", spec.name.0));
         let tmp = results_dir.join(format!(".{}.csv.tmp", spec.name.0));
-        all.write_csv(&tmp)?;
+        all.write_csv(&tmp).inspect_err(|_| {
+            let _ = std::fs::remove_file(&tmp);
+        })?;
         std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
         let table_md = all.to_markdown();
         write_atomic(
@@ -203,7 +205,11 @@ pub fn render_experiment(
         rendered.claims = claims::evaluate(exp, eplan, plan, store)?;
         let csv = results_dir.join("claims.csv");
         let tmp = results_dir.join(".claims.csv.tmp");
-        claims::frame(&rendered.claims).write_csv(&tmp)?;
+        claims::frame(&rendered.claims)
+            .write_csv(&tmp)
+            .inspect_err(|_| {
+                let _ = std::fs::remove_file(&tmp);
+            })?;
         std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
         let mut claims_md = String::from("\n## Claims\n\n");
         claims_md.push_str(&claims_table(&rendered.claims));
@@ -213,7 +219,9 @@ pub fn render_experiment(
     rendered.summary_md = summary_text(exp, eplan, plan, store, &md)?;
     let digests = digests_frame(exp, eplan, plan, store)?;
     let tmp = results_dir.join(".digests.csv.tmp");
-    digests.write_csv(&tmp)?;
+    digests.write_csv(&tmp).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })?;
     let csv = results_dir.join("digests.csv");
     std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
     write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
