@@ -275,19 +275,29 @@ fn render_all(
 ) -> Result<Vec<ReportEntry>> {
     let mut entries = Vec::new();
     for (exp, eplan) in experiments.into_iter().zip(&plan.experiments) {
-        let rendered = if report::complete(eplan, plan, store) {
-            if verify {
-                for hash in eplan.points.iter().flat_map(|p| p.values()) {
-                    store.verify(plan.node(hash).expect("planned"))?;
+        // Every grid point whose stages are all committed; the others (failed or not run yet)
+        // are left out and named in the summary.
+        let rendered = match report::complete_part(&exp, eplan, plan, store) {
+            Some((part, part_plan, missing)) => {
+                if verify {
+                    for hash in part_plan.points.iter().flat_map(|p| p.values()) {
+                        store.verify(plan.node(hash).expect("planned"))?;
+                    }
                 }
+                let r = report::render_experiment(
+                    &part,
+                    &part_plan,
+                    plan,
+                    store,
+                    &paths(cli),
+                    &missing,
+                )?;
+                for path in r.tables.iter().chain(&r.figures) {
+                    println!("wrote {}", path.display());
+                }
+                Some(r)
             }
-            let r = report::render_experiment(&exp, eplan, plan, store, &paths(cli))?;
-            for path in r.tables.iter().chain(&r.figures) {
-                println!("wrote {}", path.display());
-            }
-            Some(r)
-        } else {
-            None
+            None => None,
         };
         entries.push(ReportEntry {
             experiment: exp,

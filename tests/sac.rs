@@ -195,6 +195,16 @@ stage = "sac"
         1,
         "the sane trial finished"
     );
+    // The experiment is rendered over the trial that finished, the failed one named, not
+    // averaged in.
+    let summary = std::fs::read_to_string(dir.join("results/diverge_fixture/summary.md")).unwrap();
+    assert!(
+        summary.contains("**Incomplete: 1 grid point(s) left out**")
+            && summary.contains("[stage.sac.sac.lr_critic=1e38]"),
+        "{summary}"
+    );
+    let table = std::fs::read_to_string(dir.join("results/diverge_fixture/summary.csv")).unwrap();
+    assert_eq!(table.lines().count(), 2, "{table}");
 }
 
 /// A flipped byte in any file of a cached artifact — Parquet, safetensors, the manifest — is

@@ -39,6 +39,8 @@ pub struct Rendered {
     pub tables_md: Vec<(String, String, usize)>,
     /// Per figure: its name and title.
     pub figure_titles: Vec<(String, String)>,
+    /// Grid points left out because a stage of theirs failed or has not run (empty: none).
+    pub missing: Vec<String>,
 }
 
 /// The table `file` (default `table`) of stage `stage` for every grid point of an experiment, grid columns in front
@@ -89,6 +91,7 @@ pub fn render_experiment(
     plan: &Plan,
     store: &Store,
     paths: &Paths,
+    missing: &[String],
 ) -> Result<Rendered> {
     let results_dir = paths.results.join(&exp.name);
     let figures_dir = paths.figures.join(&exp.name);
@@ -102,8 +105,20 @@ pub fn render_experiment(
         claims: Vec::new(),
         tables_md: Vec::new(),
         figure_titles: Vec::new(),
+        missing: Vec::new(),
     };
+    rendered.missing = missing.to_vec();
     let mut md = String::new();
+    if !missing.is_empty() {
+        writeln!(
+            md,
+            "\n**Incomplete: {} grid point(s) left out** — a stage of theirs failed or has not run; every table, figure and claim below is over the other {}: {}.",
+            missing.len(),
+            exp.points.len(),
+            missing.join("; ")
+        )
+        .expect("string");
+    }
 
     for spec in &exp.tables {
         let all = match (&spec.rows, &spec.config) {
@@ -814,11 +829,19 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
         let exp = &e.experiment;
         let status = match &e.rendered {
             Some(r) => format!(
-                "[summary]({}/summary.md) (stage hashes, digests, every table): {} table(s), {} figure(s), {} claim(s)",
+                "[summary]({}/summary.md) (stage hashes, digests, every table): {} table(s), {} figure(s), {} claim(s){}",
                 exp.name,
                 r.tables.len(),
                 r.figures.len(),
-                r.claims.len()
+                r.claims.len(),
+                if r.missing.is_empty() {
+                    String::new()
+                } else {
+                    format!(
+                        "; **incomplete: {} grid point(s) failed or not run**",
+                        r.missing.len()
+                    )
+                }
             ),
             None => "not run yet".to_string(),
         };
@@ -860,11 +883,45 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
     Ok(path)
 }
 
-/// Whether every stage of an experiment is committed.
-pub fn complete(eplan: &ExperimentPlan, plan: &Plan, store: &Store) -> bool {
-    eplan
+/// An experiment cut to its grid points whose every stage is committed (after a run with
+/// failed trials under `--keep-going`), with the labels of the points left out; `None` when
+/// no point is complete.
+pub fn complete_part(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+) -> Option<(Experiment, ExperimentPlan, Vec<String>)> {
+    let done: Vec<bool> = eplan
         .points
         .iter()
-        .flat_map(|p| p.values())
-        .all(|h| plan.node(h).is_some_and(|n| store.has(n)))
+        .map(|p| {
+            p.values()
+                .all(|h| plan.node(h).is_some_and(|n| store.has(n)))
+        })
+        .collect();
+    if !done.contains(&true) {
+        return None;
+    }
+    let mut part = exp.clone();
+    let mut part_plan = eplan.clone();
+    part.points = exp
+        .points
+        .iter()
+        .zip(&done)
+        .filter(|(_, d)| **d)
+        .map(|(p, _)| p.clone())
+        .collect();
+    part_plan.points = eplan
+        .points
+        .iter()
+        .zip(&done)
+        .filter(|(_, d)| **d)
+        .map(|(p, _)| p.clone())
+        .collect();
+    let missing = (0..exp.points.len())
+        .filter(|&i| !done[i])
+        .map(|i| point_suffix(exp, i).trim().to_string())
+        .collect();
+    Some((part, part_plan, missing))
 }
