@@ -132,3 +132,70 @@ fn killed_anywhere_the_run_resumes_to_the_same_bits() {
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&reference);
 }
+
+const COLLECT: &str = r#"
+[experiment]
+name = "collect_fixture"
+title = "A collection long enough for checkpoint blocks"
+reproduces = ["checkpoint mechanics"]
+
+[stage.data]
+kind = "collect"
+robot = "robots/softq.toml"
+sequences = 250
+steps = 4
+expert_fraction = 0.02
+hold = [2, 10]
+data_seed = 0
+
+[[table]]
+name = "sequences"
+stage = "data"
+file = "sequences"
+"#;
+
+fn run_collect(dir: &Path, every: &str, fault: Option<usize>) -> std::process::Output {
+    let spec = dir.join("collect.toml");
+    std::fs::write(&spec, COLLECT).unwrap();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
+    cmd.current_dir(repo())
+        .arg("--results")
+        .arg(dir.join("results"))
+        .arg("--figures")
+        .arg(dir.join("figures"))
+        .args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
+    if let Some(k) = fault {
+        cmd.env("SOFTQ_FAULT_AT", k.to_string());
+    }
+    cmd.output().unwrap()
+}
+
+/// A collection killed inside its blocks of 100 sequences resumes from the blocks it saved and
+/// ends with the bits of an uninterrupted collection.
+#[test]
+fn a_killed_collection_resumes_from_its_blocks() {
+    let plain = scratch("collect-plain");
+    let out = run_collect(&plain, "0", Some(0));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want = digests(&plain.join("results"));
+    let with = scratch("collect-with");
+    let out = run_collect(&with, "1", Some(0));
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{err}");
+    assert_eq!(digests(&with.join("results")), want);
+    // Each block passes two fault points (its Parquet, its CSV): the third one is inside the
+    // second block, after the first was saved.
+    let dir = scratch("collect-killed");
+    let out = run_collect(&dir, "1", Some(3));
+    assert!(!out.status.success(), "the kill did not happen");
+    let out = run_collect(&dir, "1", None);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("resumed 100 of 250 sequences"), "{err}");
+    assert_eq!(digests(&dir.join("results")), want);
+    assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
+}

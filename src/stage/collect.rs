@@ -9,12 +9,12 @@ use serde::{Deserialize, Serialize};
 use super::{Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::env::Env;
-use crate::error::{InputError, Result};
+use crate::error::{InputError, IoContext, Result};
 use crate::input::value::Count;
 use crate::input::Source;
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, SoftqEnv};
-use crate::surrogate::data::{collect, CollectConfig, Sequence};
+use crate::surrogate::data::{collect, collect_range, CollectConfig, Sequence};
 use crate::surrogate::model::{ACTION, STATE};
 
 /// Names of the 10 state and 4 action components.
@@ -115,11 +115,56 @@ impl Stage for CollectStageConfig {
     }
 }
 
-fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
-    // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
-    let seed = ctx.seed;
-    let threads = crate::tensor::gemm::threads();
-    let data = collect(&config.collect, seed, threads);
+/// Sequences per checkpoint block of a collection.
+const CHECKPOINT_BLOCK: usize = 100;
+
+/// The collection, in blocks of [`CHECKPOINT_BLOCK`] sequences when checkpoints are on: each
+/// finished block is saved as `block-<k>/table.parquet` in the checkpoint folder (written
+/// under a temporary name, then renamed), and a restarted stage reads the blocks it finds
+/// instead of collecting them again. Sequences depend only on their index, so the result is
+/// the same bits either way.
+fn collect_checkpointed(
+    config: &CollectStageConfig,
+    ctx: &StageContext,
+    seed: u64,
+    threads: usize,
+) -> Result<Vec<Sequence>> {
+    let Some(ckpt) = &ctx.checkpoint else {
+        return Ok(collect(&config.collect, seed, threads));
+    };
+    let n = config.collect.sequences;
+    let mut data = Vec::with_capacity(n);
+    let mut resumed = 0;
+    for (k, start) in (0..n).step_by(CHECKPOINT_BLOCK).enumerate() {
+        let end = (start + CHECKPOINT_BLOCK).min(n);
+        let dir = ckpt.dir.join(format!("block-{k:05}"));
+        if dir.join("table.parquet").is_file() {
+            data.extend(read_sequences(&dir)?);
+            resumed += end - start;
+            continue;
+        }
+        let block = collect_range(&config.collect, seed, threads, start..end);
+        let tmp = ckpt.dir.join(format!(".block-{k:05}.tmp"));
+        if tmp.exists() {
+            std::fs::remove_dir_all(&tmp).ctx(|| format!("removing {}", tmp.display()))?;
+        }
+        std::fs::create_dir_all(&tmp).ctx(|| format!("creating {}", tmp.display()))?;
+        sequences_frame(&block).write(&tmp, "table")?;
+        std::fs::rename(&tmp, &dir).ctx(|| format!("renaming {}", tmp.display()))?;
+        data.extend(block);
+        (ctx.progress)(format!("sequence {end}/{n}"));
+    }
+    if resumed > 0 {
+        eprintln!(
+            "         resumed {resumed} of {n} sequences from {}",
+            ckpt.dir.display()
+        );
+    }
+    Ok(data)
+}
+
+/// The transition table of `data` (sequence numbers from 0).
+fn sequences_frame(data: &[Sequence]) -> Frame {
     let names = transition_columns();
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); names.len()];
     for (i, seq) in data.iter().enumerate() {
@@ -137,7 +182,15 @@ fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
     for (n, c) in names.iter().zip(cols) {
         table.push_f64(n, c);
     }
-    table.write(ctx.out_dir, "table")?;
+    table
+}
+
+fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
+    // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
+    let seed = ctx.seed;
+    let threads = crate::tensor::gemm::threads();
+    let data = collect_checkpointed(config, ctx, seed, threads)?;
+    sequences_frame(&data).write(ctx.out_dir, "table")?;
     let mut seqs = Frame::new();
     seqs.push_f64("seq", (0..data.len()).map(|i| i as f64).collect());
     seqs.push_f64(

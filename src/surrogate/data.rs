@@ -91,16 +91,28 @@ fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> 
 /// Collects every sequence, splitting them over `threads` threads (results do not depend on
 /// the number of threads).
 pub fn collect(config: &CollectConfig, seed: u64, threads: usize) -> Vec<Sequence> {
-    let threads = threads.clamp(1, config.sequences.max(1));
-    let mut out: Vec<Option<Sequence>> = vec![None; config.sequences];
+    collect_range(config, seed, threads, 0..config.sequences)
+}
+
+/// Sequences `range` of [`collect`] (each depends only on its index: a collection can be
+/// done in blocks, e.g. between checkpoints, with the same result).
+pub fn collect_range(
+    config: &CollectConfig,
+    seed: u64,
+    threads: usize,
+    range: std::ops::Range<usize>,
+) -> Vec<Sequence> {
+    let n = range.len();
+    let threads = threads.clamp(1, n.max(1));
+    let mut out: Vec<Option<Sequence>> = vec![None; n];
     std::thread::scope(|scope| {
-        let chunks: Vec<_> = out.chunks_mut(config.sequences.div_ceil(threads)).collect();
-        let per = config.sequences.div_ceil(threads);
-        for (c, chunk) in chunks.into_iter().enumerate() {
+        let per = n.div_ceil(threads).max(1);
+        for (c, chunk) in out.chunks_mut(per).enumerate() {
+            let first = range.start + c * per;
             scope.spawn(move || {
                 let mut env = SoftqEnv::new(&config.robot, config.options);
                 for (j, slot) in chunk.iter_mut().enumerate() {
-                    *slot = Some(sequence(&mut env, config, seed, c * per + j));
+                    *slot = Some(sequence(&mut env, config, seed, first + j));
                 }
             });
         }
