@@ -199,3 +199,76 @@ fn a_killed_collection_resumes_from_its_blocks() {
     assert_eq!(digests(&dir.join("results")), want);
     assert!(strays(&dir).is_empty(), "{:?}", strays(&dir));
 }
+
+/// The collection above, then an LSTM fit of 6 epochs (dropout: a second random stream).
+fn fit_spec() -> String {
+    COLLECT.replace(
+        "[[table]]",
+        "[stage.fit]\nkind = \"fit\"\nfrom = \"data\"\narch = { kind = \"lstm\" }\nsequences = 40\nfit = { epochs = 6, batch = 64, lr = 1e-3, holdout = 0.15 }\n\n[[table]]",
+    )
+}
+
+/// A fit killed after some epochs resumes from its checkpoint (every 2 epochs here) and ends
+/// with the bits of an uninterrupted fit.
+#[test]
+fn a_killed_fit_resumes_from_its_epoch_checkpoint() {
+    let run = |dir: &Path, every: &str, fault: Option<usize>| {
+        let spec = dir.join("fit.toml");
+        std::fs::write(&spec, fit_spec()).unwrap();
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
+        cmd.current_dir(repo())
+            .arg("--results")
+            .arg(dir.join("results"))
+            .arg("--figures")
+            .arg(dir.join("figures"))
+            .args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
+        if let Some(k) = fault {
+            cmd.env("SOFTQ_FAULT_AT", k.to_string());
+        }
+        cmd.output().unwrap()
+    };
+    let plain = scratch("fit-plain");
+    let out = run(&plain, "0", None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let want = digests(&plain.join("results"));
+    // Checkpoints on, uninterrupted: the same bits.
+    let with = scratch("fit-with");
+    let out = run(&with, "2", None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(digests(&with.join("results")), want);
+    // The collection cached first, so that the fault points counted are the fit's: abort at
+    // the k-th of them for k = 1, 2, ... until a kill falls after a saved checkpoint.
+    let dir = scratch("fit-killed");
+    let out = run_collect(&dir, "0", None);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut resumed_at = None;
+    for k in 1..40 {
+        let _ = std::fs::remove_dir_all(dir.join("results/cache/fit"));
+        let out = run(&dir, "2", Some(k));
+        if out.status.success() {
+            break;
+        }
+        let out = run(&dir, "2", None);
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{err}");
+        assert_eq!(digests(&dir.join("results")), want, "killed at point {k}");
+        if let Some(at) = err.lines().find_map(|l| l.split(" after epoch ").nth(1)) {
+            resumed_at = Some(at.to_string());
+            break;
+        }
+    }
+    let at = resumed_at.expect("some kill fell after a fit checkpoint");
+    assert!(at.starts_with("2 of 6") || at.starts_with("4 of 6"), "{at}");
+}

@@ -1,17 +1,21 @@
 //! `fit`: a DNN or LSTM surrogate on the first N sequences of a `collect` stage →
 //! `model.safetensors`, `surrogate.toml`, `table` (loss curve), `summary`, `initial`.
 
+use std::collections::BTreeMap;
+use std::path::Path;
+
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::{initial_columns, read_sequences};
 use super::{names, CollectStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
-use crate::error::{Error, InputError, Result};
+use crate::error::{Error, InputError, IoContext, Result};
 use crate::input::value::Count;
 use crate::input::Source;
 use crate::surrogate::model::Arch;
-use crate::surrogate::{fit, FitConfig};
+use crate::nn::safetensors;
+use crate::surrogate::{fit_resumable, Epoch, FitConfig, FitState, Surrogate};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -82,6 +86,103 @@ impl Stage for FitStageConfig {
     }
 }
 
+/// Saves a fit's state into `<dir>.new` (`fit.toml` last), then swaps it for `dir`.
+fn save_checkpoint(dir: &Path, state: &mut FitState) -> Result<()> {
+    let new = dir.with_extension("new");
+    if new.exists() {
+        std::fs::remove_dir_all(&new).ctx(|| format!("removing {}", new.display()))?;
+    }
+    std::fs::create_dir_all(&new).ctx(|| format!("creating {}", new.display()))?;
+    state.model.save(&new)?;
+    let mut t = safetensors::Tensors::new();
+    for (i, (m, v)) in state.adam_moments.iter().enumerate() {
+        t.insert(format!("{i:03}.exp_avg"), (vec![m.len()], m.clone()));
+        t.insert(format!("{i:03}.exp_avg_sq"), (vec![v.len()], v.clone()));
+    }
+    // Sample indices are exact in f32 below 2^24 (16.7 million samples).
+    assert!(state.order.len() < 1 << 24, "sample order fits f32 exactly");
+    t.insert(
+        "order".into(),
+        (
+            vec![state.order.len()],
+            state.order.iter().map(|&i| i as f32).collect(),
+        ),
+    );
+    crate::artifact::write_atomic(
+        &new.join("fit_state.safetensors"),
+        &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
+    )?;
+    let toml_state = FitToml {
+        epochs: state.epochs,
+        adam_steps: state.adam_steps,
+        moments: state.adam_moments.len(),
+        streams: state.streams.map(|p| p.to_string()),
+        curve: state.curve.clone(),
+    };
+    let text = toml::to_string(&toml_state).expect("fit state serialises");
+    crate::artifact::write_atomic(&new.join("fit.toml"), text.as_bytes())?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).ctx(|| format!("removing {}", dir.display()))?;
+    }
+    crate::artifact::fault_point();
+    std::fs::rename(&new, dir).ctx(|| format!("renaming {}", new.display()))
+}
+
+#[derive(Serialize, Deserialize)]
+struct FitToml {
+    epochs: usize,
+    adam_steps: u64,
+    moments: usize,
+    streams: [String; 2],
+    curve: Vec<Epoch>,
+}
+
+/// The newest complete fit checkpoint in `dir` (or `<dir>.new`), restored.
+fn load_checkpoint(dir: &Path) -> Result<Option<FitState>> {
+    let Some(dir) = [dir.to_path_buf(), dir.with_extension("new")]
+        .into_iter()
+        .find(|d| d.join("fit.toml").is_file())
+    else {
+        return Ok(None);
+    };
+    let path = dir.join("fit.toml");
+    let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+    let saved: FitToml = toml::from_str(&text)
+        .map_err(|e| InputError::at_path(&path, format!("not a fit checkpoint: {e}")))?;
+    let model = Surrogate::load(&dir)?;
+    let tpath = dir.join("fit_state.safetensors");
+    let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
+    let t = safetensors::parse(&bytes, &tpath)?;
+    let get = |key: &str| -> Result<Vec<f32>> {
+        t.get(key)
+            .map(|(_, v)| v.clone())
+            .ok_or_else(|| InputError::at_path(&tpath, format!("no tensor `{key}`")).into())
+    };
+    let mut adam_moments = Vec::new();
+    for i in 0..saved.moments {
+        adam_moments.push((
+            get(&format!("{i:03}.exp_avg"))?,
+            get(&format!("{i:03}.exp_avg_sq"))?,
+        ));
+    }
+    let order = get("order")?.into_iter().map(|x| x as usize).collect();
+    let mut streams = [0u128; 2];
+    for (p, text) in streams.iter_mut().zip(&saved.streams) {
+        *p = text
+            .parse()
+            .map_err(|_| InputError::at_path(&path, "stream position is not a number"))?;
+    }
+    Ok(Some(FitState {
+        epochs: saved.epochs,
+        model,
+        adam_steps: saved.adam_steps,
+        adam_moments,
+        streams,
+        order,
+        curve: saved.curve,
+    }))
+}
+
 fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
     let (dir, _) = ctx.input::<CollectStageConfig>("from")?;
     let mut data = read_sequences(dir)?;
@@ -94,7 +195,34 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
         }
         data.truncate(n as usize);
     }
-    let (mut model, curve) = fit(&data, config.arch, &config.fit, ctx.seed);
+    let resume = match &ctx.checkpoint {
+        Some(c) => load_checkpoint(&c.dir)?,
+        None => None,
+    };
+    if let (Some(state), Some(c)) = (&resume, &ctx.checkpoint) {
+        eprintln!(
+            "         resuming from {} after epoch {} of {}",
+            c.dir.display(),
+            state.epochs,
+            config.fit.epochs
+        );
+    }
+    let mut save = |state: &mut FitState| -> Result<()> {
+        match &ctx.checkpoint {
+            Some(c) if c.every > 0 && state.epochs.is_multiple_of(c.every) => {
+                save_checkpoint(&c.dir, state)
+            }
+            _ => Ok(()),
+        }
+    };
+    let (mut model, curve) = fit_resumable(
+        &data,
+        config.arch,
+        &config.fit,
+        ctx.seed,
+        resume,
+        &mut save,
+    )?;
     model.save(ctx.out_dir)?;
     let mut t = Frame::new();
     t.push_f64("epoch", curve.iter().map(|e| e.epoch as f64).collect());

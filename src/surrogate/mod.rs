@@ -171,7 +171,7 @@ struct SurrogateToml {
 }
 
 /// One epoch of the loss curve.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Epoch {
     pub epoch: usize,
     pub train_loss: f64,
@@ -180,6 +180,34 @@ pub struct Epoch {
 
 /// Fits a surrogate on `data` (paper eq. 5: mean squared error on normalised states).
 pub fn fit(data: &[Sequence], arch: Arch, cfg: &FitConfig, seed: u64) -> (Surrogate, Vec<Epoch>) {
+    fit_resumable(data, arch, cfg, seed, None, &mut |_| Ok(()))
+        .expect("no checkpoint callback to fail")
+}
+
+/// Where a fit stands after an epoch: with it, a fit continues to the same bits.
+pub struct FitState {
+    /// Epochs done.
+    pub epochs: usize,
+    pub model: Surrogate,
+    pub adam_steps: u64,
+    pub adam_moments: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Positions of the `fit-shuffle` and dropout streams.
+    pub streams: [u128; 2],
+    /// The training-sample order, shuffled in place every epoch.
+    pub order: Vec<usize>,
+    pub curve: Vec<Epoch>,
+}
+
+/// [`fit`], continuing from `resume` when given, calling `on_epoch` after every epoch but the
+/// last with the state to save (a checkpoint).
+pub fn fit_resumable(
+    data: &[Sequence],
+    arch: Arch,
+    cfg: &FitConfig,
+    seed: u64,
+    resume: Option<FitState>,
+    on_epoch: &mut dyn FnMut(&mut FitState) -> Result<()>,
+) -> Result<(Surrogate, Vec<Epoch>)> {
     // Hold out whole sequences, chosen by a shuffle of the `split` stream.
     let mut order: Vec<usize> = (0..data.len()).collect();
     let mut split = Stream::new(seed, "split");
@@ -242,7 +270,17 @@ pub fn fit(data: &[Sequence], arch: Arch, cfg: &FitConfig, seed: u64) -> (Surrog
         sum / val_x.len() as f64
     };
     let mut idx: Vec<usize> = (0..train_x.len()).collect();
-    for epoch in 0..cfg.epochs {
+    let mut first = 0;
+    if let Some(state) = resume {
+        model = state.model;
+        adam.set_state(state.adam_steps, state.adam_moments);
+        shuffle.seek(state.streams[0]);
+        dropout.seek(state.streams[1]);
+        idx = state.order;
+        curve = state.curve;
+        first = state.epochs;
+    }
+    for epoch in first..cfg.epochs {
         for i in (1..idx.len()).rev() {
             let j = shuffle.below(i as u64 + 1) as usize;
             idx.swap(i, j);
@@ -265,10 +303,26 @@ pub fn fit(data: &[Sequence], arch: Arch, cfg: &FitConfig, seed: u64) -> (Surrog
             train_loss: sum / train_x.len().max(1) as f64,
             val_loss: val_loss(&model),
         });
+        if epoch + 1 < cfg.epochs {
+            let mut state = FitState {
+                epochs: epoch + 1,
+                model,
+                adam_steps: adam.steps,
+                adam_moments: adam
+                    .moments()
+                    .map(|(m, v)| (m.to_vec(), v.to_vec()))
+                    .collect(),
+                streams: [shuffle.position(), dropout.position()],
+                order: idx,
+                curve,
+            };
+            on_epoch(&mut state)?;
+            (model, idx, curve) = (state.model, state.order, state.curve);
+        }
     }
     // The trained model carries no stale gradients (so saved and loaded models compare equal).
     zero_grad(&mut model.net);
-    (model, curve)
+    Ok((model, curve))
 }
 
 #[cfg(test)]
