@@ -154,9 +154,17 @@ stage = "data"
 file = "sequences"
 "#;
 
-fn run_collect(dir: &Path, every: &str, fault: Option<usize>) -> std::process::Output {
-    let spec = dir.join("collect.toml");
-    std::fs::write(&spec, COLLECT).unwrap();
+/// `softq run` of spec `text` (written to `dir/<file>`) with a checkpoint cadence and
+/// optionally an abort at the k-th fault point.
+fn run_spec(
+    dir: &Path,
+    file: &str,
+    text: &str,
+    every: &str,
+    fault: Option<usize>,
+) -> std::process::Output {
+    let spec = dir.join(file);
+    std::fs::write(&spec, text).unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
     cmd.current_dir(repo())
         .arg("--results")
@@ -168,6 +176,10 @@ fn run_collect(dir: &Path, every: &str, fault: Option<usize>) -> std::process::O
         cmd.env("SOFTQ_FAULT_AT", k.to_string());
     }
     cmd.output().unwrap()
+}
+
+fn run_collect(dir: &Path, every: &str, fault: Option<usize>) -> std::process::Output {
+    run_spec(dir, "collect.toml", COLLECT, every, fault)
 }
 
 /// A collection killed inside its blocks of 100 sequences resumes from the blocks it saved and
@@ -212,20 +224,9 @@ fn fit_spec() -> String {
 /// with the bits of an uninterrupted fit.
 #[test]
 fn a_killed_fit_resumes_from_its_epoch_checkpoint() {
+    let spec = fit_spec();
     let run = |dir: &Path, every: &str, fault: Option<usize>| {
-        let spec = dir.join("fit.toml");
-        std::fs::write(&spec, fit_spec()).unwrap();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
-        cmd.current_dir(repo())
-            .arg("--results")
-            .arg(dir.join("results"))
-            .arg("--figures")
-            .arg(dir.join("figures"))
-            .args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
-        if let Some(k) = fault {
-            cmd.env("SOFTQ_FAULT_AT", k.to_string());
-        }
-        cmd.output().unwrap()
+        run_spec(dir, "fit.toml", &spec, every, fault)
     };
     let plain = scratch("fit-plain");
     let out = run(&plain, "0", None);
