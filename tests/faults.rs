@@ -9,16 +9,11 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{digests, repo, scratch};
+use common::{command, digests, run_spec, scratch};
 
 fn reproduce(dir: &Path, fault_at: Option<usize>) -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
-    cmd.current_dir(repo())
-        .arg("--results")
-        .arg(dir.join("results"))
-        .arg("--figures")
-        .arg(dir.join("figures"))
-        .args(["reproduce", "--profile", "quick", "--jobs", "2"])
+    let mut cmd = command(dir);
+    cmd.args(["reproduce", "--profile", "quick", "--jobs", "2"])
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
     if let Some(k) = fault_at {
@@ -153,30 +148,6 @@ name = "sequences"
 stage = "data"
 file = "sequences"
 "#;
-
-/// `softq run` of spec `text` (written to `dir/<file>`) with a checkpoint cadence and
-/// optionally an abort at the k-th fault point.
-fn run_spec(
-    dir: &Path,
-    file: &str,
-    text: &str,
-    every: &str,
-    fault: Option<usize>,
-) -> std::process::Output {
-    let spec = dir.join(file);
-    std::fs::write(&spec, text).unwrap();
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
-    cmd.current_dir(repo())
-        .arg("--results")
-        .arg(dir.join("results"))
-        .arg("--figures")
-        .arg(dir.join("figures"))
-        .args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
-    if let Some(k) = fault {
-        cmd.env("SOFTQ_FAULT_AT", k.to_string());
-    }
-    cmd.output().unwrap()
-}
 
 fn run_collect(dir: &Path, every: &str, fault: Option<usize>) -> std::process::Output {
     run_spec(dir, "collect.toml", COLLECT, every, fault)

@@ -275,26 +275,13 @@ name = "summary"
 stage = "sac"
 "#;
 
-/// `softq run` of the checkpoint fixture in `dir`, with a checkpoint cadence and optionally an
-/// abort at the k-th fault point.
+/// `softq run` of the checkpoint fixture in `dir`.
 fn run_checkpointed(
     dir: &std::path::Path,
     every: &str,
     fault: Option<usize>,
 ) -> std::process::Output {
-    let spec = dir.join("ckpt.toml");
-    std::fs::write(&spec, CHECKPOINTED).unwrap();
-    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_softq"));
-    cmd.current_dir(common::repo())
-        .arg("--results")
-        .arg(dir.join("results"))
-        .arg("--figures")
-        .arg(dir.join("figures"))
-        .args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
-    if let Some(k) = fault {
-        cmd.env("SOFTQ_FAULT_AT", k.to_string());
-    }
-    cmd.output().unwrap()
+    common::run_spec(dir, "ckpt.toml", CHECKPOINTED, every, fault)
 }
 
 /// A training stage killed inside its run resumes from its last checkpoint (every 2 of 12

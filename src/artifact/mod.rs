@@ -125,3 +125,54 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     fault_point();
     fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
 }
+
+/// Checkpoint folders of long stages (`cache/<kind>/.ckpt-<hash>`): each save is written to
+/// `<dir>.new`, complete once its marker file (written last) exists, then swapped for `dir`;
+/// a kill between the two steps leaves the complete `.new`, which [`checkpoint::latest`] finds.
+pub mod checkpoint {
+    use std::fs;
+    use std::path::{Path, PathBuf};
+
+    use crate::error::{IoContext, Result};
+
+    fn staging(dir: &Path) -> PathBuf {
+        dir.with_extension("new")
+    }
+
+    /// An empty staging folder for the next save of `dir`.
+    pub fn begin(dir: &Path) -> Result<PathBuf> {
+        let new = staging(dir);
+        if new.exists() {
+            fs::remove_dir_all(&new).ctx(|| format!("removing {}", new.display()))?;
+        }
+        fs::create_dir_all(&new).ctx(|| format!("creating {}", new.display()))?;
+        Ok(new)
+    }
+
+    /// Makes the staged save the checkpoint.
+    pub fn finish(dir: &Path) -> Result<()> {
+        let new = staging(dir);
+        if dir.exists() {
+            fs::remove_dir_all(dir).ctx(|| format!("removing {}", dir.display()))?;
+        }
+        super::fault_point();
+        fs::rename(&new, dir).ctx(|| format!("renaming {}", new.display()))
+    }
+
+    /// The newest complete save: `dir`, or the staged one when a kill fell between
+    /// removing `dir` and the rename.
+    pub fn latest(dir: &Path, marker: &str) -> Option<PathBuf> {
+        [dir.to_path_buf(), staging(dir)]
+            .into_iter()
+            .find(|d| d.join(marker).is_file())
+    }
+
+    /// Removes every trace of `dir` (a committed stage's spent checkpoint).
+    pub fn remove(dir: &Path) {
+        for d in [dir.to_path_buf(), staging(dir)] {
+            if d.exists() {
+                let _ = fs::remove_dir_all(&d);
+            }
+        }
+    }
+}

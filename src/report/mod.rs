@@ -227,12 +227,16 @@ pub fn render_experiment(
             })?;
         std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
         let mut claims_md = String::from("\n## Claims\n\n");
-        claims_md.push_str(&claims_table(&rendered.claims));
+        claims_md.push_str(&claims_table(
+            &rendered.claims.iter().collect::<Vec<_>>(),
+            false,
+        ));
         claims_md.push_str(&claims::detail_markdown(&rendered.claims));
         md.insert_str(0, &claims_md);
     }
-    rendered.summary_md = summary_text(exp, eplan, plan, store, &md)?;
+    // One pass over the manifests: the digests file and the summary's stage table.
     let digests = digests_frame(exp, eplan, plan, store)?;
+    rendered.summary_md = summary_text(exp, &digests, &md);
     let tmp = results_dir.join(".digests.csv.tmp");
     digests.write_csv(&tmp).inspect_err(|_| {
         let _ = std::fs::remove_file(&tmp);
@@ -465,7 +469,8 @@ fn sig3(x: f64) -> String {
     if x.abs() < 1e-4 {
         return format!("{x:.2e}");
     }
-    let digits = (2 - x.abs().log10().floor() as i32).max(0) as usize;
+    // libm: the same digits on every machine (the report is compared byte for byte).
+    let digits = (2 - libm::floor(libm::log10(x.abs())) as i32).max(0) as usize;
     format!("{x:.digits$}")
 }
 
@@ -661,13 +666,7 @@ fn with_paper_row(frame: &Frame, paper: &std::collections::BTreeMap<String, f64>
     out
 }
 
-fn summary_text(
-    exp: &Experiment,
-    eplan: &ExperimentPlan,
-    plan: &Plan,
-    store: &Store,
-    body: &str,
-) -> Result<String> {
+fn summary_text(exp: &Experiment, digests: &Frame, body: &str) -> String {
     let mut s = String::new();
     writeln!(s, "# {}\n", exp.title).expect("string");
     writeln!(s, "- experiment: `{}` ({})", exp.name, exp.path.display()).expect("string");
@@ -677,24 +676,31 @@ fn summary_text(
         writeln!(s, "\n{}", exp.description.trim()).expect("string");
     }
     writeln!(s, "\n## Stages\n\n| stage | grid point | kind | hash | result digest |\n|---|---|---|---|---|").expect("string");
-    for (i, hashes) in eplan.points.iter().enumerate() {
-        for (name, hash) in hashes {
-            let node = plan.node(hash).expect("planned");
-            let manifest = store.manifest(node)?;
-            let point = point_suffix(exp, i);
-            writeln!(
-                s,
-                "| {name} | {} | {} | `{}` | `{}` |",
-                point.trim(),
-                node.kind(),
-                node.short(),
-                &manifest.digest[..16]
-            )
-            .expect("string");
-        }
+    let col = |name: &str| match digests.get(name) {
+        Some(Values::Str(v)) => v.as_slice(),
+        _ => unreachable!("digests_frame writes text columns"),
+    };
+    let (stage, point, kind, hash, digest) = (
+        col("stage"),
+        col("point"),
+        col("kind"),
+        col("hash"),
+        col("digest"),
+    );
+    for r in 0..stage.len() {
+        writeln!(
+            s,
+            "| {} | {} | {} | `{}` | `{}` |",
+            stage[r],
+            point[r],
+            kind[r],
+            &hash[r][..12],
+            &digest[r][..16]
+        )
+        .expect("string");
     }
     s.push_str(body);
-    Ok(s)
+    s
 }
 
 /// Every stage of an experiment with its hash and result digest (what `softq diff` compares).
@@ -736,12 +742,22 @@ fn cell(s: &str) -> String {
     s.replace('|', "\\|").replace('\n', " ")
 }
 
-/// The claims table: claim, where, the paper's figure, ours, verdict.
-fn claims_table(results: &[claims::ClaimResult]) -> String {
-    let mut s = String::from(
-        "| claim | paper says | where | paper | ours | verdict |\n|---|---|---|---|---|---|\n",
-    );
+/// The claims table: claim, the paper's words, where, the paper's figure, ours, verdict; with
+/// `linked`, an experiment column in front linking to each experiment's claims in detail.
+fn claims_table(results: &[&claims::ClaimResult], linked: bool) -> String {
+    let mut s = String::new();
+    if linked {
+        s.push_str("| experiment ");
+    }
+    s.push_str("| claim | paper says | where | paper | ours | verdict |\n");
+    if linked {
+        s.push_str("|---");
+    }
+    s.push_str("|---|---|---|---|---|---|\n");
     for r in results {
+        if linked {
+            write!(s, "| [{0}]({0}/summary.md#claims) ", r.experiment).expect("string");
+        }
         writeln!(
             s,
             "| `{}` | “{}” | {} | {} | {} | {} |",
@@ -806,22 +822,7 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
         count("not comparable")
     )
     .expect("string");
-    s.push_str("| experiment | claim | paper says | where | paper | ours | verdict |\n|---|---|---|---|---|---|---|\n");
-    for c in &all {
-        writeln!(
-            s,
-            "| [{}]({}/summary.md#claims) | `{}` | “{}” | {} | {} | {} | {} |",
-            c.experiment,
-            c.experiment,
-            c.spec.id.0,
-            cell(&c.spec.says),
-            cell(&c.spec.at),
-            cell(&c.spec.paper),
-            cell(&c.ours()),
-            cell(&c.verdict.text())
-        )
-        .expect("string");
-    }
+    s.push_str(&claims_table(&all, true));
     s.push_str(
         "\n## Experiments\n\n| experiment | reproduces | profile | outputs |\n|---|---|---|---|\n",
     );

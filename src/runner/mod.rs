@@ -92,13 +92,7 @@ pub fn execute(
             .cache()
             .join(node.kind())
             .join(format!(".ckpt-{}", node.hash));
-        let spent = || {
-            for dir in [ckpt_dir.clone(), ckpt_dir.with_extension("new")] {
-                if dir.exists() {
-                    let _ = std::fs::remove_dir_all(&dir);
-                }
-            }
-        };
+        let spent = || crate::artifact::checkpoint::remove(&ckpt_dir);
         if store.has(node) {
             // A kill between the commit and this cleanup leaves a spent checkpoint behind.
             spent();

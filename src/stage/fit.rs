@@ -88,11 +88,7 @@ impl Stage for FitStageConfig {
 
 /// Saves a fit's state into `<dir>.new` (`fit.toml` last), then swaps it for `dir`.
 fn save_checkpoint(dir: &Path, state: &mut FitState) -> Result<()> {
-    let new = dir.with_extension("new");
-    if new.exists() {
-        std::fs::remove_dir_all(&new).ctx(|| format!("removing {}", new.display()))?;
-    }
-    std::fs::create_dir_all(&new).ctx(|| format!("creating {}", new.display()))?;
+    let new = crate::artifact::checkpoint::begin(dir)?;
     state.model.save(&new)?;
     let mut t = safetensors::Tensors::new();
     for (i, (m, v)) in state.adam_moments.iter().enumerate() {
@@ -121,11 +117,7 @@ fn save_checkpoint(dir: &Path, state: &mut FitState) -> Result<()> {
     };
     let text = toml::to_string(&toml_state).expect("fit state serialises");
     crate::artifact::write_atomic(&new.join("fit.toml"), text.as_bytes())?;
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).ctx(|| format!("removing {}", dir.display()))?;
-    }
-    crate::artifact::fault_point();
-    std::fs::rename(&new, dir).ctx(|| format!("renaming {}", new.display()))
+    crate::artifact::checkpoint::finish(dir)
 }
 
 #[derive(Serialize, Deserialize)]
@@ -139,10 +131,7 @@ struct FitToml {
 
 /// The newest complete fit checkpoint in `dir` (or `<dir>.new`), restored.
 fn load_checkpoint(dir: &Path) -> Result<Option<FitState>> {
-    let Some(dir) = [dir.to_path_buf(), dir.with_extension("new")]
-        .into_iter()
-        .find(|d| d.join("fit.toml").is_file())
-    else {
+    let Some(dir) = crate::artifact::checkpoint::latest(dir, "fit.toml") else {
         return Ok(None);
     };
     let path = dir.join("fit.toml");

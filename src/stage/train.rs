@@ -512,11 +512,7 @@ impl Checkpoint for StageCheckpoint {
     }
 
     fn save(&mut self, agent: &mut Sac, replay: &Replay, state: &LoopState) -> Result<()> {
-        let new = self.dir.with_extension("new");
-        if new.exists() {
-            std::fs::remove_dir_all(&new).ctx(|| format!("removing {}", new.display()))?;
-        }
-        std::fs::create_dir_all(&new).ctx(|| format!("creating {}", new.display()))?;
+        let new = crate::artifact::checkpoint::begin(&self.dir)?;
         agent.save(&new)?;
         save_replay(&new, replay)?;
         let text = toml::to_string(&LoopToml {
@@ -525,12 +521,7 @@ impl Checkpoint for StageCheckpoint {
         })
         .expect("loop state serialises");
         crate::artifact::write_atomic(&new.join("loop.toml"), text.as_bytes())?;
-        if self.dir.exists() {
-            std::fs::remove_dir_all(&self.dir)
-                .ctx(|| format!("removing {}", self.dir.display()))?;
-        }
-        crate::artifact::fault_point();
-        std::fs::rename(&new, &self.dir).ctx(|| format!("renaming {}", new.display()))
+        crate::artifact::checkpoint::finish(&self.dir)
     }
 }
 
@@ -541,10 +532,7 @@ fn load_checkpoint(
     seed: u64,
     config: &TrainStageConfig,
 ) -> Result<Option<(Sac, Replay, LoopState)>> {
-    let Some(dir) = [dir.to_path_buf(), dir.with_extension("new")]
-        .into_iter()
-        .find(|d| d.join("loop.toml").is_file())
-    else {
+    let Some(dir) = crate::artifact::checkpoint::latest(dir, "loop.toml") else {
         return Ok(None);
     };
     let path = dir.join("loop.toml");

@@ -18,18 +18,37 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Runs `softq` from the repository root with results and figures inside `dir`.
-pub fn softq(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_softq"))
-        .current_dir(repo())
+/// `softq` from the repository root with results and figures inside `dir`, arguments to add.
+pub fn command(dir: &Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
+    cmd.current_dir(repo())
         .arg("--results")
         .arg(dir.join("results"))
         .arg("--figures")
         .arg(dir.join("figures"))
+        .env_remove("RUST_BACKTRACE");
+    cmd
+}
+
+/// Runs `softq` from the repository root with results and figures inside `dir`.
+pub fn softq(dir: &Path, args: &[&str]) -> Output {
+    command(dir)
         .args(args)
-        .env_remove("RUST_BACKTRACE")
         .output()
         .expect("the softq binary runs")
+}
+
+/// `softq run` of spec `text` (written to `dir/<file>`) with a checkpoint cadence and
+/// optionally an abort at the k-th fault point (`SOFTQ_FAULT_AT`).
+pub fn run_spec(dir: &Path, file: &str, text: &str, every: &str, fault: Option<usize>) -> Output {
+    let spec = dir.join(file);
+    std::fs::write(&spec, text).unwrap();
+    let mut cmd = command(dir);
+    cmd.args(["run", spec.to_str().unwrap(), "--checkpoint-every", every]);
+    if let Some(k) = fault {
+        cmd.env("SOFTQ_FAULT_AT", k.to_string());
+    }
+    cmd.output().expect("the softq binary runs")
 }
 
 pub fn stderr(out: &Output) -> String {
