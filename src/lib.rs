@@ -11,7 +11,8 @@
 //! 0. leaf — [`error`], [`rng`], [`artifact`] (tables, atomic writes, hashes, manifests),
 //!    [`input`] (source positions for errors, validated values);
 //! 1. domain — [`tensor`], [`nn`], [`gait`], [`kinematics`], [`robot`], [`env`], [`metrics`],
-//!    [`stats`], [`sim`], [`surrogate`], [`rl`];
+//!    [`stats`], [`sim`], [`real`] (sensors and the Kalman filter of the physical robot), [`surrogate`],
+//!    [`rl`];
 //! 2. orchestration — [`spec`], [`plan`], [`runner`], [`stage`], [`report`], [`bench`], [`cli`].
 
 pub mod artifact;
@@ -25,6 +26,7 @@ pub mod kinematics;
 pub mod metrics;
 pub mod nn;
 pub mod plan;
+pub mod real;
 pub mod report;
 pub mod rl;
 pub mod rng;

@@ -486,3 +486,127 @@ fn a_full_or_read_only_results_folder_is_a_clear_error() {
         "{err}"
     );
 }
+
+const TRAVERSE: &str = r#"
+[experiment]
+name = "traverse_fixture"
+title = "A short traverse on the physical stand-in"
+reproduces = ["Fig. real_vx"]
+
+[stage.walk]
+kind = "traverse"
+robot = "robots/softq_physical.toml"
+sensing = "sensors"
+controller = "expert_trot"
+start_distance = 0.3
+max_duration = 0.2
+
+[[table]]
+name = "t"
+stage = "walk"
+"#;
+
+#[test]
+fn bad_traverse_specs_and_physical_robot_files_are_one_line_with_exit_code_2() {
+    let with = |from: &str, to: &str| {
+        assert!(TRAVERSE.contains(from), "fixture lacks {from:?}");
+        TRAVERSE.replacen(from, to, 1)
+    };
+    // Physical robot files beside a copy of their base.
+    let dir = scratch("traverse_fixture_robots");
+    std::fs::copy(
+        common::repo().join("robots/softq.toml"),
+        dir.join("softq.toml"),
+    )
+    .unwrap();
+    let physical =
+        std::fs::read_to_string(common::repo().join("robots/softq_physical.toml")).unwrap();
+    let physical_with = |name: &str, from: &str, to: &str| {
+        assert!(physical.contains(from), "physical robot lacks {from:?}");
+        let path = dir.join(name);
+        std::fs::write(&path, physical.replacen(from, to, 1)).unwrap();
+        TRAVERSE.replace("robots/softq_physical.toml", path.to_str().unwrap())
+    };
+    let cases: Vec<(&str, String)> = vec![
+        (
+            "unknown_deviation",
+            with("sensing", "deviations = \"servos\"\nsensing"),
+        ),
+        (
+            "deviation_of_a_plain_robot",
+            with("robots/softq_physical.toml", "robots/softq.toml")
+                .replace("sensing = \"sensors\"", "deviations = \"servo\""),
+        ),
+        (
+            "sensors_on_a_robot_without_them",
+            with("robots/softq_physical.toml", "robots/softq.toml"),
+        ),
+        ("unknown_sensing", with("\"sensors\"", "\"lidar\"")),
+        (
+            "stop_beyond_start",
+            with("start_distance = 0.3", "start_distance = 0.05"),
+        ),
+        (
+            "kalman_negative_r",
+            with(
+                "max_duration = 0.2",
+                "max_duration = 0.2\nkalman = { q = [0.01, 1.0], r = -0.1, unit_m = 0.01 }",
+            ),
+        ),
+        (
+            "deviation_key_not_in_base",
+            physical_with("a.toml", "\"servo.stall_torque\"", "\"servo.stal_torque\""),
+        ),
+        (
+            "deviation_value_of_another_type",
+            physical_with(
+                "b.toml",
+                "\"servo.latency_steps\" = 1",
+                "\"servo.latency_steps\" = \"one\"",
+            ),
+        ),
+        (
+            "deviation_value_out_of_range",
+            physical_with(
+                "c.toml",
+                "\"servo.stall_torque\" = 0.879",
+                "\"servo.stall_torque\" = -0.879",
+            ),
+        ),
+        (
+            "deviation_twice",
+            physical_with("d.toml", "name = \"mass\"", "name = \"servo\""),
+        ),
+        (
+            "deviation_without_why",
+            physical_with(
+                "e.toml",
+                "why = \"\"\"\nThe model's 0.30",
+                "whyy = \"\"\"\nThe model's 0.30",
+            ),
+        ),
+        (
+            "sensor_dropout_not_a_probability",
+            physical_with("f.toml", "tof_dropout = 0.02", "tof_dropout = 1.5"),
+        ),
+        (
+            "base_missing",
+            physical_with("g.toml", "base = \"softq.toml\"", "base = \"nope.toml\""),
+        ),
+    ];
+    let mut lines = Vec::new();
+    for (name, text) in &cases {
+        let line = fails(name, text, "check", &[]).replace(dir.to_str().unwrap(), "<robot-dir>");
+        lines.push(format!("{name}: {line}"));
+    }
+    insta::assert_snapshot!("bad_traverse_messages", lines.join("\n"));
+}
+
+#[test]
+fn the_traverse_fixture_itself_is_valid_and_runs() {
+    let dir = scratch("traverse_fixture_valid");
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, TRAVERSE).unwrap();
+    let out = softq(&dir, &["run", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}

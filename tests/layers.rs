@@ -21,6 +21,7 @@ const DOMAIN: &[&str] = &[
     "env",
     "metrics",
     "stats",
+    "real",
     "sim",
     "surrogate",
     "rl",

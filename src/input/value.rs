@@ -21,6 +21,11 @@ pub struct Positive(pub f64);
 #[serde(transparent)]
 pub struct NonNegative(pub f64);
 
+/// A probability, 0 ≤ p ≤ 1.
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Serialize)]
+#[serde(transparent)]
+pub struct Probability(pub f64);
+
 /// A finite number, any sign.
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd, Serialize)]
 #[serde(transparent)]
@@ -86,6 +91,12 @@ impl<'de> Deserialize<'de> for Positive {
 impl<'de> Deserialize<'de> for NonNegative {
     fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         number_visitor(d, "a finite number >= 0", |v| v.is_finite() && v >= 0.0).map(NonNegative)
+    }
+}
+
+impl<'de> Deserialize<'de> for Probability {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        number_visitor(d, "a probability in [0, 1]", |v| (0.0..=1.0).contains(&v)).map(Probability)
     }
 }
 

@@ -196,6 +196,23 @@ pub fn render_experiment(
                     Some(agg) => lines.extend(aggregate_lines(&ctx, agg)),
                 }
             }
+            // Reference marks span the x range of the panel's lines.
+            let xs = lines
+                .iter()
+                .flat_map(|l| l.points.iter().map(|p| p.0))
+                .filter(|x| x.is_finite());
+            let (x0, x1) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
+            if x0 <= x1 {
+                for mark in &panel.marks {
+                    lines.push(figure::Line {
+                        label: mark.label.clone(),
+                        points: vec![(x0, mark.y), (x1, mark.y)],
+                        style: crate::spec::LineStyle::Dashed,
+                        color: mark.color.unwrap_or(7),
+                        band: None,
+                    });
+                }
+            }
             panels.panels.push(figure::Panel {
                 y_label: panel.y_label.clone(),
                 equal_aspect: panel.equal_aspect,

@@ -1,5 +1,7 @@
 //! The simulator as an [`Env`]: action spaces, normalised (noisy) observations, termination.
 
+use std::collections::VecDeque;
+
 use serde::{Deserialize, Serialize};
 
 use super::{Sim, State};
@@ -7,7 +9,7 @@ use crate::env::{add_noise, termination, BodyInfo, Env, Info, Step, Termination}
 use crate::gait::{Trot4, REST_TROT};
 use crate::kinematics::pose_from_tendons;
 use crate::rng::{streams, Stream};
-use crate::robot::{ActionGains, Robot};
+use crate::robot::{ActionGains, Robot, Sensing};
 
 /// How actions drive the robot.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -60,6 +62,30 @@ impl EnvOptions {
 /// Observation length: roll, pitch, yaw, v_x, v_y, v_z, four foot forces [P] §3.2.
 pub const OBS_DIM: usize = 10;
 
+/// The normalised observation [P] §3.2 of attitude, velocity and foot forces (binary contacts
+/// above the threshold when `binary_contacts`), without noise.
+pub fn observation(
+    rpy: [f64; 3],
+    velocity: [f64; 3],
+    foot_force: [f64; 4],
+    sens: &Sensing,
+    binary_contacts: bool,
+) -> Vec<f64> {
+    let mut obs = Vec::with_capacity(OBS_DIM);
+    obs.extend((0..3).map(|i| rpy[i] * sens.gain_angle[i]));
+    obs.extend(velocity.iter().map(|v| v * sens.gain_velocity));
+    if binary_contacts {
+        obs.extend(
+            foot_force
+                .iter()
+                .map(|&f| f64::from(u8::from(f > sens.contact_threshold))),
+        );
+    } else {
+        obs.extend(foot_force.iter().map(|f| f * sens.gain_force));
+    }
+    obs
+}
+
 /// The simulated SoftQ behind the [`Env`] interface.
 pub struct SoftqEnv {
     robot: Robot,
@@ -69,18 +95,32 @@ pub struct SoftqEnv {
     initial: Sim,
     sim: Sim,
     noise: Stream,
+    /// Actions sent but not yet received by the servos (the robot's `servo.latency_steps`,
+    /// empty in simulation).
+    in_flight: VecDeque<Vec<f64>>,
 }
 
 impl SoftqEnv {
     pub fn new(robot: &Robot, options: EnvOptions) -> SoftqEnv {
         let initial = Sim::new(robot);
-        SoftqEnv {
+        let mut env = SoftqEnv {
             robot: robot.clone(),
             options,
             sim: initial.clone(),
             initial,
             noise: Stream::new(0, streams::NOISE),
-        }
+            in_flight: VecDeque::new(),
+        };
+        env.fill_in_flight();
+        env
+    }
+
+    /// At a reset, the servos have the rest action on its way for `latency_steps` steps.
+    fn fill_in_flight(&mut self) {
+        let rest = self.rest_action();
+        self.in_flight = (0..self.robot.servo.latency_steps)
+            .map(|_| rest.clone())
+            .collect();
     }
 
     /// The underlying simulator (for traces and pictures).
@@ -130,18 +170,13 @@ impl SoftqEnv {
     /// Normalised observation of a state, with noise if enabled.
     fn observe(&mut self, s: &State) -> Vec<f64> {
         let sens = &self.robot.sensing;
-        let mut obs = Vec::with_capacity(OBS_DIM);
-        obs.extend((0..3).map(|i| s.rpy[i] * sens.gain_angle[i]));
-        obs.extend(s.velocity.iter().map(|v| v * sens.gain_velocity));
-        if self.options.binary_contacts {
-            obs.extend(
-                s.foot_force
-                    .iter()
-                    .map(|&f| f64::from(u8::from(f > sens.contact_threshold))),
-            );
-        } else {
-            obs.extend(s.foot_force.iter().map(|f| f * sens.gain_force));
-        }
+        let mut obs = observation(
+            s.rpy,
+            s.velocity,
+            s.foot_force,
+            sens,
+            self.options.binary_contacts,
+        );
         if self.options.noise {
             add_noise(&mut obs, sens, &mut self.noise);
         }
@@ -172,6 +207,7 @@ impl Env for SoftqEnv {
     fn reset(&mut self, seed: u64) -> Vec<f64> {
         self.sim = self.initial.clone();
         self.noise = Stream::new(seed, streams::NOISE);
+        self.fill_in_flight();
         let s = self.sim.state();
         self.observe(&s)
     }
@@ -187,7 +223,14 @@ impl Env for SoftqEnv {
     }
 
     fn step(&mut self, action: &[f64]) -> Step {
-        let pair_bends = self.command(action);
+        // With a command latency the servos receive the action sent `latency_steps` ago.
+        let pair_bends = if self.in_flight.is_empty() {
+            self.command(action)
+        } else {
+            self.in_flight.push_back(action.to_vec());
+            let received = self.in_flight.pop_front().expect("latency_steps > 0");
+            self.command(&received)
+        };
         self.sim.step_control();
         let s = self.sim.state();
         let obs = self.observe(&s);
@@ -384,5 +427,62 @@ mod tests {
         assert_eq!(env.termination(&s), None);
         s.bends[2] = 1.05;
         assert_eq!(env.termination(&s), Some(Termination::Bend));
+    }
+
+    #[test]
+    fn a_command_latency_delays_every_action_by_whole_steps() {
+        let robot = Robot::nominal();
+        let mut late = robot.clone();
+        late.servo.latency_steps = 2;
+        let mut now = SoftqEnv::new(&robot, EnvOptions::training(&robot));
+        let mut delayed = SoftqEnv::new(&late, EnvOptions::training(&late));
+        now.reset(0);
+        delayed.reset(0);
+        // The delayed robot receives the rest action twice, then each action two steps late:
+        // the same bits as the prompt robot fed the shifted sequence.
+        let actions: Vec<[f64; 4]> = (0..8)
+            .map(|k| [0.2 + 0.1 * k as f64, 0.5, 0.9 - 0.1 * k as f64, 0.3])
+            .collect();
+        let rest = now.rest_action();
+        for k in 0..8 {
+            let shifted = if k < 2 {
+                rest.clone()
+            } else {
+                actions[k - 2].to_vec()
+            };
+            assert_eq!(
+                bits(&now.step(&shifted)),
+                bits(&delayed.step(&actions[k])),
+                "step {k}"
+            );
+        }
+        // A reset empties what was in flight.
+        delayed.reset(0);
+        now.reset(0);
+        assert_eq!(bits(&now.step(&rest)), bits(&delayed.step(&actions[5])));
+    }
+
+    #[test]
+    fn a_dead_band_leaves_small_errors_uncorrected() {
+        let robot = Robot::nominal();
+        let mut servo = robot.servo.clone();
+        servo.dead_band = 0.02; // rad at the spool: 0.42 mm of tendon
+        let mut banded = super::super::tendon::Servos::new(&servo);
+        let mut plain = super::super::tendon::Servos::new(&robot.servo);
+        let small = [[0.0003; 3]; 4]; // 0.3 mm: inside the band
+        let tension = [[0.0; 3]; 4];
+        banded.update(&small, &tension, 0.002);
+        plain.update(&small, &tension, 0.002);
+        assert_eq!(banded.position, [[0.0; 3]; 4]);
+        assert!(plain.position[0][0] > 0.0);
+        // Outside the band the loop corrects the error beyond it: speed p·(e − band).
+        let large = [[0.0021; 3]; 4]; // e = 0.1 rad
+        banded.update(&large, &tension, 0.002);
+        let omega = robot.servo.p_gain * (0.1 - 0.02);
+        assert!(
+            (banded.speed[0][0] - omega).abs() < 1e-12,
+            "{:?}",
+            banded.speed[0]
+        );
     }
 }

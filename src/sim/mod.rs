@@ -26,7 +26,7 @@ use rapier3d::prelude::*;
 
 use crate::kinematics::{tendon_displacements, LegPose};
 use crate::robot::Robot;
-pub use env::{ActionSpace, EnvOptions, SoftqEnv, OBS_DIM};
+pub use env::{observation, ActionSpace, EnvOptions, SoftqEnv, OBS_DIM};
 use tendon::{drive_stiffness, leg_tensions, spring_load, JointLoad, Servos};
 
 /// Build options beyond the robot file.
@@ -535,6 +535,10 @@ fn new_world(robot: &Robot) -> PhysicsWorld {
     // Warm-started joints converge better on these stiff chains (measured: the standing
     // robot settles; without it the legs creep sideways).
     ip.warmstart_joints = true;
+    // Foot-ground contacts are contacts with a fixed body (rapier's default unless the robot
+    // file sets a softer one).
+    let [f, zeta] = robot.contact_softness;
+    ip.static_contact_softness = SpringCoefficients::new(f as f32, zeta as f32);
     world
 }
 

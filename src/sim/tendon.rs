@@ -135,6 +135,12 @@ impl Servos {
             for i in 0..3 {
                 let tau = tension[leg][i] * s.spool_radius;
                 let err = (command[leg][i] - self.position[leg][i]) / s.spool_radius;
+                // A dead band leaves errors below it uncorrected (0 in simulation).
+                let err = if s.dead_band > 0.0 {
+                    err.signum() * (err.abs() - s.dead_band).max(0.0)
+                } else {
+                    err
+                };
                 let wanted = s.p_gain * err;
                 // Winding in (ω > 0) works against the tension; unwinding is helped by it.
                 let max_in = s.no_load_speed * (1.0 - tau / s.stall_torque).max(0.0);

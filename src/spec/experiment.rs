@@ -133,6 +133,19 @@ pub struct PanelSpec {
     #[serde(default)]
     pub equal_aspect: bool,
     pub series: Vec<SeriesSpec>,
+    /// Horizontal reference lines, e.g. the paper's values: `{ y = 0.36, label = "paper" }`.
+    #[serde(default)]
+    pub marks: Vec<MarkSpec>,
+}
+
+/// A horizontal dashed line across the panel (a value the paper reports).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MarkSpec {
+    pub y: f64,
+    pub label: String,
+    /// Index into the report palette (default 7, black).
+    pub color: Option<usize>,
 }
 
 #[derive(Debug, Clone, Deserialize)]

@@ -87,26 +87,7 @@ impl Stage for EvaluateConfig {
         };
         let mut options = EnvOptions::training(&robot);
         options.noise = raw.noise;
-        let controller_span = raw.controller.as_ref().map(|c| c.span());
-        let controller = raw.controller.map_or(Controller::default(), |c| c.into_inner());
-        let inputs = match (controller, raw.agent) {
-            (Controller::Agent, Some(agent)) => {
-                vec![InputRef::new("agent", agent, &[TrainStageConfig::KIND])]
-            }
-            (Controller::Agent, None) => {
-                return Err(src.error(
-                    controller_span,
-                    "controller = \"agent\" needs `agent = \"<train stage>\"`",
-                ))
-            }
-            (Controller::ExpertTrot, Some(agent)) => {
-                return Err(src.error(
-                    Some(agent.span()),
-                    "`agent` is only read with controller = \"agent\"",
-                ))
-            }
-            (Controller::ExpertTrot, None) => Vec::new(),
-        };
+        let (controller, inputs) = controller_inputs(src, raw.controller, raw.agent)?;
         Ok(Resolved {
             config: EvaluateConfig {
                 robot,
@@ -134,7 +115,14 @@ impl Stage for EvaluateConfig {
             Controller::ExpertTrot => Driver::Expert,
             Controller::Agent => {
                 let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
-                Driver::agent(self, dir, train, ctx.seed)?
+                Driver::agent(
+                    &self.robot,
+                    self.options.noise,
+                    self.expert_steps,
+                    dir,
+                    train,
+                    ctx.seed,
+                )?
             }
         };
         let (trace, metrics, skeleton) = evaluate(self, driver, ctx.seed);
@@ -142,6 +130,36 @@ impl Stage for EvaluateConfig {
         metrics.write(ctx.out_dir, "table")?;
         skeleton.write(ctx.out_dir, "skeleton")
     }
+}
+
+/// The controller of a spec table and the `train` input it names (`agent`, only with
+/// `controller = "agent"`).
+pub(crate) fn controller_inputs(
+    src: &Source,
+    controller: Option<Spanned<Controller>>,
+    agent: Option<Spanned<String>>,
+) -> Result<(Controller, Vec<InputRef>), InputError> {
+        let controller_span = controller.as_ref().map(|c| c.span());
+        let controller = controller.map_or(Controller::default(), |c| c.into_inner());
+        let inputs = match (controller, agent) {
+            (Controller::Agent, Some(agent)) => {
+                vec![InputRef::new("agent", agent, &[TrainStageConfig::KIND])]
+            }
+            (Controller::Agent, None) => {
+                return Err(src.error(
+                    controller_span,
+                    "controller = \"agent\" needs `agent = \"<train stage>\"`",
+                ))
+            }
+            (Controller::ExpertTrot, Some(agent)) => {
+                return Err(src.error(
+                    Some(agent.span()),
+                    "`agent` is only read with controller = \"agent\"",
+                ))
+            }
+            (Controller::ExpertTrot, None) => Vec::new(),
+        };
+    Ok((controller, inputs))
 }
 
 const LEGS: [&str; 4] = ["fl", "fr", "rr", "rl"];
@@ -218,35 +236,43 @@ impl Driver {
     /// A `train` stage's agent, on the observations and actions it was trained with. Agents
     /// trained on the surrogate act on the simulator with the RL training gains (as the
     /// authors' post-training does [S]).
-    fn agent(
-        config: &EvaluateConfig,
+    pub(crate) fn agent(
+        robot: &Robot,
+        noise: bool,
+        expert_steps: Option<usize>,
         dir: &Path,
         train: &TrainStageConfig,
         seed: u64,
     ) -> Result<Driver> {
         let mut options = match &train.env {
             EnvConfig::Softq { options, .. } => *options,
-            EnvConfig::Surrogate { .. } => EnvOptions::training(&config.robot),
+            EnvConfig::Surrogate { .. } => EnvOptions::training(robot),
             EnvConfig::PointMass { .. } => {
                 return Err(Error::failed(
                     "the agent was trained on the point mass, not on the robot",
                 ))
             }
         };
-        options.noise = config.options.noise;
+        options.noise = noise;
         Ok(Driver::Agent {
             agent: Box::new(Sac::load(dir, seed)?),
             options,
             append_last_action: train.schedule.append_last_action,
-            expert_steps: config
-                .expert_steps
-                .unwrap_or(train.schedule.expert_steps),
+            expert_steps: expert_steps.unwrap_or(train.schedule.expert_steps),
         })
+    }
+
+    /// The environment options the driver acts with (`default` for the expert).
+    pub(crate) fn options(&self, default: EnvOptions) -> EnvOptions {
+        match self {
+            Driver::Expert => default,
+            Driver::Agent { options, .. } => *options,
+        }
     }
 
     /// The action at step k (applied from t = k·T_s to (k+1)·T_s) on observation `obs`, with
     /// the previous action `last`.
-    fn action(&mut self, k: usize, t: f64, obs: &[f64], last: &[f64]) -> Vec<f64> {
+    pub(crate) fn action(&mut self, k: usize, t: f64, obs: &[f64], last: &[f64]) -> Vec<f64> {
         match self {
             Driver::Expert => expert_trot(t, EXPERT_PERIOD_S).0.to_vec(),
             Driver::Agent { expert_steps, .. } if k < *expert_steps => {
@@ -273,10 +299,7 @@ const PICTURE_SPACING: f64 = 0.35;
 /// Runs the evaluation: (trace, metrics, skeleton) frames.
 pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Frame, Frame, Frame) {
     let robot = &config.robot;
-    let options = match &driver {
-        Driver::Expert => config.options,
-        Driver::Agent { options, .. } => *options,
-    };
+    let options = driver.options(config.options);
     let mut env = SoftqEnv::new(robot, options);
     let mut obs = env.reset(seed);
     let steps = (config.duration_s / robot.ts).round() as usize;

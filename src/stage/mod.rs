@@ -252,6 +252,7 @@ registry! {
     Validate => validate::ValidateStageConfig,
     /// SAC on an environment, optionally from another stage's agent.
     Train => train::TrainStageConfig,
+    Traverse => traverse::TraverseConfig,
 }
 
 /// Parses `[stage.<name>]` into its kind's config: reads `kind`, strips it, and hands the rest

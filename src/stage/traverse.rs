@@ -1,0 +1,486 @@
+//! `traverse`: the paper's physical test [P] §5.3 — start 1.6 m from a wall, walk with a
+//! controller, stop (neutral stance) when the distance to the wall reaches 0.1 m — on a robot
+//! seen either through its true state (the simulator, as in training) or through its sensors
+//! and the Kalman filter of §5.3 ([`crate::real`]), the controller acting on the estimate.
+//!
+//! Writes
+//! - `table`: time to the stop command, whether it stopped or fell, distance walked, mean
+//!   speed, the true distance to the wall after standing `hold` seconds and its error against
+//!   the 0.1 m target, the mean speed the controller believed, and the RMS error of its
+//!   velocity estimate (one row);
+//! - `trace`: per control step the true and estimated distance and speed, the ToF sample, the
+//!   attitude, and the phase (0 expert steps, 1 controller, 2 stopped).
+//!
+//! There is no wall collider: a negative final distance says the robot would have hit it.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use toml::Spanned;
+
+use super::evaluate::{controller_inputs, Controller, Driver};
+use super::{names, Resolved, Stage, StageContext, Tables, TrainStageConfig};
+use crate::artifact::Frame;
+use crate::env::Env;
+use crate::error::{InputError, Result};
+use crate::input::value::{NonNegative, Positive};
+use crate::input::Source;
+use crate::real::kalman::{KalmanConfig, PAPER_Q, PAPER_R, PAPER_UNIT_M};
+use crate::real::{Estimate, Estimator, SensorSuite, Truth};
+use crate::robot::{Deviations, Robot};
+use crate::sim::{observation, EnvOptions, SoftqEnv};
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Raw {
+    /// Robot file, relative to the working directory.
+    robot: String,
+    /// With a robot file that has a `base`: "all" (default), "none", or one deviation's name.
+    deviations: Option<Spanned<String>>,
+    /// What the controller sees: "true_state" (default) or "sensors".
+    sensing: Option<Spanned<Sensing>>,
+    controller: Option<Spanned<Controller>>,
+    agent: Option<Spanned<String>>,
+    /// Steps the expert trot drives first (default: the agent's training schedule).
+    expert_steps: Option<usize>,
+    /// Start distance to the wall, m (default 1.6: 1.5 m to walk and 0.1 m to stop [P]).
+    start_distance: Option<Spanned<Positive>>,
+    /// Stop when the (estimated) distance reaches this, m (default 0.1 [P]).
+    stop_distance: Option<Spanned<Positive>>,
+    /// Give up after this many simulated seconds (default 60).
+    max_duration: Option<Positive>,
+    /// Seconds of neutral stance after the stop command before the final distance is read
+    /// (default 1).
+    hold: Option<NonNegative>,
+    /// The Kalman filter (default the paper's Q, R [P] §5.3 in centimetres [A]).
+    kalman: Option<RawKalman>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawKalman {
+    q: [NonNegative; 2],
+    r: Positive,
+    unit_m: Positive,
+}
+
+/// What the controller observes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sensing {
+    /// The simulator's state, as in training (no noise).
+    #[default]
+    TrueState,
+    /// The robot file's `[sensors]` through the Kalman filter and integrators.
+    Sensors,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TraverseConfig {
+    pub robot: Robot,
+    pub controller: Controller,
+    pub sensing: Sensing,
+    /// The filter (with `sensing = "sensors"` only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kalman: Option<KalmanConfig>,
+    pub expert_steps: Option<usize>,
+    pub start_distance_m: f64,
+    pub stop_distance_m: f64,
+    pub max_duration_s: f64,
+    pub hold_s: f64,
+}
+
+const TABLE: [&str; 10] = [
+    "time_s",
+    "stopped",
+    "failed",
+    "distance_m",
+    "speed_m_s",
+    "final_distance_m",
+    "stop_error_m",
+    "abs_stop_error_m",
+    "est_speed_m_s",
+    "velocity_rmse_m_s",
+];
+
+const TRACE: [&str; 14] = [
+    "t_s",
+    "x_m",
+    "wall_distance_m",
+    "tof_m",
+    "wall_distance_est_m",
+    "v_x_m_s",
+    "v_x_est_m_s",
+    "v_y_est_m_s",
+    "v_z_est_m_s",
+    "accel_x_est_m_s2",
+    "roll_rad",
+    "pitch_rad",
+    "yaw_rad",
+    "phase",
+];
+
+impl Stage for TraverseConfig {
+    const KIND: &'static str = "traverse";
+    const VERSION: u32 = 1;
+    type Raw = Raw;
+
+    fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
+        let choice = match raw.deviations.as_ref().map(|d| d.get_ref().as_str()) {
+            None | Some("all") => Deviations::All,
+            Some("none") => Deviations::None,
+            Some(name) => Deviations::Only(name.to_string()),
+        };
+        let span = raw.deviations.as_ref().map(|d| d.span());
+        let robot = Robot::load_with(&PathBuf::from(&raw.robot), &choice, &|m| {
+            src.error(span.clone(), m)
+        })?;
+        let sensing_span = raw.sensing.as_ref().map(|s| s.span());
+        let sensing = raw.sensing.map_or(Sensing::default(), |s| s.into_inner());
+        if sensing == Sensing::Sensors && robot.sensors.is_none() {
+            return Err(src.error(
+                sensing_span,
+                format!(
+                    "sensing = \"sensors\" needs a robot file with `[sensors]`; {} has none",
+                    raw.robot
+                ),
+            ));
+        }
+        let kalman = (sensing == Sensing::Sensors).then(|| {
+            raw.kalman.map_or(
+                KalmanConfig {
+                    q: PAPER_Q,
+                    r: PAPER_R,
+                    unit_m: PAPER_UNIT_M,
+                },
+                |k| KalmanConfig {
+                    q: k.q.map(|v| v.0),
+                    r: k.r.0,
+                    unit_m: k.unit_m.0,
+                },
+            )
+        });
+        let (controller, inputs) = controller_inputs(src, raw.controller, raw.agent)?;
+        let span = |v: &Option<Spanned<Positive>>| v.as_ref().map(|v| v.span());
+        let at = span(&raw.stop_distance).or(span(&raw.start_distance));
+        let start = raw.start_distance.map_or(1.6, |v| v.into_inner().0); // [P] §5.3: 1.5 m + 0.1 m
+        let stop = raw.stop_distance.map_or(0.1, |v| v.into_inner().0); // [P] §5.3
+        if stop >= start {
+            return Err(src.error(
+                at,
+                format!("stop_distance = {stop} m is not below start_distance = {start} m"),
+            ));
+        }
+        Ok(Resolved {
+            config: TraverseConfig {
+                robot,
+                controller,
+                sensing,
+                kalman,
+                expert_steps: raw.expert_steps,
+                start_distance_m: start,
+                stop_distance_m: stop,
+                max_duration_s: raw.max_duration.map_or(60.0, |v| v.0),
+                hold_s: raw.hold.map_or(1.0, |v| v.0),
+            },
+            inputs,
+        })
+    }
+
+    /// Only the sensors' noise is random.
+    fn uses_seed(&self) -> bool {
+        self.sensing == Sensing::Sensors
+    }
+
+    fn tables(&self) -> Tables {
+        vec![("table", names(&TABLE)), ("trace", names(&TRACE))]
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        let driver = match self.controller {
+            Controller::ExpertTrot => Driver::Expert,
+            Controller::Agent => {
+                let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
+                Driver::agent(&self.robot, false, self.expert_steps, dir, train, ctx.seed)?
+            }
+        };
+        let (table, trace) = traverse(self, driver, ctx.seed);
+        table.write(ctx.out_dir, "table")?;
+        trace.write(ctx.out_dir, "trace")
+    }
+}
+
+/// x of the ToF sensor: the middle of the torso's front face.
+fn sensor_x(robot: &Robot, position: [f64; 3], yaw: f64) -> f64 {
+    position[0] + robot.body.box_size[0] / 2.0 * libm::cos(yaw)
+}
+
+/// Runs the task: (table, trace).
+pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Frame, Frame) {
+    let robot = &config.robot;
+    let options = driver.options(EnvOptions::training(robot));
+    let mut env = SoftqEnv::new(robot, options);
+    let mut obs = env.reset(seed);
+    let s0 = env.sim().state();
+    let wall_x = sensor_x(robot, s0.position, s0.rpy[2]) + config.start_distance_m;
+    let mut sensors = match config.sensing {
+        Sensing::TrueState => None,
+        Sensing::Sensors => Some((
+            SensorSuite::new(robot, seed).expect("resolve checks the robot has sensors"),
+            Estimator::new(
+                robot,
+                config.kalman.expect("resolve sets the filter with sensors"),
+                config.start_distance_m,
+            ),
+        )),
+    };
+    let truth_of = |s: &crate::sim::State, previous: [f64; 3]| Truth {
+        rpy: s.rpy,
+        velocity: s.velocity,
+        previous_velocity: previous,
+        wall_distance: wall_x - sensor_x(robot, s.position, s.rpy[2]),
+        foot_force: s.foot_force,
+    };
+    // What the controller knows at the start.
+    let mut tof = None;
+    let mut estimate = match &mut sensors {
+        None => true_estimate(&truth_of(&s0, s0.velocity)),
+        Some((suite, est)) => {
+            let reading = suite.read(&truth_of(&s0, s0.velocity));
+            obs = sensed_observation(robot, &options, &est.initial(&reading), &reading);
+            est.initial(&reading)
+        }
+    };
+    let steps = (config.max_duration_s / robot.ts).round() as usize;
+    let hold_steps = (config.hold_s / robot.ts).round() as usize;
+    let expert_steps = match &driver {
+        Driver::Agent { expert_steps, .. } => *expert_steps,
+        Driver::Expert => 0,
+    };
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); TRACE.len()];
+    let mut last_action = env.rest_action();
+    let mut stopped_at: Option<(usize, f64)> = None; // (step, x at the stop command)
+    let mut failed = false;
+    let (mut est_sum, mut err2, mut walking_steps) = (0.0, 0.0, 0usize);
+    let mut state = s0.clone();
+    let mut k = 0;
+    loop {
+        let truth = truth_of(&state, state.velocity);
+        let phase = match stopped_at {
+            Some(_) => 2.0,
+            None if matches!(driver, Driver::Agent { .. }) && k >= expert_steps => 1.0,
+            None => 0.0,
+        };
+        let row = [
+            state.t,
+            state.position[0],
+            truth.wall_distance,
+            tof.unwrap_or(f64::NAN),
+            estimate.wall_distance,
+            state.velocity[0],
+            estimate.velocity[0],
+            estimate.velocity[1],
+            estimate.velocity[2],
+            estimate.forward_accel,
+            state.rpy[0],
+            state.rpy[1],
+            state.rpy[2],
+            phase,
+        ];
+        for (c, v) in cols.iter_mut().zip(row) {
+            c.push(v);
+        }
+        if stopped_at.is_none() {
+            if k > 0 {
+                est_sum += estimate.velocity[0];
+                err2 += (estimate.velocity[0] - state.velocity[0]).powi(2);
+                walking_steps += 1;
+            }
+            if estimate.wall_distance <= config.stop_distance_m {
+                stopped_at = Some((k, state.position[0]));
+            }
+        }
+        let done = match stopped_at {
+            Some((at, _)) => k >= at + hold_steps,
+            None => k >= steps,
+        };
+        if done || failed {
+            break;
+        }
+        last_action = match stopped_at {
+            Some(_) => env.rest_action(),
+            None => driver.action(k, k as f64 * robot.ts, &obs, &last_action),
+        };
+        let step = env.step(&last_action);
+        let previous = state.velocity;
+        state = env.sim().state();
+        failed = step.done;
+        let truth = truth_of(&state, previous);
+        match &mut sensors {
+            None => {
+                estimate = true_estimate(&truth);
+                obs = step.obs;
+            }
+            Some((suite, est)) => {
+                let reading = suite.read(&truth);
+                tof = reading.tof;
+                estimate = est.step(&reading);
+                obs = sensed_observation(robot, &options, &estimate, &reading);
+            }
+        }
+        k += 1;
+    }
+    let x0 = s0.position[0];
+    let t_end = state.t;
+    let (time, distance) = match stopped_at {
+        Some((at, x)) => (at as f64 * robot.ts, x - x0),
+        None => (t_end, state.position[0] - x0),
+    };
+    let final_distance = wall_x - sensor_x(robot, state.position, state.rpy[2]);
+    let walking = walking_steps.max(1) as f64;
+    let (est_speed, rmse) = match config.sensing {
+        Sensing::TrueState => (f64::NAN, f64::NAN),
+        Sensing::Sensors => (est_sum / walking, libm::sqrt(err2 / walking)),
+    };
+    let stop_error = final_distance - config.stop_distance_m;
+    let values = [
+        time,
+        f64::from(u8::from(stopped_at.is_some())),
+        f64::from(u8::from(failed)),
+        distance,
+        if time > 0.0 { distance / time } else { f64::NAN },
+        final_distance,
+        stop_error,
+        stop_error.abs(),
+        est_speed,
+        rmse,
+    ];
+    let mut table = Frame::new();
+    for (name, v) in TABLE.iter().zip(values) {
+        table.push_f64(name, vec![v]);
+    }
+    let mut trace = Frame::new();
+    for (name, c) in TRACE.iter().zip(cols) {
+        trace.push_f64(name, c);
+    }
+    (table, trace)
+}
+
+/// The simulator's state as the controller's estimate (the `true_state` case).
+fn true_estimate(truth: &Truth) -> Estimate {
+    Estimate {
+        rpy: truth.rpy,
+        velocity: truth.velocity,
+        wall_distance: truth.wall_distance,
+        forward_accel: f64::NAN,
+    }
+}
+
+/// The agent's observation from the estimate and the force sensors.
+fn sensed_observation(
+    robot: &Robot,
+    options: &EnvOptions,
+    estimate: &Estimate,
+    reading: &crate::real::Reading,
+) -> Vec<f64> {
+    let force = reading.force.map(|f| f.max(0.0));
+    observation(
+        estimate.rpy,
+        estimate.velocity,
+        force,
+        &robot.sensing,
+        options.binary_contacts,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(robot: Robot, sensing: Sensing) -> TraverseConfig {
+        TraverseConfig {
+            robot,
+            controller: Controller::ExpertTrot,
+            sensing,
+            kalman: (sensing == Sensing::Sensors).then(KalmanConfig::paper),
+            expert_steps: None,
+            start_distance_m: 0.3,
+            stop_distance_m: 0.1,
+            max_duration_s: 10.0,
+            hold_s: 0.5,
+        }
+    }
+
+    fn column(frame: &Frame, name: &str) -> f64 {
+        frame.f64(name).expect("column")[0]
+    }
+
+    #[test]
+    fn the_expert_walks_to_the_stop_and_stands() {
+        let (table, trace) = traverse(&config(Robot::nominal(), Sensing::TrueState), Driver::Expert, 0);
+        // The expert walks about 0.09 m/s (Fig. simu): 0.2 m in a little over 2 s.
+        assert_eq!(column(&table, "stopped"), 1.0);
+        assert_eq!(column(&table, "failed"), 0.0);
+        let speed = column(&table, "speed_m_s");
+        assert!((0.06..0.12).contains(&speed), "{speed}");
+        let time = column(&table, "time_s");
+        assert!((column(&table, "distance_m") / time - speed).abs() < 1e-12);
+        // It stops when the distance reaches 0.1 m, within one step of walking, and stands.
+        let error = column(&table, "stop_error_m");
+        assert!(error.abs() < 0.02, "stop error {error}");
+        let phase = trace.f64("phase").unwrap();
+        let steps = phase.len();
+        assert_eq!(steps, (time / 0.05).round() as usize + 10 + 1);
+        assert!(phase[steps - 1] == 2.0 && phase[0] == 0.0);
+    }
+
+    #[test]
+    fn with_sensors_the_filter_drives_the_stop_and_its_error_is_measured() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/softq_physical.toml");
+        let robot = Robot::load(&path).unwrap();
+        assert_eq!(robot.deviations.len(), 7);
+        let c = config(robot, Sensing::Sensors);
+        let (table, trace) = traverse(&c, Driver::Expert, 3);
+        assert_eq!(column(&table, "stopped"), 1.0);
+        let rmse = column(&table, "velocity_rmse_m_s");
+        assert!(rmse.is_finite() && rmse > 0.0 && rmse < 0.1, "{rmse}");
+        // The stop came from the estimate: it reached 0.1 m on the step before the first
+        // stopped one, and not earlier.
+        let phase = trace.f64("phase").unwrap();
+        let est = trace.f64("wall_distance_est_m").unwrap();
+        let first_stop = phase.iter().position(|&p| p == 2.0).unwrap();
+        assert!(est[first_stop - 1] <= 0.1 && est[first_stop - 2] > 0.1);
+        // Same seed, same bits; another seed, other noise.
+        let again = traverse(&c, Driver::Expert, 3).1;
+        assert_eq!(
+            trace.f64("v_x_est_m_s").unwrap(),
+            again.f64("v_x_est_m_s").unwrap()
+        );
+        let other = traverse(&c, Driver::Expert, 4).1;
+        assert_ne!(
+            trace.f64("v_x_est_m_s").unwrap(),
+            other.f64("v_x_est_m_s").unwrap()
+        );
+    }
+
+    #[test]
+    fn its_first_seconds_are_the_evaluation_of_the_same_controller() {
+        // Same robot, controller and start: the traverse's first 2 s are the `evaluate`
+        // stage's trace, bit for bit.
+        let robot = Robot::nominal();
+        let eval = super::super::evaluate::EvaluateConfig {
+            options: EnvOptions::training(&robot),
+            robot: robot.clone(),
+            controller: Controller::ExpertTrot,
+            duration_s: 2.0,
+            snapshots_s: Vec::new(),
+            expert_steps: None,
+        };
+        let (walk, _, _) = super::super::evaluate(&eval, Driver::Expert, 0);
+        let (_, trace) = traverse(&config(robot, Sensing::TrueState), Driver::Expert, 0);
+        for c in ["x_m", "v_x_m_s", "roll_rad", "pitch_rad"] {
+            let (a, b) = (walk.f64(c).unwrap(), trace.f64(c).unwrap());
+            assert_eq!(a, &b[..a.len()], "{c}");
+        }
+    }
+}
