@@ -5,19 +5,8 @@
 
 mod common;
 
-use common::{csv_row, digest_lines, digests, scratch, softq, stderr};
+use common::{csv_column as column, csv_row, digest_lines, digests, scratch, softq, stderr};
 use softq::gait::{expert_trot, EXPERT_PERIOD_S};
-
-/// Column `name` of a CSV file, as numbers.
-fn column(path: &std::path::Path, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let i = header.iter().position(|h| *h == name).unwrap();
-    lines
-        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap())
-        .collect()
-}
 
 /// The folder of the only cached stage of `kind` whose manifest contains `needle` (a config
 /// value it alone has: the cache does not record which spec stage a folder serves).

@@ -5,18 +5,7 @@
 
 mod common;
 
-use common::{digest_lines, scratch, softq, stderr};
-
-/// Column `name` of a CSV file, as numbers (empty cells as NaN).
-fn column(path: &std::path::Path, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let i = header.iter().position(|h| *h == name).unwrap();
-    lines
-        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap_or(f64::NAN))
-        .collect()
-}
+use common::{csv_column as column, digest_lines, scratch, softq, stderr};
 
 #[test]
 fn quick_sim_to_real_tables_digests_and_task_rules() {

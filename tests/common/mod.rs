@@ -140,3 +140,17 @@ pub fn csv_row(path: &Path, row: usize) -> impl Fn(&str) -> String {
         values[i].clone()
     }
 }
+
+/// Column `name` of a CSV file, as numbers (empty cells, e.g. a missing sample, as NaN).
+pub fn csv_column(path: &Path, name: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let i = header
+        .iter()
+        .position(|h| *h == name)
+        .unwrap_or_else(|| panic!("{}: no column {name}", path.display()));
+    lines
+        .map(|l| l.split(',').nth(i).unwrap().parse().unwrap_or(f64::NAN))
+        .collect()
+}
