@@ -16,6 +16,7 @@ pub mod safetensors;
 use std::rc::Rc;
 
 use crate::rng::Stream;
+use crate::tensor::gemm::Epilogue;
 use crate::tensor::{softplus, softplus_grad, Matrix};
 
 /// How PyTorch stores a parameter that we store as a `rows × cols` matrix.
@@ -149,9 +150,17 @@ impl Linear {
     }
 
     pub fn forward(&self, x: &Matrix) -> Matrix {
-        let mut y = x.matmul(&self.weight.value);
-        y.add_row(&self.bias.value.data);
-        y
+        self.forward_relu(x, false)
+    }
+
+    /// y = x·W + b, then ReLU(y) if `relu`, both applied as the product stores each element
+    /// (the bits of the separate passes).
+    pub fn forward_relu(&self, x: &Matrix, relu: bool) -> Matrix {
+        let epi = Epilogue {
+            bias: Some(&self.bias.value.data),
+            relu,
+        };
+        x.matmul_fused(&self.weight.value, epi)
     }
 
     /// Gradients for input `x` (the forward's input): dW += xᵀ·dy, db += Σ_rows dy;
@@ -266,9 +275,22 @@ impl Sequential {
     pub fn forward(&self, x: &Matrix, mode: &mut Mode) -> (Matrix, Vec<Cache>) {
         let mut caches = Vec::with_capacity(self.layers.len());
         let mut h = Rc::new(x.clone());
-        for layer in &self.layers {
+        let mut fused_relu = false;
+        for (i, layer) in self.layers.iter().enumerate() {
+            if fused_relu {
+                // This ReLU ran in the previous Linear's product. Its backward needs only
+                // where the input was > 0, which is where the output is > 0 (relu(x) > 0 iff
+                // x > 0, NaN included), so the output stands in for the input.
+                fused_relu = false;
+                caches.push(Cache::Act(h.clone(), h.clone()));
+                continue;
+            }
             let (out, cache) = match layer {
-                Layer::Linear(l) => (Rc::new(l.forward(&h)), Cache::Linear(h)),
+                Layer::Linear(l) => {
+                    fused_relu =
+                        matches!(self.layers.get(i + 1), Some(Layer::Act(Activation::Relu)));
+                    (Rc::new(l.forward_relu(&h, fused_relu)), Cache::Linear(h))
+                }
                 Layer::Act(a) => {
                     let y = Rc::new(a.apply(&h));
                     (y.clone(), Cache::Act(h, y))

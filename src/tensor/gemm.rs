@@ -163,6 +163,47 @@ where
 
 // ---- the product ----------------------------------------------------------------------------
 
+/// What is applied to each output element after its k-ordered sum, as it is stored: `+ bias[j]`
+/// then, with `relu`, `max(·, 0)` (NaN and −0 become +0, as `if v > 0 { v } else { 0 }`). The
+/// same two IEEE operations as adding the bias and applying the ReLU in separate passes, so
+/// the bits are those of the unfused layer; one pass over C instead of three.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Epilogue<'a> {
+    pub bias: Option<&'a [f32]>,
+    pub relu: bool,
+}
+
+impl Epilogue<'_> {
+    /// Nothing after the sum.
+    pub const NONE: Epilogue<'static> = Epilogue {
+        bias: None,
+        relu: false,
+    };
+
+    fn is_none(&self) -> bool {
+        self.bias.is_none() && !self.relu
+    }
+
+    /// The scalar epilogue over a whole row-major C with n columns.
+    fn apply(&self, c: &mut [f32], n: usize) {
+        if self.is_none() {
+            return;
+        }
+        for row in c.chunks_exact_mut(n) {
+            if let Some(bias) = self.bias {
+                for (x, b) in row.iter_mut().zip(bias) {
+                    *x += b;
+                }
+            }
+            if self.relu {
+                for x in row.iter_mut() {
+                    *x = if *x > 0.0 { *x } else { 0.0 };
+                }
+            }
+        }
+    }
+}
+
 /// Shape and strides of one product C (m×n, row-major, overwritten) = A (m×k) · B (k×n).
 /// The fields are private: the kernels read memory through raw pointers at offsets computed
 /// from them, and [`Gemm::run_with`] checks once, before any kernel runs, that every such
@@ -269,13 +310,29 @@ impl Gemm {
 
     /// Runs the product with `kernel` split over `threads` threads (the same bits for any).
     pub fn run_threads(&self, kernel: Kernel, threads: usize, a: &[f32], b: &[f32], c: &mut [f32]) {
+        self.run_threads_with(kernel, threads, a, b, c, Epilogue::NONE);
+    }
+
+    /// The product followed by `epi` on every element (the same bits for any thread count).
+    pub fn run_threads_with(
+        &self,
+        kernel: Kernel,
+        threads: usize,
+        a: &[f32],
+        b: &[f32],
+        c: &mut [f32],
+        epi: Epilogue,
+    ) {
         self.check(a, b, c);
+        if let Some(bias) = epi.bias {
+            assert_eq!(bias.len(), self.n, "bias length");
+        }
         if self.m == 0 || self.n == 0 {
             return;
         }
         let parts = self.parts(threads);
         if parts == 1 {
-            self.run_single(kernel, a, b, c);
+            self.run_single(kernel, a, b, c, epi);
             return;
         }
         let rows = self.m.div_ceil(parts);
@@ -286,19 +343,23 @@ impl Gemm {
                 m: c_part.len() / self.n,
                 ..*self
             };
-            sub.run_single(kernel, &a[i * rows * self.rs_a..], b, c_part);
+            sub.run_single(kernel, &a[i * rows * self.rs_a..], b, c_part, epi);
         });
     }
 
     /// One thread, after `check`.
-    fn run_single(&self, kernel: Kernel, a: &[f32], b: &[f32], c: &mut [f32]) {
+    fn run_single(&self, kernel: Kernel, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
         self.check(a, b, c);
         if self.k == 0 {
             c.iter_mut().for_each(|x| *x = 0.0);
+            epi.apply(c, self.n);
             return;
         }
         match kernel {
-            Kernel::SoftFma => soft_fma(self, a, b, c),
+            Kernel::SoftFma => {
+                soft_fma(self, a, b, c);
+                epi.apply(c, self.n);
+            }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2Fma => {
                 assert!(
@@ -307,13 +368,13 @@ impl Gemm {
                 );
                 // SAFETY: the CPU supports AVX2 and FMA (asserted above) and `check` proved
                 // every offset the kernel computes from the shape inside `a`, `b` and `c`.
-                unsafe { x86::avx2_fma(self, a, b, c) }
+                unsafe { x86::avx2_fma(self, a, b, c, epi) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => {
                 assert!(std::arch::is_x86_feature_detected!("avx512f"));
                 // SAFETY: the CPU supports AVX-512F (asserted above); offsets as for AVX2.
-                unsafe { x86::avx512(self, a, b, c) }
+                unsafe { x86::avx512(self, a, b, c, epi) }
             }
             #[cfg(not(target_arch = "x86_64"))]
             _ => panic!("kernel {} is not available here", kernel.name()),
@@ -323,6 +384,11 @@ impl Gemm {
     /// Runs the product with the best kernel of this machine.
     pub fn run(&self, a: &[f32], b: &[f32], c: &mut [f32]) {
         self.run_with(Kernel::best(), a, b, c);
+    }
+
+    /// The product and `epi` with the best kernel on the process's thread count.
+    pub fn run_fused(&self, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
+        self.run_threads_with(Kernel::best(), threads(), a, b, c, epi);
     }
 }
 
@@ -386,7 +452,7 @@ mod x86 {
 
     use std::arch::x86_64::*;
 
-    use super::{pack_b, Gemm, KC, PACKED};
+    use super::{pack_b, Epilogue, Gemm, KC, PACKED};
 
     /// The operations a kernel needs.
     ///
@@ -402,6 +468,11 @@ mod x86 {
         unsafe fn store(self, p: *mut f32);
         /// `self·b + c`, rounded once per lane (IEEE fusedMultiplyAdd).
         unsafe fn fma(self, b: Self, c: Self) -> Self;
+        /// `self + b` per lane (IEEE addition).
+        unsafe fn add(self, b: Self) -> Self;
+        /// `self` where `self > 0`, else +0 (NaN and −0 too): `max(self, 0)` with the
+        /// instruction's rule that the second operand wins unless the first is greater.
+        unsafe fn relu(self) -> Self;
     }
 
     #[derive(Clone, Copy)]
@@ -436,6 +507,16 @@ mod x86 {
             // SAFETY: the caller upholds the trait's contract (AVX2 and FMA).
             unsafe { V8(_mm256_fmadd_ps(self.0, b.0, c.0)) }
         }
+        #[inline(always)]
+        unsafe fn add(self, b: Self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX2).
+            unsafe { V8(_mm256_add_ps(self.0, b.0)) }
+        }
+        #[inline(always)]
+        unsafe fn relu(self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX2).
+            unsafe { V8(_mm256_max_ps(self.0, _mm256_setzero_ps())) }
+        }
     }
 
     impl Vector for V16 {
@@ -465,6 +546,16 @@ mod x86 {
             // SAFETY: the caller upholds the trait's contract (AVX-512F).
             unsafe { V16(_mm512_fmadd_ps(self.0, b.0, c.0)) }
         }
+        #[inline(always)]
+        unsafe fn add(self, b: Self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX-512F).
+            unsafe { V16(_mm512_add_ps(self.0, b.0)) }
+        }
+        #[inline(always)]
+        unsafe fn relu(self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX-512F).
+            unsafe { V16(_mm512_max_ps(self.0, _mm512_setzero_ps())) }
+        }
     }
 
     /// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over the k block k0..k0 + kc,
@@ -476,7 +567,8 @@ mod x86 {
     /// The CPU supports `V`'s instruction set; [`Gemm::check`] passed for (a, c); rows
     /// i0..i0 + rows and columns j0..j0 + cols are inside C (cols ≤ NV·LANES ≤ 64), with
     /// cols = NV·LANES when `FULL`; k0 + kc ≤ k; and `bp` is valid for reading
-    /// `(kc − 1)·ldb + NV·LANES` f32 (a panel of B read in place, or a packed panel).
+    /// `(kc − 1)·ldb + NV·LANES` f32 (a panel of B read in place, or a packed panel). On the
+    /// last k block the epilogue is applied before the store; its bias, if any, has n values.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn tile<V: Vector, const MR: usize, const NV: usize, const FULL: bool>(
@@ -487,6 +579,7 @@ mod x86 {
         (j0, cols): (usize, usize),
         (k0, kc): (usize, usize),
         first: bool,
+        epi: Option<&Epilogue>,
         c: &mut [f32],
     ) {
         // SAFETY: C offsets (i0 + r)·n + j0 + v·LANES with r < rows and v·LANES < cols stay
@@ -527,6 +620,35 @@ mod x86 {
                     }
                 }
             }
+            if let Some(epi) = epi {
+                if let Some(bias) = epi.bias {
+                    // Bias values j0.. of this tile: read in place for a full tile (j0 + cols
+                    // ≤ n), else through a zero-padded copy of its `cols` values.
+                    let mut padded = [0.0f32; 64];
+                    let bp = if FULL {
+                        bias.as_ptr().add(j0)
+                    } else {
+                        padded[..cols].copy_from_slice(&bias[j0..j0 + cols]);
+                        padded.as_ptr()
+                    };
+                    let mut bv = [V::zero(); NV];
+                    for (v, b) in bv.iter_mut().enumerate() {
+                        *b = V::load(bp.add(v * V::LANES));
+                    }
+                    for row in acc.iter_mut().take(rows) {
+                        for v in 0..NV {
+                            row[v] = row[v].add(bv[v]);
+                        }
+                    }
+                }
+                if epi.relu {
+                    for row in acc.iter_mut().take(rows) {
+                        for x in row.iter_mut() {
+                            *x = x.relu();
+                        }
+                    }
+                }
+            }
             for (r, row) in acc.iter().enumerate().take(rows) {
                 let at = cp.add((i0 + r) * g.n + j0);
                 if FULL {
@@ -553,6 +675,7 @@ mod x86 {
         a: &[f32],
         b: &[f32],
         c: &mut [f32],
+        epi: Epilogue,
     ) {
         let nr = NV * V::LANES;
         debug_assert!(nr <= 64);
@@ -567,6 +690,7 @@ mod x86 {
         let mut k0 = 0;
         while k0 < g.k {
             let kc = KC.min(g.k - k0);
+            let last = (k0 + kc == g.k && !epi.is_none()).then_some(&epi);
             pack_b(g, b, nr, k0, kc, full, &mut packed);
             let mut i0 = 0;
             while i0 < g.m {
@@ -587,9 +711,9 @@ mod x86 {
                     // and the caller's instruction-set guarantee carries over.
                     unsafe {
                         if rows == MR && cols == nr {
-                            tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, c);
+                            tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, last, c);
                         } else {
-                            tile::<V, MR, NV, false>(g, a, src, ri, cj, kb, k0 == 0, c);
+                            tile::<V, MR, NV, false>(g, a, src, ri, cj, kb, k0 == 0, last, c);
                         }
                     }
                 }
@@ -605,9 +729,9 @@ mod x86 {
     /// # Safety
     /// The CPU supports AVX2 and FMA, and [`Gemm::check`] passed for (a, b, c).
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+    pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
         // SAFETY: forwarded from this function's contract.
-        unsafe { run::<V8, 6, 2>(g, a, b, c) }
+        unsafe { run::<V8, 6, 2>(g, a, b, c, epi) }
     }
 
     /// The product with AVX-512F vectors.
@@ -615,9 +739,9 @@ mod x86 {
     /// # Safety
     /// The CPU supports AVX-512F, and [`Gemm::check`] passed for (a, b, c).
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+    pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
         // SAFETY: forwarded from this function's contract.
-        unsafe { run::<V16, 8, 2>(g, a, b, c) }
+        unsafe { run::<V16, 8, 2>(g, a, b, c, epi) }
     }
 }
 
@@ -670,6 +794,66 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_fused_bias_and_relu_give_the_bits_of_separate_passes() {
+        let mut rng = Stream::new(12, "test-gemm-epilogue");
+        for (m, k, n) in [
+            (1, 1, 1),
+            (9, 14, 33),
+            (17, 300, 65),
+            (100, 300, 70),
+            (257, 64, 129),
+        ] {
+            let a = random(m * k, &mut rng);
+            let b = random(k * n, &mut rng);
+            let mut bias = random(n, &mut rng);
+            // A −0 bias (x + −0 keeps x's sign); −0 and NaN inputs to the ReLU are checked below.
+            bias[0] = -0.0;
+            for relu in [false, true] {
+                let g = Gemm::nn(m, k, n);
+                // The unfused layer: product, then x += b, then if x > 0 { x } else { 0 }.
+                let mut want = vec![0.0f32; m * n];
+                g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut want);
+                for row in want.chunks_exact_mut(n) {
+                    for (x, b) in row.iter_mut().zip(&bias) {
+                        *x += b;
+                    }
+                    if relu {
+                        row.iter_mut()
+                            .for_each(|x| *x = if *x > 0.0 { *x } else { 0.0 });
+                    }
+                }
+                let epi = Epilogue {
+                    bias: Some(&bias),
+                    relu,
+                };
+                for &kernel in &Kernel::available() {
+                    for threads in [1, 2, 3] {
+                        let mut c = vec![f32::NAN; m * n];
+                        g.run_threads_with(kernel, threads, &a, &b, &mut c, epi);
+                        assert!(
+                            same_bits(&c, &want),
+                            "{} relu={relu} {threads} thread(s) on {m}x{k}x{n}",
+                            kernel.name()
+                        );
+                    }
+                }
+            }
+        }
+        // The ReLU of NaN and of −0 is +0, as the scalar rule gives.
+        for &kernel in &Kernel::available() {
+            let a = [f32::NAN, -0.0, 1.0];
+            let b = [1.0f32];
+            let mut c = [9.0f32; 3];
+            let epi = Epilogue {
+                bias: None,
+                relu: true,
+            };
+            Gemm::nn(3, 1, 1).run_threads_with(kernel, 1, &a, &b, &mut c, epi);
+            assert!(same_bits(&c, &[0.0, 0.0, 1.0]), "{} {c:?}", kernel.name());
         }
     }
 

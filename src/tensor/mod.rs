@@ -4,7 +4,7 @@
 
 pub mod gemm;
 
-use gemm::Gemm;
+use gemm::{Epilogue, Gemm};
 
 /// A row-major matrix: `rows` samples (batch) × `cols` features.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,6 +41,20 @@ impl Matrix {
         assert_eq!(self.cols, other.rows, "matmul shapes");
         let mut c = Matrix::zeros(self.rows, other.cols);
         Gemm::nn(self.rows, self.cols, other.cols).run(&self.data, &other.data, &mut c.data);
+        c
+    }
+
+    /// `self · other` with `epi` (bias, ReLU) applied as each element is stored: the bits of
+    /// [`Matrix::matmul`], [`Matrix::add_row`] and a ReLU in turn, in one pass.
+    pub fn matmul_fused(&self, other: &Matrix, epi: Epilogue) -> Matrix {
+        assert_eq!(self.cols, other.rows, "matmul shapes");
+        let mut c = Matrix::zeros(self.rows, other.cols);
+        Gemm::nn(self.rows, self.cols, other.cols).run_fused(
+            &self.data,
+            &other.data,
+            &mut c.data,
+            epi,
+        );
         c
     }
 
