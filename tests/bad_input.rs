@@ -543,6 +543,10 @@ fn bad_traverse_specs_and_physical_robot_files_are_one_line_with_exit_code_2() {
         ),
         ("unknown_sensing", with("\"sensors\"", "\"lidar\"")),
         (
+            "sampled_expert",
+            with("controller", "policy = \"sample\"\ncontroller"),
+        ),
+        (
             "stop_beyond_start",
             with("start_distance = 0.3", "start_distance = 0.05"),
         ),

@@ -229,6 +229,8 @@ pub enum Driver {
         options: EnvOptions,
         append_last_action: bool,
         expert_steps: usize,
+        /// The mean action (evaluation) or a sample from the policy (its stream from the seed).
+        deterministic: bool,
     },
 }
 
@@ -259,6 +261,7 @@ impl Driver {
             options,
             append_last_action: train.schedule.append_last_action,
             expert_steps: expert_steps.unwrap_or(train.schedule.expert_steps),
+            deterministic: true,
         })
     }
 
@@ -281,13 +284,14 @@ impl Driver {
             Driver::Agent {
                 agent,
                 append_last_action,
+                deterministic,
                 ..
             } => {
                 let mut o = obs.to_vec();
                 if *append_last_action {
                     o.extend_from_slice(last);
                 }
-                agent.act(&o, true).0
+                agent.act(&o, *deterministic).0
             }
         }
     }

@@ -43,6 +43,9 @@ pub struct Raw {
     agent: Option<Spanned<String>>,
     /// Steps the expert trot drives first (default: the agent's training schedule).
     expert_steps: Option<usize>,
+    /// The agent's action: "mean" (default, as in evaluation) or "sample" (drawn from the
+    /// policy, as in training; stream from the trial seed).
+    policy: Option<Spanned<Policy>>,
     /// Start distance to the wall, m (default 1.6: 1.5 m to walk and 0.1 m to stop [P]).
     start_distance: Option<Spanned<Positive>>,
     /// Stop when the (estimated) distance reaches this, m (default 0.1 [P]).
@@ -64,6 +67,15 @@ struct RawKalman {
     unit_m: Positive,
 }
 
+/// How an agent chooses its action.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Policy {
+    #[default]
+    Mean,
+    Sample,
+}
+
 /// What the controller observes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -80,6 +92,9 @@ pub struct TraverseConfig {
     pub robot: Robot,
     pub controller: Controller,
     pub sensing: Sensing,
+    /// Left out of the serialised config when `mean`.
+    #[serde(skip_serializing_if = "is_mean")]
+    pub policy: Policy,
     /// The filter (with `sensing = "sensors"` only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kalman: Option<KalmanConfig>,
@@ -88,6 +103,10 @@ pub struct TraverseConfig {
     pub stop_distance_m: f64,
     pub max_duration_s: f64,
     pub hold_s: f64,
+}
+
+fn is_mean(p: &Policy) -> bool {
+    *p == Policy::Mean
 }
 
 const TABLE: [&str; 10] = [
@@ -161,6 +180,14 @@ impl Stage for TraverseConfig {
             )
         });
         let (controller, inputs) = controller_inputs(src, raw.controller, raw.agent)?;
+        let policy_span = raw.policy.as_ref().map(|p| p.span());
+        let policy = raw.policy.map_or(Policy::Mean, |p| p.into_inner());
+        if controller == Controller::ExpertTrot && policy == Policy::Sample {
+            return Err(src.error(
+                policy_span,
+                "policy = \"sample\" needs controller = \"agent\" (the expert trot has no policy)",
+            ));
+        }
         let span = |v: &Option<Spanned<Positive>>| v.as_ref().map(|v| v.span());
         let at = span(&raw.stop_distance).or(span(&raw.start_distance));
         let start = raw.start_distance.map_or(1.6, |v| v.into_inner().0); // [P] §5.3: 1.5 m + 0.1 m
@@ -176,6 +203,7 @@ impl Stage for TraverseConfig {
                 robot,
                 controller,
                 sensing,
+                policy,
                 kalman,
                 expert_steps: raw.expert_steps,
                 start_distance_m: start,
@@ -187,9 +215,9 @@ impl Stage for TraverseConfig {
         })
     }
 
-    /// Only the sensors' noise is random.
+    /// Only the sensors' noise and a sampled policy are random.
     fn uses_seed(&self) -> bool {
-        self.sensing == Sensing::Sensors
+        self.sensing == Sensing::Sensors || self.policy == Policy::Sample
     }
 
     fn tables(&self) -> Tables {
@@ -201,7 +229,12 @@ impl Stage for TraverseConfig {
             Controller::ExpertTrot => Driver::Expert,
             Controller::Agent => {
                 let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
-                Driver::agent(&self.robot, false, self.expert_steps, dir, train, ctx.seed)?
+                let mut driver =
+                    Driver::agent(&self.robot, false, self.expert_steps, dir, train, ctx.seed)?;
+                if let Driver::Agent { deterministic, .. } = &mut driver {
+                    *deterministic = self.policy == Policy::Mean;
+                }
+                driver
             }
         };
         let (table, trace) = traverse(self, driver, ctx.seed);
@@ -402,6 +435,7 @@ mod tests {
             robot,
             controller: Controller::ExpertTrot,
             sensing,
+            policy: Policy::Mean,
             kalman: (sensing == Sensing::Sensors).then(KalmanConfig::paper),
             expert_steps: None,
             start_distance_m: 0.3,
