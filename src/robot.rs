@@ -599,10 +599,10 @@ impl Robot {
         })?;
         let mut merged: toml::Table =
             toml::from_str(base_src.file_text()).map_err(|e| base_src.toml_error(&e))?;
+        // The base must be a valid robot file on its own (errors at its line and column).
+        toml::from_str::<RawRobotFile>(base_src.file_text())
+            .map_err(|e| base_src.toml_error(&e))?;
         let base_raw = |t: &toml::Table| toml::Value::Table(t.clone()).try_into::<RawRobotFile>();
-        if let Err(e) = base_raw(&merged) {
-            return Err(base_src.error(None, format!("the base robot: {}", e.message())));
-        }
         for d in &chosen {
             for (key, value) in &d.set {
                 let at = |m: String| {

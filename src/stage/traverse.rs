@@ -141,7 +141,7 @@ const TRACE: [&str; 14] = [
 
 impl Stage for TraverseConfig {
     const KIND: &'static str = "traverse";
-    const VERSION: u32 = 1;
+    const VERSION: u32 = 2;
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -274,14 +274,14 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         wall_distance: wall_x - sensor_x(robot, s.position, s.rpy[2]),
         foot_force: s.foot_force,
     };
-    // What the controller knows at the start.
-    let mut tof = None;
-    let mut estimate = match &mut sensors {
-        None => true_estimate(&truth_of(&s0, s0.velocity)),
+    // What the controller knows at the start (standing: no acceleration).
+    let (mut estimate, mut tof) = match &mut sensors {
+        None => (true_estimate(&truth_of(&s0, s0.velocity)), None),
         Some((suite, est)) => {
             let reading = suite.read(&truth_of(&s0, s0.velocity));
-            obs = sensed_observation(robot, &options, &est.initial(&reading), &reading);
-            est.initial(&reading)
+            let estimate = est.initial(&reading);
+            obs = sensed_observation(robot, &options, &estimate, &reading);
+            (estimate, reading.tof)
         }
     };
     let steps = (config.max_duration_s / robot.ts).round() as usize;
@@ -298,7 +298,8 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
     let mut state = s0.clone();
     let mut k = 0;
     loop {
-        let truth = truth_of(&state, state.velocity);
+        let wall_distance = wall_x - sensor_x(robot, state.position, state.rpy[2]);
+        // Who acts from this row on: 0 the expert's first steps, 1 the controller, 2 stopped.
         let phase = match stopped_at {
             Some(_) => 2.0,
             None if matches!(driver, Driver::Agent { .. }) && k >= expert_steps => 1.0,
@@ -307,7 +308,7 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         let row = [
             state.t,
             state.position[0],
-            truth.wall_distance,
+            wall_distance,
             tof.unwrap_or(f64::NAN),
             estimate.wall_distance,
             state.velocity[0],
