@@ -331,26 +331,30 @@ impl Sequential {
     /// gradient is skipped; returns `None`), or only the input gradient (no parameter gradient
     /// is touched — e.g. a critic's action gradient for the actor's update).
     pub fn backward_with(&mut self, dy: &Matrix, caches: &[Cache], want: Grads) -> Option<Matrix> {
-        let mut d = dy.clone();
+        // The gradient flowing down: `dy` itself until the first layer makes a new one (no copy
+        // of `dy`).
+        let mut owned: Option<Matrix> = None;
         for (i, (layer, cache)) in self.layers.iter_mut().zip(caches).enumerate().rev() {
-            d = match (layer, cache) {
+            let d = owned.as_ref().unwrap_or(dy);
+            let next = match (layer, cache) {
                 (Layer::Linear(l), Cache::Linear(x)) => match want {
                     Grads::Input => d.matmul_t(&l.weight.value),
                     Grads::Params if i == 0 => {
-                        l.accumulate(&d, x);
+                        l.accumulate(d, x);
                         return None;
                     }
-                    _ => l.backward(&d, x),
+                    _ => l.backward(d, x),
                 },
-                (Layer::Act(a), Cache::Act(x, y)) => a.backward(&d, x, y),
+                (Layer::Act(a), Cache::Act(x, y)) => a.backward(d, x, y),
                 (Layer::Dropout(_), Cache::Dropout(mask)) => match mask {
                     Some(m) => d.zip(m, |g, m| g * m),
-                    None => d,
+                    None => continue,
                 },
                 _ => panic!("cache does not belong to this layer"),
             };
+            owned = Some(next);
         }
-        Some(d)
+        Some(owned.unwrap_or_else(|| dy.clone()))
     }
 
     pub fn outputs(&self) -> usize {
