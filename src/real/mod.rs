@@ -53,9 +53,32 @@ pub struct Reading {
 }
 
 /// Body-to-heading rotation of roll and pitch (yaw is the heading itself), ZYX angles as the
-/// simulator reports them.
-fn tilt(roll: f64, pitch: f64) -> nalgebra::Rotation3<f64> {
-    nalgebra::Rotation3::from_euler_angles(roll, pitch, 0.0)
+/// simulator reports them: R = R_y(pitch)·R_x(roll), its sines and cosines from `libm` so the
+/// bits do not depend on the platform's maths library.
+struct Tilt([[f64; 3]; 3]);
+
+impl Tilt {
+    fn new(roll: f64, pitch: f64) -> Tilt {
+        let (sr, cr) = (libm::sin(roll), libm::cos(roll));
+        let (sp, cp) = (libm::sin(pitch), libm::cos(pitch));
+        Tilt([
+            [cp, sp * sr, sp * cr],
+            [0.0, cr, -sr],
+            [-sp, cp * sr, cp * cr],
+        ])
+    }
+
+    /// R·v: a body-frame vector in the heading frame.
+    fn to_heading(&self, v: [f64; 3]) -> [f64; 3] {
+        self.0
+            .map(|row| row[0] * v[0] + row[1] * v[1] + row[2] * v[2])
+    }
+
+    /// Rᵀ·v: a heading-frame vector in the body frame.
+    fn to_body(&self, v: [f64; 3]) -> [f64; 3] {
+        let r = &self.0;
+        [0, 1, 2].map(|j| r[0][j] * v[0] + r[1][j] * v[1] + r[2][j] * v[2])
+    }
 }
 
 /// The sensors of one robot, with their noise stream.
@@ -82,8 +105,7 @@ impl SensorSuite {
         // measures a − g in the body frame.
         let a: [f64; 3] =
             [0, 1, 2].map(|i| (truth.velocity[i] - truth.previous_velocity[i]) / self.ts);
-        let specific = nalgebra::Vector3::new(a[0], a[1], a[2] + G);
-        let body = tilt(truth.rpy[0], truth.rpy[1]).inverse() * specific;
+        let body = Tilt::new(truth.rpy[0], truth.rpy[1]).to_body([a[0], a[1], a[2] + G]);
         let mut accel = [0.0; 3];
         for (i, v) in accel.iter_mut().enumerate() {
             *v = body[i] + s.accel_bias[i] + s.accel_noise * self.noise.normal();
@@ -160,8 +182,8 @@ impl Estimator {
     /// One control step: predict with the IMU's acceleration (gravity removed with the IMU's
     /// own attitude), correct with the ToF distance when there is one.
     pub fn step(&mut self, reading: &Reading) -> Estimate {
-        let f = nalgebra::Vector3::new(reading.accel[0], reading.accel[1], reading.accel[2]);
-        let a = tilt(reading.rpy[0], reading.rpy[1]) * f - nalgebra::Vector3::new(0.0, 0.0, G);
+        let h = Tilt::new(reading.rpy[0], reading.rpy[1]).to_heading(reading.accel);
+        let a = [h[0], h[1], h[2] - G];
         self.kalman.predict(a[0] / self.unit_m);
         if let Some(d) = reading.tof {
             self.kalman.update((self.start_distance - d) / self.unit_m);
@@ -203,6 +225,25 @@ mod tests {
             wall_distance: 1.6 - 0.5 * a * (ts * k as f64).powi(2),
             foot_force: [4.0; 4],
         }
+    }
+
+    #[test]
+    fn the_tilt_is_nalgebras_roll_pitch_rotation() {
+        let (roll, pitch) = (0.3, -0.7);
+        let r = nalgebra::Rotation3::from_euler_angles(roll, pitch, 0.0);
+        let t = Tilt::new(roll, pitch);
+        let v = [0.2, -1.1, 9.81];
+        let (h, b) = (t.to_heading(v), t.to_body(v));
+        let (rh, rb) = (
+            r * nalgebra::Vector3::from(v),
+            r.inverse() * nalgebra::Vector3::from(v),
+        );
+        for i in 0..3 {
+            assert!((h[i] - rh[i]).abs() < 1e-14 && (b[i] - rb[i]).abs() < 1e-14);
+        }
+        // Round trip.
+        let back = t.to_heading(b);
+        assert!((0..3).all(|i| (back[i] - v[i]).abs() < 1e-14));
     }
 
     #[test]

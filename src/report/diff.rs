@@ -89,6 +89,15 @@ impl Run {
     }
 }
 
+/// `rel` of `run` if its file list has it, else empty (a file only one run has).
+fn read_listed(run: &Run, files: &[String], rel: &str) -> Result<String> {
+    if files.iter().any(|f| f == rel) {
+        run.read(rel)
+    } else {
+        Ok(String::new())
+    }
+}
+
 fn git(dir: &Path, args: &[&str]) -> Result<String> {
     let out = Command::new("git")
         .arg("-C")
@@ -201,15 +210,8 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
     };
     for exp in &experiments {
         let file = format!("{exp}/digests.csv");
-        let read = |run: &Run, files: &[String]| -> Result<String> {
-            if files.contains(&file) {
-                run.read(&file)
-            } else {
-                Ok(String::new())
-            }
-        };
-        let ka = keyed(&read(a, &fa)?, &["stage", "point"]);
-        let kb = keyed(&read(b, &fb)?, &["stage", "point"]);
+        let ka = keyed(&read_listed(a, &fa, &file)?, &["stage", "point"]);
+        let kb = keyed(&read_listed(b, &fb, &file)?, &["stage", "point"]);
         let keys: std::collections::BTreeSet<&Vec<String>> = ka.keys().chain(kb.keys()).collect();
         for k in keys {
             let get = |m: &BTreeMap<Vec<String>, BTreeMap<String, String>>, c: &str| {
@@ -262,20 +264,16 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
     let mut claim_rows = Vec::new();
     for exp in &experiments {
         let file = format!("{exp}/claims.csv");
-        let read = |run: &Run, files: &[String]| -> Result<String> {
-            if files.contains(&file) {
-                run.read(&file)
-            } else {
-                Ok(String::new())
-            }
-        };
         let verdicts = |text: &str| -> BTreeMap<String, String> {
             keyed(text, &["id", "part"])
                 .into_values()
                 .map(|r| (r["id"].clone(), r["verdict"].clone()))
                 .collect()
         };
-        let (va, vb) = (verdicts(&read(a, &fa)?), verdicts(&read(b, &fb)?));
+        let (va, vb) = (
+            verdicts(&read_listed(a, &fa, &file)?),
+            verdicts(&read_listed(b, &fb, &file)?),
+        );
         let ids: std::collections::BTreeSet<&String> = va.keys().chain(vb.keys()).collect();
         for id in ids {
             let (x, y) = (
@@ -309,16 +307,8 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
             continue;
         }
         let (ta, tb) = (
-            if fa.contains(file) {
-                parse_csv(&a.read(file)?)
-            } else {
-                Vec::new()
-            },
-            if fb.contains(file) {
-                parse_csv(&b.read(file)?)
-            } else {
-                Vec::new()
-            },
+            parse_csv(&read_listed(a, &fa, file)?),
+            parse_csv(&read_listed(b, &fb, file)?),
         );
         if ta.is_empty() || tb.is_empty() {
             writeln!(

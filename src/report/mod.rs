@@ -318,17 +318,8 @@ fn config_table(
         for row in rows {
             let mut values: Vec<String> = Vec::new();
             for point in &exp.points {
-                let st = point
-                    .stages
-                    .iter()
-                    .find(|s| &s.name == stage.get_ref())
-                    .expect("validated stage");
-                let v = toml::Value::try_from(&st.config).expect("configs serialise");
-                let leaf = row
-                    .key
-                    .get_ref()
-                    .split('.')
-                    .try_fold(&v, |v, k| v.get(k))
+                let leaf = point
+                    .config_value(stage.get_ref(), row.key.get_ref())
                     .map_or("–".to_string(), |v| {
                         v.to_string().trim_matches('"').to_string()
                     });
@@ -921,22 +912,17 @@ pub fn complete_part(
     if !done.contains(&true) {
         return None;
     }
+    fn kept<T: Clone>(all: &[T], done: &[bool]) -> Vec<T> {
+        all.iter()
+            .zip(done)
+            .filter(|(_, d)| **d)
+            .map(|(p, _)| p.clone())
+            .collect()
+    }
     let mut part = exp.clone();
     let mut part_plan = eplan.clone();
-    part.points = exp
-        .points
-        .iter()
-        .zip(&done)
-        .filter(|(_, d)| **d)
-        .map(|(p, _)| p.clone())
-        .collect();
-    part_plan.points = eplan
-        .points
-        .iter()
-        .zip(&done)
-        .filter(|(_, d)| **d)
-        .map(|(p, _)| p.clone())
-        .collect();
+    part.points = kept(&exp.points, &done);
+    part_plan.points = kept(&eplan.points, &done);
     let missing = (0..exp.points.len())
         .filter(|&i| !done[i])
         .map(|i| point_suffix(exp, i).trim().to_string())

@@ -47,6 +47,16 @@ pub struct GridPoint {
     pub stages: Vec<StageInstance>,
 }
 
+impl GridPoint {
+    /// The value at dotted `key` (e.g. `sac.batch`) of stage `stage`'s resolved config here;
+    /// `None` when the stage or the key is not there.
+    pub fn config_value(&self, stage: &str, key: &str) -> Option<toml::Value> {
+        let st = self.stages.iter().find(|s| s.name == stage)?;
+        let value = toml::Value::try_from(&st.config).expect("configs serialise");
+        key.split('.').try_fold(&value, |v, k| v.get(k)).cloned()
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct StageInstance {
     /// Name in the spec (`[stage.<name>]`).
@@ -569,18 +579,10 @@ fn check_outputs(src: &Source, raw: &RawDoc, points: &[GridPoint]) -> Result<(),
                     ));
                 }
                 for stage in stages {
-                    let st = first
-                        .stages
-                        .iter()
-                        .find(|s| &s.name == stage.get_ref())
-                        .expect("checked above");
-                    let value = toml::Value::try_from(&st.config).expect("configs serialise");
-                    let found = row
-                        .key
-                        .get_ref()
-                        .split('.')
-                        .try_fold(&value, |v, k| v.get(k));
-                    if found.is_none() {
+                    if first
+                        .config_value(stage.get_ref(), row.key.get_ref())
+                        .is_none()
+                    {
                         return Err(src.error(
                             Some(row.key.span()),
                             format!(

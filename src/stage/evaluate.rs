@@ -118,6 +118,7 @@ impl Stage for EvaluateConfig {
                 Driver::agent(
                     &self.robot,
                     self.options.noise,
+                    true,
                     self.expert_steps,
                     dir,
                     train,
@@ -241,6 +242,7 @@ impl Driver {
     pub(crate) fn agent(
         robot: &Robot,
         noise: bool,
+        deterministic: bool,
         expert_steps: Option<usize>,
         dir: &Path,
         train: &TrainStageConfig,
@@ -261,7 +263,7 @@ impl Driver {
             options,
             append_last_action: train.schedule.append_last_action,
             expert_steps: expert_steps.unwrap_or(train.schedule.expert_steps),
-            deterministic: true,
+            deterministic,
         })
     }
 

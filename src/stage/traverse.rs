@@ -25,7 +25,7 @@ use crate::env::Env;
 use crate::error::{InputError, Result};
 use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
-use crate::real::kalman::{KalmanConfig, PAPER_Q, PAPER_R, PAPER_UNIT_M};
+use crate::real::kalman::KalmanConfig;
 use crate::real::{Estimate, Estimator, SensorSuite, Truth};
 use crate::robot::{Deviations, Robot};
 use crate::sim::{observation, EnvOptions, SoftqEnv};
@@ -38,7 +38,7 @@ pub struct Raw {
     /// With a robot file that has a `base`: "all" (default), "none", or one deviation's name.
     deviations: Option<Spanned<String>>,
     /// What the controller sees: "true_state" (default) or "sensors".
-    sensing: Option<Spanned<Sensing>>,
+    sensing: Option<Spanned<SensingMode>>,
     controller: Option<Spanned<Controller>>,
     agent: Option<Spanned<String>>,
     /// Steps the expert trot drives first (default: the agent's training schedule).
@@ -79,7 +79,7 @@ pub enum Policy {
 /// What the controller observes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "snake_case")]
-pub enum Sensing {
+pub enum SensingMode {
     /// The simulator's state, as in training (no noise).
     #[default]
     TrueState,
@@ -91,7 +91,7 @@ pub enum Sensing {
 pub struct TraverseConfig {
     pub robot: Robot,
     pub controller: Controller,
-    pub sensing: Sensing,
+    pub sensing: SensingMode,
     /// Left out of the serialised config when `mean`.
     #[serde(skip_serializing_if = "is_mean")]
     pub policy: Policy,
@@ -141,7 +141,7 @@ const TRACE: [&str; 14] = [
 
 impl Stage for TraverseConfig {
     const KIND: &'static str = "traverse";
-    const VERSION: u32 = 2;
+    const VERSION: u32 = 3;
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -155,8 +155,8 @@ impl Stage for TraverseConfig {
             src.error(span.clone(), m)
         })?;
         let sensing_span = raw.sensing.as_ref().map(|s| s.span());
-        let sensing = raw.sensing.map_or(Sensing::default(), |s| s.into_inner());
-        if sensing == Sensing::Sensors && robot.sensors.is_none() {
+        let sensing = raw.sensing.map_or(SensingMode::default(), |s| s.into_inner());
+        if sensing == SensingMode::Sensors && robot.sensors.is_none() {
             return Err(src.error(
                 sensing_span,
                 format!(
@@ -165,14 +165,8 @@ impl Stage for TraverseConfig {
                 ),
             ));
         }
-        let kalman = (sensing == Sensing::Sensors).then(|| {
-            raw.kalman.map_or(
-                KalmanConfig {
-                    q: PAPER_Q,
-                    r: PAPER_R,
-                    unit_m: PAPER_UNIT_M,
-                },
-                |k| KalmanConfig {
+        let kalman = (sensing == SensingMode::Sensors).then(|| {
+            raw.kalman.map_or(KalmanConfig::paper(), |k| KalmanConfig {
                     q: k.q.map(|v| v.0),
                     r: k.r.0,
                     unit_m: k.unit_m.0,
@@ -217,7 +211,7 @@ impl Stage for TraverseConfig {
 
     /// Only the sensors' noise and a sampled policy are random.
     fn uses_seed(&self) -> bool {
-        self.sensing == Sensing::Sensors || self.policy == Policy::Sample
+        self.sensing == SensingMode::Sensors || self.policy == Policy::Sample
     }
 
     fn tables(&self) -> Tables {
@@ -229,12 +223,8 @@ impl Stage for TraverseConfig {
             Controller::ExpertTrot => Driver::Expert,
             Controller::Agent => {
                 let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
-                let mut driver =
-                    Driver::agent(&self.robot, false, self.expert_steps, dir, train, ctx.seed)?;
-                if let Driver::Agent { deterministic, .. } = &mut driver {
-                    *deterministic = self.policy == Policy::Mean;
-                }
-                driver
+                let deterministic = self.policy == Policy::Mean;
+                Driver::agent(&self.robot, false, deterministic, self.expert_steps, dir, train, ctx.seed)?
             }
         };
         let (table, trace) = traverse(self, driver, ctx.seed);
@@ -257,8 +247,8 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
     let s0 = env.sim().state();
     let wall_x = sensor_x(robot, s0.position, s0.rpy[2]) + config.start_distance_m;
     let mut sensors = match config.sensing {
-        Sensing::TrueState => None,
-        Sensing::Sensors => Some((
+        SensingMode::TrueState => None,
+        SensingMode::Sensors => Some((
             SensorSuite::new(robot, seed).expect("resolve checks the robot has sensors"),
             Estimator::new(
                 robot,
@@ -267,11 +257,12 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
             ),
         )),
     };
+    let to_wall = |s: &crate::sim::State| wall_x - sensor_x(robot, s.position, s.rpy[2]);
     let truth_of = |s: &crate::sim::State, previous: [f64; 3]| Truth {
         rpy: s.rpy,
         velocity: s.velocity,
         previous_velocity: previous,
-        wall_distance: wall_x - sensor_x(robot, s.position, s.rpy[2]),
+        wall_distance: to_wall(s),
         foot_force: s.foot_force,
     };
     // What the controller knows at the start (standing: no acceleration).
@@ -298,7 +289,7 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
     let mut state = s0.clone();
     let mut k = 0;
     loop {
-        let wall_distance = wall_x - sensor_x(robot, state.position, state.rpy[2]);
+        let wall_distance = to_wall(&state);
         // Who acts from this row on: 0 the expert's first steps, 1 the controller, 2 stopped.
         let phase = match stopped_at {
             Some(_) => 2.0,
@@ -370,11 +361,11 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         Some((at, x)) => (at as f64 * robot.ts, x - x0),
         None => (t_end, state.position[0] - x0),
     };
-    let final_distance = wall_x - sensor_x(robot, state.position, state.rpy[2]);
+    let final_distance = to_wall(&state);
     let walking = walking_steps.max(1) as f64;
     let (est_speed, rmse) = match config.sensing {
-        Sensing::TrueState => (f64::NAN, f64::NAN),
-        Sensing::Sensors => (est_sum / walking, libm::sqrt(err2 / walking)),
+        SensingMode::TrueState => (f64::NAN, f64::NAN),
+        SensingMode::Sensors => (est_sum / walking, libm::sqrt(err2 / walking)),
     };
     let stop_error = final_distance - config.stop_distance_m;
     let values = [
@@ -431,13 +422,13 @@ fn sensed_observation(
 mod tests {
     use super::*;
 
-    fn config(robot: Robot, sensing: Sensing) -> TraverseConfig {
+    fn config(robot: Robot, sensing: SensingMode) -> TraverseConfig {
         TraverseConfig {
             robot,
             controller: Controller::ExpertTrot,
             sensing,
             policy: Policy::Mean,
-            kalman: (sensing == Sensing::Sensors).then(KalmanConfig::paper),
+            kalman: (sensing == SensingMode::Sensors).then(KalmanConfig::paper),
             expert_steps: None,
             start_distance_m: 0.3,
             stop_distance_m: 0.1,
@@ -452,7 +443,7 @@ mod tests {
 
     #[test]
     fn the_expert_walks_to_the_stop_and_stands() {
-        let (table, trace) = traverse(&config(Robot::nominal(), Sensing::TrueState), Driver::Expert, 0);
+        let (table, trace) = traverse(&config(Robot::nominal(), SensingMode::TrueState), Driver::Expert, 0);
         // The expert walks about 0.09 m/s (Fig. simu): 0.2 m in a little over 2 s.
         assert_eq!(column(&table, "stopped"), 1.0);
         assert_eq!(column(&table, "failed"), 0.0);
@@ -474,7 +465,7 @@ mod tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/softq_physical.toml");
         let robot = Robot::load(&path).unwrap();
         assert_eq!(robot.deviations.len(), 7);
-        let c = config(robot, Sensing::Sensors);
+        let c = config(robot, SensingMode::Sensors);
         let (table, trace) = traverse(&c, Driver::Expert, 3);
         assert_eq!(column(&table, "stopped"), 1.0);
         let rmse = column(&table, "velocity_rmse_m_s");
@@ -512,7 +503,7 @@ mod tests {
             expert_steps: None,
         };
         let (walk, _, _) = super::super::evaluate(&eval, Driver::Expert, 0);
-        let (_, trace) = traverse(&config(robot, Sensing::TrueState), Driver::Expert, 0);
+        let (_, trace) = traverse(&config(robot, SensingMode::TrueState), Driver::Expert, 0);
         for c in ["x_m", "v_x_m_s", "roll_rad", "pitch_rad"] {
             let (a, b) = (walk.f64(c).unwrap(), trace.f64(c).unwrap());
             assert_eq!(a, &b[..a.len()], "{c}");
