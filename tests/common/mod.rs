@@ -69,6 +69,11 @@ pub fn artifacts(results: &Path) -> Vec<(String, String, String)> {
     };
     for kind in kinds.flatten().filter(|k| k.path().is_dir()) {
         for stage in std::fs::read_dir(kind.path()).unwrap().flatten() {
+            // `.tmp-*` staging folders (a killed run may leave one half-written) and `.ckpt-*`
+            // checkpoints are not committed artifacts.
+            if stage.file_name().to_string_lossy().starts_with('.') {
+                continue;
+            }
             let manifest = stage.path().join("manifest.toml");
             if let Ok(text) = std::fs::read_to_string(&manifest) {
                 let m: toml::Value = toml::from_str(&text).unwrap();
