@@ -1,8 +1,9 @@
 //! `cargo bench --bench nn [-- --json]`: throughput of softq's deterministic products on the
 //! SAC shapes next to the `matrixmultiply` crate's sgemm (FMA kernels, chosen at run time)
 //! measured in the same run, and the time of one forward + backward pass of the paper's
-//! networks. One thread throughout (matrixmultiply runs single-threaded by default; softq's
-//! products are pinned to one thread here).
+//! networks. One thread unless a column says otherwise (matrixmultiply runs single-threaded by
+//! default); softq's products also on two threads. First the core's fused multiply-add peak,
+//! measured with a register-only loop, so every figure can be read as a share of it.
 
 use std::time::Instant;
 
@@ -28,6 +29,67 @@ fn time(mut f: impl FnMut()) -> f64 {
     samples[samples.len() / 2]
 }
 
+/// GFLOP/s of independent fused multiply-adds on registers only (no memory traffic): the
+/// best a product can do on one core with this kernel's vector width. 24 accumulators cover
+/// the FMA latency on two ports.
+#[cfg(target_arch = "x86_64")]
+fn fma_peak(kernel: Kernel) -> f64 {
+    use std::arch::x86_64::*;
+    #[target_feature(enable = "avx512f")]
+    unsafe fn run512(iters: usize) -> f32 {
+        let mut acc = [_mm512_set1_ps(std::hint::black_box(0.0)); 24];
+        let a = _mm512_set1_ps(std::hint::black_box(0.999_999));
+        let b = _mm512_set1_ps(std::hint::black_box(1e-6));
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm512_fmadd_ps(a, *x, b);
+            }
+        }
+        acc.iter().map(|&x| _mm512_reduce_add_ps(x)).sum()
+    }
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn run256(iters: usize) -> f32 {
+        let mut acc = [_mm256_set1_ps(std::hint::black_box(0.0)); 12];
+        let a = _mm256_set1_ps(std::hint::black_box(0.999_999));
+        let b = _mm256_set1_ps(std::hint::black_box(1e-6));
+        for _ in 0..iters {
+            for x in acc.iter_mut() {
+                *x = _mm256_fmadd_ps(a, *x, b);
+            }
+        }
+        let mut lanes = [0.0f32; 8];
+        let mut sum = 0.0;
+        for x in acc {
+            _mm256_storeu_ps(lanes.as_mut_ptr(), x);
+            sum += lanes.iter().sum::<f32>();
+        }
+        sum
+    }
+    let iters = std::hint::black_box(1usize << 16);
+    let (flops, s) = match kernel {
+        // SAFETY: Kernel::best() returned a kernel whose instruction set this CPU has.
+        Kernel::Avx512 => (
+            iters * 24 * 16 * 2,
+            time(|| unsafe {
+                std::hint::black_box(run512(iters));
+            }),
+        ),
+        Kernel::Avx2Fma => (
+            iters * 12 * 8 * 2,
+            time(|| unsafe {
+                std::hint::black_box(run256(iters));
+            }),
+        ),
+        _ => return f64::NAN,
+    };
+    flops as f64 / s / 1e9
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn fma_peak(_: Kernel) -> f64 {
+    f64::NAN
+}
+
 fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
     (0..n).map(|_| rng.uniform_in(-1.0, 1.0) as f32).collect()
 }
@@ -37,6 +99,12 @@ fn main() {
     softq::tensor::gemm::set_threads(1);
     let mut rng = Stream::new(0, "bench-nn");
     let kernel = Kernel::best();
+    let peak = fma_peak(kernel);
+    // Two copies of the register loop at once: whether the second core adds FMA throughput.
+    let peak_two = std::thread::scope(|s| {
+        let other = s.spawn(|| fma_peak(kernel));
+        fma_peak(kernel) + other.join().expect("peak thread")
+    });
     let mut shapes = Vec::new();
     for batch in [4096usize, 256] {
         for (k, n) in [(14usize, 256usize), (256, 128), (128, 128)] {
@@ -46,6 +114,7 @@ fn main() {
             let mut c = vec![0.0f32; m * n];
             let flops = 2.0 * (m * k * n) as f64;
             let ours = time(|| Gemm::nn(m, k, n).run(&a, &b, &mut c));
+            let two = time(|| Gemm::nn(m, k, n).run_threads(kernel, 2, &a, &b, &mut c));
             let theirs = time(|| unsafe {
                 matrixmultiply::sgemm(
                     m,
@@ -64,7 +133,14 @@ fn main() {
                     1,
                 )
             });
-            shapes.push((m, k, n, flops / ours / 1e9, flops / theirs / 1e9));
+            shapes.push((
+                m,
+                k,
+                n,
+                flops / ours / 1e9,
+                flops / theirs / 1e9,
+                flops / two / 1e9,
+            ));
         }
     }
 
@@ -97,11 +173,20 @@ fn main() {
         let mut c = vec![0.0f32; g.m() * g.n()];
         let flops = 2.0 * (g.m() * g.k() * g.n()) as f64;
         let s = time(|| g.run(&a, &b, &mut c));
-        backward.push((name, g.m(), g.k(), g.n(), flops / s / 1e9));
+        let two = time(|| g.run_threads(kernel, 2, &a, &b, &mut c));
+        backward.push((
+            name,
+            g.m(),
+            g.k(),
+            g.n(),
+            flops / s / 1e9,
+            flops / two / 1e9,
+        ));
     }
 
     let mut nets = Vec::new();
-    for batch in [256usize, 4096] {
+    for (threads, batch) in [(1, 256usize), (1, 4096), (2, 256), (2, 4096)] {
+        softq::tensor::gemm::set_threads(threads);
         let mut init = Stream::new(1, "bench-init");
         let mut critics = [
             Critic::paper(14, 4, &mut init),
@@ -124,32 +209,42 @@ fn main() {
             let dlogp = vec![0.1f32; batch];
             actor.backward(&da, &dlogp, &cache);
         });
-        nets.push((batch, critic_s, actor_s));
+        nets.push((threads, batch, critic_s, actor_s));
     }
+    softq::tensor::gemm::set_threads(1);
 
     if json {
         let shapes: Vec<String> = shapes
             .iter()
-            .map(|(m, k, n, s, t)| {
+            .map(|(m, k, n, s, t, two)| {
                 format!(
-                    "{{\"m\":{m},\"k\":{k},\"n\":{n},\"softq_gflops\":{s:.3},\"matrixmultiply_gflops\":{t:.3}}}"
+                    "{{\"m\":{m},\"k\":{k},\"n\":{n},\"softq_gflops\":{s:.3},\"matrixmultiply_gflops\":{t:.3},\"softq_2_threads_gflops\":{two:.3}}}"
+                )
+            })
+            .collect();
+        let backward: Vec<String> = backward
+            .iter()
+            .map(|(name, m, k, n, s, two)| {
+                format!(
+                    "{{\"product\":\"{name}\",\"m\":{m},\"k\":{k},\"n\":{n},\"softq_gflops\":{s:.3},\"softq_2_threads_gflops\":{two:.3}}}"
                 )
             })
             .collect();
         let nets: Vec<String> = nets
             .iter()
-            .map(|(b, c, a)| {
+            .map(|(t, b, c, a)| {
                 format!(
-                    "{{\"batch\":{b},\"critic_pair_fwd_bwd_ms\":{:.4},\"actor_fwd_bwd_ms\":{:.4}}}",
+                    "{{\"threads\":{t},\"batch\":{b},\"critic_pair_fwd_bwd_ms\":{:.4},\"actor_fwd_bwd_ms\":{:.4}}}",
                     c * 1e3,
                     a * 1e3
                 )
             })
             .collect();
         println!(
-            "{{\"kernel\":\"{}\",\"shapes\":[{}],\"networks\":[{}]}}",
+            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"networks\":[{}]}}",
             kernel.name(),
             shapes.join(","),
+            backward.join(","),
             nets.join(",")
         );
         return;
@@ -159,24 +254,31 @@ fn main() {
          one thread\n",
         kernel.name()
     );
-    println!("| m | k | n | softq GFLOP/s | matrixmultiply GFLOP/s | ratio |");
-    println!("|---|---|---|---|---|---|");
-    for (m, k, n, s, t) in &shapes {
+    println!("FMA peak (registers only): {peak:.1} GFLOP/s on one thread, {peak_two:.1} on two\n");
+    println!(
+        "| m | k | n | softq GFLOP/s | of peak | matrixmultiply GFLOP/s | softq / mm | softq, 2 threads |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (m, k, n, s, t, two) in &shapes {
         println!(
-            "| {m} | {k} | {n} | {s:.1} | {t:.1} | {:.0} % |",
-            100.0 * s / t
+            "| {m} | {k} | {n} | {s:.1} | {:.0} % | {t:.1} | {:.2} | {two:.1} |",
+            100.0 * s / peak,
+            s / t
         );
     }
     println!("\nbackward-pass products (softq)\n");
-    println!("| product | m | k | n | GFLOP/s |");
-    println!("|---|---|---|---|---|");
-    for (name, m, k, n, s) in &backward {
-        println!("| {name} | {m} | {k} | {n} | {s:.1} |");
+    println!("| product | m | k | n | GFLOP/s | of peak | 2 threads |");
+    println!("|---|---|---|---|---|---|---|");
+    for (name, m, k, n, s, two) in &backward {
+        println!(
+            "| {name} | {m} | {k} | {n} | {s:.1} | {:.0} % | {two:.1} |",
+            100.0 * s / peak
+        );
     }
-    println!("\nforward + backward of the paper's networks (14 inputs, 4 actions), one thread\n");
-    println!("| batch | critic pair (ms) | actor (ms) |");
-    println!("|---|---|---|");
-    for (b, c, a) in &nets {
-        println!("| {b} | {:.3} | {:.3} |", c * 1e3, a * 1e3);
+    println!("\nforward + backward of the paper's networks (14 inputs, 4 actions)\n");
+    println!("| threads | batch | critic pair (ms) | actor (ms) |");
+    println!("|---|---|---|---|");
+    for (t, b, c, a) in &nets {
+        println!("| {t} | {b} | {:.3} | {:.3} |", c * 1e3, a * 1e3);
     }
 }

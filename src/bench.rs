@@ -174,6 +174,8 @@ pub struct SacRow {
     pub threads: usize,
     /// Median over the timed updates.
     pub ms_per_update: f64,
+    /// The fastest timed update: on a shared host, the least disturbed one.
+    pub best_ms: f64,
     pub updates_per_s: f64,
     /// Minor page faults per update (allocations the kernel had to map), mean.
     pub page_faults_per_update: f64,
@@ -200,8 +202,8 @@ fn minor_faults() -> u64 {
 
 /// One SAC update (critics, actor, temperature and targets, the actor every update) with the
 /// paper's networks, 14 observations and 4 actions, at `batch` on `threads` threads:
-/// (median ms, minor page faults per update).
-pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64) {
+/// (median ms, fastest ms, minor page faults per update).
+pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64, f64) {
     let config = SacConfig {
         batch,
         policy_every: 1,
@@ -210,7 +212,7 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64)
     let (ms, faults) = update_times(config, 14, 4, updates, threads);
     let mut sorted = ms.clone();
     sorted.sort_by(f64::total_cmp);
-    (sorted[sorted.len() / 2], faults)
+    (sorted[sorted.len() / 2], sorted[0], faults)
 }
 
 /// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
@@ -299,11 +301,12 @@ pub fn bench_sac(json: bool) -> Result<()> {
     let mut rows = Vec::new();
     for &threads in &counts {
         for (batch, updates) in [(256, 41), (4096, 9)] {
-            let (ms, faults) = sac_update_ms(batch, updates, threads);
+            let (ms, best_ms, faults) = sac_update_ms(batch, updates, threads);
             rows.push(SacRow {
                 batch,
                 threads,
                 ms_per_update: ms,
+                best_ms,
                 updates_per_s: 1e3 / ms,
                 page_faults_per_update: faults,
             });
@@ -321,12 +324,17 @@ pub fn bench_sac(json: bool) -> Result<()> {
          Polyak targets), the paper's networks, 14 observations, 4 actions, {} kernel, median\n",
         report.kernel
     );
-    println!("| batch | threads | ms/update | updates/s | page faults/update |");
-    println!("|---|---|---|---|---|");
+    println!("| batch | threads | ms/update | fastest ms | updates/s | page faults/update |");
+    println!("|---|---|---|---|---|---|");
     for r in &report.rows {
         println!(
-            "| {} | {} | {:.2} | {:.1} | {:.0} |",
-            r.batch, r.threads, r.ms_per_update, r.updates_per_s, r.page_faults_per_update
+            "| {} | {} | {:.2} | {:.2} | {:.1} | {:.0} |",
+            r.batch,
+            r.threads,
+            r.ms_per_update,
+            r.best_ms,
+            r.updates_per_s,
+            r.page_faults_per_update
         );
     }
     let one = |batch| {

@@ -200,10 +200,24 @@ impl Activation {
 
     /// d_input from d_output, the input `x` and the output `y`.
     pub fn backward(self, dy: &Matrix, x: &Matrix, y: &Matrix) -> Matrix {
+        let mut d = dy.clone();
+        self.backward_in_place(&mut d, x, y);
+        d
+    }
+
+    /// [`Activation::backward`] overwriting d_output with d_input (no new matrix).
+    pub fn backward_in_place(self, d: &mut Matrix, x: &Matrix, y: &Matrix) {
+        /// `d = g(d, v)` elementwise, `g` inlined into the loop.
+        fn each(d: &mut Matrix, by: &Matrix, g: impl Fn(f32, f32) -> f32) {
+            assert_eq!((d.rows, d.cols), (by.rows, by.cols), "activation shapes");
+            for (d, &v) in d.data.iter_mut().zip(&by.data) {
+                *d = g(*d, v);
+            }
+        }
         match self {
-            Activation::Relu => dy.zip(x, |d, v| if v > 0.0 { d } else { 0.0 }),
-            Activation::Tanh => dy.zip(y, |d, t| d * (1.0 - t * t)),
-            Activation::Softplus => dy.zip(x, |d, v| d * softplus_grad(v)),
+            Activation::Relu => each(d, x, |d, v| if v > 0.0 { d } else { 0.0 }),
+            Activation::Tanh => each(d, y, |d, t| d * (1.0 - t * t)),
+            Activation::Softplus => each(d, x, |d, v| d * softplus_grad(v)),
         }
     }
 }
@@ -273,8 +287,17 @@ impl Sequential {
     }
 
     pub fn forward(&self, x: &Matrix, mode: &mut Mode) -> (Matrix, Vec<Cache>) {
+        let (out, caches) = self.forward_rc(Rc::new(x.clone()), mode);
+        let out = Rc::try_unwrap(out).unwrap_or_else(|shared| (*shared).clone());
+        (out, caches)
+    }
+
+    /// [`Sequential::forward`] on a shared input, returning a shared output: the first layer's
+    /// cache keeps `x` itself and a last activation's cache its output itself, where
+    /// `forward` copies them (a 4096 × 256 activation is 4 MB).
+    pub fn forward_rc(&self, x: Rc<Matrix>, mode: &mut Mode) -> (Rc<Matrix>, Vec<Cache>) {
         let mut caches = Vec::with_capacity(self.layers.len());
-        let mut h = Rc::new(x.clone());
+        let mut h = x;
         let mut fused_relu = false;
         for (i, layer) in self.layers.iter().enumerate() {
             if fused_relu {
@@ -316,8 +339,7 @@ impl Sequential {
             caches.push(cache);
             h = out;
         }
-        let out = Rc::try_unwrap(h).unwrap_or_else(|shared| (*shared).clone());
-        (out, caches)
+        (h, caches)
     }
 
     /// Backward pass: adds every parameter gradient and returns d_input.
@@ -334,20 +356,35 @@ impl Sequential {
         // The gradient flowing down: `dy` itself until the first layer makes a new one (no copy
         // of `dy`).
         let mut owned: Option<Matrix> = None;
+        // Element-wise layers overwrite a gradient this pass owns instead of making a new one.
         for (i, (layer, cache)) in self.layers.iter_mut().zip(caches).enumerate().rev() {
-            let d = owned.as_ref().unwrap_or(dy);
             let next = match (layer, cache) {
-                (Layer::Linear(l), Cache::Linear(x)) => match want {
-                    Grads::Input => d.matmul_t(&l.weight.value),
-                    Grads::Params if i == 0 => {
-                        l.accumulate(d, x);
-                        return None;
+                (Layer::Linear(l), Cache::Linear(x)) => {
+                    let d = owned.as_ref().unwrap_or(dy);
+                    match want {
+                        Grads::Input => d.matmul_t(&l.weight.value),
+                        Grads::Params if i == 0 => {
+                            l.accumulate(d, x);
+                            return None;
+                        }
+                        _ => l.backward(d, x),
                     }
-                    _ => l.backward(d, x),
+                }
+                (Layer::Act(a), Cache::Act(x, y)) => match owned.take() {
+                    Some(mut d) => {
+                        a.backward_in_place(&mut d, x, y);
+                        d
+                    }
+                    None => a.backward(dy, x, y),
                 },
-                (Layer::Act(a), Cache::Act(x, y)) => a.backward(d, x, y),
                 (Layer::Dropout(_), Cache::Dropout(mask)) => match mask {
-                    Some(m) => d.zip(m, |g, m| g * m),
+                    Some(m) => {
+                        let mut d = owned.take().unwrap_or_else(|| dy.clone());
+                        for (g, m) in d.data.iter_mut().zip(&m.data) {
+                            *g *= m;
+                        }
+                        d
+                    }
                     None => continue,
                 },
                 _ => panic!("cache does not belong to this layer"),

@@ -22,6 +22,7 @@
 //! place.
 
 use std::cell::RefCell;
+use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
@@ -146,9 +147,9 @@ fn pool() -> &'static rayon::ThreadPool {
 /// Runs `f` on `parts` disjoint chunks of `out` (each `chunk` elements long, the last
 /// shorter), in the pool when `parts > 1`. Which thread runs a chunk never changes its bits:
 /// the chunks do not share any output element.
-pub fn for_chunks<F>(out: &mut [f32], chunk: usize, parts: usize, f: F)
+pub fn for_chunks<T: Send, F>(out: &mut [T], chunk: usize, parts: usize, f: F)
 where
-    F: Fn(usize, &mut [f32]) + Sync,
+    F: Fn(usize, &mut [T]) + Sync,
 {
     if parts <= 1 || out.len() <= chunk {
         f(0, out);
@@ -272,13 +273,13 @@ impl Gemm {
     /// The bounds the kernels rely on: C holds exactly m·n elements, and the largest offset
     /// of A, (m−1)·rs_a + (k−1)·cs_a, and of B, (k−1)·rs_b + (n−1)·cs_b, is inside its slice.
     /// Checked arithmetic: a shape whose offsets overflow `usize` is refused, not wrapped.
-    fn check(&self, a: &[f32], b: &[f32], c: &[f32]) {
+    fn check(&self, a: &[f32], b: &[f32], c_len: usize) {
         let last = |rows: usize, rs: usize, cols: usize, cs: usize| -> Option<usize> {
             (rows - 1)
                 .checked_mul(rs)?
                 .checked_add((cols - 1).checked_mul(cs)?)
         };
-        assert_eq!(Some(c.len()), self.m.checked_mul(self.n), "output size");
+        assert_eq!(Some(c_len), self.m.checked_mul(self.n), "output size");
         if self.m > 0 && self.k > 0 {
             let end = last(self.m, self.rs_a, self.k, self.cs_a);
             assert!(end.is_some_and(|e| e < a.len()), "left operand too small");
@@ -323,11 +324,29 @@ impl Gemm {
         c: &mut [f32],
         epi: Epilogue,
     ) {
-        self.check(a, b, c);
+        // SAFETY: MaybeUninit<f32> has f32's layout, and the product writes only
+        // initialised values through this view, so `c` stays initialised.
+        let c = unsafe { &mut *(c as *mut [f32] as *mut [MaybeUninit<f32>]) };
+        self.run_into(kernel, threads, a, b, c, epi);
+    }
+
+    /// The product and `epi` into an output that need not be initialised: on return every
+    /// one of its m·n elements is written (the same bits as [`Gemm::run_threads_with`]). A
+    /// new matrix is filled this way without first being zeroed.
+    pub fn run_into(
+        &self,
+        kernel: Kernel,
+        threads: usize,
+        a: &[f32],
+        b: &[f32],
+        c: &mut [MaybeUninit<f32>],
+        epi: Epilogue,
+    ) {
+        self.check(a, b, c.len());
         if let Some(bias) = epi.bias {
             assert_eq!(bias.len(), self.n, "bias length");
         }
-        if self.m == 0 || self.n == 0 {
+        if c.is_empty() {
             return;
         }
         let parts = self.parts(threads);
@@ -347,19 +366,32 @@ impl Gemm {
         });
     }
 
-    /// One thread, after `check`.
-    fn run_single(&self, kernel: Kernel, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
-        self.check(a, b, c);
-        if self.k == 0 {
-            c.iter_mut().for_each(|x| *x = 0.0);
+    /// One thread, after `check`; writes every element of `c`.
+    fn run_single(
+        &self,
+        kernel: Kernel,
+        a: &[f32],
+        b: &[f32],
+        c: &mut [MaybeUninit<f32>],
+        epi: Epilogue,
+    ) {
+        self.check(a, b, c.len());
+        if self.k == 0 || kernel == Kernel::SoftFma {
+            if self.k == 0 {
+                c.iter_mut().for_each(|x| {
+                    x.write(0.0);
+                });
+            } else {
+                soft_fma(self, a, b, c);
+            }
+            // SAFETY: every element was written just above.
+            let c = unsafe { &mut *(c as *mut [MaybeUninit<f32>] as *mut [f32]) };
             epi.apply(c, self.n);
             return;
         }
+        let cp = c.as_mut_ptr().cast::<f32>();
         match kernel {
-            Kernel::SoftFma => {
-                soft_fma(self, a, b, c);
-                epi.apply(c, self.n);
-            }
+            Kernel::SoftFma => unreachable!("handled above"),
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2Fma => {
                 assert!(
@@ -367,14 +399,15 @@ impl Gemm {
                         && std::arch::is_x86_feature_detected!("fma")
                 );
                 // SAFETY: the CPU supports AVX2 and FMA (asserted above) and `check` proved
-                // every offset the kernel computes from the shape inside `a`, `b` and `c`.
-                unsafe { x86::avx2_fma(self, a, b, c, epi) }
+                // every offset the kernel computes from the shape inside `a`, `b` and `c`
+                // (m·n elements at `cp`, which the kernel writes before it reads any).
+                unsafe { x86::avx2_fma(self, a, b, cp, epi) }
             }
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512 => {
                 assert!(std::arch::is_x86_feature_detected!("avx512f"));
                 // SAFETY: the CPU supports AVX-512F (asserted above); offsets as for AVX2.
-                unsafe { x86::avx512(self, a, b, c, epi) }
+                unsafe { x86::avx512(self, a, b, cp, epi) }
             }
             #[cfg(not(target_arch = "x86_64"))]
             _ => panic!("kernel {} is not available here", kernel.name()),
@@ -393,7 +426,7 @@ impl Gemm {
 }
 
 /// The reference: one element at a time, k ascending, each step `libm::fmaf`.
-fn soft_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
+fn soft_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [MaybeUninit<f32>]) {
     for i in 0..g.m {
         for j in 0..g.n {
             let mut acc = 0.0f32;
@@ -404,7 +437,7 @@ fn soft_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32]) {
                     acc,
                 );
             }
-            c[i * g.n + j] = acc;
+            c[i * g.n + j].write(acc);
         }
     }
 }
@@ -421,8 +454,13 @@ fn pack_b(g: &Gemm, b: &[f32], nr: usize, k0: usize, kc: usize, first: usize, ou
         let cols = nr.min(g.n - p * nr);
         for kk in 0..kc {
             let row = &mut out[base + kk * nr..base + kk * nr + cols];
-            for (jj, v) in row.iter_mut().enumerate() {
-                *v = b[(k0 + kk) * g.rs_b + (p * nr + jj) * g.cs_b];
+            let at = (k0 + kk) * g.rs_b + p * nr * g.cs_b;
+            if g.cs_b == 1 {
+                row.copy_from_slice(&b[at..at + cols]);
+            } else {
+                for (jj, v) in row.iter_mut().enumerate() {
+                    *v = b[at + jj * g.cs_b];
+                }
             }
         }
     }
@@ -558,43 +596,54 @@ mod x86 {
         }
     }
 
-    /// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over the k block k0..k0 + kc,
+    /// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over one k block of `kc` steps,
     /// its accumulators in registers: started at zero for the first block (`first`), else at
     /// the partial sums in C. `FULL` tiles (rows = MR, cols = NV·LANES) have constant loop
     /// bounds, so the accumulators stay in registers, and load and store C directly.
     ///
+    /// A's element (r, kk) of the block is at `ap + kk·ka + r·ra`; with `UNIT_RA` (a packed
+    /// micro-panel, or a transposed operand read in place) ra is 1 and the MR values of one kk
+    /// sit side by side, read from one pointer at constant offsets. B's row kk of the panel is
+    /// at `bp + kk·ldb`.
+    ///
     /// # Safety
-    /// The CPU supports `V`'s instruction set; [`Gemm::check`] passed for (a, c); rows
-    /// i0..i0 + rows and columns j0..j0 + cols are inside C (cols ≤ NV·LANES ≤ 64), with
-    /// cols = NV·LANES when `FULL`; k0 + kc ≤ k; and `bp` is valid for reading
-    /// `(kc − 1)·ldb + NV·LANES` f32 (a panel of B read in place, or a packed panel). On the
-    /// last k block the epilogue is applied before the store; its bias, if any, has n values.
+    /// The CPU supports `V`'s instruction set; rows i0..i0 + rows and columns j0..j0 + cols
+    /// are inside C (n columns; cols ≤ NV·LANES ≤ 64), with cols = NV·LANES when `FULL`;
+    /// `ap + kk·ka + r·ra` is readable for kk < kc, r < rows; `bp` is valid for reading
+    /// `(kc − 1)·ldb + NV·LANES` f32. On the last k block the epilogue is applied before the
+    /// store; its bias, if any, has n values.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    unsafe fn tile<V: Vector, const MR: usize, const NV: usize, const FULL: bool>(
-        g: &Gemm,
-        a: &[f32],
+    unsafe fn tile<
+        V: Vector,
+        const MR: usize,
+        const NV: usize,
+        const FULL: bool,
+        const UNIT_RA: bool,
+        const UNROLL: bool,
+    >(
+        n: usize,
+        (ap, ka, ra): (*const f32, usize, usize),
         (bp, ldb): (*const f32, usize),
         (i0, rows): (usize, usize),
         (j0, cols): (usize, usize),
-        (k0, kc): (usize, usize),
+        kc: usize,
         first: bool,
         epi: Option<&Epilogue>,
-        c: &mut [f32],
+        cp: *mut f32,
     ) {
         // SAFETY: C offsets (i0 + r)·n + j0 + v·LANES with r < rows and v·LANES < cols stay
-        // inside the tile, which is inside C; A offsets (i0 + r)·rs_a + (k0 + kk)·cs_a have
-        // i0 + r < m and k0 + kk < k, so `check` bounds them; B reads are at bp + kk·ldb +
-        // v·LANES with kk < kc, inside the panel the caller vouches for. Partial tiles go
-        // through the 64-float `buf`, never past `cols` elements of a C row.
+        // inside the tile, which is inside C; A and B reads are at the offsets the caller
+        // vouches for. Partial tiles go through the 64-float `buf`, never past `cols`
+        // elements of a C row.
         unsafe {
             let rows = if FULL { MR } else { rows };
-            let cp = c.as_mut_ptr();
+            let ra = if UNIT_RA { 1 } else { ra };
             let mut buf = [0.0f32; 64];
             let mut acc = [[V::zero(); NV]; MR];
             if !first {
                 for (r, row) in acc.iter_mut().enumerate().take(rows) {
-                    let at = cp.add((i0 + r) * g.n + j0);
+                    let at = cp.add((i0 + r) * n + j0);
                     if FULL {
                         for (v, x) in row.iter_mut().enumerate() {
                             *x = V::load(at.add(v * V::LANES));
@@ -607,18 +656,40 @@ mod x86 {
                     }
                 }
             }
-            let ap = a.as_ptr();
-            for kk in 0..kc {
+            let mut pa = ap;
+            let mut pb = bp;
+            // Full tiles step k four at a time: the same fused multiply-adds in the same k
+            // order, with a quarter of the pointer arithmetic.
+            let unrolled = if FULL && UNROLL { kc / 4 * 4 } else { 0 };
+            for _ in 0..unrolled / 4 {
+                for u in 0..4 {
+                    let mut bv = [V::zero(); NV];
+                    for (v, b) in bv.iter_mut().enumerate() {
+                        *b = V::load(pb.add(u * ldb + v * V::LANES));
+                    }
+                    for (r, row) in acc.iter_mut().enumerate() {
+                        let av = V::splat(*pa.add(u * ka + r * ra));
+                        for v in 0..NV {
+                            row[v] = av.fma(bv[v], row[v]);
+                        }
+                    }
+                }
+                pa = pa.add(4 * ka);
+                pb = pb.add(4 * ldb);
+            }
+            for _ in unrolled..kc {
                 let mut bv = [V::zero(); NV];
                 for (v, b) in bv.iter_mut().enumerate() {
-                    *b = V::load(bp.add(kk * ldb + v * V::LANES));
+                    *b = V::load(pb.add(v * V::LANES));
                 }
                 for (r, row) in acc.iter_mut().enumerate().take(rows) {
-                    let av = V::splat(*ap.add((i0 + r) * g.rs_a + (k0 + kk) * g.cs_a));
+                    let av = V::splat(*pa.add(r * ra));
                     for v in 0..NV {
                         row[v] = av.fma(bv[v], row[v]);
                     }
                 }
+                pa = pa.add(ka);
+                pb = pb.add(ldb);
             }
             if let Some(epi) = epi {
                 if let Some(bias) = epi.bias {
@@ -650,7 +721,7 @@ mod x86 {
                 }
             }
             for (r, row) in acc.iter().enumerate().take(rows) {
-                let at = cp.add((i0 + r) * g.n + j0);
+                let at = cp.add((i0 + r) * n + j0);
                 if FULL {
                     for (v, x) in row.iter().enumerate() {
                         x.store(at.add(v * V::LANES));
@@ -659,61 +730,80 @@ mod x86 {
                     for (v, x) in row.iter().enumerate() {
                         x.store(buf.as_mut_ptr().add(v * V::LANES));
                     }
-                    std::slice::from_raw_parts_mut(at, cols).copy_from_slice(&buf[..cols]);
+                    std::ptr::copy_nonoverlapping(buf.as_ptr(), at, cols);
                 }
             }
         }
     }
 
-    /// The whole product (k ≥ 1), k-blocked, tile by tile.
+    /// The whole product (k ≥ 1) in k blocks of `kc`, tile by tile. B is read in place where
+    /// its columns are contiguous, unless `pack_all` (then every panel is packed, which keeps
+    /// a panel whose rows are a multiple of 1 KB apart from mapping onto a few L1 sets).
     ///
     /// # Safety
-    /// The CPU supports `V`'s instruction set and [`Gemm::check`] passed for (a, b, c).
+    /// The CPU supports `V`'s instruction set, [`Gemm::check`] passed for (a, b) and `c`
+    /// points to m·n writable f32, which need not be initialised: the first k block writes
+    /// every element before a later one reads it.
     #[inline(always)]
-    unsafe fn run<V: Vector, const MR: usize, const NV: usize>(
+    unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
         g: &Gemm,
         a: &[f32],
         b: &[f32],
-        c: &mut [f32],
+        c: *mut f32,
         epi: Epilogue,
+        (kc_max, pack_all): (usize, bool),
     ) {
         let nr = NV * V::LANES;
         debug_assert!(nr <= 64);
         let panels = g.n.div_ceil(nr);
         // With unit column stride, full panels are read from B in place (row stride rs_b);
         // only the last, partial panel is packed. Otherwise every panel is packed.
-        let direct = g.cs_b == 1;
+        let direct = g.cs_b == 1 && !pack_all;
         let full = if direct { g.n / nr } else { 0 };
         // The thread's packing buffer, taken out for the product and put back after (no
         // closure: the tiles must inline into this target-feature function).
         let mut packed = PACKED.take();
         let mut k0 = 0;
         while k0 < g.k {
-            let kc = KC.min(g.k - k0);
+            let kc = kc_max.min(g.k - k0);
             let last = (k0 + kc == g.k && !epi.is_none()).then_some(&epi);
             pack_b(g, b, nr, k0, kc, full, &mut packed);
             let mut i0 = 0;
             while i0 < g.m {
                 let rows = MR.min(g.m - i0);
+                // A's rows i0.. from column k0 on: element (r, kk) at r·rs_a + kk·cs_a.
+                let apanel = (
+                    a.as_ptr().wrapping_add(i0 * g.rs_a + k0 * g.cs_a),
+                    g.cs_a,
+                    g.rs_a,
+                );
                 for p in 0..panels {
                     let cols = nr.min(g.n - p * nr);
-                    // A full panel p < n / nr read in place: its elements (k0 + kk,
-                    // p·nr + jj) with kk < kc, jj < nr are inside B by `check` (cs_b = 1).
-                    // A packed panel holds kc·nr floats at offset (p − full)·kc·nr.
                     let src = if p < full {
                         (b.as_ptr().wrapping_add(k0 * g.rs_b + p * nr), g.rs_b)
                     } else {
                         (packed.as_ptr().wrapping_add((p - full) * kc * nr), nr)
                     };
-                    let (ri, cj, kb) = ((i0, rows), (p * nr, cols), (k0, kc));
+                    let (ri, cj) = ((i0, rows), (p * nr, cols));
+                    let f = k0 == 0;
                     // SAFETY: rows = min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
-                    // tile inside C, k0 + kc ≤ k, `src` is a panel as described above,
-                    // and the caller's instruction-set guarantee carries over.
+                    // tile inside C; A's elements (i0 + r, k0 + kk), r < rows, kk < kc, are
+                    // inside A by `check` (k0 + kc ≤ k); `src` is a panel as described above;
+                    // the caller's instruction-set guarantee carries over.
                     unsafe {
-                        if rows == MR && cols == nr {
-                            tile::<V, MR, NV, true>(g, a, src, ri, cj, kb, k0 == 0, last, c);
-                        } else {
-                            tile::<V, MR, NV, false>(g, a, src, ri, cj, kb, k0 == 0, last, c);
+                        match (rows == MR && cols == nr, apanel.2 == 1) {
+                            (true, true) => tile::<V, MR, NV, true, true, UNROLL>(
+                                g.n, apanel, src, ri, cj, kc, f, last, c,
+                            ),
+                            (false, true) => tile::<V, MR, NV, false, true, UNROLL>(
+                                g.n, apanel, src, ri, cj, kc, f, last, c,
+                            ),
+                            (true, false) => tile::<V, MR, NV, true, false, UNROLL>(
+                                g.n, apanel, src, ri, cj, kc, f, last, c,
+                            ),
+                            (false, false) => tile::<V, MR, NV, false, false, UNROLL>(
+                                g.n, apanel, src, ri, cj, kc, f, last, c,
+                            ),
                         }
                     }
                 }
@@ -724,24 +814,40 @@ mod x86 {
         PACKED.set(packed);
     }
 
-    /// The product with AVX2 vectors and FMA3.
+    /// The product with AVX2 vectors and FMA3: 6 × 16 tiles.
     ///
     /// # Safety
-    /// The CPU supports AVX2 and FMA, and [`Gemm::check`] passed for (a, b, c).
+    /// The CPU supports AVX2 and FMA, and (a, b, c) are as [`run`] requires.
     #[target_feature(enable = "avx2,fma")]
-    pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
+    pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
         // SAFETY: forwarded from this function's contract.
-        unsafe { run::<V8, 6, 2>(g, a, b, c, epi) }
+        unsafe { run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, false)) }
     }
 
-    /// The product with AVX-512F vectors.
+    /// The product with AVX-512F vectors. The tile shape depends on the product (measured
+    /// with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a transposed left
+    /// operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128; a short sum
+    /// (k < 32, the first layers) 8 × 32, whose accumulators are loaded and stored less
+    /// often per row; otherwise 12 × 32 (24 accumulators, 14 loads per 24 fused
+    /// multiply-adds), B packed when its rows alias in L1.
     ///
     /// # Safety
-    /// The CPU supports AVX-512F, and [`Gemm::check`] passed for (a, b, c).
+    /// The CPU supports AVX-512F, and (a, b, c) are as [`run`] requires.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: &mut [f32], epi: Epilogue) {
+    pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
         // SAFETY: forwarded from this function's contract.
-        unsafe { run::<V16, 8, 2>(g, a, b, c, epi) }
+        unsafe {
+            if g.rs_a == 1 {
+                run::<V16, 6, 4, true>(g, a, b, c, epi, (128, false))
+            } else if g.k < 32 {
+                run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false))
+            } else {
+                // Rows of B 1 KB apart (or a multiple) fall into 4 of the 64 L1 sets; with
+                // enough rows of A to use each packed panel, packing pays.
+                let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(256) && g.m >= 512;
+                run::<V16, 12, 2, true>(g, a, b, c, epi, (KC, aliases))
+            }
+        }
     }
 }
 
@@ -776,6 +882,9 @@ mod tests {
             (19, 600, 40),
             (100, 300, 70),
             (257, 64, 129),
+            // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
+            // remainder of the four-step loop.
+            (520, 262, 256),
         ] {
             let a = random(m * k, &mut rng);
             let b = random(k * n, &mut rng);
@@ -806,6 +915,9 @@ mod tests {
             (17, 300, 65),
             (100, 300, 70),
             (257, 64, 129),
+            // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
+            // remainder of the four-step loop.
+            (520, 262, 256),
         ] {
             let a = random(m * k, &mut rng);
             let b = random(k * n, &mut rng);

@@ -4,7 +4,9 @@
 
 pub mod gemm;
 
-use gemm::{Epilogue, Gemm};
+use std::mem::MaybeUninit;
+
+use gemm::{threads, Epilogue, Gemm, Kernel};
 
 /// A row-major matrix: `rows` samples (batch) × `cols` features.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,42 +38,63 @@ impl Matrix {
         &mut self.data[i * self.cols..(i + 1) * self.cols]
     }
 
+    /// A new rows × cols matrix whose every element `fill` writes (a product's output),
+    /// without zeroing it first.
+    fn filled(rows: usize, cols: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Matrix {
+        let len = rows * cols;
+        let mut data = Vec::with_capacity(len);
+        fill(&mut data.spare_capacity_mut()[..len]);
+        // SAFETY: `fill` is a product, which writes each of its m·n = len outputs
+        // ([`Gemm::run_into`]); had it panicked, the vector would still be empty.
+        unsafe { data.set_len(len) };
+        Matrix { rows, cols, data }
+    }
+
     /// `self · other`.
     pub fn matmul(&self, other: &Matrix) -> Matrix {
-        assert_eq!(self.cols, other.rows, "matmul shapes");
-        let mut c = Matrix::zeros(self.rows, other.cols);
-        Gemm::nn(self.rows, self.cols, other.cols).run(&self.data, &other.data, &mut c.data);
-        c
+        self.matmul_fused(other, Epilogue::NONE)
     }
 
     /// `self · other` with `epi` (bias, ReLU) applied as each element is stored: the bits of
     /// [`Matrix::matmul`], [`Matrix::add_row`] and a ReLU in turn, in one pass.
     pub fn matmul_fused(&self, other: &Matrix, epi: Epilogue) -> Matrix {
         assert_eq!(self.cols, other.rows, "matmul shapes");
-        let mut c = Matrix::zeros(self.rows, other.cols);
-        Gemm::nn(self.rows, self.cols, other.cols).run_fused(
-            &self.data,
-            &other.data,
-            &mut c.data,
-            epi,
-        );
-        c
+        let g = Gemm::nn(self.rows, self.cols, other.cols);
+        Matrix::filled(self.rows, other.cols, |c| {
+            g.run_into(Kernel::best(), threads(), &self.data, &other.data, c, epi)
+        })
     }
 
     /// `selfᵀ · other`.
     pub fn t_matmul(&self, other: &Matrix) -> Matrix {
         assert_eq!(self.rows, other.rows, "t_matmul shapes");
-        let mut c = Matrix::zeros(self.cols, other.cols);
-        Gemm::tn(self.cols, self.rows, other.cols).run(&self.data, &other.data, &mut c.data);
-        c
+        let g = Gemm::tn(self.cols, self.rows, other.cols);
+        Matrix::filled(self.cols, other.cols, |c| {
+            g.run_into(
+                Kernel::best(),
+                threads(),
+                &self.data,
+                &other.data,
+                c,
+                Epilogue::NONE,
+            )
+        })
     }
 
     /// `self · otherᵀ`.
     pub fn matmul_t(&self, other: &Matrix) -> Matrix {
         assert_eq!(self.cols, other.cols, "matmul_t shapes");
-        let mut c = Matrix::zeros(self.rows, other.rows);
-        Gemm::nt(self.rows, self.cols, other.rows).run(&self.data, &other.data, &mut c.data);
-        c
+        let g = Gemm::nt(self.rows, self.cols, other.rows);
+        Matrix::filled(self.rows, other.rows, |c| {
+            g.run_into(
+                Kernel::best(),
+                threads(),
+                &self.data,
+                &other.data,
+                c,
+                Epilogue::NONE,
+            )
+        })
     }
 
     /// Adds `bias` (one value per column) to every row.
