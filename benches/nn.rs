@@ -30,59 +30,56 @@ fn time(mut f: impl FnMut()) -> f64 {
 }
 
 /// GFLOP/s of independent fused multiply-adds on registers only (no memory traffic): the
-/// best a product can do on one core with this kernel's vector width. 24 accumulators cover
-/// the FMA latency on two ports.
+/// best a product can do on one core with this kernel's vector width. Twelve named
+/// accumulators (an array of them spills to the stack) cover the FMA latency on two ports.
 #[cfg(target_arch = "x86_64")]
 fn fma_peak(kernel: Kernel) -> f64 {
     use std::arch::x86_64::*;
-    #[target_feature(enable = "avx512f")]
-    unsafe fn run512(iters: usize) -> f32 {
-        let mut acc = [_mm512_set1_ps(std::hint::black_box(0.0)); 24];
-        let a = _mm512_set1_ps(std::hint::black_box(0.999_999));
-        let b = _mm512_set1_ps(std::hint::black_box(1e-6));
-        for _ in 0..iters {
-            for x in acc.iter_mut() {
-                *x = _mm512_fmadd_ps(a, *x, b);
+    use std::hint::black_box;
+    /// Twelve chains of `iters` fused multiply-adds with vector type `$v`.
+    macro_rules! chains {
+        ($iters:expr, $set1:ident, $fma:ident) => {{
+            let z = $set1(black_box(0.0));
+            let (a, b) = ($set1(black_box(0.999_999)), $set1(black_box(1e-6)));
+            let mut c = [z; 12];
+            let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5] = [z; 6];
+            let [mut c6, mut c7, mut c8, mut c9, mut c10, mut c11] = [z; 6];
+            for _ in 0..$iters {
+                c0 = $fma(a, c0, b);
+                c1 = $fma(a, c1, b);
+                c2 = $fma(a, c2, b);
+                c3 = $fma(a, c3, b);
+                c4 = $fma(a, c4, b);
+                c5 = $fma(a, c5, b);
+                c6 = $fma(a, c6, b);
+                c7 = $fma(a, c7, b);
+                c8 = $fma(a, c8, b);
+                c9 = $fma(a, c9, b);
+                c10 = $fma(a, c10, b);
+                c11 = $fma(a, c11, b);
             }
-        }
-        acc.iter().map(|&x| _mm512_reduce_add_ps(x)).sum()
+            c[..6].copy_from_slice(&[c0, c1, c2, c3, c4, c5]);
+            c[6..].copy_from_slice(&[c6, c7, c8, c9, c10, c11]);
+            black_box(c);
+        }};
+    }
+    #[target_feature(enable = "avx512f")]
+    unsafe fn run512(iters: usize) {
+        chains!(iters, _mm512_set1_ps, _mm512_fmadd_ps)
     }
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn run256(iters: usize) -> f32 {
-        let mut acc = [_mm256_set1_ps(std::hint::black_box(0.0)); 12];
-        let a = _mm256_set1_ps(std::hint::black_box(0.999_999));
-        let b = _mm256_set1_ps(std::hint::black_box(1e-6));
-        for _ in 0..iters {
-            for x in acc.iter_mut() {
-                *x = _mm256_fmadd_ps(a, *x, b);
-            }
-        }
-        let mut lanes = [0.0f32; 8];
-        let mut sum = 0.0;
-        for x in acc {
-            _mm256_storeu_ps(lanes.as_mut_ptr(), x);
-            sum += lanes.iter().sum::<f32>();
-        }
-        sum
+    unsafe fn run256(iters: usize) {
+        chains!(iters, _mm256_set1_ps, _mm256_fmadd_ps)
     }
-    let iters = std::hint::black_box(1usize << 16);
-    let (flops, s) = match kernel {
+    let iters = black_box(1usize << 16);
+    let (lanes, s) = match kernel {
         // SAFETY: Kernel::best() returned a kernel whose instruction set this CPU has.
-        Kernel::Avx512 => (
-            iters * 24 * 16 * 2,
-            time(|| unsafe {
-                std::hint::black_box(run512(iters));
-            }),
-        ),
-        Kernel::Avx2Fma => (
-            iters * 12 * 8 * 2,
-            time(|| unsafe {
-                std::hint::black_box(run256(iters));
-            }),
-        ),
+        Kernel::Avx512 => (16, time(|| unsafe { run512(iters) })),
+        // SAFETY: as above.
+        Kernel::Avx2Fma => (8, time(|| unsafe { run256(iters) })),
         _ => return f64::NAN,
     };
-    flops as f64 / s / 1e9
+    (iters * 12 * lanes * 2) as f64 / s / 1e9
 }
 
 #[cfg(not(target_arch = "x86_64"))]
@@ -95,6 +92,7 @@ fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
 }
 
 fn main() {
+    softq::tensor::keep_freed_memory();
     let json = std::env::args().any(|a| a == "--json");
     softq::tensor::gemm::set_threads(1);
     let mut rng = Stream::new(0, "bench-nn");

@@ -159,6 +159,7 @@ impl Linear {
         let epi = Epilogue {
             bias: Some(&self.bias.value.data),
             relu,
+            gate: None,
         };
         x.matmul_fused(&self.weight.value, epi)
     }
@@ -166,8 +167,32 @@ impl Linear {
     /// Gradients for input `x` (the forward's input): dW += xᵀ·dy, db += Σ_rows dy;
     /// returns dx = dy·Wᵀ.
     pub fn backward(&mut self, dy: &Matrix, x: &Matrix) -> Matrix {
+        self.backward_gated(dy, x, None)
+    }
+
+    /// [`Linear::backward`] with, if `relu_input` is given, the backward of a ReLU before
+    /// this layer applied as dx is stored: dx where that ReLU's input is > 0, else 0 (the
+    /// bits of the separate ReLU backward).
+    pub fn backward_gated(
+        &mut self,
+        dy: &Matrix,
+        x: &Matrix,
+        relu_input: Option<&Matrix>,
+    ) -> Matrix {
         self.accumulate(dy, x);
-        dy.matmul_t(&self.weight.value)
+        self.input_gradient(dy, relu_input)
+    }
+
+    /// dx = dy·Wᵀ, gated by a preceding ReLU's input if given.
+    fn input_gradient(&self, dy: &Matrix, relu_input: Option<&Matrix>) -> Matrix {
+        let epi = Epilogue {
+            gate: relu_input.map(|x| {
+                assert_eq!((x.rows, x.cols), (dy.rows, self.inputs()), "gate shape");
+                &x.data[..]
+            }),
+            ..Epilogue::NONE
+        };
+        dy.matmul_t_fused(&self.weight.value, epi)
     }
 
     /// Only the parameter gradients (dW += xᵀ·dy, db += Σ_rows dy), for a first layer whose
@@ -356,18 +381,31 @@ impl Sequential {
         // The gradient flowing down: `dy` itself until the first layer makes a new one (no copy
         // of `dy`).
         let mut owned: Option<Matrix> = None;
-        // Element-wise layers overwrite a gradient this pass owns instead of making a new one.
+        // A ReLU right below a Linear runs its backward in that layer's dx product (its
+        // input, the gate, is in its cache); element-wise layers otherwise overwrite a
+        // gradient this pass owns instead of making a new one.
+        let relu_below = |i: usize| match i.checked_sub(1).map(|b| (&self.layers[b], &caches[b])) {
+            Some((Layer::Act(Activation::Relu), Cache::Act(x, _))) => Some(x.clone()),
+            _ => None,
+        };
+        let gates: Vec<Option<Rc<Matrix>>> = (0..self.layers.len()).map(relu_below).collect();
+        let mut done_below = false;
         for (i, (layer, cache)) in self.layers.iter_mut().zip(caches).enumerate().rev() {
+            if std::mem::take(&mut done_below) {
+                continue;
+            }
             let next = match (layer, cache) {
                 (Layer::Linear(l), Cache::Linear(x)) => {
                     let d = owned.as_ref().unwrap_or(dy);
+                    let gate = gates[i].as_deref();
+                    done_below = gate.is_some();
                     match want {
-                        Grads::Input => d.matmul_t(&l.weight.value),
+                        Grads::Input => l.input_gradient(d, gate),
                         Grads::Params if i == 0 => {
                             l.accumulate(d, x);
                             return None;
                         }
-                        _ => l.backward(d, x),
+                        _ => l.backward_gated(d, x, gate),
                     }
                 }
                 (Layer::Act(a), Cache::Act(x, y)) => match owned.take() {

@@ -168,10 +168,16 @@ where
 /// then, with `relu`, `max(·, 0)` (NaN and −0 become +0, as `if v > 0 { v } else { 0 }`). The
 /// same two IEEE operations as adding the bias and applying the ReLU in separate passes, so
 /// the bits are those of the unfused layer; one pass over C instead of three.
+///
+/// `gate` is a ReLU's backward folded into the product that computes its incoming gradient:
+/// element (i, j) is kept where `gate[i·n + j] > 0` (the ReLU's input) and is +0 elsewhere,
+/// NaN gates included — the `if v > 0 { d } else { 0 }` of the unfused backward.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Epilogue<'a> {
     pub bias: Option<&'a [f32]>,
     pub relu: bool,
+    /// m·n values, row-major like C.
+    pub gate: Option<&'a [f32]>,
 }
 
 impl Epilogue<'_> {
@@ -179,10 +185,11 @@ impl Epilogue<'_> {
     pub const NONE: Epilogue<'static> = Epilogue {
         bias: None,
         relu: false,
+        gate: None,
     };
 
     fn is_none(&self) -> bool {
-        self.bias.is_none() && !self.relu
+        self.bias.is_none() && !self.relu && self.gate.is_none()
     }
 
     /// The scalar epilogue over a whole row-major C with n columns.
@@ -190,7 +197,7 @@ impl Epilogue<'_> {
         if self.is_none() {
             return;
         }
-        for row in c.chunks_exact_mut(n) {
+        for (i, row) in c.chunks_exact_mut(n).enumerate() {
             if let Some(bias) = self.bias {
                 for (x, b) in row.iter_mut().zip(bias) {
                     *x += b;
@@ -199,6 +206,11 @@ impl Epilogue<'_> {
             if self.relu {
                 for x in row.iter_mut() {
                     *x = if *x > 0.0 { *x } else { 0.0 };
+                }
+            }
+            if let Some(gate) = self.gate {
+                for (x, &g) in row.iter_mut().zip(&gate[i * n..(i + 1) * n]) {
+                    *x = if g > 0.0 { *x } else { 0.0 };
                 }
             }
         }
@@ -346,6 +358,9 @@ impl Gemm {
         if let Some(bias) = epi.bias {
             assert_eq!(bias.len(), self.n, "bias length");
         }
+        if let Some(gate) = epi.gate {
+            assert_eq!(gate.len(), c.len(), "gate size");
+        }
         if c.is_empty() {
             return;
         }
@@ -361,6 +376,11 @@ impl Gemm {
             let sub = Gemm {
                 m: c_part.len() / self.n,
                 ..*self
+            };
+            // The gate's rows follow C's.
+            let epi = Epilogue {
+                gate: epi.gate.map(|g| &g[i * rows * self.n..][..c_part.len()]),
+                ..epi
             };
             sub.run_single(kernel, &a[i * rows * self.rs_a..], b, c_part, epi);
         });
@@ -511,6 +531,8 @@ mod x86 {
         /// `self` where `self > 0`, else +0 (NaN and −0 too): `max(self, 0)` with the
         /// instruction's rule that the second operand wins unless the first is greater.
         unsafe fn relu(self) -> Self;
+        /// `self` where `gate > 0`, else +0 (a NaN gate too).
+        unsafe fn gated(self, gate: Self) -> Self;
     }
 
     #[derive(Clone, Copy)]
@@ -555,6 +577,16 @@ mod x86 {
             // SAFETY: the caller upholds the trait's contract (AVX2).
             unsafe { V8(_mm256_max_ps(self.0, _mm256_setzero_ps())) }
         }
+        #[inline(always)]
+        unsafe fn gated(self, gate: Self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX2). The ordered, quiet
+            // comparison is all ones where gate > 0 (false for NaN); the AND keeps those lanes
+            // and leaves +0 in the others.
+            unsafe {
+                let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(gate.0, _mm256_setzero_ps());
+                V8(_mm256_and_ps(self.0, keep))
+            }
+        }
     }
 
     impl Vector for V16 {
@@ -594,6 +626,15 @@ mod x86 {
             // SAFETY: the caller upholds the trait's contract (AVX-512F).
             unsafe { V16(_mm512_max_ps(self.0, _mm512_setzero_ps())) }
         }
+        #[inline(always)]
+        unsafe fn gated(self, gate: Self) -> Self {
+            // SAFETY: the caller upholds the trait's contract (AVX-512F). The mask has the
+            // lanes where gate > 0 (ordered, quiet: false for NaN); the others become +0.
+            unsafe {
+                let keep = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(gate.0, _mm512_setzero_ps());
+                V16(_mm512_maskz_mov_ps(keep, self.0))
+            }
+        }
     }
 
     /// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over one k block of `kc` steps,
@@ -611,7 +652,7 @@ mod x86 {
     /// are inside C (n columns; cols ≤ NV·LANES ≤ 64), with cols = NV·LANES when `FULL`;
     /// `ap + kk·ka + r·ra` is readable for kk < kc, r < rows; `bp` is valid for reading
     /// `(kc − 1)·ldb + NV·LANES` f32. On the last k block the epilogue is applied before the
-    /// store; its bias, if any, has n values.
+    /// store; its bias, if any, has n values, its gate m·n.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     unsafe fn tile<
@@ -716,6 +757,23 @@ mod x86 {
                     for row in acc.iter_mut().take(rows) {
                         for x in row.iter_mut() {
                             *x = x.relu();
+                        }
+                    }
+                }
+                if let Some(gate) = epi.gate {
+                    // The gate's tile, as C's: in place when full, else a padded copy of
+                    // each row's `cols` values.
+                    let mut padded = [0.0f32; 64];
+                    for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                        let at = (i0 + r) * n + j0;
+                        let gp = if FULL {
+                            gate.as_ptr().add(at)
+                        } else {
+                            padded[..cols].copy_from_slice(&gate[at..at + cols]);
+                            padded.as_ptr()
+                        };
+                        for (v, x) in row.iter_mut().enumerate() {
+                            *x = x.gated(V::load(gp.add(v * V::LANES)));
                         }
                     }
                 }
@@ -941,6 +999,7 @@ mod tests {
                 let epi = Epilogue {
                     bias: Some(&bias),
                     relu,
+                    gate: None,
                 };
                 for &kernel in &Kernel::available() {
                     for threads in [1, 2, 3] {
@@ -961,11 +1020,59 @@ mod tests {
             let b = [1.0f32];
             let mut c = [9.0f32; 3];
             let epi = Epilogue {
-                bias: None,
                 relu: true,
+                ..Epilogue::NONE
             };
             Gemm::nn(3, 1, 1).run_threads_with(kernel, 1, &a, &b, &mut c, epi);
             assert!(same_bits(&c, &[0.0, 0.0, 1.0]), "{} {c:?}", kernel.name());
+        }
+    }
+
+    #[test]
+    fn the_gated_product_gives_the_bits_of_a_relu_backward_after_it() {
+        let mut rng = Stream::new(13, "test-gemm-gate");
+        for (m, k, n) in [
+            (1, 1, 1),
+            (9, 14, 33),
+            (100, 300, 70),
+            (257, 64, 129),
+            (520, 262, 256),
+        ] {
+            let a = random(m * k, &mut rng);
+            let b = random(k * n, &mut rng);
+            // The ReLU's inputs: positive, negative, ±0 and NaN.
+            let mut gate = random(m * n, &mut rng);
+            for (i, g) in gate.iter_mut().enumerate() {
+                match i % 7 {
+                    1 => *g = 0.0,
+                    2 => *g = -0.0,
+                    3 => *g = f32::NAN,
+                    _ => {}
+                }
+            }
+            for g in [Gemm::nn(m, k, n), Gemm::nt(m, k, n)] {
+                // The unfused backward: the product, then if v > 0 { d } else { 0 }.
+                let mut want = vec![0.0f32; m * n];
+                g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut want);
+                for (d, &v) in want.iter_mut().zip(&gate) {
+                    *d = if v > 0.0 { *d } else { 0.0 };
+                }
+                let epi = Epilogue {
+                    gate: Some(&gate),
+                    ..Epilogue::NONE
+                };
+                for &kernel in &Kernel::available() {
+                    for threads in [1, 2, 3] {
+                        let mut c = vec![f32::NAN; m * n];
+                        g.run_threads_with(kernel, threads, &a, &b, &mut c, epi);
+                        assert!(
+                            same_bits(&c, &want),
+                            "{} with {threads} thread(s) on {m}x{k}x{n} {g:?}",
+                            kernel.name()
+                        );
+                    }
+                }
+            }
         }
     }
 

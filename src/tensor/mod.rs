@@ -83,17 +83,15 @@ impl Matrix {
 
     /// `self · otherᵀ`.
     pub fn matmul_t(&self, other: &Matrix) -> Matrix {
+        self.matmul_t_fused(other, Epilogue::NONE)
+    }
+
+    /// `self · otherᵀ` with `epi` applied as each element is stored.
+    pub fn matmul_t_fused(&self, other: &Matrix, epi: Epilogue) -> Matrix {
         assert_eq!(self.cols, other.cols, "matmul_t shapes");
         let g = Gemm::nt(self.rows, self.cols, other.rows);
         Matrix::filled(self.rows, other.rows, |c| {
-            g.run_into(
-                Kernel::best(),
-                threads(),
-                &self.data,
-                &other.data,
-                c,
-                Epilogue::NONE,
-            )
+            g.run_into(Kernel::best(), threads(), &self.data, &other.data, c, epi)
         })
     }
 
@@ -189,6 +187,31 @@ impl Matrix {
             }
         }
         out
+    }
+}
+
+/// Keeps the NN core's large buffers in the process instead of returning them to the kernel
+/// after every use. The layers allocate their activations and gradients per update (several MB
+/// each at batch 4096); with glibc's defaults each comes from a fresh mapping or a re-grown
+/// heap, and `softq bench sac` counted 7136 minor page faults per update at batch 4096 (the
+/// kernel zeroing 28 MB of pages, about 6 % of the update). With buffers up to 32 MB served
+/// from the heap and the heap never trimmed below 1 GiB of free space it counted 64. Only
+/// where memory comes from changes, never a value. Call it first thing in `main` (the CLI and
+/// the benches do).
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        extern "C" {
+            fn mallopt(param: i32, value: i32) -> i32;
+        }
+        const M_TRIM_THRESHOLD: i32 = -1;
+        const M_MMAP_THRESHOLD: i32 = -3;
+        // SAFETY: mallopt only sets glibc allocator parameters; the binaries call this first,
+        // before any thread starts, as glibc's manual asks.
+        unsafe {
+            mallopt(M_MMAP_THRESHOLD, 32 << 20);
+            mallopt(M_TRIM_THRESHOLD, 1 << 30);
+        }
     }
 }
 
