@@ -159,11 +159,14 @@ fn threads_do_not_change_a_training_run() {
         (d, actor)
     };
     let (d1, a1) = run("det_threads1", "1");
-    let (d3, a3) = run("det_threads3", "3");
     assert_eq!(d1.len(), 1);
-    assert_eq!(d1, d3);
-    assert_eq!(
-        a1, a3,
-        "actor weights differ between --threads 1 and --threads 3"
-    );
+    // Two threads split each product in halves, three unevenly.
+    for threads in ["2", "3"] {
+        let (d, a) = run(&format!("det_threads{threads}"), threads);
+        assert_eq!(d1, d, "digests differ with --threads {threads}");
+        assert!(
+            a1 == a,
+            "actor weights differ between --threads 1 and --threads {threads}"
+        );
+    }
 }

@@ -206,6 +206,15 @@ impl Linear {
     }
 }
 
+/// max(v, 0) with NaN and −0 mapped to +0 (the products' fused ReLU gives the same bits).
+fn relu(v: f32) -> f32 {
+    if v > 0.0 {
+        v
+    } else {
+        0.0
+    }
+}
+
 /// Elementwise activations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Activation {
@@ -217,7 +226,7 @@ pub enum Activation {
 impl Activation {
     pub fn apply(self, x: &Matrix) -> Matrix {
         match self {
-            Activation::Relu => x.map(|v| if v > 0.0 { v } else { 0.0 }),
+            Activation::Relu => x.map(relu),
             Activation::Tanh => x.map(libm::tanhf),
             Activation::Softplus => x.map(softplus),
         }
@@ -338,6 +347,13 @@ impl Sequential {
                     fused_relu =
                         matches!(self.layers.get(i + 1), Some(Layer::Act(Activation::Relu)));
                     (Rc::new(l.forward_relu(&h, fused_relu)), Cache::Linear(h))
+                }
+                Layer::Act(Activation::Relu) if Rc::get_mut(&mut h).is_some() => {
+                    // An input nothing else holds is overwritten by its ReLU; the output
+                    // stands in for the input in the cache, as for a fused ReLU above.
+                    let x = Rc::get_mut(&mut h).expect("checked in the guard");
+                    x.data.iter_mut().for_each(|v| *v = relu(*v));
+                    (h.clone(), Cache::Act(h.clone(), h))
                 }
                 Layer::Act(a) => {
                     let y = Rc::new(a.apply(&h));

@@ -19,7 +19,13 @@
 //! One routine serves the three products a backward pass needs through strides: element (i, k)
 //! of the left operand sits at `a[i·rs_a + k·cs_a]`, element (k, j) of the right operand at
 //! `b[k·rs_b + j·cs_b]`. The right operand is packed into column panels where it is not read in
-//! place.
+//! place. The tile shape is chosen per product ([`x86::avx512`]'s doc has the measurements);
+//! it changes the speed, never an element's order of operations.
+//!
+//! The output need not be initialised ([`Gemm::run_into`]): the first k block writes every
+//! element, so new matrices are not zeroed first. An [`Epilogue`] applied as each element is
+//! stored folds a layer's bias and ReLU (forward) or a ReLU's backward (the gate) into the
+//! product, with the bits of the separate passes.
 
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
