@@ -928,6 +928,28 @@ mod tests {
         x.len() == y.len() && x.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits())
     }
 
+    /// Runs `g` with `epi` on every kernel of this machine with 1, 2 and 3 threads, each into
+    /// a NaN-filled output, and asserts the bits of `want`.
+    fn every_kernel_gives(
+        g: Gemm,
+        (a, b): (&[f32], &[f32]),
+        epi: Epilogue,
+        want: &[f32],
+        what: &str,
+    ) {
+        for kernel in Kernel::available() {
+            for threads in [1, 2, 3] {
+                let mut c = vec![f32::NAN; g.m * g.n];
+                g.run_threads_with(kernel, threads, a, b, &mut c, epi);
+                assert!(
+                    same_bits(&c, want),
+                    "{} {what} with {threads} thread(s) differs on {g:?}",
+                    kernel.name()
+                );
+            }
+        }
+    }
+
     #[test]
     fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products() {
         let mut rng = Stream::new(11, "test-gemm");
@@ -955,17 +977,7 @@ mod tests {
             for g in [Gemm::nn(m, k, n), Gemm::tn(m, k, n), Gemm::nt(m, k, n)] {
                 let mut reference = vec![0.0f32; m * n];
                 g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut reference);
-                for &kernel in &kernels {
-                    for threads in [1, 2, 3] {
-                        let mut c = vec![f32::NAN; m * n];
-                        g.run_threads(kernel, threads, &a, &b, &mut c);
-                        assert!(
-                            same_bits(&c, &reference),
-                            "{} with {threads} thread(s) differs on {m}x{k}x{n} {g:?}",
-                            kernel.name()
-                        );
-                    }
-                }
+                every_kernel_gives(g, (&a, &b), Epilogue::NONE, &reference, "");
             }
         }
     }
@@ -1007,17 +1019,7 @@ mod tests {
                     relu,
                     gate: None,
                 };
-                for &kernel in &Kernel::available() {
-                    for threads in [1, 2, 3] {
-                        let mut c = vec![f32::NAN; m * n];
-                        g.run_threads_with(kernel, threads, &a, &b, &mut c, epi);
-                        assert!(
-                            same_bits(&c, &want),
-                            "{} relu={relu} {threads} thread(s) on {m}x{k}x{n}",
-                            kernel.name()
-                        );
-                    }
-                }
+                every_kernel_gives(g, (&a, &b), epi, &want, &format!("relu={relu}"));
             }
         }
         // The ReLU of NaN and of −0 is +0, as the scalar rule gives.
@@ -1067,17 +1069,7 @@ mod tests {
                     gate: Some(&gate),
                     ..Epilogue::NONE
                 };
-                for &kernel in &Kernel::available() {
-                    for threads in [1, 2, 3] {
-                        let mut c = vec![f32::NAN; m * n];
-                        g.run_threads_with(kernel, threads, &a, &b, &mut c, epi);
-                        assert!(
-                            same_bits(&c, &want),
-                            "{} with {threads} thread(s) on {m}x{k}x{n} {g:?}",
-                            kernel.name()
-                        );
-                    }
-                }
+                every_kernel_gives(g, (&a, &b), epi, &want, "gated");
             }
         }
     }
