@@ -508,10 +508,12 @@ mod x86 {
     //! SIMD kernels. Each is the same generic register-tiled loop over a vector type; the
     //! `#[target_feature]` entry points compile it with that instruction set.
     //!
-    //! Memory safety rests on two facts established by the caller, [`Gemm::run_with`]: the
-    //! CPU has the instruction set, and [`Gemm::check`] passed for (a, b, c), so every
+    //! Memory safety rests on facts established by the caller, [`Gemm::run_into`]: the CPU
+    //! has the instruction set, and [`Gemm::check`] passed for (a, b, c), so every
     //! `a[i·rs_a + k·cs_a]` (i < m, k < k) and `b[k·rs_b + j·cs_b]` (j < n) is in bounds and
-    //! C has m·n elements. Each unsafe block below says which offsets it touches.
+    //! C is m·n f32 at a raw pointer (possibly uninitialised: the first k block writes each
+    //! element before a later block reads it); an epilogue's bias has n values and its gate
+    //! m·n (asserted there). Each unsafe block below says which offsets it touches.
     #![deny(unsafe_op_in_unsafe_fn)]
 
     use std::arch::x86_64::*;
@@ -680,9 +682,9 @@ mod x86 {
         cp: *mut f32,
     ) {
         // SAFETY: C offsets (i0 + r)·n + j0 + v·LANES with r < rows and v·LANES < cols stay
-        // inside the tile, which is inside C; A and B reads are at the offsets the caller
-        // vouches for. Partial tiles go through the 64-float `buf`, never past `cols`
-        // elements of a C row.
+        // inside the tile, which is inside C (and the gate, laid out as C); A and B reads are
+        // at the offsets the caller vouches for. Partial tiles go through the 64-float `buf`
+        // and padded copies, never past `cols` elements of a C, bias or gate row.
         unsafe {
             let rows = if FULL { MR } else { rows };
             let ra = if UNIT_RA { 1 } else { ra };
