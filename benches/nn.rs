@@ -3,7 +3,9 @@
 //! measured in the same run, and the time of one forward + backward pass of the paper's
 //! networks. One thread unless a column says otherwise (matrixmultiply runs single-threaded by
 //! default); softq's products also on two threads. First the core's fused multiply-add peak,
-//! measured with a register-only loop, so every figure can be read as a share of it.
+//! measured with a register-only loop (its fastest sample), so every figure can be read as a
+//! share of it. Figures are medians; for softq's one-thread products the fastest sample too,
+//! the steadier figure on a shared host when comparing two builds.
 
 use std::time::Instant;
 
@@ -12,8 +14,14 @@ use softq::rng::Stream;
 use softq::tensor::gemm::{Gemm, Kernel};
 use softq::tensor::Matrix;
 
-/// Median seconds per call of `f` over 7 samples of at least 50 ms each.
-fn time(mut f: impl FnMut()) -> f64 {
+/// Seconds per call of `f` over 7 samples of at least 50 ms each: the median, and the fastest
+/// sample (on a shared host the least disturbed one).
+struct Timing {
+    median: f64,
+    best: f64,
+}
+
+fn time(mut f: impl FnMut()) -> Timing {
     f();
     let mut samples = Vec::new();
     for _ in 0..7 {
@@ -26,7 +34,10 @@ fn time(mut f: impl FnMut()) -> f64 {
         samples.push(start.elapsed().as_secs_f64() / calls as f64);
     }
     samples.sort_by(f64::total_cmp);
-    samples[samples.len() / 2]
+    Timing {
+        median: samples[samples.len() / 2],
+        best: samples[0],
+    }
 }
 
 /// GFLOP/s of independent fused multiply-adds on registers only (no memory traffic): the
@@ -74,9 +85,9 @@ fn fma_peak(kernel: Kernel) -> f64 {
     let iters = black_box(1usize << 16);
     let (lanes, s) = match kernel {
         // SAFETY: Kernel::best() returned a kernel whose instruction set this CPU has.
-        Kernel::Avx512 => (16, time(|| unsafe { run512(iters) })),
+        Kernel::Avx512 => (16, time(|| unsafe { run512(iters) }).best),
         // SAFETY: as above.
-        Kernel::Avx2Fma => (8, time(|| unsafe { run256(iters) })),
+        Kernel::Avx2Fma => (8, time(|| unsafe { run256(iters) }).best),
         _ => return f64::NAN,
     };
     (iters * 12 * lanes * 2) as f64 / s / 1e9
@@ -112,7 +123,7 @@ fn main() {
             let mut c = vec![0.0f32; m * n];
             let flops = 2.0 * (m * k * n) as f64;
             let ours = time(|| Gemm::nn(m, k, n).run(&a, &b, &mut c));
-            let two = time(|| Gemm::nn(m, k, n).run_threads(kernel, 2, &a, &b, &mut c));
+            let two = time(|| Gemm::nn(m, k, n).run_threads(kernel, 2, &a, &b, &mut c)).median;
             let theirs = time(|| unsafe {
                 matrixmultiply::sgemm(
                     m,
@@ -135,9 +146,10 @@ fn main() {
                 m,
                 k,
                 n,
-                flops / ours / 1e9,
-                flops / theirs / 1e9,
+                flops / ours.median / 1e9,
+                flops / theirs.median / 1e9,
                 flops / two / 1e9,
+                flops / ours.best / 1e9,
             ));
         }
     }
@@ -170,8 +182,8 @@ fn main() {
         let b = random(b_len, &mut rng);
         let mut c = vec![0.0f32; g.m() * g.n()];
         let flops = 2.0 * (g.m() * g.k() * g.n()) as f64;
-        let s = time(|| g.run(&a, &b, &mut c));
-        let two = time(|| g.run_threads(kernel, 2, &a, &b, &mut c));
+        let s = time(|| g.run(&a, &b, &mut c)).median;
+        let two = time(|| g.run_threads(kernel, 2, &a, &b, &mut c)).median;
         backward.push((
             name,
             g.m(),
@@ -207,16 +219,16 @@ fn main() {
             let dlogp = vec![0.1f32; batch];
             actor.backward(&da, &dlogp, &cache);
         });
-        nets.push((threads, batch, critic_s, actor_s));
+        nets.push((threads, batch, critic_s.median, actor_s.median));
     }
     softq::tensor::gemm::set_threads(1);
 
     if json {
         let shapes: Vec<String> = shapes
             .iter()
-            .map(|(m, k, n, s, t, two)| {
+            .map(|(m, k, n, s, t, two, best)| {
                 format!(
-                    "{{\"m\":{m},\"k\":{k},\"n\":{n},\"softq_gflops\":{s:.3},\"matrixmultiply_gflops\":{t:.3},\"softq_2_threads_gflops\":{two:.3}}}"
+                    "{{\"m\":{m},\"k\":{k},\"n\":{n},\"softq_gflops\":{s:.3},\"softq_best_gflops\":{best:.3},\"matrixmultiply_gflops\":{t:.3},\"softq_2_threads_gflops\":{two:.3}}}"
                 )
             })
             .collect();
@@ -254,12 +266,12 @@ fn main() {
     );
     println!("FMA peak (registers only): {peak:.1} GFLOP/s on one thread, {peak_two:.1} on two\n");
     println!(
-        "| m | k | n | softq GFLOP/s | of peak | matrixmultiply GFLOP/s | softq / mm | softq, 2 threads |"
+        "| m | k | n | softq GFLOP/s | of peak | fastest sample | matrixmultiply GFLOP/s | softq / mm | softq, 2 threads |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
-    for (m, k, n, s, t, two) in &shapes {
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for (m, k, n, s, t, two, best) in &shapes {
         println!(
-            "| {m} | {k} | {n} | {s:.1} | {:.0} % | {t:.1} | {:.2} | {two:.1} |",
+            "| {m} | {k} | {n} | {s:.1} | {:.0} % | {best:.1} | {t:.1} | {:.2} | {two:.1} |",
             100.0 * s / peak,
             s / t
         );
