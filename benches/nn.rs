@@ -52,7 +52,6 @@ fn fma_peak(kernel: Kernel) -> f64 {
         ($iters:expr, $set1:ident, $fma:ident) => {{
             let z = $set1(black_box(0.0));
             let (a, b) = ($set1(black_box(0.999_999)), $set1(black_box(1e-6)));
-            let mut c = [z; 12];
             let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5] = [z; 6];
             let [mut c6, mut c7, mut c8, mut c9, mut c10, mut c11] = [z; 6];
             for _ in 0..$iters {
@@ -69,9 +68,7 @@ fn fma_peak(kernel: Kernel) -> f64 {
                 c10 = $fma(a, c10, b);
                 c11 = $fma(a, c11, b);
             }
-            c[..6].copy_from_slice(&[c0, c1, c2, c3, c4, c5]);
-            c[6..].copy_from_slice(&[c6, c7, c8, c9, c10, c11]);
-            black_box(c);
+            black_box([c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11]);
         }};
     }
     #[target_feature(enable = "avx512f")]

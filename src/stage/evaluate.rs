@@ -18,11 +18,11 @@ use super::{InputRef, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::{Frame, Values};
 use crate::env::Env;
 use crate::error::{Error, InputError, Result};
-use crate::rl::sac::Sac;
 use crate::gait::{expert_trot, EXPERT_PERIOD_S};
 use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
 use crate::metrics::Walk;
+use crate::rl::sac::Sac;
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, Skeleton, SoftqEnv};
 
@@ -140,26 +140,26 @@ pub(crate) fn controller_inputs(
     controller: Option<Spanned<Controller>>,
     agent: Option<Spanned<String>>,
 ) -> Result<(Controller, Vec<InputRef>), InputError> {
-        let controller_span = controller.as_ref().map(|c| c.span());
-        let controller = controller.map_or(Controller::default(), |c| c.into_inner());
-        let inputs = match (controller, agent) {
-            (Controller::Agent, Some(agent)) => {
-                vec![InputRef::new("agent", agent, &[TrainStageConfig::KIND])]
-            }
-            (Controller::Agent, None) => {
-                return Err(src.error(
-                    controller_span,
-                    "controller = \"agent\" needs `agent = \"<train stage>\"`",
-                ))
-            }
-            (Controller::ExpertTrot, Some(agent)) => {
-                return Err(src.error(
-                    Some(agent.span()),
-                    "`agent` is only read with controller = \"agent\"",
-                ))
-            }
-            (Controller::ExpertTrot, None) => Vec::new(),
-        };
+    let controller_span = controller.as_ref().map(|c| c.span());
+    let controller = controller.map_or(Controller::default(), |c| c.into_inner());
+    let inputs = match (controller, agent) {
+        (Controller::Agent, Some(agent)) => {
+            vec![InputRef::new("agent", agent, &[TrainStageConfig::KIND])]
+        }
+        (Controller::Agent, None) => {
+            return Err(src.error(
+                controller_span,
+                "controller = \"agent\" needs `agent = \"<train stage>\"`",
+            ))
+        }
+        (Controller::ExpertTrot, Some(agent)) => {
+            return Err(src.error(
+                Some(agent.span()),
+                "`agent` is only read with controller = \"agent\"",
+            ))
+        }
+        (Controller::ExpertTrot, None) => Vec::new(),
+    };
     Ok((controller, inputs))
 }
 

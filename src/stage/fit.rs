@@ -13,8 +13,8 @@ use crate::artifact::Frame;
 use crate::error::{Error, InputError, IoContext, Result};
 use crate::input::value::Count;
 use crate::input::Source;
-use crate::surrogate::model::Arch;
 use crate::nn::safetensors;
+use crate::surrogate::model::Arch;
 use crate::surrogate::{fit_resumable, Epoch, FitConfig, FitState, Surrogate};
 
 #[derive(Deserialize)]
@@ -204,14 +204,8 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
             _ => Ok(()),
         }
     };
-    let (mut model, curve) = fit_resumable(
-        &data,
-        config.arch,
-        &config.fit,
-        ctx.seed,
-        resume,
-        &mut save,
-    )?;
+    let (mut model, curve) =
+        fit_resumable(&data, config.arch, &config.fit, ctx.seed, resume, &mut save)?;
     model.save(ctx.out_dir)?;
     let mut t = Frame::new();
     t.push_f64("epoch", curve.iter().map(|e| e.epoch as f64).collect());

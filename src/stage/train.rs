@@ -18,7 +18,9 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
+use super::collect::initial_columns;
 use super::{names, InputRef, Resolved, Stage, StageContext, Tables};
+use super::{CollectStageConfig, FitStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{Error, InputError, IoContext, Result};
@@ -28,13 +30,14 @@ use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig};
 use crate::rl::sac::{Sac, SacConfig};
-use crate::rl::train::{episodes_to_convergence, steps_to_threshold, train, EpisodeRecord, Reward, TrainConfig, Checkpoint, LoopState, TrainError};
+use crate::rl::train::{
+    episodes_to_convergence, steps_to_threshold, train, Checkpoint, EpisodeRecord, LoopState,
+    Reward, TrainConfig, TrainError,
+};
 use crate::robot::Robot;
 use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
 use crate::surrogate::env::SurrogateEnv;
 use crate::surrogate::Surrogate;
-use super::collect::initial_columns;
-use super::{CollectStageConfig, FitStageConfig};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -353,11 +356,7 @@ fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>, Box<dyn R
 }
 
 /// Environment steps of an agent's whole history: (simulator, surrogate).
-fn history_steps(
-    env: &EnvConfig,
-    steps: usize,
-    start: Option<&Path>,
-) -> Result<(f64, f64)> {
+fn history_steps(env: &EnvConfig, steps: usize, start: Option<&Path>) -> Result<(f64, f64)> {
     let (mut sim, mut model) = match start {
         Some(dir) => {
             let t = Frame::read_parquet(&dir.join("table.parquet"))?;
@@ -555,7 +554,11 @@ fn load_checkpoint(
 fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let (mut env, mut reward) = build(&config.env, ctx)?;
     let (obs_dim, act_dim) = config.agent_dims();
-    debug_assert_eq!(act_dim, env.action_dim(), "agent_dims follows the environment");
+    debug_assert_eq!(
+        act_dim,
+        env.action_dim(),
+        "agent_dims follows the environment"
+    );
     let resumed = match &ctx.checkpoint {
         Some(c) => load_checkpoint(&c.dir, ctx.seed, config)?,
         None => None,
@@ -565,7 +568,11 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
             // Always said, whatever the progress display: the run did not start over.
             eprintln!(
                 "         resuming from {} after episode {} of {}",
-                ctx.checkpoint.as_ref().expect("resumed from one").dir.display(),
+                ctx.checkpoint
+                    .as_ref()
+                    .expect("resumed from one")
+                    .dir
+                    .display(),
                 state.episodes,
                 config.schedule.episodes
             );
@@ -603,9 +610,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let wall_s = start.elapsed().as_secs_f64();
 
     let mut episodes = Frame::new();
-    let col = |f: &dyn Fn(&EpisodeRecord) -> f64| -> Vec<f64> {
-        records.iter().map(f).collect()
-    };
+    let col = |f: &dyn Fn(&EpisodeRecord) -> f64| -> Vec<f64> { records.iter().map(f).collect() };
     let values: [Vec<f64>; 11] = [
         col(&|r| r.episode as f64),
         col(&|r| r.episode_return),

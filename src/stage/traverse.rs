@@ -155,7 +155,9 @@ impl Stage for TraverseConfig {
             src.error(span.clone(), m)
         })?;
         let sensing_span = raw.sensing.as_ref().map(|s| s.span());
-        let sensing = raw.sensing.map_or(SensingMode::default(), |s| s.into_inner());
+        let sensing = raw
+            .sensing
+            .map_or(SensingMode::default(), |s| s.into_inner());
         if sensing == SensingMode::Sensors && robot.sensors.is_none() {
             return Err(src.error(
                 sensing_span,
@@ -167,11 +169,10 @@ impl Stage for TraverseConfig {
         }
         let kalman = (sensing == SensingMode::Sensors).then(|| {
             raw.kalman.map_or(KalmanConfig::paper(), |k| KalmanConfig {
-                    q: k.q.map(|v| v.0),
-                    r: k.r.0,
-                    unit_m: k.unit_m.0,
-                },
-            )
+                q: k.q.map(|v| v.0),
+                r: k.r.0,
+                unit_m: k.unit_m.0,
+            })
         });
         let (controller, inputs) = controller_inputs(src, raw.controller, raw.agent)?;
         let policy_span = raw.policy.as_ref().map(|p| p.span());
@@ -184,7 +185,8 @@ impl Stage for TraverseConfig {
         }
         let span = |v: &Option<Spanned<Positive>>| v.as_ref().map(|v| v.span());
         let at = span(&raw.stop_distance).or(span(&raw.start_distance));
-        let start = raw.start_distance.map_or(1.6, |v| v.into_inner().0); // [P] §5.3: 1.5 m + 0.1 m
+        // [P] §5.3: 1.5 m to walk and 0.1 m to stop.
+        let start = raw.start_distance.map_or(1.6, |v| v.into_inner().0);
         let stop = raw.stop_distance.map_or(0.1, |v| v.into_inner().0); // [P] §5.3
         if stop >= start {
             return Err(src.error(
@@ -224,7 +226,16 @@ impl Stage for TraverseConfig {
             Controller::Agent => {
                 let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
                 let deterministic = self.policy == Policy::Mean;
-                Driver::agent(&self.robot, false, deterministic, self.expert_steps, dir, train, ctx.seed)?
+                let expert_steps = self.expert_steps;
+                Driver::agent(
+                    &self.robot,
+                    false,
+                    deterministic,
+                    expert_steps,
+                    dir,
+                    train,
+                    ctx.seed,
+                )?
             }
         };
         let (table, trace) = traverse(self, driver, ctx.seed);
@@ -373,7 +384,11 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         f64::from(u8::from(stopped_at.is_some())),
         f64::from(u8::from(failed)),
         distance,
-        if time > 0.0 { distance / time } else { f64::NAN },
+        if time > 0.0 {
+            distance / time
+        } else {
+            f64::NAN
+        },
         final_distance,
         stop_error,
         stop_error.abs(),
@@ -443,7 +458,11 @@ mod tests {
 
     #[test]
     fn the_expert_walks_to_the_stop_and_stands() {
-        let (table, trace) = traverse(&config(Robot::nominal(), SensingMode::TrueState), Driver::Expert, 0);
+        let (table, trace) = traverse(
+            &config(Robot::nominal(), SensingMode::TrueState),
+            Driver::Expert,
+            0,
+        );
         // The expert walks about 0.09 m/s (Fig. simu): 0.2 m in a little over 2 s.
         assert_eq!(column(&table, "stopped"), 1.0);
         assert_eq!(column(&table, "failed"), 0.0);
@@ -462,7 +481,8 @@ mod tests {
 
     #[test]
     fn with_sensors_the_filter_drives_the_stop_and_its_error_is_measured() {
-        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/softq_physical.toml");
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/softq_physical.toml");
         let robot = Robot::load(&path).unwrap();
         assert_eq!(robot.deviations.len(), 7);
         let c = config(robot, SensingMode::Sensors);

@@ -5,7 +5,9 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::read_sequences;
-use super::{names, CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
+use super::{
+    names, CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables,
+};
 use crate::artifact::{Frame, Values};
 use crate::error::{InputError, Result};
 use crate::input::value::Count;

@@ -402,24 +402,19 @@ impl Gemm {
         epi: Epilogue,
     ) {
         self.check(a, b, c.len());
-        if self.k == 0 || kernel == Kernel::SoftFma {
-            if self.k == 0 {
-                c.iter_mut().for_each(|x| {
-                    x.write(0.0);
-                });
-            } else {
-                soft_fma(self, a, b, c);
-            }
-            // SAFETY: every element was written just above.
-            let c = unsafe { &mut *(c as *mut [MaybeUninit<f32>] as *mut [f32]) };
-            epi.apply(c, self.n);
-            return;
-        }
         let cp = c.as_mut_ptr().cast::<f32>();
-        match kernel {
-            Kernel::SoftFma => unreachable!("handled above"),
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = cp;
+        match (kernel, self.k) {
+            // The reference; also every product with k = 0, whose sums are all +0.
+            (Kernel::SoftFma, _) | (_, 0) => {
+                soft_fma(self, a, b, c);
+                // SAFETY: `soft_fma` wrote every element.
+                let c = unsafe { &mut *(c as *mut [MaybeUninit<f32>] as *mut [f32]) };
+                epi.apply(c, self.n);
+            }
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2Fma => {
+            (Kernel::Avx2Fma, _) => {
                 assert!(
                     std::arch::is_x86_feature_detected!("avx2")
                         && std::arch::is_x86_feature_detected!("fma")
@@ -430,7 +425,7 @@ impl Gemm {
                 unsafe { x86::avx2_fma(self, a, b, cp, epi) }
             }
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx512 => {
+            (Kernel::Avx512, _) => {
                 assert!(std::arch::is_x86_feature_detected!("avx512f"));
                 // SAFETY: the CPU supports AVX-512F (asserted above); offsets as for AVX2.
                 unsafe { x86::avx512(self, a, b, cp, epi) }
