@@ -473,3 +473,251 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
     );
     Ok(())
 }
+
+/// One measured regime of `softq bench train`: the real training loop (SAC at batch 256 with
+/// the paper's networks, the actor every 3 critic updates, one evaluation episode every 10,
+/// a checkpoint every 10 episodes, the progress line) on one thread per job.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainRow {
+    pub regime: String,
+    /// Jobs running the same loop at once (one thread each).
+    pub jobs: usize,
+    /// Training steps per second of each job (the slowest job's when several ran).
+    pub steps_per_s: f64,
+    /// Per training step, ms: the SAC update (replay sampling inside it), environment step,
+    /// acting, reward and replay push, evaluation, checkpoint, progress, the rest.
+    pub ms_per_step: f64,
+    pub ms_update: f64,
+    pub ms_sample: f64,
+    pub ms_env: f64,
+    pub ms_act: f64,
+    pub ms_reward_replay: f64,
+    pub ms_eval: f64,
+    pub ms_checkpoint: f64,
+    pub ms_progress: f64,
+    pub ms_bookkeeping: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainBench {
+    pub kernel: &'static str,
+    /// Timed episodes of 100 steps per regime and job, after 10 warm-up episodes.
+    pub episodes: usize,
+    pub rows: Vec<TrainRow>,
+}
+
+/// The two regimes the gait training spends its time in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Regime {
+    /// MBRL: the DNN surrogate (paper widths), training noise, eq. 12.
+    Surrogate,
+    /// MFRL: the simulator, training noise, eq. 12.
+    Simulator,
+}
+
+impl Regime {
+    fn name(self) -> &'static str {
+        match self {
+            Regime::Surrogate => "MBRL (DNN surrogate)",
+            Regime::Simulator => "MFRL (simulator)",
+        }
+    }
+}
+
+/// A fresh DNN surrogate of the paper's shape (throughput does not depend on its weights).
+fn bench_surrogate_model() -> crate::surrogate::Surrogate {
+    use crate::surrogate::model::{Arch, Net, Normaliser, INPUT, STATE};
+    crate::surrogate::Surrogate {
+        arch: Arch::Dnn,
+        net: Net::new(Arch::Dnn, &mut Stream::new(0, "bench-init")),
+        norm: Normaliser {
+            in_mean: vec![0.0; INPUT],
+            in_std: vec![1.0; INPUT],
+            out_mean: vec![0.0; STATE],
+            out_std: vec![1.0; STATE],
+        },
+    }
+}
+
+/// Where `episodes` timed episodes of the real training loop spend their time, after ten
+/// untimed ones (1000 random warm-up steps fill the replay buffer, as in the specs).
+/// `checkpoints` is a scratch folder for the every-10-episodes checkpoint.
+pub fn train_loop_times(
+    regime: Regime,
+    robot: &Robot,
+    episodes: usize,
+    checkpoints: &Path,
+) -> Result<crate::rl::train::LoopTimes> {
+    use crate::rl::reward::{GaitReward, GaitRewardConfig};
+    use crate::rl::train::{train, train_timed, Checkpoint, LoopTimes, TrainConfig};
+    let mut options = EnvOptions::training(robot);
+    options.noise = true;
+    let mut sim = SoftqEnv::new(robot, options);
+    let mut env: Box<dyn Env> = match regime {
+        Regime::Simulator => Box::new(sim),
+        Regime::Surrogate => {
+            let s0 = sim.reset(0);
+            Box::new(crate::surrogate::env::SurrogateEnv::new(
+                bench_surrogate_model(),
+                robot,
+                s0,
+                true,
+            ))
+        }
+    };
+    let mut reward = GaitReward::new(GaitRewardConfig {
+        v_ref: 0.2,
+        ..GaitRewardConfig::default()
+    });
+    let config = SacConfig {
+        batch: 256,
+        ..SacConfig::default()
+    };
+    let obs_dim = env.obs_dim() + env.action_dim();
+    let mut agent = Sac::new(obs_dim, env.action_dim(), config, 0);
+    let mut replay = Replay::new(config.replay_capacity, obs_dim, env.action_dim());
+    let warm = TrainConfig {
+        episodes: 10,
+        ..TrainConfig::default()
+    };
+    train(
+        env.as_mut(),
+        &mut reward,
+        &mut agent,
+        &mut replay,
+        &warm,
+        0,
+        &mut |_| {},
+        None,
+        None,
+    )
+    .map_err(|e| crate::error::Error::failed(format!("bench train warm-up: {e:?}")))?;
+    let timed = TrainConfig {
+        episodes,
+        warmup_steps: 0,
+        ..TrainConfig::default()
+    };
+    let mut times = LoopTimes::default();
+    let mut checkpoint = crate::stage::StageCheckpoint::new(checkpoints.to_path_buf(), 10);
+    let start = Instant::now();
+    let updates0 = agent.updates;
+    train_timed(
+        env.as_mut(),
+        &mut reward,
+        &mut agent,
+        &mut replay,
+        &timed,
+        1,
+        &mut |r| {
+            let line = crate::stage::progress_line(r, episodes, 0, start, updates0);
+            std::hint::black_box(line);
+        },
+        None,
+        Some(&mut checkpoint as &mut dyn Checkpoint),
+        &mut times,
+    )
+    .map_err(|e| crate::error::Error::failed(format!("bench train: {e:?}")))?;
+    let _ = std::fs::remove_dir_all(checkpoints);
+    Ok(times)
+}
+
+fn train_row(regime: Regime, jobs: usize, times: &[crate::rl::train::LoopTimes]) -> TrainRow {
+    // The slowest job sets the pace of a run whose jobs wait for each other.
+    let t = times
+        .iter()
+        .copied()
+        .max_by(|a, b| a.total.total_cmp(&b.total))
+        .expect("a job");
+    let per = |s: f64| s * 1e3 / t.steps as f64;
+    TrainRow {
+        regime: regime.name().to_string(),
+        jobs,
+        steps_per_s: t.steps as f64 / t.total,
+        ms_per_step: per(t.total),
+        ms_update: per(t.update),
+        ms_sample: per(t.sample),
+        ms_env: per(t.env),
+        ms_act: per(t.act),
+        ms_reward_replay: per(t.reward_replay),
+        ms_eval: per(t.eval),
+        ms_checkpoint: per(t.checkpoint),
+        ms_progress: per(t.progress),
+        ms_bookkeeping: per(t.bookkeeping()),
+    }
+}
+
+/// `softq bench train`: each regime with one job, then with `jobs` jobs at once (one thread
+/// each), in this run.
+pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) -> Result<()> {
+    let robot = Robot::load(robot_path)?;
+    let before = crate::tensor::gemm::threads();
+    crate::tensor::gemm::set_threads(1);
+    let scratch = std::env::temp_dir().join(format!("softq-bench-train-{}", std::process::id()));
+    let mut rows = Vec::new();
+    for regime in [Regime::Surrogate, Regime::Simulator] {
+        for n in [1, jobs] {
+            if n == jobs && n == 1 && !rows.is_empty() {
+                continue;
+            }
+            let times: Vec<Result<crate::rl::train::LoopTimes>> = std::thread::scope(|s| {
+                let handles: Vec<_> = (0..n)
+                    .map(|j| {
+                        let dir = scratch.join(format!("{regime:?}-{n}-{j}"));
+                        let robot = &robot;
+                        s.spawn(move || train_loop_times(regime, robot, episodes, &dir))
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().expect("bench job"))
+                    .collect()
+            });
+            let times = times.into_iter().collect::<Result<Vec<_>>>()?;
+            rows.push(train_row(regime, n, &times));
+            if !json {
+                eprintln!(
+                    "  {} with {n} job(s): {:.0} steps/s",
+                    regime.name(),
+                    rows.last().expect("pushed").steps_per_s
+                );
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    crate::tensor::gemm::set_threads(before);
+    let report = TrainBench {
+        kernel: crate::tensor::gemm::Kernel::best().name(),
+        episodes,
+        rows,
+    };
+    if json {
+        return print_json(&report);
+    }
+    println!(
+        "softq bench train: the training loop, batch 256, paper networks, actor every 3 updates, \
+         {episodes} episodes of 100 steps per job after 10 warm-up episodes, one thread per job, \
+         kernel {}\n",
+        report.kernel
+    );
+    println!("| regime | jobs | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &report.rows {
+        println!(
+            "| {} | {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            r.regime,
+            r.jobs,
+            r.steps_per_s,
+            r.ms_per_step,
+            r.ms_update,
+            r.ms_sample,
+            r.ms_env,
+            r.ms_act,
+            r.ms_reward_replay,
+            r.ms_eval,
+            r.ms_checkpoint,
+            r.ms_progress,
+            r.ms_bookkeeping
+        );
+    }
+    Ok(())
+}

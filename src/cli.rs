@@ -34,8 +34,8 @@ pub struct Cli {
     pub experiments: PathBuf,
     /// Threads inside a stage (products split by output rows; results do not depend on it).
     /// One pool shared by every stage that runs at once (`--jobs`). Default: the cores divided
-    /// by the stages running at that moment (at least 1): two stages feeding one 2-thread pool
-    /// spent a quarter of the time in the kernel waking threads for small products.
+    /// by the stages running at that moment (at least 1), so that stages running side by side
+    /// do not wait on each other's threads.
     #[arg(long, global = true)]
     pub threads: Option<usize>,
 }
@@ -169,6 +169,23 @@ pub enum BenchCommand {
         /// Robot file.
         #[arg(long, default_value = "robots/softq.toml")]
         robot: PathBuf,
+        /// One JSON object on stdout instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Training steps per second of the real training loop (MBRL on a DNN surrogate, MFRL on
+    /// the simulator; batch 256, paper networks), one job and several at once, and where each
+    /// step's time goes.
+    Train {
+        /// Robot file.
+        #[arg(long, default_value = "robots/softq.toml")]
+        robot: PathBuf,
+        /// Timed episodes (100 steps each) per regime and job, after 10 warm-up episodes.
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        /// Jobs at once in the second measurement (one thread each; default: the cores).
+        #[arg(long)]
+        jobs: Option<usize>,
         /// One JSON object on stdout instead of the table.
         #[arg(long)]
         json: bool,
@@ -675,6 +692,21 @@ fn bench(what: &BenchCommand) -> Result<()> {
         }
         BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
         BenchCommand::Surrogate { robot, json } => crate::bench::bench_surrogate(robot, *json),
+        BenchCommand::Train {
+            robot,
+            episodes,
+            jobs,
+            json,
+        } => {
+            if *episodes == 0 || jobs == &Some(0) {
+                return Err(InputError::bare(
+                    "bench train: expected --episodes >= 1 and --jobs >= 1",
+                )
+                .into());
+            }
+            let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+            crate::bench::bench_train(robot, *episodes, jobs.unwrap_or(cores), *json)
+        }
     }
 }
 

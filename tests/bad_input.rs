@@ -121,6 +121,8 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("claim_duplicate_id", format!("{GOOD}{CLAIM}test = \"above\"\nthreshold = 0.0\na = {{ stage = \"inverse\", column = \"t_s\" }}\n{CLAIM}test = \"above\"\nthreshold = 0.0\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
         ("config_table_unknown_key", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"nope.x\", label = \"l\", paper = [\"1\"] }}]\n"), "check", vec![]),
         ("config_table_paper_count", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\", \"2\"] }}]\n"), "check", vec![]),
+        ("table_with_rows_and_config", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\"] }}]\ncolumns = [\"t_s\"]\nrows = [{{ label = \"a\", from = [\"nope\"] }}]\n"), "check", vec![]),
+        ("table_with_stage_and_rows", with("stage = \"inverse\"", "stage = \"inverse\"\ncolumns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"inverse\"] }]"), "check", vec![]),
         ("summary_unknown_source_file", with("stage = \"inverse\"", "columns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"gait:trace\"] }]"), "check", vec![]),
     ];
     let mut lines = Vec::new();
@@ -311,6 +313,13 @@ fn bad_evaluation_specs_and_robot_files_are_one_line_with_exit_code_2() {
                 "duration = 0.2",
                 "duration = 0.2\ncontroller = \"agent\"\nagent = \"other\"",
             ) + "\n[stage.other]\nkind = \"evaluate\"\nrobot = \"robots/softq.toml\"\n",
+        ),
+        (
+            "more_snapshots_than_the_skeleton_holds",
+            with(
+                "duration = 0.2",
+                "duration = 0.2\nsnapshots = [0.0, 0.05, 0.1, 0.15, 0.2]",
+            ),
         ),
         (
             "robot_unknown_key",

@@ -49,23 +49,28 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
         "mbrl_surrogate_vs_simulator",
     ] {
         let md = std::fs::read_to_string(results.join(format!("gait_training/{t}.md"))).unwrap();
-        // Wall times are measurements: blank them out of the snapshot.
-        let md: String = md
-            .lines()
-            .map(|l| {
-                let mut cells: Vec<String> = l.split('|').map(String::from).collect();
-                let data_row = !l.starts_with("| row") && !l.starts_with("|---");
-                if t == "comp_benchmark" && cells.len() > 11 && data_row && !l.contains("paper") {
-                    cells[10] = " (wall time) ".into();
-                    cells[11] = " (wall time) ".into();
-                }
-                cells.join("|")
-            })
-            .collect::<Vec<_>>()
-            .join("\n");
+        // Wall times are measurements: never in a results table.
+        assert!(!md.contains("wall_s"), "{t}: {md}");
         tables.push_str(&format!("{t}\n{md}\n\n"));
     }
     insta::assert_snapshot!("gait_training_quick_tables", tables);
+    // They go to `measured/`, one row per method as in the results table, with the paper's.
+    let measured =
+        std::fs::read_to_string(results.join("gait_training/measured/comp_benchmark.md")).unwrap();
+    let header = measured.lines().next().unwrap();
+    assert_eq!(
+        header,
+        "| row | source | n | agent_wall_s [min, max] / mean | agent_wall_s mean [95 % CI] |"
+    );
+    assert!(
+        measured.contains("| MBRL+PT | paper |  | [7.9, 19.8] / 10.8 h |"),
+        "{measured}"
+    );
+    let summary = std::fs::read_to_string(results.join("gait_training/summary.md")).unwrap();
+    assert!(
+        summary.contains("`measured/comp_benchmark.md`"),
+        "{summary}"
+    );
     insta::assert_snapshot!("gait_training_quick_digests", digest_lines(&results));
     for name in ["train", "simu", "gait"] {
         for ext in ["svg", "png"] {

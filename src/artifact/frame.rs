@@ -1,12 +1,31 @@
-//! A small column table and its Parquet / CSV files. polars lives here and nowhere else, so
-//! only this file recompiles its generics.
+//! A small column table and its Parquet / CSV files.
+//!
+//! The files are the ones polars 0.55 wrote for these tables, byte for byte (artifact digests
+//! hash them), written here with polars' own Parquet encoder (`polars-parquet`) and the same
+//! steps its `ParquetWriter` takes, without the polars data-frame crates, which were most of
+//! a clean build. Parquet: the Arrow schema of polars (`Float64`, `Utf8View`, nullable, no
+//! metadata), row groups of 512 · 512 rows as polars cuts them, default statistics,
+//! uncompressed, format version 1, the Arrow schema in the key-value metadata. CSV: polars'
+//! defaults — a header, `,`, `\n`, strings quoted only when they hold a comma, a quote or a
+//! line break (quotes doubled; the empty string as `""`), numbers in their shortest
+//! round-trip form (`zmij`, as polars: `NaN`, `inf`). `tests/frame_format.rs` checks both
+//! against files polars wrote.
 
 use std::fs::File;
+use std::io::Write as _;
 use std::path::Path;
 
-use polars::prelude::*;
+use polars_arrow::array::{Array, PrimitiveArray, Utf8ViewArray};
+use polars_arrow::datatypes::{ArrowDataType, ArrowSchema, Field};
+use polars_parquet::write::{
+    CompressionOptions, Compressor, DynIter, DynStreamingIterator, FallibleStreamingIterator,
+    FileWriter, StatisticsOptions, Version, WriteOptions,
+};
 
 use crate::error::{Error, InputError, IoContext, Result};
+
+/// Rows per Parquet row group, as polars' `ParquetWriter` (512 · 512).
+const ROW_GROUP: usize = 512 * 512;
 
 /// One column's values.
 #[derive(Debug, Clone, PartialEq)]
@@ -87,87 +106,198 @@ impl Frame {
         }
     }
 
-    fn to_polars(&self) -> DataFrame {
-        let columns = self
-            .columns
-            .iter()
-            .map(|(name, values)| match values {
-                Values::F64(v) => Column::new(name.as_str().into(), v.as_slice()),
-                Values::Str(v) => Column::new(name.as_str().into(), v.as_slice()),
-            })
-            .collect();
-        DataFrame::new(self.n_rows(), columns).expect("columns of equal length")
+    /// The columns as Arrow arrays with polars' field types.
+    fn arrow(&self) -> (ArrowSchema, Vec<Box<dyn Array>>) {
+        let mut fields = Vec::new();
+        let mut arrays: Vec<Box<dyn Array>> = Vec::new();
+        for (name, values) in &self.columns {
+            let (dtype, array): (ArrowDataType, Box<dyn Array>) = match values {
+                Values::F64(v) => (
+                    ArrowDataType::Float64,
+                    Box::new(PrimitiveArray::<f64>::from_slice(v)),
+                ),
+                Values::Str(v) => (
+                    ArrowDataType::Utf8View,
+                    Box::new(Utf8ViewArray::from_slice_values(v)),
+                ),
+            };
+            fields.push(Field::new(name.as_str().into(), dtype, true));
+            arrays.push(array);
+        }
+        let schema = fields.into_iter().map(|f| (f.name.clone(), f)).collect();
+        (schema, arrays)
+    }
+
+    /// Row ranges of the Parquet row groups, as polars' `chunk_df_for_writing` cuts one
+    /// contiguous table: one group below 512 · 512 rows, else ⌊n / 512²⌋ groups of ⌊n / that⌋
+    /// rows, the last taking the remainder; none for an empty table.
+    fn row_groups(n: usize) -> Vec<std::ops::Range<usize>> {
+        if n == 0 {
+            return Vec::new();
+        }
+        let groups = (n / ROW_GROUP).max(1);
+        let size = (n / groups).max(1);
+        (0..groups)
+            .map(|g| g * size..if g + 1 == groups { n } else { (g + 1) * size })
+            .collect()
     }
 
     /// Writes `<stem>.parquet` and `<stem>.csv` into `dir`.
     pub fn write(&self, dir: &Path, stem: &str) -> Result<()> {
-        let mut df = self.to_polars();
         let pq = dir.join(format!("{stem}.parquet"));
         let file = File::create(&pq).ctx(|| format!("creating {}", pq.display()))?;
-        ParquetWriter::new(file)
-            .with_compression(ParquetCompression::Uncompressed)
-            .finish(&mut df)
-            .map_err(|e| polars_error(&pq, e))?;
+        self.write_parquet(std::io::BufWriter::new(file))
+            .map_err(|e| format_error(&pq, e))?;
         super::fault_point();
         self.write_csv(&dir.join(format!("{stem}.csv")))?;
         super::fault_point();
         Ok(())
     }
 
+    fn write_parquet<W: std::io::Write>(&self, out: W) -> polars_error::PolarsResult<()> {
+        let (schema, arrays) = self.arrow();
+        let options = WriteOptions {
+            statistics: StatisticsOptions::default(),
+            compression: CompressionOptions::Uncompressed,
+            version: Version::V1,
+            data_page_size: None,
+        };
+        let parquet_schema = polars_parquet::write::to_parquet_schema(&schema)?;
+        let encodings: Vec<_> = schema
+            .iter_values()
+            .map(|f| polars_parquet::write::get_dtype_encoding(&f.dtype))
+            .collect();
+        let mut writer = FileWriter::try_new(out, schema, options)?;
+        for rows in Frame::row_groups(self.n_rows()) {
+            let mut columns = Vec::new();
+            for ((array, ty), encoding) in
+                arrays.iter().zip(parquet_schema.fields()).zip(&encodings)
+            {
+                let part = array.sliced(rows.start, rows.len());
+                for pages in
+                    polars_parquet::write::array_to_columns(part, ty.clone(), options, encoding)?
+                {
+                    let compressed = Compressor::new_from_vec(
+                        pages.map(|page| {
+                            page.map_err(|e| {
+                                polars_parquet::read::ParquetError::FeatureNotSupported(format!(
+                                    "reraised in polars: {e}"
+                                ))
+                            })
+                        }),
+                        options.compression,
+                        vec![],
+                    )
+                    .map_err(polars_error::PolarsError::from);
+                    columns.push(Ok(DynStreamingIterator::new(compressed)));
+                }
+            }
+            writer.write(rows.len() as u64, DynIter::new(columns.into_iter()))?;
+        }
+        writer.end(None)?;
+        Ok(())
+    }
+
     /// Writes only a CSV file (full precision, shortest round-trip representation).
     pub fn write_csv(&self, path: &Path) -> Result<()> {
-        let mut df = self.to_polars();
         let file = File::create(path).ctx(|| format!("creating {}", path.display()))?;
-        CsvWriter::new(file)
-            .n_threads(1)
-            .finish(&mut df)
-            .map_err(|e| polars_error(path, e))
+        let mut out = std::io::BufWriter::new(file);
+        out.write_all(&self.csv_bytes())
+            .and_then(|_| out.flush())
+            .ctx(|| format!("writing {}", path.display()))
+    }
+
+    /// The CSV text polars writes for this table with its default options.
+    pub fn csv_bytes(&self) -> Vec<u8> {
+        let mut buf = Vec::new();
+        let names: Vec<&str> = self.names();
+        for (i, name) in names.iter().enumerate() {
+            if i > 0 {
+                buf.push(b',');
+            }
+            csv_string(&mut buf, name);
+        }
+        buf.push(b'\n');
+        let mut number = zmij::Buffer::new();
+        for row in 0..self.n_rows() {
+            for (i, (_, values)) in self.columns.iter().enumerate() {
+                if i > 0 {
+                    buf.push(b',');
+                }
+                match values {
+                    Values::F64(v) => buf.extend_from_slice(number.format(v[row]).as_bytes()),
+                    Values::Str(v) => csv_string(&mut buf, &v[row]),
+                }
+            }
+            buf.push(b'\n');
+        }
+        buf
     }
 
     /// The column names of a Parquet file, in order, read from its footer only.
     pub fn parquet_columns(path: &Path) -> Result<Vec<String>> {
-        let file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
-        let schema = ParquetReader::new(file)
-            .schema()
+        let mut file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
+        let metadata = polars_parquet::read::read_metadata(&mut file)
+            .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")))?;
+        let schema = polars_parquet::read::infer_schema(&metadata)
             .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")))?;
         Ok(schema.iter_names().map(|n| n.to_string()).collect())
     }
 
-    /// Reads a Parquet file written by [`Frame::write`]. A file polars cannot read is an input
-    /// error (a corrupt artifact).
+    /// Reads a Parquet file written by [`Frame::write`] (or by polars). A file that cannot be
+    /// read is an input error (a corrupt artifact).
     pub fn read_parquet(path: &Path) -> Result<Frame> {
-        let file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
-        let df = ParquetReader::new(file)
-            .finish()
-            .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")))?;
+        let bytes = std::fs::read(path).ctx(|| format!("reading {}", path.display()))?;
+        Frame::from_parquet(bytes)
+            .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")).into())
+    }
+
+    fn from_parquet(bytes: Vec<u8>) -> std::result::Result<Frame, String> {
+        use polars_parquet::read::{column_iter_to_arrays, BasicDecompressor, PageReader};
+        let file = polars_buffer::Buffer::from(bytes);
+        let metadata =
+            polars_parquet::read::read_metadata(&mut std::io::Cursor::new(file.as_ref()))
+                .map_err(|e| e.to_string())?;
+        let schema = polars_parquet::read::infer_schema(&metadata).map_err(|e| e.to_string())?;
         let mut frame = Frame::new();
-        for column in df.columns() {
-            let name = column.name().to_string();
-            let values = match column.dtype() {
-                DataType::Float64 => Values::F64(
-                    column
-                        .f64()
-                        .map_err(|e| polars_error(path, e))?
-                        .into_no_null_iter()
-                        .collect(),
-                ),
-                DataType::String => Values::Str(
-                    column
-                        .str()
-                        .map_err(|e| polars_error(path, e))?
-                        .iter()
-                        .map(|s| s.unwrap_or_default().to_string())
-                        .collect(),
-                ),
-                other => {
-                    return Err(InputError::at_path(
-                        path,
-                        format!("column `{name}` has type {other}, expected f64 or string"),
-                    )
-                    .into())
+        for field in schema.iter_values() {
+            let mut values = match field.dtype {
+                ArrowDataType::Float64 => Values::F64(Vec::new()),
+                ArrowDataType::Utf8View | ArrowDataType::LargeUtf8 | ArrowDataType::Utf8 => {
+                    Values::Str(Vec::new())
+                }
+                ref other => {
+                    return Err(format!(
+                        "column `{}` has type {other:?}, expected f64 or string",
+                        field.name
+                    ))
                 }
             };
-            frame.columns.push((name, values));
+            for group in &metadata.row_groups {
+                let chunks = group
+                    .columns_under_root_iter(&field.name)
+                    .ok_or_else(|| format!("column `{}` missing from a row group", field.name))?;
+                let (decompressors, types): (Vec<_>, Vec<_>) = chunks
+                    .map(|meta| {
+                        let range = meta.byte_range();
+                        let chunk = file
+                            .clone()
+                            .sliced(range.start as usize..range.end as usize);
+                        let pages =
+                            PageReader::new(std::io::Cursor::new(chunk), meta, vec![], usize::MAX);
+                        (
+                            BasicDecompressor::new(pages, vec![]),
+                            &meta.descriptor().descriptor.primitive_type,
+                        )
+                    })
+                    .unzip();
+                let (arrays, _) = column_iter_to_arrays(decompressors, types, field.clone(), None)
+                    .map_err(|e| e.to_string())?;
+                for array in arrays {
+                    append_array(&mut values, array.as_ref(), &field.name)?;
+                }
+            }
+            frame.columns.push((field.name.to_string(), values));
         }
         Ok(frame)
     }
@@ -219,7 +349,56 @@ pub fn sig4(x: f64) -> String {
     }
 }
 
-fn polars_error(path: &Path, e: PolarsError) -> Error {
+/// Appends the values of one decoded Arrow array (no nulls: these tables have none).
+fn append_array(
+    values: &mut Values,
+    array: &dyn Array,
+    name: &str,
+) -> std::result::Result<(), String> {
+    if array.null_count() > 0 {
+        return Err(format!("column `{name}` has nulls, expected none"));
+    }
+    let any = array.as_any();
+    match values {
+        Values::F64(v) => {
+            let a = any
+                .downcast_ref::<PrimitiveArray<f64>>()
+                .ok_or_else(|| format!("column `{name}` is not f64"))?;
+            v.extend_from_slice(a.values());
+        }
+        Values::Str(v) => {
+            let a = any
+                .downcast_ref::<Utf8ViewArray>()
+                .ok_or_else(|| format!("column `{name}` is not a string column"))?;
+            v.extend(a.values_iter().map(str::to_string));
+        }
+    }
+    Ok(())
+}
+
+/// A CSV field as polars quotes it by default: only when it holds the separator, a line break
+/// or the quote (doubled inside); the empty string as `""` (empty means null).
+fn csv_string(buf: &mut Vec<u8>, s: &str) {
+    if s.is_empty() {
+        buf.extend_from_slice(b"\"\"");
+        return;
+    }
+    let quote = s.bytes().any(|b| matches!(b, b',' | b'\n' | b'\r' | b'"'));
+    if quote {
+        buf.push(b'"');
+    }
+    for b in s.bytes() {
+        if b == b'"' {
+            buf.push(b'"');
+        }
+        buf.push(b);
+    }
+    if quote {
+        buf.push(b'"');
+    }
+}
+
+fn format_error(path: &Path, e: polars_error::PolarsError) -> Error {
     Error::io(
         format!("table {}", path.display()),
         std::io::Error::other(e.to_string()),

@@ -44,6 +44,15 @@ impl Node {
     pub fn kind(&self) -> &'static str {
         self.config.kind()
     }
+    /// Whether this stage's result depends on a trial seed: its own, or one of any stage it
+    /// reads (an evaluation without noise of a seeded agent is one draw of that agent).
+    pub fn seeded(&self, plan: &Plan) -> bool {
+        self.seed.is_some()
+            || self
+                .inputs
+                .iter()
+                .any(|(_, h)| plan.node(h).is_some_and(|n| n.seeded(plan)))
+    }
     pub fn short(&self) -> &str {
         &self.hash[..12]
     }

@@ -5,8 +5,10 @@
 //! (naming the parts), and **not comparable** when the spec says why the run cannot decide it.
 //! Order tests decide on the stratified bootstrap interval of the difference of the two groups'
 //! means (holds: the interval excludes 0 on the claimed side; inconclusive: only the point
-//! estimate does); value and threshold tests on the interval of the statistic likewise; trend
-//! tests on the per-x means (no interval).
+//! estimate does); value, close and threshold tests alike (holds: the whole interval lies in
+//! the claimed band or side; inconclusive: only the point estimate does); trend tests on the
+//! per-x means (no interval). A check without finite values never makes a claim "partly"
+//! reproduced: when nothing else holds, even in direction, the claim is not reproduced.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -56,7 +58,7 @@ fn metric_values(
         }
         seen.push(hash);
         let node = plan.node(hash).expect("planned");
-        seeded |= node.seed.is_some();
+        seeded |= node.seeded(plan);
         let frame = Frame::read_parquet(&store.dir_of(node).join(format!("{file}.parquet")))?;
         let column = frame
             .f64(metric.column.get_ref())
@@ -271,7 +273,9 @@ fn verdict_of(checks: &[CheckResult]) -> Verdict {
                 .to_string(),
         );
     }
-    if holds.is_empty() && open.is_empty() && one.is_empty() && none.is_empty() {
+    // Nothing holds, even in direction: a check without data does not make the claim "partly"
+    // reproduced.
+    if holds.is_empty() && open.is_empty() && one.is_empty() {
         return Verdict::NotReproduced;
     }
     let mut why = Vec::new();
@@ -416,7 +420,9 @@ fn evaluate_check(
                         check.rel_tolerance.expect("validated") * expected.abs()
                     });
                     let (lo, hi) = (expected - tol, expected + tol);
-                    decide(e.point >= lo && e.point <= hi, e.hi >= lo && e.lo <= hi)
+                    // As every test: holds when the whole interval lies in the band,
+                    // inconclusive when only the point estimate does.
+                    decide(e.lo >= lo && e.hi <= hi, e.point >= lo && e.point <= hi)
                 }
                 Test::Above => {
                     let t = check.threshold.expect("validated");
@@ -464,7 +470,7 @@ fn evaluate_check(
                     let tol = check.tolerance.unwrap_or_else(|| {
                         check.rel_tolerance.expect("validated") * gb.est.point.abs()
                     });
-                    decide(d.point.abs() <= tol, d.hi >= -tol && d.lo <= tol)
+                    decide(d.lo >= -tol && d.hi <= tol, d.point.abs() <= tol)
                 }
             };
             let mut ours = format!(
@@ -719,6 +725,11 @@ mod tests {
         assert_eq!(
             verdict_of(&[check("x", OneRun), check("y", Fails)]).label(),
             "partly"
+        );
+        // One check fails and the other has no data: nothing holds.
+        assert_eq!(
+            verdict_of(&[check("x", Fails), check("y", NoData)]),
+            Verdict::NotReproduced
         );
     }
 

@@ -77,6 +77,27 @@ impl Run {
         Ok(out)
     }
 
+    /// The wall-clock tables, `<experiment>/measured/<name>.csv`, sorted (a folder run only:
+    /// git never holds them).
+    fn measured_files(&self) -> Vec<String> {
+        let Run::Dir(d) = self else {
+            return Vec::new();
+        };
+        let mut files = Vec::new();
+        for exp in std::fs::read_dir(d).into_iter().flatten().flatten() {
+            let name = exp.file_name().to_string_lossy().to_string();
+            let dir = exp.path().join(super::MEASURED_DIR);
+            for f in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+                let file = f.file_name().to_string_lossy().to_string();
+                if file.ends_with(".csv") && !file.starts_with('.') {
+                    files.push(format!("{name}/{}/{file}", super::MEASURED_DIR));
+                }
+            }
+        }
+        files.sort();
+        files
+    }
+
     fn read(&self, rel: &str) -> Result<String> {
         match self {
             Run::Dir(d) => {
@@ -153,6 +174,8 @@ pub struct Diff {
     /// Claims whose verdict differs (or that only one run has).
     pub verdicts_changed: usize,
     pub cells_changed: usize,
+    /// Cells of the wall-clock tables (`measured/`) that differ: measurements, not results.
+    pub measurements_changed: usize,
 }
 
 impl Diff {
@@ -310,78 +333,104 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
             parse_csv(&read_listed(a, &fa, file)?),
             parse_csv(&read_listed(b, &fb, file)?),
         );
-        if ta.is_empty() || tb.is_empty() {
-            writeln!(
-                md,
-                "- `{file}`: only in {}",
-                if ta.is_empty() { "b" } else { "a" }
-            )
-            .expect("string");
+        if let Some(n) = describe_table(&mut md, file, &ta, &tb) {
             any = true;
-            continue;
-        }
-        let (ha, hb) = (&ta[0], &tb[0]);
-        let mut changes = Vec::new();
-        let mut max_rel: f64 = 0.0;
-        for (r, (ra, rb)) in ta.iter().zip(&tb).enumerate().skip(1) {
-            for (c, name) in ha.iter().enumerate() {
-                let Some(cb) = hb.iter().position(|n| n == name) else {
-                    continue;
-                };
-                let (x, y) = (
-                    ra.get(c).map_or("", String::as_str),
-                    rb.get(cb).map_or("", String::as_str),
-                );
-                if x == y {
-                    continue;
-                }
-                if let (Ok(p), Ok(q)) = (x.parse::<f64>(), y.parse::<f64>()) {
-                    let rel = (q - p).abs() / p.abs().max(q.abs()).max(f64::MIN_POSITIVE);
-                    max_rel = max_rel.max(rel);
-                    changes.push(format!(
-                        "row {r}, `{name}`: {x} → {y} (Δ {:+.3e}, {:.2} %)",
-                        q - p,
-                        100.0 * rel
-                    ));
-                } else {
-                    changes.push(format!("row {r}, `{name}`: `{x}` → `{y}`"));
-                }
-            }
-        }
-        let shape = ta.len() != tb.len() || ha != hb;
-        if changes.is_empty() && !shape {
-            continue;
-        }
-        any = true;
-        d.cells_changed += changes.len();
-        write!(md, "- `{file}`: {} cell(s) changed", changes.len()).expect("string");
-        if max_rel > 0.0 {
-            write!(md, ", largest numeric change {:.2} %", 100.0 * max_rel).expect("string");
-        }
-        if shape {
-            write!(
-                md,
-                "; shape {}×{} → {}×{}",
-                ta.len() - 1,
-                ha.len(),
-                tb.len() - 1,
-                hb.len()
-            )
-            .expect("string");
-        }
-        md.push('\n');
-        for c in changes.iter().take(8) {
-            writeln!(md, "  - {c}").expect("string");
-        }
-        if changes.len() > 8 {
-            writeln!(md, "  - … {} more", changes.len() - 8).expect("string");
+            d.cells_changed += n;
         }
     }
     if !any {
         md.push_str("Every table cell identical.\n");
     }
+
+    // 4. Wall-clock measurements (`measured/`, never committed): reported, never a difference.
+    let (ma, mb) = (a.measured_files(), b.measured_files());
+    md.push_str("\n## Measurements\n\n");
+    let both: Vec<&String> = ma.iter().filter(|f| mb.contains(f)).collect();
+    if both.is_empty() {
+        md.push_str(
+            "Not compared: wall-clock columns are written to `measured/` beside each run's \
+             results and never committed, and the two runs do not both have them.\n",
+        );
+    }
+    for file in both {
+        let (ta, tb) = (parse_csv(&a.read(file)?), parse_csv(&b.read(file)?));
+        match describe_table(&mut md, file, &ta, &tb) {
+            Some(n) => d.measurements_changed += n,
+            None => writeln!(md, "- `{file}`: identical").expect("string"),
+        }
+    }
     d.markdown = md;
     Ok(d)
+}
+
+/// Appends what changed between two parsed CSV tables of `file` to `md`: `None` when nothing
+/// did, else the number of changed cells.
+fn describe_table(
+    md: &mut String,
+    file: &str,
+    ta: &[Vec<String>],
+    tb: &[Vec<String>],
+) -> Option<usize> {
+    if ta.is_empty() || tb.is_empty() {
+        let only = if ta.is_empty() { "b" } else { "a" };
+        writeln!(md, "- `{file}`: only in {only}").expect("string");
+        return Some(0);
+    }
+    let (ha, hb) = (&ta[0], &tb[0]);
+    let mut changes = Vec::new();
+    let mut max_rel: f64 = 0.0;
+    for (r, (ra, rb)) in ta.iter().zip(tb).enumerate().skip(1) {
+        for (c, name) in ha.iter().enumerate() {
+            let Some(cb) = hb.iter().position(|n| n == name) else {
+                continue;
+            };
+            let (x, y) = (
+                ra.get(c).map_or("", String::as_str),
+                rb.get(cb).map_or("", String::as_str),
+            );
+            if x == y {
+                continue;
+            }
+            if let (Ok(p), Ok(q)) = (x.parse::<f64>(), y.parse::<f64>()) {
+                let rel = (q - p).abs() / p.abs().max(q.abs()).max(f64::MIN_POSITIVE);
+                max_rel = max_rel.max(rel);
+                changes.push(format!(
+                    "row {r}, `{name}`: {x} → {y} (Δ {:+.3e}, {:.2} %)",
+                    q - p,
+                    100.0 * rel
+                ));
+            } else {
+                changes.push(format!("row {r}, `{name}`: `{x}` → `{y}`"));
+            }
+        }
+    }
+    let shape = ta.len() != tb.len() || ha != hb;
+    if changes.is_empty() && !shape {
+        return None;
+    }
+    write!(md, "- `{file}`: {} cell(s) changed", changes.len()).expect("string");
+    if max_rel > 0.0 {
+        write!(md, ", largest numeric change {:.2} %", 100.0 * max_rel).expect("string");
+    }
+    if shape {
+        write!(
+            md,
+            "; shape {}×{} → {}×{}",
+            ta.len() - 1,
+            ha.len(),
+            tb.len() - 1,
+            hb.len()
+        )
+        .expect("string");
+    }
+    md.push('\n');
+    for c in changes.iter().take(8) {
+        writeln!(md, "  - {c}").expect("string");
+    }
+    if changes.len() > 8 {
+        writeln!(md, "  - … {} more", changes.len() - 8).expect("string");
+    }
+    Some(changes.len())
 }
 
 fn short(s: &str) -> &str {

@@ -69,6 +69,38 @@ fn pieces(points: &[(f64, f64)]) -> Vec<Vec<(f64, f64)>> {
     out
 }
 
+/// Index ranges (inclusive ends shared) that split a polyline of pixel positions where it
+/// turns back sharply: segments in and out less than 60° apart. plotters draws a line wider
+/// than one pixel on a bitmap as a polygon whose corners are the miters of the vertices; at
+/// such a turn the miter on the inner side lies far off the line (it caps only the outer
+/// one), which drew stray straight lines across Fig. gait (b) wherever a foot reversed. Each
+/// piece drawn as its own path has no corner at the turn. Repeated pixels are one vertex.
+fn split_at_sharp_turns(px: &[(i32, i32)]) -> Vec<std::ops::RangeInclusive<usize>> {
+    let mut kept: Vec<usize> = Vec::with_capacity(px.len());
+    for (i, p) in px.iter().enumerate() {
+        if kept.last().is_none_or(|&j| px[j] != *p) {
+            kept.push(i);
+        }
+    }
+    let mut out = Vec::new();
+    let mut start = 0;
+    for w in kept.windows(3) {
+        let (a, b, c) = (px[w[0]], px[w[1]], px[w[2]]);
+        let back = ((a.0 - b.0) as f64, (a.1 - b.1) as f64);
+        let ahead = ((c.0 - b.0) as f64, (c.1 - b.1) as f64);
+        let cos =
+            (back.0 * ahead.0 + back.1 * ahead.1) / (back.0.hypot(back.1) * ahead.0.hypot(ahead.1));
+        if cos > 0.5 {
+            out.push(start..=w[1]);
+            start = w[1];
+        }
+    }
+    if !px.is_empty() {
+        out.push(start..=px.len() - 1);
+    }
+    out
+}
+
 fn plot_error(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::io(
         format!("drawing {}", path.display()),
@@ -193,7 +225,15 @@ where
         let color = PALETTE[line.color % PALETTE.len()];
         let style = color.stroke_width(2);
         // Every piece but the first is drawn unlabelled; the first carries the legend.
-        let mut parts = pieces(&line.points);
+        let mut parts: Vec<Vec<(f64, f64)>> = Vec::new();
+        for piece in pieces(&line.points) {
+            let px: Vec<(i32, i32)> = piece.iter().map(|p| chart.backend_coord(p)).collect();
+            parts.extend(
+                split_at_sharp_turns(&px)
+                    .into_iter()
+                    .map(|r| piece[r].to_vec()),
+            );
+        }
         let first = if parts.is_empty() {
             Vec::new()
         } else {
@@ -231,4 +271,24 @@ where
         .label_font(("sans-serif", 12))
         .draw()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::split_at_sharp_turns;
+
+    #[test]
+    fn a_polyline_splits_where_it_turns_back() {
+        // Three vertices of Fig. gait (b) whose inner miter plotters put at (-1347, 984).
+        let spike = [(718, 386), (808, 360), (739, 380)];
+        assert_eq!(split_at_sharp_turns(&spike), vec![0..=1, 1..=2]);
+        // A right angle and a straight run stay one path; a repeated pixel is one vertex.
+        let corner = [(0, 0), (10, 0), (10, 0), (10, 10), (10, 20)];
+        assert_eq!(split_at_sharp_turns(&corner), vec![0..=4]);
+        // Out and back along the same pixels, after a repeat.
+        let back = [(0, 0), (5, 0), (5, 0), (0, 0)];
+        assert_eq!(split_at_sharp_turns(&back), vec![0..=1, 1..=3]);
+        assert_eq!(split_at_sharp_turns(&[(1, 1)]), vec![0..=0]);
+        assert!(split_at_sharp_turns(&[]).is_empty());
+    }
 }

@@ -18,6 +18,20 @@ use crate::runner::Store;
 use crate::spec::Experiment;
 use crate::stats;
 
+/// The folder, inside an experiment's results, of the wall-clock columns of its summary tables
+/// (ignored by git, reported apart by `softq diff`).
+pub const MEASURED_DIR: &str = "measured";
+
+/// Writes `frame` as CSV at `path` through a temporary file (nothing half-written stays).
+fn write_csv_atomic(frame: &Frame, path: &std::path::Path) -> Result<()> {
+    let name = path.file_name().expect("a file").to_string_lossy();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    frame.write_csv(&tmp).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })?;
+    std::fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
+}
+
 /// Where reports go: `results/<experiment>/` and `figures/<experiment>/`.
 #[derive(Debug, Clone)]
 pub struct Paths {
@@ -121,23 +135,45 @@ pub fn render_experiment(
     }
 
     for spec in &exp.tables {
-        let all = match (&spec.rows, &spec.config) {
+        let (all, measured) = match (&spec.rows, &spec.config) {
             (Some(rows), _) => summary_table(exp, eplan, plan, store, spec, rows.get_ref())?,
-            (None, Some(stages)) => config_table(exp, stages, spec),
-            (None, None) => stage_table(exp, eplan, plan, store, spec)?,
+            (None, Some(stages)) => (config_table(exp, stages, spec), None),
+            (None, None) => (stage_table(exp, eplan, plan, store, spec)?, None),
         };
         let csv = results_dir.join(format!("{}.csv", spec.name.0));
-        let tmp = results_dir.join(format!(".{}.csv.tmp", spec.name.0));
-        all.write_csv(&tmp).inspect_err(|_| {
-            let _ = std::fs::remove_file(&tmp);
-        })?;
-        std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
+        write_csv_atomic(&all, &csv)?;
         let table_md = all.to_markdown();
         write_atomic(
             &results_dir.join(format!("{}.md", spec.name.0)),
             table_md.as_bytes(),
         )?;
         writeln!(md, "\n### Table `{}`\n\n{table_md}", spec.name.0).expect("string");
+        if let Some(measured) = measured {
+            // Wall-clock columns go beside the results, into a folder git ignores: they differ
+            // from run to run and machine to machine, so a correct reproduction leaves every
+            // committed file as it was.
+            let dir = results_dir.join(MEASURED_DIR);
+            std::fs::create_dir_all(&dir).ctx(|| format!("creating {}", dir.display()))?;
+            write_csv_atomic(&measured, &dir.join(format!("{}.csv", spec.name.0)))?;
+            write_atomic(
+                &dir.join(format!("{}.md", spec.name.0)),
+                measured.to_markdown().as_bytes(),
+            )?;
+            let names: Vec<String> = measured.names()[3..]
+                .iter()
+                .filter(|n| n.ends_with(" mean [95 % CI]"))
+                .map(|n| format!("`{}`", n.trim_end_matches(" mean [95 % CI]")))
+                .collect();
+            writeln!(
+                md,
+                "Wall-clock columns ({}) are measurements of the machine that ran, not results: \
+                 they are in `{MEASURED_DIR}/{}.md` beside this file (not committed, as they \
+                 differ between runs).\n",
+                names.join(", "),
+                spec.name.0
+            )
+            .expect("string");
+        }
         rendered.tables.push(csv);
         rendered
             .tables_md
@@ -235,14 +271,10 @@ pub fn render_experiment(
 
     if !exp.claims.is_empty() {
         rendered.claims = claims::evaluate(exp, eplan, plan, store)?;
-        let csv = results_dir.join("claims.csv");
-        let tmp = results_dir.join(".claims.csv.tmp");
-        claims::frame(&rendered.claims)
-            .write_csv(&tmp)
-            .inspect_err(|_| {
-                let _ = std::fs::remove_file(&tmp);
-            })?;
-        std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
+        write_csv_atomic(
+            &claims::frame(&rendered.claims),
+            &results_dir.join("claims.csv"),
+        )?;
         let mut claims_md = String::from("\n## Claims\n\n");
         claims_md.push_str(&claims_table(
             &rendered.claims.iter().collect::<Vec<_>>(),
@@ -254,12 +286,7 @@ pub fn render_experiment(
     // One pass over the manifests: the digests file and the summary's stage table.
     let digests = digests_frame(exp, eplan, plan, store)?;
     rendered.summary_md = summary_text(exp, &digests, &md);
-    let tmp = results_dir.join(".digests.csv.tmp");
-    digests.write_csv(&tmp).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })?;
-    let csv = results_dir.join("digests.csv");
-    std::fs::rename(&tmp, &csv).ctx(|| format!("renaming {}", tmp.display()))?;
+    write_csv_atomic(&digests, &results_dir.join("digests.csv"))?;
     write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
     Ok(rendered)
 }
@@ -368,7 +395,7 @@ fn summary_table(
     store: &Store,
     spec: &crate::spec::TableSpec,
     rows: &[crate::spec::SummaryRow],
-) -> Result<Frame> {
+) -> Result<(Frame, Option<Frame>)> {
     let columns: Vec<&str> = spec
         .columns
         .iter()
@@ -376,6 +403,8 @@ fn summary_table(
         .map(|c| c.get_ref().as_str())
         .collect();
     let mut out: Vec<Vec<String>> = Vec::new();
+    // Columns read from a measurement file (`timing_*`: wall clock), split off below.
+    let mut measured: Vec<&str> = Vec::new();
     for row in rows {
         let sources = row.sources();
         // One sample per distinct set of source stages (a stage no grid axis reaches is one
@@ -395,6 +424,9 @@ fn summary_table(
                 let node = plan.node(hash).expect("planned");
                 let name = file.as_ref().map_or("table", |f| f.get_ref().as_str());
                 let f = Frame::read_parquet(&store.dir_of(node).join(format!("{name}.parquet")))?;
+                if crate::artifact::is_measurement(name) {
+                    measured.extend(columns.iter().filter(|c| f.get(c).is_some()));
+                }
                 joined.columns.extend(f.columns);
             }
             seen.push(key);
@@ -459,14 +491,21 @@ fn summary_table(
         names.push(format!("{c} [min, max] / mean"));
         names.push(format!("{c} mean [95 % CI]"));
     }
-    let mut frame = Frame::new();
+    // Columns 0..3 (row, source, n) head both tables; each value column is two columns.
+    let is_measured = |i: usize| i >= 3 && measured.contains(&columns[(i - 3) / 2]);
+    let (mut results, mut timing) = (Frame::new(), Frame::new());
     for (i, name) in names.iter().enumerate() {
-        frame.push(
-            name,
-            Values::Str(out.iter().map(|r| r[i].clone()).collect()),
-        );
+        let values = Values::Str(out.iter().map(|r| r[i].clone()).collect());
+        if i < 3 {
+            timing.push(name, values.clone());
+        }
+        if is_measured(i) {
+            timing.push(name, values);
+        } else {
+            results.push(name, values);
+        }
     }
-    Ok(frame)
+    Ok((results, (timing.columns.len() > 3).then_some(timing)))
 }
 
 /// Three significant digits: plain notation, scientific below 10⁻⁴ (`1.11e-16`).

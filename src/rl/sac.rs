@@ -147,6 +147,8 @@ pub struct UpdateStats {
     /// −mean ln π of the actor's fresh actions (an entropy estimate), when updated.
     pub entropy: Option<f64>,
     pub alpha: f64,
+    /// Wall seconds spent sampling the minibatch (a measurement for `softq bench train`).
+    pub sample_s: f64,
 }
 
 /// A SAC agent: networks, temperature, optimisers and its random streams.
@@ -281,7 +283,9 @@ impl Sac {
     pub fn update(&mut self, replay: &Replay) -> UpdateStats {
         let c = self.config;
         let alpha = self.alpha() as f32;
+        let sampling = std::time::Instant::now();
         let batch = replay.sample(c.batch, &mut self.replay);
+        let sample_s = sampling.elapsed().as_secs_f64();
         let b = c.batch as f32;
 
         // 1. Target y = r + γ(1 − d)(min_j Q'_j(s', ã') − α ln π(ã' | s')).
@@ -325,6 +329,7 @@ impl Sac {
             actor_loss: None,
             entropy: None,
             alpha: alpha as f64,
+            sample_s,
         };
         if self.updates.is_multiple_of(c.policy_every as u64) {
             let (fresh, cache) = self.actor.forward(&batch.obs, &mut self.policy);

@@ -219,6 +219,53 @@ pub trait Checkpoint {
     ) -> crate::error::Result<()>;
 }
 
+/// Where a training loop's wall time went, in seconds (a measurement: `softq bench train`
+/// and the cost model of `softq plan` read it; no result depends on it).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct LoopTimes {
+    /// SAC updates, replay sampling included (`sample` is that part).
+    pub update: f64,
+    pub sample: f64,
+    /// `Env::step` and `Env::reset`.
+    pub env: f64,
+    /// The policy's action (random during the warm-up, the expert during its prefix).
+    pub act: f64,
+    /// The reward and the replay push.
+    pub reward_replay: f64,
+    /// Evaluation episodes.
+    pub eval: f64,
+    pub checkpoint: f64,
+    pub progress: f64,
+    /// The whole loop; what the parts above leave is bookkeeping (observations, records,
+    /// finiteness checks).
+    pub total: f64,
+    /// Training steps (environment steps outside evaluations) and SAC updates timed.
+    pub steps: usize,
+    pub updates: u64,
+}
+
+impl LoopTimes {
+    /// Seconds not in any named part.
+    pub fn bookkeeping(&self) -> f64 {
+        self.total
+            - (self.update
+                + self.env
+                + self.act
+                + self.reward_replay
+                + self.eval
+                + self.checkpoint
+                + self.progress)
+    }
+}
+
+/// Seconds since `t`, and `t` moved to now.
+fn lap(t: &mut Instant) -> f64 {
+    let now = Instant::now();
+    let s = now.duration_since(*t).as_secs_f64();
+    *t = now;
+    s
+}
+
 /// Trains `agent` on `env`; `replay` may already hold transitions (post-training).
 /// `progress` sees every finished episode. Stops with a [`Divergence`] at the first
 /// non-finite action, observation, reward, loss or temperature: nothing after it means anything.
@@ -234,8 +281,29 @@ pub fn train(
     seed: u64,
     progress: &mut dyn FnMut(&EpisodeRecord),
     resume: Option<LoopState>,
-    mut checkpoint: Option<&mut dyn Checkpoint>,
+    checkpoint: Option<&mut dyn Checkpoint>,
 ) -> Result<Vec<EpisodeRecord>, TrainError> {
+    let mut times = LoopTimes::default();
+    train_timed(
+        env, reward, agent, replay, cfg, seed, progress, resume, checkpoint, &mut times,
+    )
+}
+
+/// [`train`], adding where its wall time went to `times`.
+#[allow(clippy::too_many_arguments)]
+pub fn train_timed(
+    env: &mut dyn Env,
+    reward: &mut dyn Reward,
+    agent: &mut Sac,
+    replay: &mut Replay,
+    cfg: &TrainConfig,
+    seed: u64,
+    progress: &mut dyn FnMut(&EpisodeRecord),
+    resume: Option<LoopState>,
+    mut checkpoint: Option<&mut dyn Checkpoint>,
+    times: &mut LoopTimes,
+) -> Result<Vec<EpisodeRecord>, TrainError> {
+    let loop_start = Instant::now();
     let mut episode_seeds = Stream::new(seed, "episodes");
     let mut eval_seeds = Stream::new(seed, "eval-episodes");
     let mut warmup = Stream::new(seed, "warmup");
@@ -259,13 +327,16 @@ pub fn train(
     }
     for episode in first..cfg.episodes {
         let start = Instant::now();
+        let mut t = start;
         let mut obs = env.reset(episode_seeds.next_u64());
+        times.env += lap(&mut t);
         reward.reset();
         let mut last = env.rest_action();
         let mut state = observe(&obs, &last, cfg.append_last_action);
         let (mut ret, mut length) = (0.0, 0);
         let (mut critic, mut actor, mut entropy) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..cfg.max_steps {
+            lap(&mut t);
             let action = choose(cfg, env.ts(), k, || {
                 if env_steps < cfg.warmup_steps {
                     (0..env.action_dim()).map(|_| warmup.uniform()).collect()
@@ -273,6 +344,7 @@ pub fn train(
                     agent.act(&state, false).0
                 }
             });
+            times.act += lap(&mut t);
             let diverged = |quantity, value| Divergence {
                 episode,
                 step: k,
@@ -283,6 +355,7 @@ pub fn train(
                 return Err(TrainError::Diverged(diverged("action", v)));
             }
             let step = env.step(&action);
+            times.env += lap(&mut t);
             let r = reward.reward(&step, &action);
             if let Some(v) = non_finite(&step.obs) {
                 return Err(TrainError::Diverged(diverged("observation", v)));
@@ -292,12 +365,16 @@ pub fn train(
             }
             let next = observe(&step.obs, &action, cfg.append_last_action);
             replay.push(&state, &action, r, &next, step.done);
+            times.reward_replay += lap(&mut t);
             ret += r;
             length += 1;
             env_steps += 1;
+            times.steps += 1;
             if env_steps >= cfg.warmup_steps {
                 for _ in 0..cfg.updates_per_step {
                     let s = agent.update(replay);
+                    times.sample += s.sample_s;
+                    times.updates += 1;
                     if !s.critic_loss.is_finite() {
                         return Err(TrainError::Diverged(diverged("critic loss", s.critic_loss)));
                     }
@@ -315,6 +392,7 @@ pub fn train(
                         entropy.push(e);
                     }
                 }
+                times.update += lap(&mut t);
             }
             obs = step.obs.clone();
             last = action;
@@ -323,6 +401,7 @@ pub fn train(
                 break;
             }
         }
+        lap(&mut t);
         let (eval_return, eval_speed) = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0
         {
             let runs: Vec<(f64, f64)> = (0..cfg.eval_episodes.max(1))
@@ -333,6 +412,7 @@ pub fn train(
         } else {
             (f64::NAN, f64::NAN)
         };
+        times.eval += lap(&mut t);
         records.push(EpisodeRecord {
             episode,
             episode_return: ret,
@@ -347,7 +427,9 @@ pub fn train(
             eval_speed,
             wall_s: start.elapsed().as_secs_f64(),
         });
+        lap(&mut t);
         progress(records.last().expect("just pushed"));
+        times.progress += lap(&mut t);
         if let Some(c) = checkpoint.as_deref_mut() {
             let done = episode + 1;
             if c.every() > 0 && done.is_multiple_of(c.every()) && done < cfg.episodes {
@@ -362,7 +444,9 @@ pub fn train(
                     .map_err(TrainError::Checkpoint)?;
             }
         }
+        times.checkpoint += lap(&mut t);
     }
+    times.total += loop_start.elapsed().as_secs_f64();
     Ok(records)
 }
 

@@ -557,6 +557,33 @@ fn check_outputs(src: &Source, raw: &RawDoc, points: &[GridPoint]) -> Result<(),
         }
     }
     for table in &raw.table {
+        // A table is one of three kinds; two of `stage`, `rows` and `config` together would
+        // silently render one and skip checking the other.
+        let given: Vec<(&str, Option<std::ops::Range<usize>>)> = [
+            ("stage", table.stage.as_ref().map(|s| s.span())),
+            ("rows", table.rows.as_ref().map(|r| r.span())),
+            (
+                "config",
+                table
+                    .config
+                    .as_ref()
+                    .map(|c| c.first().map(|s| s.span()).unwrap_or_default()),
+            ),
+        ]
+        .into_iter()
+        .filter(|(_, span)| span.is_some())
+        .collect();
+        if given.len() > 1 {
+            let names: Vec<String> = given.iter().map(|(n, _)| format!("`{n}`")).collect();
+            return Err(src.error(
+                given[1].1.clone(),
+                format!(
+                    "table `{}`: expected one of `stage`, `rows` or `config`, found {}",
+                    table.name.0,
+                    names.join(" and ")
+                ),
+            ));
+        }
         if let Some(stages) = &table.config {
             let Some(rows) = &table.hyperparameters else {
                 return Err(src.error(

@@ -38,7 +38,7 @@ pub struct Raw {
     #[serde(default)]
     noise: bool,
     /// Instants (s) of the robot pictures (default: four, evenly over the last gait period).
-    snapshots: Option<Vec<NonNegative>>,
+    snapshots: Option<Spanned<Vec<NonNegative>>>,
     /// With `controller = "agent"`: the `train` stage whose agent drives.
     agent: Option<Spanned<String>>,
     /// Steps the expert trot drives first (default: the agent's training schedule, 32 after
@@ -77,11 +77,21 @@ impl Stage for EvaluateConfig {
         let robot = Robot::load(&PathBuf::from(&raw.robot))?;
         let duration_s = raw.duration.map_or(5.0, |d| d.0);
         let snapshots_s = match raw.snapshots {
-            Some(s) => s.iter().map(|v| v.0.min(duration_s)).collect(),
+            Some(s) if s.get_ref().len() > SNAPSHOTS => {
+                return Err(src.error(
+                    Some(s.span()),
+                    format!(
+                        "expected at most {SNAPSHOTS} snapshots (the `skeleton` table has columns \
+                         for {SNAPSHOTS} instants), found {}",
+                        s.get_ref().len()
+                    ),
+                ))
+            }
+            Some(s) => s.get_ref().iter().map(|v| v.0.min(duration_s)).collect(),
             None => {
                 let start = (duration_s - EXPERT_PERIOD_S).max(0.0);
-                (0..4)
-                    .map(|k| start + k as f64 * EXPERT_PERIOD_S / 4.0)
+                (0..SNAPSHOTS)
+                    .map(|k| start + k as f64 * EXPERT_PERIOD_S / SNAPSHOTS as f64)
                     .collect()
             }
         };
@@ -213,7 +223,7 @@ fn files() -> Vec<(&'static str, Vec<String>)> {
     .map(String::from)
     .to_vec();
     let mut skeleton = vec!["ground_x_m".to_string(), "ground_z_m".to_string()];
-    for k in 0..4 {
+    for k in 0..SNAPSHOTS {
         for axis in ["x", "y", "z"] {
             skeleton.push(format!("{axis}_{k}_m"));
         }
@@ -298,6 +308,9 @@ impl Driver {
         }
     }
 }
+
+/// Robot pictures per evaluation at most (the `skeleton` table's columns).
+const SNAPSHOTS: usize = 4;
 
 /// Horizontal spacing of the robot pictures of successive instants, m.
 const PICTURE_SPACING: f64 = 0.35;
@@ -431,7 +444,7 @@ fn skeleton_frame(snapshots: &[Skeleton]) -> Frame {
     ground_z[1] = 0.0;
     frame.push_f64("ground_x_m", ground_x);
     frame.push_f64("ground_z_m", ground_z);
-    for k in 0..4 {
+    for k in 0..SNAPSHOTS {
         let mut xyz = [
             vec![f64::NAN; rows],
             vec![f64::NAN; rows],

@@ -21,6 +21,7 @@ use toml::Spanned;
 pub use collect::read_sequences;
 pub use evaluate::evaluate;
 pub use train::EnvConfig;
+pub(crate) use train::{progress_line, StageCheckpoint};
 
 use crate::error::{Error, InputError, Result};
 use crate::input::{did_you_mean, Source};

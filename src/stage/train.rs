@@ -376,7 +376,7 @@ fn history_steps(env: &EnvConfig, steps: usize, start: Option<&Path>) -> Result<
 /// Reports progress lines: episode k of n, last return, updates/s, ETA.
 /// `first`: the episode this run started at (after a resume, the checkpoint's), so that the
 /// rate and the ETA count only this run's episodes.
-fn progress_line(
+pub(crate) fn progress_line(
     r: &EpisodeRecord,
     episodes: usize,
     first: usize,
@@ -494,9 +494,16 @@ fn fresh_agent(
 /// A checkpoint of a training stage: the agent (as `Sac::save`), its stream positions, the
 /// replay buffer and the loop's state; `loop.toml` is written last, so a folder with it is
 /// complete. Each save goes to `<dir>.new`, which then replaces `<dir>`.
-struct StageCheckpoint {
+pub(crate) struct StageCheckpoint {
     dir: std::path::PathBuf,
     every: usize,
+}
+
+impl StageCheckpoint {
+    /// Checkpoints into `dir` every `every` episodes.
+    pub(crate) fn new(dir: std::path::PathBuf, every: usize) -> StageCheckpoint {
+        StageCheckpoint { dir, every }
+    }
 }
 
 #[derive(Serialize, Deserialize)]
@@ -554,7 +561,7 @@ fn load_checkpoint(
 fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let (mut env, mut reward) = build(&config.env, ctx)?;
     let (obs_dim, act_dim) = config.agent_dims();
-    debug_assert_eq!(
+    assert_eq!(
         act_dim,
         env.action_dim(),
         "agent_dims follows the environment"
@@ -588,10 +595,10 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let updates0 = agent.updates;
     let episodes = config.schedule.episodes;
     let first = resume.as_ref().map_or(0, |s| s.episodes);
-    let mut checkpointer = ctx.checkpoint.as_ref().map(|c| StageCheckpoint {
-        dir: c.dir.clone(),
-        every: c.every,
-    });
+    let mut checkpointer = ctx
+        .checkpoint
+        .as_ref()
+        .map(|c| StageCheckpoint::new(c.dir.clone(), c.every));
     let records = train(
         env.as_mut(),
         reward.as_mut(),
