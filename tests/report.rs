@@ -23,7 +23,11 @@ fn rendered(results: &Path) -> Vec<(String, Vec<u8>)> {
         if exp.file_name() == "cache" || !exp.path().is_dir() {
             continue;
         }
+        // Files only: `measured/` holds wall-clock columns, which differ between runs.
         for f in std::fs::read_dir(exp.path()).unwrap().flatten() {
+            if f.path().is_dir() {
+                continue;
+            }
             out.push((
                 f.path().display().to_string(),
                 std::fs::read(f.path()).unwrap(),
@@ -46,7 +50,9 @@ fn copy_tables(from: &Path, to: &Path) {
         let dest = to.join(exp.file_name());
         std::fs::create_dir_all(&dest).unwrap();
         for f in std::fs::read_dir(exp.path()).unwrap().flatten() {
-            std::fs::copy(f.path(), dest.join(f.file_name())).unwrap();
+            if f.path().is_file() {
+                std::fs::copy(f.path(), dest.join(f.file_name())).unwrap();
+            }
         }
     }
 }
@@ -93,6 +99,38 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
     assert!(text.contains(" 0 differ."), "{text}");
     assert!(text.contains("0 verdict(s) changed"), "{text}");
     assert!(text.contains("Every table cell identical."), "{text}");
+    // The copy has no wall-clock tables (they are never committed): not compared.
+    assert!(text.contains("## Measurements\n\nNot compared"), "{text}");
+
+    // With them, a changed wall time is reported apart and is no difference.
+    let timed = dir.join("reference_timed");
+    copy_tables(&results, &timed);
+    let measured = results.join("gait_training/measured");
+    std::fs::create_dir_all(timed.join("gait_training/measured")).unwrap();
+    for f in std::fs::read_dir(&measured).unwrap().flatten() {
+        std::fs::copy(
+            f.path(),
+            timed.join("gait_training/measured").join(f.file_name()),
+        )
+        .unwrap();
+    }
+    let csv = timed.join("gait_training/measured/comp_benchmark.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    lines[1] = lines[1].replacen("MBRL+PT,softq,", "MBRL+PT,softq,x", 1);
+    std::fs::write(&csv, lines.join("\n") + "\n").unwrap();
+    let out = softq(&dir, &["diff", timed.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = stdout(&out);
+    let section = &text[text.find("## Measurements").expect("section")..];
+    assert!(
+        section.contains("`gait_training/measured/comp_benchmark.csv`: 1 cell(s) changed"),
+        "{text}"
+    );
+    assert!(
+        text.contains(" 0 differ.") && text.contains("0 verdict(s) changed"),
+        "{text}"
+    );
     let out = softq(
         &dir,
         &[
