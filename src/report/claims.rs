@@ -249,6 +249,18 @@ pub fn evaluate(
     Ok(out)
 }
 
+/// A value or close test: holds when the whole interval lies in [lo, hi], inconclusive when
+/// only the point estimate does (the rule of every test), fails otherwise.
+fn band_outcome(e: &Estimate, lo: f64, hi: f64) -> Outcome {
+    if e.lo >= lo && e.hi <= hi {
+        Outcome::Holds
+    } else if e.point >= lo && e.point <= hi {
+        Outcome::Inconclusive
+    } else {
+        Outcome::Fails
+    }
+}
+
 fn verdict_of(checks: &[CheckResult]) -> Verdict {
     let with = |o: Outcome| -> Vec<&str> {
         checks
@@ -420,9 +432,7 @@ fn evaluate_check(
                         check.rel_tolerance.expect("validated") * expected.abs()
                     });
                     let (lo, hi) = (expected - tol, expected + tol);
-                    // As every test: holds when the whole interval lies in the band,
-                    // inconclusive when only the point estimate does.
-                    decide(e.lo >= lo && e.hi <= hi, e.point >= lo && e.point <= hi)
+                    band_outcome(&e, lo, hi)
                 }
                 Test::Above => {
                     let t = check.threshold.expect("validated");
@@ -470,7 +480,7 @@ fn evaluate_check(
                     let tol = check.tolerance.unwrap_or_else(|| {
                         check.rel_tolerance.expect("validated") * gb.est.point.abs()
                     });
-                    decide(d.lo >= -tol && d.hi <= tol, d.point.abs() <= tol)
+                    band_outcome(&d, -tol, tol)
                 }
             };
             let mut ours = format!(
@@ -700,6 +710,21 @@ mod tests {
             trend: Vec::new(),
             ours: String::new(),
         }
+    }
+
+    #[test]
+    fn value_and_close_tests_decide_on_the_interval() {
+        let e = Estimate {
+            point: 0.5,
+            lo: 0.3,
+            hi: 0.7,
+        };
+        // The point in the band but not the interval: inconclusive (it was "holds").
+        assert_eq!(band_outcome(&e, 0.4, 0.6), Outcome::Inconclusive);
+        assert_eq!(band_outcome(&e, 0.2, 0.8), Outcome::Holds);
+        // The interval overlaps the band, the point does not: fails (it was "inconclusive").
+        assert_eq!(band_outcome(&e, 0.6, 0.9), Outcome::Fails);
+        assert_eq!(band_outcome(&e, 0.8, 0.9), Outcome::Fails);
     }
 
     #[test]
