@@ -480,8 +480,9 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainRow {
     pub regime: String,
-    /// Jobs running the same loop at once (one thread each).
+    /// Jobs running the same loop at once, and threads inside each job's products.
     pub jobs: usize,
+    pub threads: usize,
     /// Training steps per second of each job (the slowest job's when several ran).
     pub steps_per_s: f64,
     /// Per training step, ms: the SAC update (replay sampling inside it), environment step,
@@ -621,7 +622,12 @@ pub fn train_loop_times(
     Ok(times)
 }
 
-fn train_row(regime: Regime, jobs: usize, times: &[crate::rl::train::LoopTimes]) -> TrainRow {
+fn train_row(
+    regime: Regime,
+    jobs: usize,
+    threads: usize,
+    times: &[crate::rl::train::LoopTimes],
+) -> TrainRow {
     // The slowest job sets the pace of a run whose jobs wait for each other.
     let t = times
         .iter()
@@ -632,6 +638,7 @@ fn train_row(regime: Regime, jobs: usize, times: &[crate::rl::train::LoopTimes])
     TrainRow {
         regime: regime.name().to_string(),
         jobs,
+        threads,
         steps_per_s: t.steps as f64 / t.total,
         ms_per_step: per(t.total),
         ms_update: per(t.update),
@@ -646,19 +653,20 @@ fn train_row(regime: Regime, jobs: usize, times: &[crate::rl::train::LoopTimes])
     }
 }
 
-/// `softq bench train`: each regime with one job, then with `jobs` jobs at once (one thread
-/// each), in this run.
+/// `softq bench train`: each regime with one job of one thread, `jobs` jobs at once of one
+/// thread each, and one job of `jobs` threads, in this run: the two ways to use the cores.
 pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) -> Result<()> {
     let robot = Robot::load(robot_path)?;
     let before = crate::tensor::gemm::threads();
-    crate::tensor::gemm::set_threads(1);
     let scratch = std::env::temp_dir().join(format!("softq-bench-train-{}", std::process::id()));
+    let mut splits = vec![(1, 1)];
+    if jobs > 1 {
+        splits.extend([(jobs, 1), (1, jobs)]);
+    }
     let mut rows = Vec::new();
     for regime in [Regime::Surrogate, Regime::Simulator] {
-        for n in [1, jobs] {
-            if n == jobs && n == 1 && !rows.is_empty() {
-                continue;
-            }
+        for &(n, threads) in &splits {
+            crate::tensor::gemm::set_threads(threads);
             let times: Vec<Result<crate::rl::train::LoopTimes>> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..n)
                     .map(|j| {
@@ -673,10 +681,10 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
                     .collect()
             });
             let times = times.into_iter().collect::<Result<Vec<_>>>()?;
-            rows.push(train_row(regime, n, &times));
+            rows.push(train_row(regime, n, threads, &times));
             if !json {
                 eprintln!(
-                    "  {} with {n} job(s): {:.0} steps/s",
+                    "  {} with {n} job(s) of {threads} thread(s): {:.0} steps/s",
                     regime.name(),
                     rows.last().expect("pushed").steps_per_s
                 );
@@ -695,17 +703,17 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
     }
     println!(
         "softq bench train: the training loop, batch 256, paper networks, actor every 3 updates, \
-         {episodes} episodes of 100 steps per job after 10 warm-up episodes, one thread per job, \
-         kernel {}\n",
+         {episodes} episodes of 100 steps per job after 10 warm-up episodes, kernel {}\n",
         report.kernel
     );
-    println!("| regime | jobs | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest |");
+    println!("| regime | jobs × threads | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &report.rows {
         println!(
-            "| {} | {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {} | {} × {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
             r.regime,
             r.jobs,
+            r.threads,
             r.steps_per_s,
             r.ms_per_step,
             r.ms_update,

@@ -183,7 +183,8 @@ pub enum BenchCommand {
         /// Timed episodes (100 steps each) per regime and job, after 10 warm-up episodes.
         #[arg(long, default_value_t = 20)]
         episodes: usize,
-        /// Jobs at once in the second measurement (one thread each; default: the cores).
+        /// Jobs of one thread at once, and threads of one job, in the second and third
+        /// measurements (default: the cores).
         #[arg(long)]
         jobs: Option<usize>,
         /// One JSON object on stdout instead of the table.

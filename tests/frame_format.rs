@@ -14,6 +14,7 @@
 use std::path::{Path, PathBuf};
 
 use softq::artifact::{Frame, Values};
+use softq::report::diff::parse_csv;
 
 mod common;
 
@@ -89,29 +90,6 @@ fn a_whole_polars_cache_is_written_again_byte_for_byte() {
         failures.join("\n")
     );
     eprintln!("{} tables written again byte for byte", files.len());
-}
-
-/// Splits CSV text into rows of fields (quoted fields may hold commas and doubled quotes).
-fn parse_csv(text: &str) -> Vec<Vec<String>> {
-    let mut rows = Vec::new();
-    for line in text.lines() {
-        let (mut fields, mut field, mut quoted) = (Vec::new(), String::new(), false);
-        let mut chars = line.chars().peekable();
-        while let Some(c) = chars.next() {
-            match (c, quoted) {
-                ('"', true) if chars.peek() == Some(&'"') => {
-                    field.push('"');
-                    chars.next();
-                }
-                ('"', _) => quoted = !quoted,
-                (',', false) => fields.push(std::mem::take(&mut field)),
-                _ => field.push(c),
-            }
-        }
-        fields.push(field);
-        rows.push(fields);
-    }
-    rows
 }
 
 #[test]

@@ -140,8 +140,9 @@ fn git(dir: &Path, args: &[&str]) -> Result<String> {
     Ok(String::from_utf8_lossy(&out.stdout).to_string())
 }
 
-/// Rows of a CSV file as written by polars (fields quoted when they contain a comma or quote).
-fn parse_csv(text: &str) -> Vec<Vec<String>> {
+/// Rows of a CSV file as [`crate::artifact::Frame::write_csv`] writes it (fields quoted when
+/// they contain a comma or quote).
+pub fn parse_csv(text: &str) -> Vec<Vec<String>> {
     let mut rows = Vec::new();
     for line in text.lines().filter(|l| !l.is_empty()) {
         let mut fields = Vec::new();
