@@ -5,7 +5,8 @@
 //!   environment steps, updates, evaluation return and speed or NaN);
 //! - `evals`: the evaluated episodes only (for learning curves);
 //! - `timing`: wall time per episode, `timing_total` the stage's and the agent's whole wall
-//!   time (measurements: left out of the artifact digest);
+//!   time and where this run's loop spent it (update, replay sampling, environment, acting,
+//!   evaluation, checkpoints, the rest) — measurements: left out of the artifact digest;
 //! - `table`: a one-row summary (final and best evaluation return, steps to the threshold,
 //!   episodes to convergence, simulator and surrogate steps of the agent's whole history);
 //! - the agent: `actor.safetensors`, `critics.safetensors`, `optimiser.safetensors`,
@@ -31,9 +32,24 @@ use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig};
 use crate::rl::sac::{Sac, SacConfig};
 use crate::rl::train::{
-    episodes_to_convergence, steps_to_threshold, train, Checkpoint, EpisodeRecord, LoopState,
-    Reward, TrainConfig, TrainError,
+    episodes_to_convergence, steps_to_threshold, train_timed, Checkpoint, EpisodeRecord, LoopState,
+    LoopTimes, Reward, TrainConfig, TrainError,
 };
+
+/// `timing_total`: the stage's and the agent's whole wall time, the update rate, and where
+/// this run's training loop spent its seconds (measurements, outside the digest).
+const TIMING_TOTAL_COLUMNS: [&str; 10] = [
+    "wall_s",
+    "agent_wall_s",
+    "updates_per_s",
+    "update_s",
+    "sample_s",
+    "env_s",
+    "act_s",
+    "eval_s",
+    "checkpoint_s",
+    "other_s",
+];
 use crate::robot::Robot;
 use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
 use crate::surrogate::env::SurrogateEnv;
@@ -220,10 +236,7 @@ impl Stage for TrainStageConfig {
             ("episodes", names(&EPISODE_COLUMNS)),
             ("evals", names(&["episode", "env_steps", "eval_return"])),
             ("timing", names(&["episode", "wall_s"])),
-            (
-                "timing_total",
-                names(&["wall_s", "agent_wall_s", "updates_per_s"]),
-            ),
+            ("timing_total", names(&TIMING_TOTAL_COLUMNS)),
         ]
     }
 
@@ -599,7 +612,8 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         .checkpoint
         .as_ref()
         .map(|c| StageCheckpoint::new(c.dir.clone(), c.every));
-    let records = train(
+    let mut times = LoopTimes::default();
+    let records = train_timed(
         env.as_mut(),
         reward.as_mut(),
         &mut agent,
@@ -609,6 +623,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         &mut |r| (ctx.progress)(progress_line(r, episodes, first, start, updates0)),
         resume,
         checkpointer.as_mut().map(|c| c as &mut dyn Checkpoint),
+        &mut times,
     )
     .map_err(|e| match e {
         TrainError::Diverged(d) => Error::Failed(d.to_string()),
@@ -697,6 +712,21 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         "updates_per_s",
         vec![(agent.updates - updates0) as f64 / wall_s.max(1e-9)],
     );
+    // Where this run's loop spent its time (`softq bench train` measures the same parts).
+    for (name, seconds) in [
+        ("update_s", times.update),
+        ("sample_s", times.sample),
+        ("env_s", times.env),
+        ("act_s", times.act),
+        ("eval_s", times.eval),
+        ("checkpoint_s", times.checkpoint),
+        (
+            "other_s",
+            times.reward_replay + times.progress + times.bookkeeping(),
+        ),
+    ] {
+        total.push_f64(name, vec![seconds]);
+    }
     total.write(ctx.out_dir, "timing_total")?;
     agent.save(ctx.out_dir)?;
     save_replay(ctx.out_dir, &replay)
