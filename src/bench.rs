@@ -550,7 +550,7 @@ pub fn train_loop_times(
     checkpoints: &Path,
 ) -> Result<crate::rl::train::LoopTimes> {
     use crate::rl::reward::{GaitReward, GaitRewardConfig};
-    use crate::rl::train::{train, train_timed, Checkpoint, LoopTimes, TrainConfig};
+    use crate::rl::train::{train, Checkpoint, LoopTimes, TrainConfig};
     let mut options = EnvOptions::training(robot);
     options.noise = true;
     let mut sim = SoftqEnv::new(robot, options);
@@ -591,6 +591,7 @@ pub fn train_loop_times(
         &mut |_| {},
         None,
         None,
+        &mut LoopTimes::default(),
     )
     .map_err(|e| crate::error::Error::failed(format!("bench train warm-up: {e:?}")))?;
     let timed = TrainConfig {
@@ -602,7 +603,7 @@ pub fn train_loop_times(
     let mut checkpoint = crate::stage::StageCheckpoint::new(checkpoints.to_path_buf(), 10);
     let start = Instant::now();
     let updates0 = agent.updates;
-    train_timed(
+    train(
         env.as_mut(),
         &mut reward,
         &mut agent,

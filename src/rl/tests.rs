@@ -85,6 +85,7 @@ fn train_point_mass(
         &mut |_| {},
         None,
         None,
+        &mut super::train::LoopTimes::default(),
     )
     .expect("the point mass does not diverge")
 }

@@ -271,27 +271,9 @@ fn lap(t: &mut Instant) -> f64 {
 /// non-finite action, observation, reward, loss or temperature: nothing after it means anything.
 /// With `resume` (and the agent and replay restored with it) the loop continues where that
 /// state was saved; `checkpoint` saves such states as it goes.
+/// Where its wall time went is added to `times`.
 #[allow(clippy::too_many_arguments)]
 pub fn train(
-    env: &mut dyn Env,
-    reward: &mut dyn Reward,
-    agent: &mut Sac,
-    replay: &mut Replay,
-    cfg: &TrainConfig,
-    seed: u64,
-    progress: &mut dyn FnMut(&EpisodeRecord),
-    resume: Option<LoopState>,
-    checkpoint: Option<&mut dyn Checkpoint>,
-) -> Result<Vec<EpisodeRecord>, TrainError> {
-    let mut times = LoopTimes::default();
-    train_timed(
-        env, reward, agent, replay, cfg, seed, progress, resume, checkpoint, &mut times,
-    )
-}
-
-/// [`train`], adding where its wall time went to `times`.
-#[allow(clippy::too_many_arguments)]
-pub fn train_timed(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
     agent: &mut Sac,

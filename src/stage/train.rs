@@ -32,7 +32,7 @@ use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig};
 use crate::rl::sac::{Sac, SacConfig};
 use crate::rl::train::{
-    episodes_to_convergence, steps_to_threshold, train_timed, Checkpoint, EpisodeRecord, LoopState,
+    episodes_to_convergence, steps_to_threshold, train, Checkpoint, EpisodeRecord, LoopState,
     LoopTimes, Reward, TrainConfig, TrainError,
 };
 
@@ -613,7 +613,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         .as_ref()
         .map(|c| StageCheckpoint::new(c.dir.clone(), c.every));
     let mut times = LoopTimes::default();
-    let records = train_timed(
+    let records = train(
         env.as_mut(),
         reward.as_mut(),
         &mut agent,
