@@ -137,3 +137,36 @@ fn the_committed_result_tables_are_written_again_byte_for_byte() {
     }
     assert!(n >= 20, "only {n} result tables");
 }
+
+#[test]
+fn damaged_parquet_files_are_errors_never_panics() {
+    let good =
+        std::fs::read(common::repo().join("tests/fixtures/frames/evaluate_table.parquet")).unwrap();
+    let scratch = common::scratch("frame_damaged");
+    std::fs::create_dir_all(&scratch).unwrap();
+    let path = scratch.join("t.parquet");
+    let mut cases: Vec<Vec<u8>> = (0..good.len())
+        .step_by(97)
+        .map(|n| good[..n].to_vec())
+        .collect();
+    for at in (0..good.len()).step_by(53) {
+        let mut bad = good.clone();
+        bad[at] ^= 0x5a;
+        cases.push(bad);
+    }
+    let mut errors = 0;
+    for (i, bytes) in cases.iter().enumerate() {
+        std::fs::write(&path, bytes).unwrap();
+        let read = std::panic::catch_unwind(|| Frame::read_parquet(&path).is_err());
+        match read {
+            Ok(is_err) => errors += usize::from(is_err),
+            Err(_) => panic!("case {i} ({} bytes) panicked", bytes.len()),
+        }
+    }
+    // Every truncation is an error (a flipped value byte may still decode).
+    assert!(
+        errors >= good.len() / 97,
+        "{errors} errors of {} cases",
+        cases.len()
+    );
+}

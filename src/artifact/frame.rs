@@ -195,6 +195,8 @@ impl Frame {
             writer.write(rows.len() as u64, DynIter::new(columns.into_iter()))?;
         }
         writer.end(None)?;
+        // Flushed here, not on drop, so that a full disk is an error.
+        writer.into_inner().flush()?;
         Ok(())
     }
 
@@ -263,9 +265,7 @@ impl Frame {
         for field in schema.iter_values() {
             let mut values = match field.dtype {
                 ArrowDataType::Float64 => Values::F64(Vec::new()),
-                ArrowDataType::Utf8View | ArrowDataType::LargeUtf8 | ArrowDataType::Utf8 => {
-                    Values::Str(Vec::new())
-                }
+                ArrowDataType::Utf8View => Values::Str(Vec::new()),
                 ref other => {
                     return Err(format!(
                         "column `{}` has type {other:?}, expected f64 or string",
@@ -274,10 +274,21 @@ impl Frame {
                 }
             };
             for group in &metadata.row_groups {
-                let chunks = group
+                let chunks: Vec<_> = group
                     .columns_under_root_iter(&field.name)
-                    .ok_or_else(|| format!("column `{}` missing from a row group", field.name))?;
+                    .ok_or_else(|| format!("column `{}` missing from a row group", field.name))?
+                    .collect();
+                // A damaged footer may point past the end of the file.
+                let outside =
+                    |r: std::ops::Range<u64>| r.start > r.end || r.end > file.len() as u64;
+                if chunks.iter().any(|m| outside(m.byte_range())) {
+                    return Err(format!(
+                        "column `{}` lies beyond the file's end",
+                        field.name
+                    ));
+                }
                 let (decompressors, types): (Vec<_>, Vec<_>) = chunks
+                    .into_iter()
                     .map(|meta| {
                         let range = meta.byte_range();
                         let chunk = file
