@@ -385,10 +385,8 @@ fn rate(mut step: impl FnMut() -> usize) -> f64 {
 
 /// `softq bench surrogate`.
 pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
-    use crate::rng::Stream;
     use crate::surrogate::env::{SurrogateBatch, SurrogateEnv};
-    use crate::surrogate::model::{Arch, Net, Normaliser, INPUT, STATE};
-    use crate::surrogate::Surrogate;
+    use crate::surrogate::model::Arch;
     let robot = Robot::load(robot_path)?;
     // Both sides with the training noise on, as in MBRL.
     let mut options = EnvOptions::training(&robot);
@@ -401,19 +399,7 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
         k += 1;
         1
     });
-    // Throughput does not depend on the weights: freshly initialised networks, identity
-    // normalisation.
-    let norm = Normaliser {
-        in_mean: vec![0.0; INPUT],
-        in_std: vec![1.0; INPUT],
-        out_mean: vec![0.0; STATE],
-        out_std: vec![1.0; STATE],
-    };
-    let model = |arch: Arch| Surrogate {
-        arch,
-        net: Net::new(arch, &mut Stream::new(0, "bench-init")),
-        norm: norm.clone(),
-    };
+    let model = bench_surrogate_model;
     let action = vec![0.6, 0.3, 0.4, 0.5];
     let mut single = SurrogateEnv::new(model(Arch::Dnn), &robot, s0.clone(), true);
     single.reset(0);
@@ -476,7 +462,7 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
 
 /// One measured regime of `softq bench train`: the real training loop (SAC at batch 256 with
 /// the paper's networks, the actor every 3 critic updates, one evaluation episode every 10,
-/// a checkpoint every 10 episodes, the progress line) on one thread per job.
+/// a checkpoint every 10 episodes, the progress line), for one split of jobs and threads.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainRow {
     pub regime: String,
@@ -525,12 +511,13 @@ impl Regime {
     }
 }
 
-/// A fresh DNN surrogate of the paper's shape (throughput does not depend on its weights).
-fn bench_surrogate_model() -> crate::surrogate::Surrogate {
-    use crate::surrogate::model::{Arch, Net, Normaliser, INPUT, STATE};
+/// A freshly initialised surrogate of the paper's shape with identity normalisation
+/// (throughput does not depend on the weights).
+fn bench_surrogate_model(arch: crate::surrogate::model::Arch) -> crate::surrogate::Surrogate {
+    use crate::surrogate::model::{Net, Normaliser, INPUT, STATE};
     crate::surrogate::Surrogate {
-        arch: Arch::Dnn,
-        net: Net::new(Arch::Dnn, &mut Stream::new(0, "bench-init")),
+        arch,
+        net: Net::new(arch, &mut Stream::new(0, "bench-init")),
         norm: Normaliser {
             in_mean: vec![0.0; INPUT],
             in_std: vec![1.0; INPUT],
@@ -559,7 +546,7 @@ pub fn train_loop_times(
         Regime::Surrogate => {
             let s0 = sim.reset(0);
             Box::new(crate::surrogate::env::SurrogateEnv::new(
-                bench_surrogate_model(),
+                bench_surrogate_model(crate::surrogate::model::Arch::Dnn),
                 robot,
                 s0,
                 true,

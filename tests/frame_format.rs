@@ -145,28 +145,34 @@ fn damaged_parquet_files_are_errors_never_panics() {
     let scratch = common::scratch("frame_damaged");
     std::fs::create_dir_all(&scratch).unwrap();
     let path = scratch.join("t.parquet");
-    let mut cases: Vec<Vec<u8>> = (0..good.len())
+    let truncated: Vec<Vec<u8>> = (0..good.len())
         .step_by(97)
         .map(|n| good[..n].to_vec())
         .collect();
-    for at in (0..good.len()).step_by(53) {
-        let mut bad = good.clone();
-        bad[at] ^= 0x5a;
-        cases.push(bad);
-    }
-    let mut errors = 0;
-    for (i, bytes) in cases.iter().enumerate() {
+    let flipped: Vec<Vec<u8>> = (0..good.len())
+        .step_by(53)
+        .map(|at| {
+            let mut bad = good.clone();
+            bad[at] ^= 0x5a;
+            bad
+        })
+        .collect();
+    let is_error = |bytes: &[u8]| -> bool {
         std::fs::write(&path, bytes).unwrap();
-        let read = std::panic::catch_unwind(|| Frame::read_parquet(&path).is_err());
-        match read {
-            Ok(is_err) => errors += usize::from(is_err),
-            Err(_) => panic!("case {i} ({} bytes) panicked", bytes.len()),
-        }
+        std::panic::catch_unwind(|| Frame::read_parquet(&path).is_err())
+            .unwrap_or_else(|_| panic!("{} bytes: the reader panicked", bytes.len()))
+    };
+    // Every truncation is an error; a flipped byte is an error or decodes (a value byte may
+    // still decode: the manifest's SHA-256 refuses such a file before it is read).
+    for bytes in &truncated {
+        assert!(
+            is_error(bytes),
+            "{} of {} bytes read as a table",
+            bytes.len(),
+            good.len()
+        );
     }
-    // Every truncation is an error (a flipped value byte may still decode).
-    assert!(
-        errors >= good.len() / 97,
-        "{errors} errors of {} cases",
-        cases.len()
-    );
+    for bytes in &flipped {
+        is_error(bytes);
+    }
 }

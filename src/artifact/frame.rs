@@ -202,10 +202,8 @@ impl Frame {
 
     /// Writes only a CSV file (full precision, shortest round-trip representation).
     pub fn write_csv(&self, path: &Path) -> Result<()> {
-        let file = File::create(path).ctx(|| format!("creating {}", path.display()))?;
-        let mut out = std::io::BufWriter::new(file);
-        out.write_all(&self.csv_bytes())
-            .and_then(|_| out.flush())
+        let mut file = File::create(path).ctx(|| format!("creating {}", path.display()))?;
+        file.write_all(&self.csv_bytes())
             .ctx(|| format!("writing {}", path.display()))
     }
 

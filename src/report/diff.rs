@@ -53,16 +53,11 @@ impl Run {
                     if name == "cache" || !exp.path().is_dir() {
                         continue;
                     }
-                    for f in std::fs::read_dir(exp.path())
-                        .into_iter()
-                        .flatten()
-                        .flatten()
-                    {
-                        let file = f.file_name().to_string_lossy().to_string();
-                        if file.ends_with(".csv") && !file.starts_with('.') {
-                            files.push(format!("{name}/{file}"));
-                        }
-                    }
+                    files.extend(
+                        csv_names(&exp.path())
+                            .into_iter()
+                            .map(|f| format!("{name}/{f}")),
+                    );
                 }
                 files
             }
@@ -87,12 +82,11 @@ impl Run {
         for exp in std::fs::read_dir(d).into_iter().flatten().flatten() {
             let name = exp.file_name().to_string_lossy().to_string();
             let dir = exp.path().join(super::MEASURED_DIR);
-            for f in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
-                let file = f.file_name().to_string_lossy().to_string();
-                if file.ends_with(".csv") && !file.starts_with('.') {
-                    files.push(format!("{name}/{}/{file}", super::MEASURED_DIR));
-                }
-            }
+            files.extend(
+                csv_names(&dir)
+                    .into_iter()
+                    .map(|f| format!("{name}/{}/{f}", super::MEASURED_DIR)),
+            );
         }
         files.sort();
         files
@@ -108,6 +102,17 @@ impl Run {
             Run::Git { dir, rev } => git(dir, &["show", &format!("{rev}:./{rel}")]),
         }
     }
+}
+
+/// Names of the CSV files directly in `dir` (not hidden temporaries); none if it is absent.
+fn csv_names(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|f| f.file_name().to_string_lossy().to_string())
+        .filter(|f| f.ends_with(".csv") && !f.starts_with('.'))
+        .collect()
 }
 
 /// `rel` of `run` if its file list has it, else empty (a file only one run has).

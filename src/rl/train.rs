@@ -220,8 +220,8 @@ pub trait Checkpoint {
 }
 
 /// Where a training loop's wall time went, in seconds (a measurement: `softq bench train`
-/// and the cost model of `softq plan` read it; no result depends on it).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+/// and each train stage's `timing_total` report it; no result depends on it).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LoopTimes {
     /// SAC updates, replay sampling included (`sample` is that part).
     pub update: f64,
@@ -239,9 +239,8 @@ pub struct LoopTimes {
     /// The whole loop; what the parts above leave is bookkeeping (observations, records,
     /// finiteness checks).
     pub total: f64,
-    /// Training steps (environment steps outside evaluations) and SAC updates timed.
+    /// Training steps timed (environment steps outside evaluations).
     pub steps: usize,
-    pub updates: u64,
 }
 
 impl LoopTimes {
@@ -356,7 +355,6 @@ pub fn train(
                 for _ in 0..cfg.updates_per_step {
                     let s = agent.update(replay);
                     times.sample += s.sample_s;
-                    times.updates += 1;
                     if !s.critic_loss.is_finite() {
                         return Err(TrainError::Diverged(diverged("critic loss", s.critic_loss)));
                     }

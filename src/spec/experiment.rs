@@ -559,19 +559,17 @@ fn check_outputs(src: &Source, raw: &RawDoc, points: &[GridPoint]) -> Result<(),
     for table in &raw.table {
         // A table is one of three kinds; two of `stage`, `rows` and `config` together would
         // silently render one and skip checking the other.
+        // (name, its position where it has one), for those the table gives.
         let given: Vec<(&str, Option<std::ops::Range<usize>>)> = [
-            ("stage", table.stage.as_ref().map(|s| s.span())),
-            ("rows", table.rows.as_ref().map(|r| r.span())),
-            (
-                "config",
-                table
-                    .config
-                    .as_ref()
-                    .map(|c| c.first().map(|s| s.span()).unwrap_or_default()),
-            ),
+            table.stage.as_ref().map(|s| ("stage", Some(s.span()))),
+            table.rows.as_ref().map(|r| ("rows", Some(r.span()))),
+            table
+                .config
+                .as_ref()
+                .map(|c| ("config", c.first().map(|s| s.span()))),
         ]
         .into_iter()
-        .filter(|(_, span)| span.is_some())
+        .flatten()
         .collect();
         if given.len() > 1 {
             let names: Vec<String> = given.iter().map(|(n, _)| format!("`{n}`")).collect();

@@ -36,6 +36,11 @@ use crate::rl::train::{
     LoopTimes, Reward, TrainConfig, TrainError,
 };
 
+use crate::robot::Robot;
+use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
+use crate::surrogate::env::SurrogateEnv;
+use crate::surrogate::Surrogate;
+
 /// `timing_total`: the stage's and the agent's whole wall time, the update rate, and where
 /// this run's training loop spent its seconds (measurements, outside the digest).
 const TIMING_TOTAL_COLUMNS: [&str; 10] = [
@@ -50,10 +55,6 @@ const TIMING_TOTAL_COLUMNS: [&str; 10] = [
     "checkpoint_s",
     "other_s",
 ];
-use crate::robot::Robot;
-use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
-use crate::surrogate::env::SurrogateEnv;
-use crate::surrogate::Surrogate;
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -712,19 +713,18 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         "updates_per_s",
         vec![(agent.updates - updates0) as f64 / wall_s.max(1e-9)],
     );
-    // Where this run's loop spent its time (`softq bench train` measures the same parts).
-    for (name, seconds) in [
-        ("update_s", times.update),
-        ("sample_s", times.sample),
-        ("env_s", times.env),
-        ("act_s", times.act),
-        ("eval_s", times.eval),
-        ("checkpoint_s", times.checkpoint),
-        (
-            "other_s",
-            times.reward_replay + times.progress + times.bookkeeping(),
-        ),
-    ] {
+    // Where this run's loop spent its time (`softq bench train` measures the same parts),
+    // in the order of `TIMING_TOTAL_COLUMNS` from `update_s` on.
+    let parts = [
+        times.update,
+        times.sample,
+        times.env,
+        times.act,
+        times.eval,
+        times.checkpoint,
+        times.reward_replay + times.progress + times.bookkeeping(),
+    ];
+    for (name, seconds) in TIMING_TOTAL_COLUMNS[3..].iter().zip(parts) {
         total.push_f64(name, vec![seconds]);
     }
     total.write(ctx.out_dir, "timing_total")?;
