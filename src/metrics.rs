@@ -87,6 +87,18 @@ impl Walk {
             swing_period_s: swing,
         }
     }
+
+    /// Mean forward speed from the first sample at or after `t0` to the end of the walk
+    /// (its failure, if it failed): (x(T) − x(t0)) / (T − t0), m/s; NaN when no time is left
+    /// after `t0`. With t0 = 0 it is [`Metrics::speed_m_s`] of a walk that did not fail.
+    pub fn speed_after(&self, t0: f64) -> f64 {
+        let end = self.t.len() - 1;
+        let t_end = self.failed_at.unwrap_or(self.t[end]).min(self.t[end]);
+        match self.t.iter().position(|&t| t + 1e-9 >= t0) {
+            Some(i) if t_end > self.t[i] => (self.x[end] - self.x[i]) / (t_end - self.t[i]),
+            _ => f64::NAN,
+        }
+    }
 }
 
 /// Period of a foot's fore–aft oscillation: mean time between its upward crossings of its
@@ -156,6 +168,12 @@ mod tests {
         assert_eq!(m.time_s, 2.0);
         assert!((m.distance_m - 0.2).abs() < 1e-12);
         assert!((m.speed_m_s - 0.1).abs() < 1e-12);
+        // x = 0.1 t: 0.1 m/s after any instant, the whole walk's speed from 0, none after
+        // its end.
+        let w = walk(None);
+        assert!((w.speed_after(1.2) - 0.1).abs() < 1e-12);
+        assert_eq!(w.speed_after(0.0).to_bits(), m.speed_m_s.to_bits());
+        assert!(w.speed_after(2.5).is_nan());
         // Eq. 13: 0.2·2 − 0.2 − 0.03 = 0.17.
         assert!((m.stability - 0.17).abs() < 1e-12, "{}", m.stability);
         // COT = 40 J / (2 kg · 0.2 m) = 100 J/kg/m; mechanical 25.

@@ -315,6 +315,10 @@ fn bad_evaluation_specs_and_robot_files_are_one_line_with_exit_code_2() {
             ) + "\n[stage.other]\nkind = \"evaluate\"\nrobot = \"robots/softq.toml\"\n",
         ),
         (
+            "sampled_actions_of_the_expert",
+            with("duration = 0.2", "duration = 0.2\nsampled = true"),
+        ),
+        (
             "more_snapshots_than_the_skeleton_holds",
             with(
                 "duration = 0.2",
@@ -430,6 +434,35 @@ fn bad_training_specs_are_one_line_with_exit_code_2() {
                 "[stage.sac]",
                 "[grid]\ntarget = { values = [1.0], sets = [\"stage.sac.env.target\", \"stage.nope.env.target\"] }\n\n[stage.sac]",
             ),
+        ),
+        (
+            "restart_alpha_without_from",
+            with("sac = { batch = 16 }", "restart_alpha = 1.0\nsac = { batch = 16 }"),
+        ),
+        (
+            "fresh_critics_without_from",
+            with("sac = { batch = 16 }", "fresh_critics = true\nsac = { batch = 16 }"),
+        ),
+        (
+            "negative_restart_alpha",
+            with(
+                "sac = { batch = 16 }",
+                "from = \"sac\"\nrestart_alpha = -1.0\nsac = { batch = 16 }",
+            ),
+        ),
+        (
+            "probe_on_the_point_mass",
+            TRAIN.to_string() + "\n[stage.p]\nkind = \"probe\"\nenv = { kind = \"point_mass\" }\n",
+        ),
+        (
+            "probe_of_twelve_motors",
+            TRAIN.to_string()
+                + "\n[stage.p]\nkind = \"probe\"\nenv = { kind = \"softq\", robot = \"robots/softq.toml\", action_space = \"motors12\" }\n",
+        ),
+        (
+            "probe_without_amplitudes",
+            TRAIN.to_string()
+                + "\n[stage.p]\nkind = \"probe\"\namplitudes = []\nenv = { kind = \"softq\", robot = \"robots/softq.toml\" }\n",
         ),
     ];
     let mut lines = Vec::new();

@@ -51,10 +51,16 @@ impl Default for GaitRewardConfig {
     }
 }
 
+/// Names of eq. 12's terms in the order they are added: ε1·T_s/T_f (staying up), the speed
+/// term, the jerk, the pair-sum band, the MA16 balance of the pairs, −v_y² (zero when off).
+pub const GAIT_TERMS: [&str; 6] = ["alive", "speed", "jerk", "band", "ma16", "lateral"];
+
 /// Eq. 12 with its action history.
 #[derive(Debug, Clone)]
 pub struct GaitReward {
     pub config: GaitRewardConfig,
+    /// The last step's terms, in the order of [`GAIT_TERMS`].
+    terms: [f64; 6],
     history: VecDeque<Vec<f64>>,
     /// The last 16 pair bends (b1, b2), newest first.
     bends: VecDeque<[f64; 2]>,
@@ -64,6 +70,7 @@ impl GaitReward {
     pub fn new(config: GaitRewardConfig) -> GaitReward {
         GaitReward {
             config,
+            terms: [0.0; 6],
             history: VecDeque::new(),
             bends: VecDeque::new(),
         }
@@ -81,28 +88,41 @@ impl Reward for GaitReward {
         self.history.push_front(action.to_vec());
         self.history.truncate(3);
         let v = step.info.velocity;
-        let mut r = c.eps1 * c.ts / c.t_f + (1.0 - (v[0] - c.v_ref).abs() / c.v_ref);
+        let mut t = [0.0; 6];
+        t[0] = c.eps1 * c.ts / c.t_f;
+        t[1] = 1.0 - (v[0] - c.v_ref).abs() / c.v_ref;
         if self.history.len() >= 3 {
             let (a0, a1, a2) = (&self.history[0], &self.history[1], &self.history[2]);
             let jerk: f64 = (0..a0.len())
                 .map(|i| (a0[i] - 2.0 * a1[i] + a2[i]).abs())
                 .sum();
-            r -= c.eps3 * jerk;
+            t[2] = -(c.eps3 * jerk);
         }
         let [b1, b2] = step.info.pair_bends;
         self.bends.push_front([b1, b2]);
         self.bends.truncate(16);
         let band = ((b1 + b2 - 1.0).abs() - 0.4).max(0.0);
-        r -= c.eps4 * band * band;
+        t[3] = -(c.eps4 * band * band);
         let n = self.bends.len() as f64;
         let ma1 = self.bends.iter().map(|b| b[0]).sum::<f64>() / n;
         let ma2 = self.bends.iter().map(|b| b[1]).sum::<f64>() / n;
         let (d1, d2) = (0.5 - ma1, ma2 - 0.5);
-        r -= c.eps5 * (d1 * d1 + d2 * d2);
+        t[4] = -(c.eps5 * (d1 * d1 + d2 * d2));
         if c.lateral_penalty {
-            r -= v[1] * v[1];
+            t[5] = -(v[1] * v[1]);
         }
-        r
+        self.terms = t;
+        // Added in order (x + (−y) is x − y exactly); a term that is zero adds nothing
+        // (x + (−0) = x), so the sum is eq. 12's.
+        t.iter().skip(1).fold(t[0], |r, term| r + term)
+    }
+
+    fn term_names(&self) -> &'static [&'static str] {
+        &GAIT_TERMS
+    }
+
+    fn last_terms(&self) -> &[f64] {
+        &self.terms
     }
 }
 
@@ -155,5 +175,11 @@ mod tests {
             (got - (0.05 + 1.0 - 1.75 - 3.6 - 0.01)).abs() < 1e-12,
             "{got}"
         );
+        // The same step term by term, and their sum is the reward, bit for bit.
+        let want = [0.05, 1.0, -1.75, -3.6, 0.0, -0.01];
+        for (name, (t, w)) in GAIT_TERMS.iter().zip(r.last_terms().iter().zip(want)) {
+            assert!((t - w).abs() < 1e-12, "{name}: {t} vs {w}");
+        }
+        assert_eq!(r.last_terms().iter().sum::<f64>().to_bits(), got.to_bits());
     }
 }

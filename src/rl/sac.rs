@@ -247,6 +247,28 @@ impl Sac {
         self.opt_alpha.config.lr = config.lr_alpha;
     }
 
+    /// Sets α to `alpha` with a fresh optimiser for it (moments and step count zero), as a
+    /// new agent starts; networks untouched.
+    pub fn restart_temperature(&mut self, alpha: f64) {
+        self.log_alpha.value.data[0] = libm::log(alpha) as f32;
+        self.log_alpha.d.data[0] = 0.0;
+        self.opt_alpha = Adam::new(self.opt_alpha.config);
+    }
+
+    /// New critics and targets, initialised as [`Sac::new`] initialises them from `seed`,
+    /// with a fresh critic optimiser; the actor, the temperature and the streams are kept.
+    pub fn fresh_critics(&mut self, seed: u64) {
+        let fresh = Sac::new(self.obs_dim, self.act_dim, self.config, seed);
+        self.critics = fresh.critics;
+        self.targets = fresh.targets;
+        self.opt_critic = fresh.opt_critic;
+    }
+
+    /// Adam steps the critics' optimiser has taken.
+    pub fn critic_adam_steps(&self) -> u64 {
+        self.opt_critic.steps
+    }
+
     /// The rates the optimisers use now: actor, critics, temperature.
     pub fn learning_rates(&self) -> [f64; 3] {
         [

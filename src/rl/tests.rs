@@ -210,3 +210,82 @@ fn convergence_is_the_first_window_that_covers_the_fraction() {
     assert_eq!(episodes_to_convergence(&[3.0, 2.0, 1.0], 1, 0.9), None);
     assert_eq!(episodes_to_convergence(&[3.0], 2, 0.9), None);
 }
+
+#[test]
+fn the_plateau_test_tells_a_flat_end_from_a_rising_one() {
+    use super::train::{plateau, PLATEAU_WINDOW};
+    // Too short to say.
+    assert_eq!(plateau(&[1.0; 49]), None);
+    // An exact line: its slope, no spread; still rising, so not converged.
+    let line: Vec<f64> = (0..100).map(|i| 2.0 * i as f64 + 1.0).collect();
+    let p = plateau(&line).unwrap();
+    assert!(
+        (p.slope - 2.0).abs() < 1e-12 && p.half_width.abs() < 1e-9,
+        "{p:?}"
+    );
+    assert!(!p.converged);
+    // Rises over 40 episodes, then flat with a small deterministic wobble: converged.
+    let wobble = |i: usize| ((i * 7919) % 13) as f64 / 13.0 - 0.5;
+    let learned: Vec<f64> = (0..120).map(|i| (i.min(40) as f64) + wobble(i)).collect();
+    let p = plateau(&learned).unwrap();
+    assert!(p.slope.abs() < 0.02, "{p:?}");
+    assert!(p.converged, "{p:?}");
+    // Flat from the start: nothing learned, not converged.
+    let flat: Vec<f64> = (0..120).map(wobble).collect();
+    assert!(!plateau(&flat).unwrap().converged);
+    // The interval by hand for y = ±1 alternating over the window: slope −25/Sxx with
+    // Sxx = n(n² − 1)/12, residuals ≈ ±1.
+    let alt: Vec<f64> = (0..PLATEAU_WINDOW)
+        .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+        .collect();
+    let p = plateau(&alt).unwrap();
+    let n = PLATEAU_WINDOW as f64;
+    let sxx = n * (n * n - 1.0) / 12.0;
+    let b = -25.0 / sxx;
+    let rss: f64 = alt
+        .iter()
+        .enumerate()
+        .map(|(i, y)| (y - b * (i as f64 - (n - 1.0) / 2.0)).powi(2))
+        .sum();
+    let h = 2.010_634_757_624 * (rss / (n - 2.0) / sxx).sqrt();
+    assert!(
+        (p.slope - b).abs() < 1e-15 && (p.half_width - h).abs() < 1e-12,
+        "{p:?}"
+    );
+}
+
+#[test]
+fn post_training_ablations_reset_what_they_name_and_nothing_else() {
+    let (sac, _) = config();
+    let mut trained = Sac::new(2, 1, sac, 3);
+    let mut replay = Replay::new(256, 2, 1);
+    for i in 0..128 {
+        let x = i as f64 / 128.0;
+        replay.push(&[x, -x], &[x], x - 0.5, &[x, x], false);
+    }
+    for _ in 0..20 {
+        trained.update(&replay);
+    }
+    assert!(trained.alpha() < 1.0);
+    // Fresh critics: those a new agent of the same seed starts with; the actor and α kept.
+    let mut fresh = trained.clone();
+    fresh.fresh_critics(11);
+    let new = Sac::new(2, 1, sac, 11);
+    assert_eq!(fresh.critics, new.critics);
+    assert_eq!(fresh.targets, new.targets);
+    assert_eq!(fresh.actor, trained.actor);
+    assert_eq!(fresh.alpha(), trained.alpha());
+    // Its critic optimiser starts over (its moments with it).
+    assert!(trained.critic_adam_steps() > 0);
+    assert_eq!(fresh.critic_adam_steps(), 0);
+    // Restarted temperature: α = 1 and a fresh optimiser, whose first step moves ln α by
+    // the learning rate (Adam's first step is lr·sign(gradient)).
+    let mut restarted = trained.clone();
+    restarted.restart_temperature(1.0);
+    assert_eq!(restarted.alpha(), 1.0);
+    assert_eq!(restarted.actor, trained.actor);
+    assert_eq!(restarted.critics, trained.critics);
+    while restarted.update(&replay).actor_loss.is_none() {}
+    let moved = restarted.log_alpha.value.data[0].abs() as f64;
+    assert!((moved - sac.lr_alpha).abs() < 1e-6, "ln α moved by {moved}");
+}

@@ -31,6 +31,16 @@ pub trait Reward {
     fn reset(&mut self);
     /// The reward for having applied `action` and reached `step`.
     fn reward(&mut self, step: &Step, action: &[f64]) -> f64;
+    /// Names of the terms the reward is the sum of, in the order they are added (none for a
+    /// reward without parts).
+    fn term_names(&self) -> &'static [&'static str] {
+        &[]
+    }
+    /// The last reward's terms, in the order of [`Reward::term_names`], each as it was added
+    /// (penalties negative).
+    fn last_terms(&self) -> &[f64] {
+        &[]
+    }
 }
 
 /// The loop's settings.
@@ -106,6 +116,9 @@ pub struct EpisodeRecord {
     pub eval_return: f64,
     /// Mean forward speed v_x over that evaluation run's steps, m/s (NaN when none ran).
     pub eval_speed: f64,
+    /// The episode's sum of each reward term ([`Reward::term_names`]), step by step in order.
+    #[serde(default)]
+    pub terms: Vec<f64>,
     /// Wall time of the episode (with its evaluation), s — a measurement, not a result.
     pub wall_s: f64,
 }
@@ -315,6 +328,7 @@ pub fn train(
         let mut last = env.rest_action();
         let mut state = observe(&obs, &last, cfg.append_last_action);
         let (mut ret, mut length) = (0.0, 0);
+        let mut terms = vec![0.0; reward.term_names().len()];
         let (mut critic, mut actor, mut entropy) = (Vec::new(), Vec::new(), Vec::new());
         for k in 0..cfg.max_steps {
             lap(&mut t);
@@ -348,6 +362,9 @@ pub fn train(
             replay.push(&state, &action, r, &next, step.done);
             times.reward_replay += lap(&mut t);
             ret += r;
+            for (sum, term) in terms.iter_mut().zip(reward.last_terms()) {
+                *sum += term;
+            }
             length += 1;
             env_steps += 1;
             times.steps += 1;
@@ -405,6 +422,7 @@ pub fn train(
             updates: agent.updates,
             eval_return,
             eval_speed,
+            terms,
             wall_s: start.elapsed().as_secs_f64(),
         });
         lap(&mut t);
@@ -467,6 +485,60 @@ pub fn episodes_to_convergence(returns: &[f64], window: usize, fraction: f64) ->
         .iter()
         .position(|&m| m >= target)
         .map(|i| i + window - 1)
+}
+
+/// Episodes the plateau test looks at: the last 50.
+pub const PLATEAU_WINDOW: usize = 50;
+
+/// The 97.5 % quantile of Student's t with PLATEAU_WINDOW − 2 = 48 degrees of freedom (the
+/// two-sided 95 % interval of a least-squares slope over 50 points), by integrating the t
+/// density (tables give 2.0106).
+const T_975_DF48: f64 = 2.010_634_757_624;
+
+/// The plateau test of a learning curve: the least-squares slope b of the return against the
+/// episode over the last [`PLATEAU_WINDOW`] episodes and its 95 % interval b ± h (Student's t,
+/// residual variance with n − 2 degrees of freedom; episodes treated as independent).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plateau {
+    /// Return per episode.
+    pub slope: f64,
+    pub half_width: f64,
+    /// The run learned (the last 10 episodes' mean return is above the first 10's) and has
+    /// stopped learning: at the interval's upper slope the window adds less than 10 % of that
+    /// improvement, (b + h)·W < 0.1·(plateau − start).
+    pub converged: bool,
+}
+
+/// [`Plateau`] of `returns` (one per episode); `None` with fewer than [`PLATEAU_WINDOW`].
+pub fn plateau(returns: &[f64]) -> Option<Plateau> {
+    let w = PLATEAU_WINDOW;
+    if returns.len() < w {
+        return None;
+    }
+    let y = &returns[returns.len() - w..];
+    let n = w as f64;
+    let x_mean = (n - 1.0) / 2.0;
+    let y_mean = y.iter().sum::<f64>() / n;
+    let sxx: f64 = (0..w).map(|i| (i as f64 - x_mean).powi(2)).sum();
+    let sxy: f64 = y
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (i as f64 - x_mean) * (v - y_mean))
+        .sum();
+    let slope = sxy / sxx;
+    let rss: f64 = y
+        .iter()
+        .enumerate()
+        .map(|(i, v)| (v - y_mean - slope * (i as f64 - x_mean)).powi(2))
+        .sum();
+    let half_width = T_975_DF48 * libm::sqrt(rss / (n - 2.0) / sxx);
+    let mean10 = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let improvement = mean10(&returns[returns.len() - 10..]) - mean10(&returns[..10]);
+    Some(Plateau {
+        slope,
+        half_width,
+        converged: improvement > 0.0 && (slope + half_width) * n < 0.1 * improvement,
+    })
 }
 
 /// Environment steps at the end of the first episode whose evaluation reached `threshold`.

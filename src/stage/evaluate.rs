@@ -44,6 +44,9 @@ pub struct Raw {
     /// Steps the expert trot drives first (default: the agent's training schedule, 32 after
     /// post-training [P, S]).
     expert_steps: Option<usize>,
+    /// With `controller = "agent"`: actions sampled from the policy (its stream from the
+    /// seed) instead of its mean action.
+    sampled: Option<Spanned<bool>>,
 }
 
 /// Which controller drives the robot.
@@ -66,11 +69,13 @@ pub struct EvaluateConfig {
     pub options: EnvOptions,
     pub snapshots_s: Vec<f64>,
     pub expert_steps: Option<usize>,
+    pub sampled: bool,
 }
 
 impl Stage for EvaluateConfig {
     const KIND: &'static str = "evaluate";
-    const VERSION: u32 = 3;
+    // 4: the speed after the expert's hand-over and the action's spread after 2 s.
+    const VERSION: u32 = 4;
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -98,6 +103,17 @@ impl Stage for EvaluateConfig {
         let mut options = EnvOptions::training(&robot);
         options.noise = raw.noise;
         let (controller, inputs) = controller_inputs(src, raw.controller, raw.agent)?;
+        let sampled = match raw.sampled {
+            Some(b) if *b.get_ref() && controller != Controller::Agent => {
+                return Err(src.error(
+                    Some(b.span()),
+                    "`sampled` is only read with controller = \"agent\" (the expert is open \
+                     loop)",
+                ))
+            }
+            Some(b) => b.into_inner(),
+            None => false,
+        };
         Ok(Resolved {
             config: EvaluateConfig {
                 robot,
@@ -106,14 +122,15 @@ impl Stage for EvaluateConfig {
                 options,
                 snapshots_s,
                 expert_steps: raw.expert_steps,
+                sampled,
             },
             inputs,
         })
     }
 
-    /// Only the observation noise is random.
+    /// Only the observation noise and sampled actions are random.
     fn uses_seed(&self) -> bool {
-        self.options.noise
+        self.options.noise || self.sampled
     }
 
     fn tables(&self) -> Tables {
@@ -128,7 +145,7 @@ impl Stage for EvaluateConfig {
                 Driver::agent(
                     &self.robot,
                     self.options.noise,
-                    true,
+                    !self.sampled,
                     self.expert_steps,
                     dir,
                     train,
@@ -219,6 +236,9 @@ fn files() -> Vec<(&'static str, Vec<String>)> {
         "cot_mech_j_per_kg_m",
         "swing_period_s",
         "mean_power_w",
+        "handover_s",
+        "speed_after_handover_m_s",
+        "action_std_after_2s",
     ]
     .map(String::from)
     .to_vec();
@@ -277,6 +297,15 @@ impl Driver {
         })
     }
 
+    /// When the policy takes over from the expert trot, s (0 for the expert, which drives
+    /// throughout, and for agents without an expert prefix).
+    pub(crate) fn handover_s(&self, ts: f64) -> f64 {
+        match self {
+            Driver::Expert => 0.0,
+            Driver::Agent { expert_steps, .. } => *expert_steps as f64 * ts,
+        }
+    }
+
     /// The environment options the driver acts with (`default` for the expert).
     pub(crate) fn options(&self, default: EnvOptions) -> EnvOptions {
         match self {
@@ -309,6 +338,26 @@ impl Driver {
     }
 }
 
+/// The freeze measure looks at the actions applied from this time on, s: 0.4 s after the
+/// post-training agents' hand-over at 1.6 s [P, S], once a policy that settles has settled.
+const FREEZE_AFTER_S: f64 = 2.0;
+
+/// The freeze measure: the mean over action components of each component's standard
+/// deviation (population) across `actions`: 0 for a constant action; NaN with fewer than two
+/// actions.
+pub(crate) fn action_spread(actions: &[Vec<f64>]) -> f64 {
+    if actions.len() < 2 {
+        return f64::NAN;
+    }
+    let n = actions.len() as f64;
+    let dims = actions[0].len();
+    let sd = |i: usize| {
+        let mean = actions.iter().map(|a| a[i]).sum::<f64>() / n;
+        libm::sqrt(actions.iter().map(|a| (a[i] - mean) * (a[i] - mean)).sum::<f64>() / n)
+    };
+    (0..dims).map(sd).sum::<f64>() / dims as f64
+}
+
 /// Robot pictures per evaluation at most (the `skeleton` table's columns).
 const SNAPSHOTS: usize = 4;
 
@@ -332,6 +381,9 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
     let mut snapshots: Vec<Skeleton> = Vec::new();
     let mut next_snapshot = 0;
     let mut last_action = env.rest_action();
+    let handover_s = driver.handover_s(robot.ts);
+    // Every action applied from t ≥ FREEZE_AFTER_S on (the freeze measure's sample).
+    let mut late_actions: Vec<Vec<f64>> = Vec::new();
     for k in 0..=steps {
         let s = env.sim().state();
         let t = s.t;
@@ -377,6 +429,9 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
             break;
         }
         last_action = driver.action(k, k as f64 * robot.ts, &obs, &last_action);
+        if t + 1e-9 >= FREEZE_AFTER_S {
+            late_actions.push(last_action.clone());
+        }
         let step = env.step(&last_action);
         obs = step.obs.clone();
         walk.energy_mech += step.info.body.as_ref().map_or(0.0, |b| b.power_mech) * robot.ts;
@@ -392,6 +447,7 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
     let m = walk.metrics();
     let mut table = Frame::new();
     let mean_power = walk.energy / (walk.t[walk.t.len() - 1] - walk.t[0]);
+    let after = walk.speed_after(handover_s);
     for (name, v) in names[0].1.iter().zip([
         m.time_s,
         f64::from(u8::from(m.failed)),
@@ -402,6 +458,9 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
         m.cot_mech,
         m.swing_period_s,
         mean_power,
+        handover_s,
+        after,
+        action_spread(&late_actions),
     ]) {
         table.push_f64(name, vec![v]);
     }
@@ -468,4 +527,18 @@ fn skeleton_frame(snapshots: &[Skeleton]) -> Frame {
         frame.push(&format!("z_{k}_m"), Values::F64(z));
     }
     frame
+}
+
+#[cfg(test)]
+mod tests {
+    use super::action_spread;
+
+    #[test]
+    fn the_freeze_measure_is_the_mean_component_spread() {
+        assert_eq!(action_spread(&vec![vec![0.3, 0.7]; 5]), 0.0);
+        // Component 0 alternates 0, 1 (sd 0.5), component 1 is constant: mean 0.25.
+        let a: Vec<Vec<f64>> = (0..6).map(|k| vec![(k % 2) as f64, 0.4]).collect();
+        assert_eq!(action_spread(&a), 0.25);
+        assert!(action_spread(&a[..1]).is_nan());
+    }
 }

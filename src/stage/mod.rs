@@ -253,6 +253,8 @@ registry! {
     Validate => validate::ValidateStageConfig,
     /// SAC on an environment, optionally from another stage's agent.
     Train => train::TrainStageConfig,
+    /// Fixed controllers (the expert trot scaled about the rest action) and eq. 12's terms.
+    Probe => probe::ProbeConfig,
     Traverse => traverse::TraverseConfig,
 }
 

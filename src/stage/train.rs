@@ -2,13 +2,16 @@
 //! a `fit` stage's surrogate of it (MBRL) — optionally starting from another `train` stage's
 //! agent (`from`, for post-training), writing
 //! - `episodes`: one row per episode (return, length, entropy estimate, temperature, losses,
-//!   environment steps, updates, evaluation return and speed or NaN);
+//!   environment steps, updates, evaluation return and speed or NaN; on the robot and its
+//!   surrogate each eq. 12 term's sum over the episode, `term_alive` … `term_lateral`);
 //! - `evals`: the evaluated episodes only (for learning curves);
 //! - `timing`: wall time per episode, `timing_total` the stage's and the agent's whole wall
 //!   time and where this run's loop spent it (update, replay sampling, environment, acting,
 //!   evaluation, checkpoints, the rest) — measurements: left out of the artifact digest;
 //! - `table`: a one-row summary (final and best evaluation return, steps to the threshold,
-//!   episodes to convergence, simulator and surrogate steps of the agent's whole history);
+//!   the plateau test over the last 50 episodes and, if it passed, episodes to convergence,
+//!   final temperature and entropy, simulator and surrogate steps of the agent's whole
+//!   history);
 //! - the agent: `actor.safetensors`, `critics.safetensors`, `optimiser.safetensors`,
 //!   `agent.toml`, and its replay buffer (`replay.safetensors`, `replay.toml`).
 
@@ -29,10 +32,10 @@ use crate::input::Source;
 use crate::nn::safetensors;
 use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
-use crate::rl::reward::{GaitReward, GaitRewardConfig};
+use crate::rl::reward::{GaitReward, GaitRewardConfig, GAIT_TERMS};
 use crate::rl::sac::{Sac, SacConfig};
 use crate::rl::train::{
-    episodes_to_convergence, steps_to_threshold, train, Checkpoint, EpisodeRecord, LoopState,
+    episodes_to_convergence, plateau, steps_to_threshold, train, Checkpoint, EpisodeRecord, LoopState,
     LoopTimes, Reward, TrainConfig, TrainError,
 };
 
@@ -67,13 +70,18 @@ pub struct Raw {
     /// A `train` stage whose agent this one starts from.
     from: Option<Spanned<String>>,
     /// Also start from that agent's replay buffer.
-    #[serde(default)]
-    keep_replay: bool,
+    keep_replay: Option<Spanned<bool>>,
+    /// With `from`: restart the temperature at this α, with a fresh optimiser for it (an
+    /// ablation of post-training: the schedule of a new agent).
+    restart_alpha: Option<Spanned<f64>>,
+    /// With `from`: new critics and targets (from this stage's seed) and a fresh critic
+    /// optimiser; only the actor is inherited (an ablation of post-training).
+    fresh_critics: Option<Spanned<bool>>,
 }
 
 #[derive(Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-enum RawEnv {
+pub(crate) enum RawEnv {
     /// The test task of [`crate::rl::point_mass`].
     PointMass {
         #[serde(default = "one")]
@@ -101,6 +109,48 @@ enum RawEnv {
         #[serde(default)]
         reward: GaitRewardConfig,
     },
+}
+
+/// The environment of a spec's `env` table and the inputs it names (a surrogate's `model` and
+/// `data`).
+pub(crate) fn resolve_env(raw: Spanned<RawEnv>) -> Result<(EnvConfig, Vec<InputRef>), InputError> {
+    let mut inputs = Vec::new();
+    let env_span = raw.span();
+    let env = match raw.into_inner() {
+        RawEnv::PointMass { target } => EnvConfig::PointMass { target },
+        RawEnv::Surrogate {
+            model,
+            data,
+            noise,
+            reward,
+        } => {
+            // Spans inside an internally tagged enum are lost: point at the env table.
+            let at = |name: String| Spanned::new(env_span.clone(), name);
+            inputs.push(InputRef::new("model", at(model), &[FitStageConfig::KIND]));
+            inputs.push(InputRef::new("data", at(data), &[CollectStageConfig::KIND]));
+            EnvConfig::Surrogate { noise, reward }
+        }
+        RawEnv::Softq {
+            robot,
+            action_space,
+            noise,
+            binary_contacts,
+            mut reward,
+        } => {
+            let robot = Robot::load(&PathBuf::from(&robot))?;
+            let mut options = EnvOptions::training(&robot);
+            options.action_space = action_space;
+            options.noise = noise;
+            options.binary_contacts = binary_contacts;
+            reward.ts = robot.ts;
+            EnvConfig::Softq {
+                robot: Box::new(robot),
+                options,
+                reward,
+            }
+        }
+    };
+    Ok((env, inputs))
 }
 
 fn one() -> f64 {
@@ -133,11 +183,14 @@ pub struct TrainStageConfig {
     pub schedule: TrainConfig,
     pub threshold: Option<f64>,
     pub keep_replay: bool,
+    pub restart_alpha: Option<f64>,
+    pub fresh_critics: bool,
 }
 
 impl Stage for TrainStageConfig {
     const KIND: &'static str = "train";
-    const VERSION: u32 = 4;
+    // 5: the episodes table has each eq. 12 term's sum per episode.
+    const VERSION: u32 = 5;
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
@@ -163,42 +216,7 @@ impl Stage for TrainStageConfig {
             }
             None => TrainConfig::default(),
         };
-        let mut inputs = Vec::new();
-        let env_span = raw.env.span();
-        let env = match raw.env.into_inner() {
-            RawEnv::PointMass { target } => EnvConfig::PointMass { target },
-            RawEnv::Surrogate {
-                model,
-                data,
-                noise,
-                reward,
-            } => {
-                // Spans inside an internally tagged enum are lost: point at the env table.
-                let at = |name: String| Spanned::new(env_span.clone(), name);
-                inputs.push(InputRef::new("model", at(model), &[FitStageConfig::KIND]));
-                inputs.push(InputRef::new("data", at(data), &[CollectStageConfig::KIND]));
-                EnvConfig::Surrogate { noise, reward }
-            }
-            RawEnv::Softq {
-                robot,
-                action_space,
-                noise,
-                binary_contacts,
-                mut reward,
-            } => {
-                let robot = Robot::load(&PathBuf::from(&robot))?;
-                let mut options = EnvOptions::training(&robot);
-                options.action_space = action_space;
-                options.noise = noise;
-                options.binary_contacts = binary_contacts;
-                reward.ts = robot.ts;
-                EnvConfig::Softq {
-                    robot: Box::new(robot),
-                    options,
-                    reward,
-                }
-            }
-        };
+        let (env, mut inputs) = resolve_env(raw.env)?;
         let trot = match &env {
             EnvConfig::Softq { options, .. } => options.action_space == ActionSpace::Trot4,
             EnvConfig::Surrogate { .. } => true,
@@ -211,6 +229,25 @@ impl Stage for TrainStageConfig {
                  is a trot), expected expert_steps = 0",
             ));
         }
+        if let Some(a) = &raw.restart_alpha {
+            if !(*a.get_ref() > 0.0 && a.get_ref().is_finite()) {
+                return Err(src.error(Some(a.span()), "expected restart_alpha > 0"));
+            }
+        }
+        let starting = [&raw.keep_replay, &raw.fresh_critics]
+            .into_iter()
+            .flatten()
+            .filter(|b| *b.get_ref())
+            .map(|b| b.span())
+            .chain(raw.restart_alpha.as_ref().map(|a| a.span()))
+            .next();
+        if let (None, Some(span)) = (&raw.from, starting) {
+            return Err(src.error(
+                Some(span),
+                "keep_replay, restart_alpha and fresh_critics change the agent a stage starts \
+                 from: expected `from = \"<train stage>\"` beside them",
+            ));
+        }
         inputs.extend(
             raw.from
                 .map(|f| InputRef::new("from", f, &[TrainStageConfig::KIND])),
@@ -221,7 +258,9 @@ impl Stage for TrainStageConfig {
                 sac,
                 schedule,
                 threshold: raw.threshold,
-                keep_replay: raw.keep_replay,
+                keep_replay: raw.keep_replay.is_some_and(|b| b.into_inner()),
+                restart_alpha: raw.restart_alpha.map(|a| a.into_inner()),
+                fresh_critics: raw.fresh_critics.is_some_and(|b| b.into_inner()),
             },
             inputs,
         })
@@ -234,7 +273,7 @@ impl Stage for TrainStageConfig {
     fn tables(&self) -> Tables {
         vec![
             ("table", names(&SUMMARY_COLUMNS)),
-            ("episodes", names(&EPISODE_COLUMNS)),
+            ("episodes", self.episode_columns()),
             ("evals", names(&["episode", "env_steps", "eval_return"])),
             ("timing", names(&["episode", "wall_s"])),
             ("timing_total", names(&TIMING_TOTAL_COLUMNS)),
@@ -260,7 +299,7 @@ const EPISODE_COLUMNS: [&str; 11] = [
     "eval_speed",
 ];
 
-const SUMMARY_COLUMNS: [&str; 12] = [
+const SUMMARY_COLUMNS: [&str; 16] = [
     "episodes",
     "env_steps",
     "updates",
@@ -269,16 +308,25 @@ const SUMMARY_COLUMNS: [&str; 12] = [
     "final_eval_speed",
     "steps_to_threshold",
     "episodes_to_convergence",
+    "converged",
+    "plateau_slope",
+    "plateau_slope_ci",
     "final_alpha",
+    "final_entropy",
     "sim_steps",
     "model_steps",
     "sim_seconds",
 ];
 
 /// Convergence: the first episode whose 10-episode mean return covers 90 % of the way from
-/// the first 10 episodes' mean to the last 10's (see [`episodes_to_convergence`]).
+/// the first 10 episodes' mean to the last 10's (see [`episodes_to_convergence`]), reported
+/// only for a run that passed the plateau test ([`plateau`]): a run still rising at its end
+/// has no episode of convergence (NaN), whatever its budget.
 const CONVERGENCE_WINDOW: usize = 10;
 const CONVERGENCE_FRACTION: f64 = 0.9;
+
+/// The prefix of the `episodes` columns with each reward term's sum per episode.
+const TERM_PREFIX: &str = "term_";
 
 /// What a `train` stage will compute, at most (episodes that end early do less).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -290,6 +338,21 @@ pub struct Workload {
 }
 
 impl TrainStageConfig {
+    /// The reward's terms (eq. 12's on the robot and its surrogate, none on the point mass).
+    fn reward_terms(&self) -> &'static [&'static str] {
+        match self.env {
+            EnvConfig::PointMass { .. } => &[],
+            EnvConfig::Softq { .. } | EnvConfig::Surrogate { .. } => &GAIT_TERMS,
+        }
+    }
+
+    /// `episodes`: [`EPISODE_COLUMNS`], then `term_<name>` per reward term.
+    fn episode_columns(&self) -> Vec<String> {
+        let mut c = names(&EPISODE_COLUMNS);
+        c.extend(self.reward_terms().iter().map(|t| format!("{TERM_PREFIX}{t}")));
+        c
+    }
+
     pub fn workload(&self) -> Workload {
         let s = &self.schedule;
         let train_steps = (s.episodes * s.max_steps) as f64;
@@ -331,7 +394,7 @@ impl TrainStageConfig {
 }
 
 /// The environment and its reward.
-fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>, Box<dyn Reward>)> {
+pub(crate) fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>, Box<dyn Reward>)> {
     Ok(match env {
         EnvConfig::PointMass { target } => {
             (Box::new(PointMass::new(*target)), Box::new(DistanceReward))
@@ -367,6 +430,22 @@ fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>, Box<dyn R
             )
         }
     })
+}
+
+/// The mean entropy estimate of the last 10 episodes that updated the actor (NaN if none did).
+fn final_entropy(records: &[EpisodeRecord]) -> f64 {
+    let last: Vec<f64> = records
+        .iter()
+        .rev()
+        .map(|r| r.entropy)
+        .filter(|e| !e.is_nan())
+        .take(10)
+        .collect();
+    if last.is_empty() {
+        f64::NAN
+    } else {
+        last.iter().sum::<f64>() / last.len() as f64
+    }
 }
 
 /// Environment steps of an agent's whole history: (simulator, surrogate).
@@ -491,6 +570,12 @@ fn fresh_agent(
             }
             // The hyperparameters of this stage apply from here on, optimisers included.
             agent.set_config(config.sac);
+            if let Some(alpha) = config.restart_alpha {
+                agent.restart_temperature(alpha);
+            }
+            if config.fresh_critics {
+                agent.fresh_critics(ctx.seed);
+            }
             let replay = if config.keep_replay {
                 load_replay(dir)?
             } else {
@@ -650,6 +735,10 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     for (name, v) in EPISODE_COLUMNS.iter().zip(values) {
         episodes.push_f64(name, v);
     }
+    assert_eq!(reward.term_names(), config.reward_terms(), "tables() names the terms");
+    for (i, name) in config.reward_terms().iter().enumerate() {
+        episodes.push_f64(&format!("{TERM_PREFIX}{name}"), col(&|r| r.terms[i]));
+    }
     episodes.write(ctx.out_dir, "episodes")?;
     let evaluated: Vec<_> = records.iter().filter(|r| !r.eval_return.is_nan()).collect();
     let mut evals = Frame::new();
@@ -677,6 +766,7 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let start_dir = ctx.inputs.get("from").map(|i| i.dir.as_path());
     let (sim_steps, model_steps) = history_steps(&config.env, env_steps, start_dir)?;
     let returns: Vec<f64> = records.iter().map(|r| r.episode_return).collect();
+    let plateau = plateau(&returns);
     let summary = [
         records.len() as f64,
         env_steps as f64,
@@ -689,8 +779,13 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
             .and_then(|t| steps_to_threshold(&records, t))
             .map_or(f64::NAN, |s| s as f64),
         episodes_to_convergence(&returns, CONVERGENCE_WINDOW, CONVERGENCE_FRACTION)
+            .filter(|_| plateau.is_some_and(|p| p.converged))
             .map_or(f64::NAN, |e| e as f64),
+        plateau.map_or(0.0, |p| f64::from(u8::from(p.converged))),
+        plateau.map_or(f64::NAN, |p| p.slope),
+        plateau.map_or(f64::NAN, |p| p.half_width),
         agent.alpha(),
+        final_entropy(&records),
         sim_steps,
         model_steps,
         sim_steps * env.ts(),

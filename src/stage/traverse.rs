@@ -521,6 +521,7 @@ mod tests {
             duration_s: 2.0,
             snapshots_s: Vec::new(),
             expert_steps: None,
+            sampled: false,
         };
         let (walk, _, _) = super::super::evaluate(&eval, Driver::Expert, 0);
         let (_, trace) = traverse(&config(robot, SensingMode::TrueState), Driver::Expert, 0);

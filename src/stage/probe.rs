@@ -1,0 +1,166 @@
+//! `probe`: fixed open-loop controllers from s0, the noise off, on the simulated SoftQ or a
+//! `fit` stage's surrogate of it: does the environment reward a gait, and is standing a local
+//! optimum of eq. 12? The controllers are the expert trot [S] scaled about the rest action by
+//! an amplitude A, a(t) = a_rest + A·(a_expert(t) − a_rest): A = 0 is the rest action (the pose
+//! of s0), A = 1 the expert trot. Writes
+//! - `table`: one row per amplitude, for one episode of `steps` control steps (100 = 5 s, the
+//!   training episode [P] Table 2): A, the mean forward speed v_x over the steps (as the
+//!   training's evaluation measures it), the eq. 12 return and each of its terms' sums;
+//! - `trace`: v_x and the reward at every step, per amplitude (`a_<k>_...`, k the amplitude's
+//!   index).
+
+use serde::{Deserialize, Serialize};
+use toml::Spanned;
+
+use super::train::{build, resolve_env, EnvConfig, RawEnv};
+use super::{names, Resolved, Stage, StageContext, Tables};
+use crate::artifact::Frame;
+use crate::error::{InputError, Result};
+use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::input::Source;
+use crate::rl::reward::GAIT_TERMS;
+use crate::sim::ActionSpace;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Raw {
+    /// As a `train` stage's `env` (the simulator or a surrogate, with eq. 12's settings); the
+    /// noise is off whatever it says.
+    env: Spanned<RawEnv>,
+    /// Amplitudes A about the rest action (default 0, 0.1, 0.25, 0.5, 0.75, 1).
+    amplitudes: Option<Spanned<Vec<f64>>>,
+    /// Control steps per episode (default 100 = 5 s at T_s = 0.05 s).
+    steps: Option<Spanned<usize>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ProbeConfig {
+    pub env: EnvConfig,
+    pub amplitudes: Vec<f64>,
+    pub steps: usize,
+}
+
+const DEFAULT_AMPLITUDES: [f64; 6] = [0.0, 0.1, 0.25, 0.5, 0.75, 1.0];
+
+/// Columns of `table` before the terms (`term_<name>` follow, one per eq. 12 term).
+const COLUMNS: [&str; 4] = ["amplitude", "speed_m_s", "return", "steps"];
+
+impl Stage for ProbeConfig {
+    const KIND: &'static str = "probe";
+    const VERSION: u32 = 1;
+    type Raw = Raw;
+
+    fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
+        let env_span = raw.env.span();
+        let (mut env, inputs) = resolve_env(raw.env)?;
+        match &mut env {
+            EnvConfig::Softq { options, .. } => {
+                if options.action_space != ActionSpace::Trot4 {
+                    return Err(src.error(
+                        Some(env_span),
+                        "expected the trot action space (the probe scales the expert trot)",
+                    ));
+                }
+                options.noise = false;
+            }
+            EnvConfig::Surrogate { noise, .. } => *noise = false,
+            EnvConfig::PointMass { .. } => {
+                return Err(src.error(
+                    Some(env_span),
+                    "expected env kind \"softq\" or \"surrogate\" (the probe drives the robot)",
+                ))
+            }
+        }
+        let amplitudes = match raw.amplitudes {
+            Some(a) if a.get_ref().is_empty() || a.get_ref().iter().any(|v| !v.is_finite()) => {
+                return Err(src.error(
+                    Some(a.span()),
+                    "expected a non-empty list of finite amplitudes",
+                ))
+            }
+            Some(a) => a.into_inner(),
+            None => DEFAULT_AMPLITUDES.to_vec(),
+        };
+        let steps = match raw.steps {
+            Some(s) if !(1..=100_000).contains(s.get_ref()) => {
+                return Err(src.error(Some(s.span()), "expected 1 <= steps <= 100000"))
+            }
+            Some(s) => s.into_inner(),
+            None => 100,
+        };
+        Ok(Resolved {
+            config: ProbeConfig {
+                env,
+                amplitudes,
+                steps,
+            },
+            inputs,
+        })
+    }
+
+    /// Noise off, open-loop controllers: nothing is random.
+    fn uses_seed(&self) -> bool {
+        false
+    }
+
+    fn tables(&self) -> Tables {
+        let mut table = names(&COLUMNS);
+        table.extend(GAIT_TERMS.iter().map(|t| format!("term_{t}")));
+        let mut trace = vec!["step".to_string(), "t_s".to_string()];
+        for k in 0..self.amplitudes.len() {
+            trace.push(format!("a_{k}_v_x_m_s"));
+            trace.push(format!("a_{k}_reward"));
+        }
+        vec![("table", table), ("trace", trace)]
+    }
+
+    fn run(&self, ctx: &StageContext) -> Result<()> {
+        let (mut env, mut reward) = build(&self.env, ctx)?;
+        let ts = env.ts();
+        let rest = env.rest_action();
+        let mut rows: Vec<Vec<f64>> = Vec::new();
+        let mut trace = Frame::new();
+        trace.push_f64("step", (0..self.steps).map(|k| k as f64).collect());
+        trace.push_f64("t_s", (0..self.steps).map(|k| k as f64 * ts).collect());
+        for (k, &amp) in self.amplitudes.iter().enumerate() {
+            env.reset(0);
+            reward.reset();
+            let mut terms = [0.0; GAIT_TERMS.len()];
+            let (mut ret, mut speed) = (0.0, 0.0);
+            let (mut v_x, mut r_step) = (vec![f64::NAN; self.steps], vec![f64::NAN; self.steps]);
+            let mut n = 0;
+            for step in 0..self.steps {
+                let expert = expert_trot(step as f64 * ts, EXPERT_PERIOD_S).0;
+                let action: Vec<f64> = rest
+                    .iter()
+                    .zip(expert)
+                    .map(|(&r, e)| r + amp * (e - r))
+                    .collect();
+                let s = env.step(&action);
+                let r = reward.reward(&s, &action);
+                for (sum, t) in terms.iter_mut().zip(reward.last_terms()) {
+                    *sum += t;
+                }
+                ret += r;
+                speed += s.info.velocity[0];
+                v_x[step] = s.info.velocity[0];
+                r_step[step] = r;
+                n += 1;
+                if s.done {
+                    break;
+                }
+            }
+            let mut row = vec![amp, speed / n as f64, ret, n as f64];
+            row.extend(terms);
+            rows.push(row);
+            trace.push_f64(&format!("a_{k}_v_x_m_s"), v_x);
+            trace.push_f64(&format!("a_{k}_reward"), r_step);
+        }
+        let mut table = Frame::new();
+        for (i, name) in self.tables()[0].1.iter().enumerate() {
+            table.push_f64(name, rows.iter().map(|r| r[i]).collect());
+        }
+        table.write(ctx.out_dir, "table")?;
+        trace.write(ctx.out_dir, "trace")
+    }
+}
