@@ -35,7 +35,11 @@ fn quick_gait_diagnosis_probes_and_ablations() {
     }
     let sim = results.join("probe_sim.csv");
     let speed = column(&sim, "speed_m_s");
-    assert!(speed[0].abs() < 1e-3, "the rest action holds s0: {}", speed[0]);
+    assert!(
+        speed[0].abs() < 1e-3,
+        "the rest action holds s0: {}",
+        speed[0]
+    );
     assert!(speed[1] > 0.03, "the expert trot walks: {}", speed[1]);
     // The rest action has no jerk and stays in the band: only the alive and speed terms.
     for t in ["jerk", "band", "ma16", "lateral"] {
@@ -53,13 +57,19 @@ fn quick_gait_diagnosis_probes_and_ablations() {
         "no expert prefix",
         "MFRL (from scratch)",
     ] {
-        assert!(ablations.contains(&format!("| {row} |")), "{row}: {ablations}");
+        assert!(
+            ablations.contains(&format!("| {row} |")),
+            "{row}: {ablations}"
+        );
     }
     let batch = std::fs::read_to_string(results.join("mbrl_batch.md")).unwrap();
     assert!(batch.contains("| batch 4096 (paper) |"), "{batch}");
     // Every training stage's episodes: the terms' sums add up to the episode's return.
     let mut checked = 0;
-    for e in std::fs::read_dir(dir.join("results/cache/train")).unwrap().flatten() {
+    for e in std::fs::read_dir(dir.join("results/cache/train"))
+        .unwrap()
+        .flatten()
+    {
         let path = e.path().join("episodes.csv");
         let ret = column(&path, "return");
         let terms: Vec<Vec<f64>> = ["alive", "speed", "jerk", "band", "ma16", "lateral"]
@@ -72,7 +82,8 @@ fn quick_gait_diagnosis_probes_and_ablations() {
         }
         checked += 1;
     }
-    assert_eq!(checked, 12, "MBRL ×3, post-training ×8, MFRL");
+    // The quick profile gives the three MBRL batches one batch: one stage serves them.
+    assert_eq!(checked, 10, "MBRL, post-training ×8, MFRL");
     for name in ["probe", "terms_pt", "ablations", "mbrl_batch"] {
         let f = dir.join(format!("figures/gait_diagnosis/{name}.png"));
         assert!(f.is_file(), "{} missing", f.display());
