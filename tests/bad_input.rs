@@ -460,6 +460,16 @@ fn bad_training_specs_are_one_line_with_exit_code_2() {
                 + "\n[stage.p]\nkind = \"probe\"\nenv = { kind = \"softq\", robot = \"robots/softq.toml\", action_space = \"motors12\" }\n",
         ),
         (
+            "transfer_of_zero_steps",
+            TRAIN.to_string()
+                + "\n[stage.t]\nkind = \"transfer\"\nagent = \"sac\"\nmodel = \"sac\"\ndata = \"sac\"\nsteps = 0\n",
+        ),
+        (
+            "transfer_model_not_a_fit",
+            TRAIN.to_string()
+                + "\n[stage.t]\nkind = \"transfer\"\nagent = \"sac\"\nmodel = \"sac\"\ndata = \"sac\"\n",
+        ),
+        (
             "probe_without_amplitudes",
             TRAIN.to_string()
                 + "\n[stage.p]\nkind = \"probe\"\namplitudes = []\nenv = { kind = \"softq\", robot = \"robots/softq.toml\" }\n",

@@ -84,7 +84,30 @@ fn quick_gait_diagnosis_probes_and_ablations() {
     }
     // The quick profile gives the three MBRL batches one batch: one stage serves them.
     assert_eq!(checked, 10, "MBRL, post-training ×8, MFRL");
-    for name in ["probe", "terms_pt", "ablations", "mbrl_batch"] {
+    // The transfer stage: the simulator's settled start is the collection's s0, so both
+    // closed-loop runs and the one-step predictions start from the same state.
+    let transfer = dir.join("results/cache/transfer");
+    let runs: Vec<_> = std::fs::read_dir(&transfer).unwrap().flatten().collect();
+    assert_eq!(
+        runs.len(),
+        2,
+        "RL and collection gains (the quick batches are one agent)"
+    );
+    for e in runs {
+        let trace = e.path().join("trace.csv");
+        assert_eq!(column(&trace, "t_s").len(), 11, "s0 and 10 steps");
+        for c in ["roll", "pitch", "vx", "f_fl", "f_rl"] {
+            let sim = column(&trace, &format!("sim_{c}"));
+            for run in ["surrogate", "open_loop", "one_step"] {
+                assert_eq!(
+                    column(&trace, &format!("{run}_{c}"))[0],
+                    sim[0],
+                    "{run} {c}"
+                );
+            }
+        }
+    }
+    for name in ["probe", "terms_pt", "ablations", "mbrl_batch", "transfer"] {
         let f = dir.join(format!("figures/gait_diagnosis/{name}.png"));
         assert!(f.is_file(), "{} missing", f.display());
     }

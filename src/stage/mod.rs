@@ -255,6 +255,8 @@ registry! {
     Train => train::TrainStageConfig,
     /// Fixed controllers (the expert trot scaled about the rest action) and eq. 12's terms.
     Probe => probe::ProbeConfig,
+    /// A surrogate-trained agent on the simulator and on its surrogate, step by step.
+    Transfer => transfer::TransferConfig,
     Traverse => traverse::TraverseConfig,
 }
 

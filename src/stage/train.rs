@@ -411,12 +411,7 @@ pub(crate) fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>
             let (model_dir, _) = ctx.input::<FitStageConfig>("model")?;
             let (data_dir, data) = ctx.input::<CollectStageConfig>("data")?;
             let robot = &data.collect.robot;
-            let initial = Frame::read_parquet(&data_dir.join("initial.parquet"))?;
-            let s0: Vec<f64> = initial_columns()
-                .iter()
-                .map(|c| initial.f64(c).map(|v| v[0]))
-                .collect::<Option<_>>()
-                .ok_or_else(|| Error::failed("the collection's `initial` table lacks s0"))?;
+            let s0 = collection_s0(data_dir)?;
             let mut reward = *reward;
             reward.ts = robot.ts;
             (
@@ -446,6 +441,17 @@ fn final_entropy(records: &[EpisodeRecord]) -> f64 {
     } else {
         last.iter().sum::<f64>() / last.len() as f64
     }
+}
+
+/// The noise-free initial observation s0 of a `collect` stage's sequences (its `initial`
+/// table): where a surrogate environment starts.
+pub(crate) fn collection_s0(data_dir: &Path) -> Result<Vec<f64>> {
+    let initial = Frame::read_parquet(&data_dir.join("initial.parquet"))?;
+    initial_columns()
+        .iter()
+        .map(|c| initial.f64(c).map(|v| v[0]))
+        .collect::<Option<_>>()
+        .ok_or_else(|| Error::failed("the collection's `initial` table lacks s0"))
 }
 
 /// Environment steps of an agent's whole history: (simulator, surrogate).
