@@ -47,6 +47,7 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
         "convergence",
         "speed_and_swing",
         "mbrl_surrogate_vs_simulator",
+        "after_the_handover",
     ] {
         let md = std::fs::read_to_string(results.join(format!("gait_training/{t}.md"))).unwrap();
         // Wall times are measurements: never in a results table.
