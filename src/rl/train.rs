@@ -15,10 +15,12 @@
 //! the environment's [`Env::rest_action`], the action that holds s0 — the same rule as the
 //! surrogate and the evaluation stage.
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
+use super::controller::{observe, rollout, AgentRef, Controller};
 use super::replay::Replay;
 use super::sac::Sac;
 use crate::env::{Env, Step};
@@ -123,14 +125,6 @@ pub struct EpisodeRecord {
     pub wall_s: f64,
 }
 
-fn observe(obs: &[f64], last: &[f64], append: bool) -> Vec<f64> {
-    let mut o = obs.to_vec();
-    if append {
-        o.extend_from_slice(last);
-    }
-    o
-}
-
 /// The action at `step` of an episode: the expert trot while `step < expert_steps`, else
 /// `policy`'s.
 fn choose(cfg: &TrainConfig, ts: f64, step: usize, policy: impl FnOnce() -> Vec<f64>) -> Vec<f64> {
@@ -141,7 +135,8 @@ fn choose(cfg: &TrainConfig, ts: f64, step: usize, policy: impl FnOnce() -> Vec<
     }
 }
 
-/// Runs one episode with the deterministic policy: (return, mean forward speed).
+/// Runs one episode with the deterministic policy (after the schedule's expert prefix):
+/// (return, mean forward speed).
 pub fn evaluate(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
@@ -149,23 +144,26 @@ pub fn evaluate(
     cfg: &TrainConfig,
     seed: u64,
 ) -> (f64, f64) {
-    let mut obs = env.reset(seed);
+    let obs = env.reset(seed);
     reward.reset();
-    let mut last = env.rest_action();
-    let (mut ret, mut speed, mut n) = (0.0, 0.0, 0);
-    for k in 0..cfg.max_steps {
-        let state = observe(&obs, &last, cfg.append_last_action);
-        let action = choose(cfg, env.ts(), k, || agent.act(&state, true).0);
-        let step = env.step(&action);
-        ret += reward.reward(&step, &action);
-        speed += step.info.velocity[0];
-        n += 1;
-        obs = step.obs.clone();
-        last = action;
-        if step.done {
-            break;
-        }
-    }
+    let mut controller = Controller::Agent {
+        agent: AgentRef::Borrowed(agent),
+        append_last_action: cfg.append_last_action,
+        expert_steps: cfg.expert_steps,
+        deterministic: true,
+    };
+    let (mut ret, mut speed) = (0.0, 0.0);
+    let n = rollout(
+        env,
+        &mut controller,
+        obs,
+        cfg.max_steps,
+        |_, _, action, step| {
+            ret += reward.reward(step, action);
+            speed += step.info.velocity[0];
+            ControlFlow::Continue(())
+        },
+    );
     (ret, speed / n as f64)
 }
 

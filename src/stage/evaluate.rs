@@ -7,6 +7,7 @@
 //!   period, time before failure), one row;
 //! - `skeleton`: the robot's body outline and legs at a few instants, for pictures.
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -18,10 +19,11 @@ use super::{InputRef, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::{Frame, Values};
 use crate::env::Env;
 use crate::error::{Error, InputError, Result};
-use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::gait::EXPERT_PERIOD_S;
 use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
 use crate::metrics::Walk;
+use crate::rl::controller::{rollout, AgentRef, Controller as RlController};
 use crate::rl::sac::Sac;
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, Skeleton, SoftqEnv};
@@ -139,7 +141,7 @@ impl Stage for EvaluateConfig {
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
         let driver = match self.controller {
-            Controller::ExpertTrot => Driver::Expert,
+            Controller::ExpertTrot => Driver::expert(),
             Controller::Agent => {
                 let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
                 Driver::agent(
@@ -251,21 +253,22 @@ fn files() -> Vec<(&'static str, Vec<String>)> {
     vec![("table", table), ("trace", trace), ("skeleton", skeleton)]
 }
 
-/// What chooses the actions.
-pub enum Driver {
-    Expert,
-    Agent {
-        agent: Box<Sac>,
-        /// The environment options the agent was trained with (action space, contacts).
-        options: EnvOptions,
-        append_last_action: bool,
-        expert_steps: usize,
-        /// The mean action (evaluation) or a sample from the policy (its stream from the seed).
-        deterministic: bool,
-    },
+/// A controller and the environment options it acts with.
+pub struct Driver {
+    pub controller: RlController<'static>,
+    /// The options an agent was trained with (action space, contacts); `None` for the expert.
+    options: Option<EnvOptions>,
 }
 
 impl Driver {
+    /// The expert trot, on the stage's options.
+    pub fn expert() -> Driver {
+        Driver {
+            controller: RlController::Expert,
+            options: None,
+        }
+    }
+
     /// A `train` stage's agent, on the observations and actions it was trained with. Agents
     /// trained on the surrogate act on the simulator with the RL training gains (as the
     /// authors' post-training does [S]).
@@ -288,53 +291,26 @@ impl Driver {
             }
         };
         options.noise = noise;
-        Ok(Driver::Agent {
-            agent: Box::new(Sac::load(dir, seed)?),
-            options,
-            append_last_action: train.schedule.append_last_action,
-            expert_steps: expert_steps.unwrap_or(train.schedule.expert_steps),
-            deterministic,
+        Ok(Driver {
+            controller: RlController::Agent {
+                agent: AgentRef::Owned(Box::new(Sac::load(dir, seed)?)),
+                append_last_action: train.schedule.append_last_action,
+                expert_steps: expert_steps.unwrap_or(train.schedule.expert_steps),
+                deterministic,
+            },
+            options: Some(options),
         })
     }
 
     /// When the policy takes over from the expert trot, s (0 for the expert, which drives
     /// throughout, and for agents without an expert prefix).
     pub(crate) fn handover_s(&self, ts: f64) -> f64 {
-        match self {
-            Driver::Expert => 0.0,
-            Driver::Agent { expert_steps, .. } => *expert_steps as f64 * ts,
-        }
+        self.controller.expert_steps() as f64 * ts
     }
 
     /// The environment options the driver acts with (`default` for the expert).
     pub(crate) fn options(&self, default: EnvOptions) -> EnvOptions {
-        match self {
-            Driver::Expert => default,
-            Driver::Agent { options, .. } => *options,
-        }
-    }
-
-    /// The action at step k (applied from t = k·T_s to (k+1)·T_s) on observation `obs`, with
-    /// the previous action `last`.
-    pub(crate) fn action(&mut self, k: usize, t: f64, obs: &[f64], last: &[f64]) -> Vec<f64> {
-        match self {
-            Driver::Expert => expert_trot(t, EXPERT_PERIOD_S).0.to_vec(),
-            Driver::Agent { expert_steps, .. } if k < *expert_steps => {
-                expert_trot(t, EXPERT_PERIOD_S).0.to_vec()
-            }
-            Driver::Agent {
-                agent,
-                append_last_action,
-                deterministic,
-                ..
-            } => {
-                let mut o = obs.to_vec();
-                if *append_last_action {
-                    o.extend_from_slice(last);
-                }
-                agent.act(&o, *deterministic).0
-            }
-        }
+        self.options.unwrap_or(default)
     }
 }
 
@@ -369,7 +345,7 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
     let robot = &config.robot;
     let options = driver.options(config.options);
     let mut env = SoftqEnv::new(robot, options);
-    let mut obs = env.reset(seed);
+    let obs = env.reset(seed);
     let steps = (config.duration_s / robot.ts).round() as usize;
     let mounts = crate::sim::mounts(robot);
     let names = files();
@@ -379,18 +355,28 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
         ..Walk::default()
     };
     let mut snapshots: Vec<Skeleton> = Vec::new();
-    let mut next_snapshot = 0;
-    let mut last_action = env.rest_action();
     let handover_s = driver.handover_s(robot.ts);
     // Every action applied from t ≥ FREEZE_AFTER_S on (the freeze measure's sample).
     let mut late_actions: Vec<Vec<f64>> = Vec::new();
-    for k in 0..=steps {
+    // One row per state: s0, then the state after each step with the action that produced it
+    // (the rest action at t = 0).
+    let mut record = |env: &SoftqEnv, action: &[f64], step: Option<&crate::env::Step>| {
+        if let Some(step) = step {
+            // The action applied from the previous state's time on.
+            if walk.t.last().is_some_and(|&t| t + 1e-9 >= FREEZE_AFTER_S) {
+                late_actions.push(action.to_vec());
+            }
+            walk.energy_mech += step.info.body.as_ref().map_or(0.0, |b| b.power_mech) * robot.ts;
+            if step.done {
+                walk.failed_at = Some(step.info.t);
+            }
+        }
         let s = env.sim().state();
         let t = s.t;
-        if next_snapshot < config.snapshots_s.len() && t + 1e-9 >= config.snapshots_s[next_snapshot]
+        if snapshots.len() < config.snapshots_s.len()
+            && t + 1e-9 >= config.snapshots_s[snapshots.len()]
         {
             snapshots.push(env.sim().skeleton());
-            next_snapshot += 1;
         }
         let mut row = vec![t];
         row.extend(s.position);
@@ -407,10 +393,9 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
         row.push(s.power_mech + s.power_loss);
         row.push(s.power_mech);
         row.push(s.energy);
-        // The action that produced this state (the rest action at t = 0); the four trot
-        // actions (NaN for the 12-motor space).
-        if last_action.len() == 4 {
-            row.extend(&last_action);
+        // The four trot actions (NaN for the 12-motor space).
+        if action.len() == 4 {
+            row.extend(action);
         } else {
             row.extend([f64::NAN; 4]);
         }
@@ -425,20 +410,12 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
             walk.feet_x[i].push(foot[0] - mounts[i][0]);
         }
         walk.energy = s.energy;
-        if k == steps || walk.failed_at.is_some() {
-            break;
-        }
-        last_action = driver.action(k, k as f64 * robot.ts, &obs, &last_action);
-        if t + 1e-9 >= FREEZE_AFTER_S {
-            late_actions.push(last_action.clone());
-        }
-        let step = env.step(&last_action);
-        obs = step.obs.clone();
-        walk.energy_mech += step.info.body.as_ref().map_or(0.0, |b| b.power_mech) * robot.ts;
-        if step.done {
-            walk.failed_at = Some(step.info.t);
-        }
-    }
+    };
+    record(&env, &env.rest_action(), None);
+    rollout(&mut env, &mut driver.controller, obs, steps, |env, _, action, step| {
+        record(env, action, Some(step));
+        ControlFlow::Continue(())
+    });
     let mut trace = Frame::new();
     for (name, values) in names[1].1.iter().zip(cols) {
         trace.push_f64(name, values);
@@ -531,7 +508,80 @@ fn skeleton_frame(snapshots: &[Skeleton]) -> Frame {
 
 #[cfg(test)]
 mod tests {
-    use super::action_spread;
+    use super::*;
+    use crate::env::Step;
+    use crate::rl::sac::SacConfig;
+    use crate::rl::train::{Reward, TrainConfig};
+
+    /// A reward of zero that records the actions it is shown.
+    struct Recorder(Vec<Vec<f64>>);
+
+    impl Reward for Recorder {
+        fn reset(&mut self) {
+            self.0.clear();
+        }
+        fn reward(&mut self, _: &Step, action: &[f64]) -> f64 {
+            self.0.push(action.to_vec());
+            0.0
+        }
+    }
+
+    #[test]
+    fn a_training_evaluation_and_the_evaluate_stage_take_the_same_actions() {
+        // One agent (untrained: its actions vary from step to step), the robot's training
+        // options, an expert prefix of 5 steps: the training loop's evaluation and the
+        // `evaluate` stage drive the same rollout, action for action.
+        let robot = Robot::nominal();
+        let options = EnvOptions::training(&robot);
+        let sac = SacConfig {
+            widths: crate::nn::sac::Widths {
+                critic_obs: [8, 8],
+                critic_act: 8,
+                critic_head: 4,
+                actor_body: [16, 16],
+                actor_branch: 8,
+            },
+            ..SacConfig::default()
+        };
+        let mut agent = Sac::new(crate::sim::OBS_DIM + 4, 4, sac, 5);
+        let cfg = TrainConfig {
+            max_steps: 20,
+            expert_steps: 5,
+            ..TrainConfig::default()
+        };
+        let mut env = SoftqEnv::new(&robot, options);
+        let mut seen = Recorder(Vec::new());
+        crate::rl::train::evaluate(&mut env, &mut seen, &mut agent, &cfg, 9);
+        let config = EvaluateConfig {
+            robot: robot.clone(),
+            controller: Controller::Agent,
+            duration_s: 20.0 * robot.ts,
+            options,
+            snapshots_s: Vec::new(),
+            expert_steps: Some(5),
+            sampled: false,
+        };
+        let driver = Driver {
+            controller: RlController::Agent {
+                agent: AgentRef::Owned(Box::new(agent)),
+                append_last_action: true,
+                expert_steps: 5,
+                deterministic: true,
+            },
+            options: Some(options),
+        };
+        let (trace, table, _) = evaluate(&config, driver, 9);
+        assert_eq!(seen.0.len(), 20);
+        for i in 0..4 {
+            let stage: Vec<f64> = trace.f64(&format!("a_{i}")).unwrap()[1..].to_vec();
+            let train: Vec<f64> = seen.0.iter().map(|a| a[i]).collect();
+            assert_eq!(stage, train, "action {i}");
+        }
+        // The agent's own actions after the hand-over are not the expert's.
+        let expert = crate::gait::expert_trot(10.0 * robot.ts, EXPERT_PERIOD_S).0;
+        assert_ne!(seen.0[10], expert.to_vec());
+        assert_eq!(table.f64("handover_s").unwrap()[0], 5.0 * robot.ts);
+    }
 
     #[test]
     fn the_freeze_measure_is_the_mean_component_spread() {

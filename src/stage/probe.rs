@@ -9,6 +9,8 @@
 //! - `trace`: v_x and the reward at every step, per amplitude (`a_<k>_...`, k the amplitude's
 //!   index).
 
+use std::ops::ControlFlow;
+
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
@@ -16,8 +18,8 @@ use super::train::{build, resolve_env, EnvConfig, RawEnv};
 use super::{names, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{InputError, Result};
-use crate::gait::{expert_trot, EXPERT_PERIOD_S};
 use crate::input::Source;
+use crate::rl::controller::{rollout, Controller};
 use crate::rl::reward::GAIT_TERMS;
 use crate::sim::ActionSpace;
 
@@ -123,33 +125,26 @@ impl Stage for ProbeConfig {
         trace.push_f64("step", (0..self.steps).map(|k| k as f64).collect());
         trace.push_f64("t_s", (0..self.steps).map(|k| k as f64 * ts).collect());
         for (k, &amp) in self.amplitudes.iter().enumerate() {
-            env.reset(0);
+            let obs = env.reset(0);
             reward.reset();
             let mut terms = [0.0; GAIT_TERMS.len()];
             let (mut ret, mut speed) = (0.0, 0.0);
             let (mut v_x, mut r_step) = (vec![f64::NAN; self.steps], vec![f64::NAN; self.steps]);
-            let mut n = 0;
-            for step in 0..self.steps {
-                let expert = expert_trot(step as f64 * ts, EXPERT_PERIOD_S).0;
-                let action: Vec<f64> = rest
-                    .iter()
-                    .zip(expert)
-                    .map(|(&r, e)| r + amp * (e - r))
-                    .collect();
-                let s = env.step(&action);
-                let r = reward.reward(&s, &action);
+            let mut controller = Controller::Scaled {
+                amplitude: amp,
+                rest: rest.clone(),
+            };
+            let n = rollout(env.as_mut(), &mut controller, obs, self.steps, |_, i, a, s| {
+                let r = reward.reward(s, a);
                 for (sum, t) in terms.iter_mut().zip(reward.last_terms()) {
                     *sum += t;
                 }
                 ret += r;
                 speed += s.info.velocity[0];
-                v_x[step] = s.info.velocity[0];
-                r_step[step] = r;
-                n += 1;
-                if s.done {
-                    break;
-                }
-            }
+                v_x[i] = s.info.velocity[0];
+                r_step[i] = r;
+                ControlFlow::Continue(())
+            });
             let mut row = vec![amp, speed / n as f64, ret, n as f64];
             row.extend(terms);
             rows.push(row);

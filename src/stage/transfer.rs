@@ -17,6 +17,8 @@
 //! evaluation and post-training do [S], or with `gains = "collection"` at the gains the
 //! surrogate's data were collected with, which separates the gains' mismatch from the model's.
 
+use std::ops::ControlFlow;
+
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
@@ -30,6 +32,7 @@ use crate::env::Env;
 use crate::error::{Error, InputError, Result};
 use crate::gait::REST_TROT;
 use crate::input::Source;
+use crate::rl::controller::{rollout, Controller};
 use crate::sim::SoftqEnv;
 use crate::surrogate::env::SurrogateEnv;
 use crate::surrogate::Surrogate;
@@ -142,9 +145,9 @@ impl Stage for TransferConfig {
         let model = || Surrogate::load(model_dir);
 
         let mut sim = SoftqEnv::new(robot, options);
-        let (sim_states, sim_actions) = closed_loop(&mut sim, &mut driver, self.steps);
+        let (sim_states, sim_actions) = closed_loop(&mut sim, &mut driver.controller, self.steps);
         let mut sur = SurrogateEnv::new(model()?, robot, s0.clone(), false);
-        let (sur_states, sur_actions) = closed_loop(&mut sur, &mut driver, self.steps);
+        let (sur_states, sur_actions) = closed_loop(&mut sur, &mut driver.controller, self.steps);
         let mut open = SurrogateEnv::new(model()?, robot, s0, false);
         let mut open_states = vec![open.reset(0)];
         for a in &sim_actions {
@@ -228,23 +231,20 @@ impl Stage for TransferConfig {
     }
 }
 
-/// The driver's actions on `env` from its reset: the states s_0..s_n (observations, noise off)
-/// and the actions a_0..a_{n−1}; stops early when the environment ends the run.
-fn closed_loop(env: &mut dyn Env, driver: &mut Driver, steps: usize) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+/// The controller's actions on `env` from its reset: the states s_0..s_n (observations, noise
+/// off) and the actions a_0..a_{n−1}; stops early when the environment ends the run.
+fn closed_loop(
+    env: &mut dyn Env,
+    controller: &mut Controller,
+    steps: usize,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
     let mut states = vec![env.reset(0)];
     let mut actions: Vec<Vec<f64>> = Vec::new();
-    let mut last = env.rest_action();
-    for k in 0..steps {
-        let obs = states.last().expect("s0").clone();
-        let a = driver.action(k, k as f64 * env.ts(), &obs, &last);
-        let step = env.step(&a);
-        actions.push(a.clone());
-        states.push(step.obs);
-        last = a;
-        if step.done {
-            break;
-        }
-    }
+    rollout(env, controller, states[0].clone(), steps, |_, _, action, step| {
+        actions.push(action.to_vec());
+        states.push(step.obs.clone());
+        ControlFlow::Continue(())
+    });
     (states, actions)
 }
 

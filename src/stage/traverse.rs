@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::evaluate::{controller_inputs, Controller, Driver};
+use crate::rl::controller::Controller as RlController;
 use super::{names, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
@@ -222,7 +223,7 @@ impl Stage for TraverseConfig {
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
         let driver = match self.controller {
-            Controller::ExpertTrot => Driver::Expert,
+            Controller::ExpertTrot => Driver::expert(),
             Controller::Agent => {
                 let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
                 let deterministic = self.policy == Policy::Mean;
@@ -288,10 +289,8 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
     };
     let steps = (config.max_duration_s / robot.ts).round() as usize;
     let hold_steps = (config.hold_s / robot.ts).round() as usize;
-    let expert_steps = match &driver {
-        Driver::Agent { expert_steps, .. } => *expert_steps,
-        Driver::Expert => 0,
-    };
+    let expert_steps = driver.controller.expert_steps();
+    let is_agent = matches!(driver.controller, RlController::Agent { .. });
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); TRACE.len()];
     let mut last_action = env.rest_action();
     let mut stopped_at: Option<(usize, f64)> = None; // (step, x at the stop command)
@@ -304,7 +303,7 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         // Who acts from this row on: 0 the expert's first steps, 1 the controller, 2 stopped.
         let phase = match stopped_at {
             Some(_) => 2.0,
-            None if matches!(driver, Driver::Agent { .. }) && k >= expert_steps => 1.0,
+            None if is_agent && k >= expert_steps => 1.0,
             None => 0.0,
         };
         let row = [
@@ -345,7 +344,9 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         }
         last_action = match stopped_at {
             Some(_) => env.rest_action(),
-            None => driver.action(k, k as f64 * robot.ts, &obs, &last_action),
+            None => driver
+                .controller
+                .action(k, k as f64 * robot.ts, &obs, &last_action),
         };
         let step = env.step(&last_action);
         let previous = state.velocity;
@@ -460,7 +461,7 @@ mod tests {
     fn the_expert_walks_to_the_stop_and_stands() {
         let (table, trace) = traverse(
             &config(Robot::nominal(), SensingMode::TrueState),
-            Driver::Expert,
+            Driver::expert(),
             0,
         );
         // The expert walks about 0.09 m/s (Fig. simu): 0.2 m in a little over 2 s.
@@ -486,7 +487,7 @@ mod tests {
         let robot = Robot::load(&path).unwrap();
         assert_eq!(robot.deviations.len(), 7);
         let c = config(robot, SensingMode::Sensors);
-        let (table, trace) = traverse(&c, Driver::Expert, 3);
+        let (table, trace) = traverse(&c, Driver::expert(), 3);
         assert_eq!(column(&table, "stopped"), 1.0);
         let rmse = column(&table, "velocity_rmse_m_s");
         assert!(rmse.is_finite() && rmse > 0.0 && rmse < 0.1, "{rmse}");
@@ -497,12 +498,12 @@ mod tests {
         let first_stop = phase.iter().position(|&p| p == 2.0).unwrap();
         assert!(est[first_stop - 1] <= 0.1 && est[first_stop - 2] > 0.1);
         // Same seed, same bits; another seed, other noise.
-        let again = traverse(&c, Driver::Expert, 3).1;
+        let again = traverse(&c, Driver::expert(), 3).1;
         assert_eq!(
             trace.f64("v_x_est_m_s").unwrap(),
             again.f64("v_x_est_m_s").unwrap()
         );
-        let other = traverse(&c, Driver::Expert, 4).1;
+        let other = traverse(&c, Driver::expert(), 4).1;
         assert_ne!(
             trace.f64("v_x_est_m_s").unwrap(),
             other.f64("v_x_est_m_s").unwrap()
@@ -523,8 +524,8 @@ mod tests {
             expert_steps: None,
             sampled: false,
         };
-        let (walk, _, _) = super::super::evaluate(&eval, Driver::Expert, 0);
-        let (_, trace) = traverse(&config(robot, SensingMode::TrueState), Driver::Expert, 0);
+        let (walk, _, _) = super::super::evaluate(&eval, Driver::expert(), 0);
+        let (_, trace) = traverse(&config(robot, SensingMode::TrueState), Driver::expert(), 0);
         for c in ["x_m", "v_x_m_s", "roll_rad", "pitch_rad"] {
             let (a, b) = (walk.f64(c).unwrap(), trace.f64(c).unwrap());
             assert_eq!(a, &b[..a.len()], "{c}");
