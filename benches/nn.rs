@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use softq::nn::sac::{Actor, Critic};
+use softq::nn::actor_critic::{Actor, Critic};
 use softq::rng::Stream;
 use softq::tensor::gemm::{Gemm, Kernel};
 use softq::tensor::Matrix;

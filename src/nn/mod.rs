@@ -7,10 +7,10 @@
 //! [`zero_grad`] between steps). Parameters carry their PyTorch names and layouts, so a model
 //! saved with [`safetensors`] loads into the equivalent PyTorch module and back.
 
+pub mod actor_critic;
 pub mod adam;
 pub mod gaussian;
 pub mod lstm;
-pub mod sac;
 pub mod safetensors;
 
 use std::rc::Rc;

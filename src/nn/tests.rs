@@ -5,11 +5,11 @@
 
 use std::collections::BTreeMap;
 
+use super::actor_critic::{Actor, Critic, Join};
 use super::adam::{clip_grad_norm, Adam, AdamConfig};
 use super::check::{check_input, check_params, weighted, weighted_grad, weights};
 use super::gaussian::{self, StdParam};
 use super::lstm::Lstm;
-use super::sac::{Actor, Critic, Join};
 use super::*;
 use crate::rng::Stream;
 

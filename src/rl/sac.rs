@@ -24,8 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use super::replay::Replay;
 use crate::error::{IoContext, Result};
+use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
-use crate::nn::sac::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::{flush_tiny, safetensors, zero_grad, Module, Param, TorchLayout};
 use crate::rng::{streams, Stream};
 use crate::tensor::Matrix;

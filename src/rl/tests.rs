@@ -5,7 +5,7 @@ use super::point_mass::{DistanceReward, PointMass};
 use super::replay::Replay;
 use super::sac::{Sac, SacConfig};
 use super::train::{steps_to_threshold, train, TrainConfig};
-use crate::nn::sac::Widths;
+use crate::nn::actor_critic::Widths;
 use crate::nn::Module;
 
 /// Every weight of an agent (actor, critics, targets, temperature) as bits.

@@ -534,7 +534,7 @@ mod tests {
         let robot = Robot::nominal();
         let options = EnvOptions::training(&robot);
         let sac = SacConfig {
-            widths: crate::nn::sac::Widths {
+            widths: crate::nn::actor_critic::Widths {
                 critic_obs: [8, 8],
                 critic_act: 8,
                 critic_head: 4,
