@@ -102,7 +102,7 @@ fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
 fn main() {
     softq::tensor::keep_freed_memory();
     let json = std::env::args().any(|a| a == "--json");
-    softq::tensor::gemm::set_threads(1);
+    softq::tensor::pool::set_threads(1);
     let mut rng = Stream::new(0, "bench-nn");
     let kernel = Kernel::best();
     let peak = fma_peak(kernel);
@@ -193,7 +193,7 @@ fn main() {
 
     let mut nets = Vec::new();
     for (threads, batch) in [(1, 256usize), (1, 4096), (2, 256), (2, 4096)] {
-        softq::tensor::gemm::set_threads(threads);
+        softq::tensor::pool::set_threads(threads);
         let mut init = Stream::new(1, "bench-init");
         let mut critics = [
             Critic::paper(14, 4, &mut init),
@@ -218,7 +218,7 @@ fn main() {
         });
         nets.push((threads, batch, critic_s.median, actor_s.median));
     }
-    softq::tensor::gemm::set_threads(1);
+    softq::tensor::pool::set_threads(1);
 
     if json {
         let shapes: Vec<String> = shapes

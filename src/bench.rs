@@ -224,8 +224,8 @@ fn update_times(
     updates: usize,
     threads: usize,
 ) -> (Vec<f64>, f64) {
-    let before = crate::tensor::gemm::threads();
-    crate::tensor::gemm::set_threads(threads);
+    let before = crate::tensor::pool::threads();
+    crate::tensor::pool::set_threads(threads);
     let mut agent = Sac::new(obs_dim, act_dim, config, 0);
     let mut replay = Replay::new(config.replay_capacity, obs_dim, act_dim);
     let mut rng = Stream::new(0, "bench-replay");
@@ -251,7 +251,7 @@ fn update_times(
         ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
     let faults = (minor_faults() - faults) as f64 / updates as f64;
-    crate::tensor::gemm::set_threads(before);
+    crate::tensor::pool::set_threads(before);
     (ms, faults)
 }
 
@@ -296,7 +296,7 @@ impl CostModel {
 /// cores by default), in this run. PyTorch's figures come from `benches/sac_torch.py`, which
 /// runs this command and times the same update in PyTorch beside it.
 pub fn bench_sac(json: bool) -> Result<()> {
-    let mut counts = vec![1, crate::tensor::gemm::threads()];
+    let mut counts = vec![1, crate::tensor::pool::threads()];
     counts.dedup();
     let mut rows = Vec::new();
     for &threads in &counts {
@@ -645,7 +645,7 @@ fn train_row(
 /// thread each, and one job of `jobs` threads, in this run: the two ways to use the cores.
 pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) -> Result<()> {
     let robot = Robot::load(robot_path)?;
-    let before = crate::tensor::gemm::threads();
+    let before = crate::tensor::pool::threads();
     let scratch = std::env::temp_dir().join(format!("softq-bench-train-{}", std::process::id()));
     let mut splits = vec![(1, 1)];
     if jobs > 1 {
@@ -654,7 +654,7 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
     let mut rows = Vec::new();
     for regime in [Regime::Surrogate, Regime::Simulator] {
         for &(n, threads) in &splits {
-            crate::tensor::gemm::set_threads(threads);
+            crate::tensor::pool::set_threads(threads);
             let times: Vec<Result<crate::rl::train::LoopTimes>> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..n)
                     .map(|j| {
@@ -680,7 +680,7 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
         }
     }
     let _ = std::fs::remove_dir_all(&scratch);
-    crate::tensor::gemm::set_threads(before);
+    crate::tensor::pool::set_threads(before);
     let report = TrainBench {
         kernel: crate::tensor::gemm::Kernel::best().name(),
         episodes,

@@ -330,7 +330,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
         if n == 0 {
             return Err(InputError::bare("--threads: expected a whole number >= 1").into());
         }
-        crate::tensor::gemm::set_threads(n);
+        crate::tensor::pool::set_threads(n);
     }
     match &cli.command {
         Command::List => list(cli),

@@ -124,7 +124,7 @@ pub fn execute(
             }),
         };
         let start = Instant::now();
-        let _running = crate::tensor::gemm::Running::start();
+        let _running = crate::tensor::pool::Running::start();
         let ran = node
             .config
             .run(&ctx)

@@ -188,7 +188,7 @@ fn sequences_frame(data: &[Sequence]) -> Frame {
 fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
     // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
     let seed = ctx.seed;
-    let threads = crate::tensor::gemm::threads();
+    let threads = crate::tensor::pool::threads();
     let data = collect_checkpointed(config, ctx, seed, threads)?;
     sequences_frame(&data).write(ctx.out_dir, "table")?;
     let mut seqs = Frame::new();

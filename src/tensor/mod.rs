@@ -3,10 +3,12 @@
 //! `libm`, so results do not depend on the platform's maths library.
 
 pub mod gemm;
+pub mod pool;
 
 use std::mem::MaybeUninit;
 
-use gemm::{threads, Epilogue, Gemm, Kernel};
+use gemm::{Epilogue, Gemm, Kernel};
+use pool::threads;
 
 /// A row-major matrix: `rows` samples (batch) × `cols` features.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,0 +1,202 @@
+use super::*;
+use crate::rng::Stream;
+
+fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
+    (0..n).map(|_| rng.uniform_in(-2.0, 2.0) as f32).collect()
+}
+
+fn same_bits(x: &[f32], y: &[f32]) -> bool {
+    x.len() == y.len() && x.iter().zip(y).all(|(a, b)| a.to_bits() == b.to_bits())
+}
+
+/// Runs `g` with `epi` on every kernel of this machine with 1, 2 and 3 threads, each into
+/// a NaN-filled output, and asserts the bits of `want`.
+fn every_kernel_gives(g: Gemm, (a, b): (&[f32], &[f32]), epi: Epilogue, want: &[f32], what: &str) {
+    for kernel in Kernel::available() {
+        for threads in [1, 2, 3] {
+            let mut c = vec![f32::NAN; g.m * g.n];
+            g.run_threads_with(kernel, threads, a, b, &mut c, epi);
+            assert!(
+                same_bits(&c, want),
+                "{} {what} with {threads} thread(s) differs on {g:?}",
+                kernel.name()
+            );
+        }
+    }
+}
+
+#[test]
+fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products() {
+    let mut rng = Stream::new(11, "test-gemm");
+    let kernels = Kernel::available();
+    eprintln!("kernels here: {:?}", kernels);
+    // Shapes with every kind of remainder (rows vs MR, columns vs vector width and panel),
+    // and some large enough to be split over threads.
+    for (m, k, n) in [
+        (1, 1, 1),
+        (3, 5, 7),
+        (9, 14, 33),
+        (17, 128, 65),
+        (64, 256, 128),
+        (13, 3, 100),
+        (2, 300, 31),
+        (19, 600, 40),
+        (100, 300, 70),
+        (257, 64, 129),
+        // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
+        // remainder of the four-step loop.
+        (520, 262, 256),
+    ] {
+        let a = random(m * k, &mut rng);
+        let b = random(k * n, &mut rng);
+        for g in [Gemm::nn(m, k, n), Gemm::tn(m, k, n), Gemm::nt(m, k, n)] {
+            let mut reference = vec![0.0f32; m * n];
+            g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut reference);
+            every_kernel_gives(g, (&a, &b), Epilogue::NONE, &reference, "");
+        }
+    }
+}
+
+#[test]
+fn the_fused_bias_and_relu_give_the_bits_of_separate_passes() {
+    let mut rng = Stream::new(12, "test-gemm-epilogue");
+    for (m, k, n) in [
+        (1, 1, 1),
+        (9, 14, 33),
+        (17, 300, 65),
+        (100, 300, 70),
+        (257, 64, 129),
+        // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
+        // remainder of the four-step loop.
+        (520, 262, 256),
+    ] {
+        let a = random(m * k, &mut rng);
+        let b = random(k * n, &mut rng);
+        let mut bias = random(n, &mut rng);
+        // A −0 bias (x + −0 keeps x's sign); −0 and NaN inputs to the ReLU are checked below.
+        bias[0] = -0.0;
+        for relu in [false, true] {
+            let g = Gemm::nn(m, k, n);
+            // The unfused layer: product, then x += b, then if x > 0 { x } else { 0 }.
+            let mut want = vec![0.0f32; m * n];
+            g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut want);
+            for row in want.chunks_exact_mut(n) {
+                for (x, b) in row.iter_mut().zip(&bias) {
+                    *x += b;
+                }
+                if relu {
+                    row.iter_mut()
+                        .for_each(|x| *x = if *x > 0.0 { *x } else { 0.0 });
+                }
+            }
+            let epi = Epilogue {
+                bias: Some(&bias),
+                relu,
+                gate: None,
+            };
+            every_kernel_gives(g, (&a, &b), epi, &want, &format!("relu={relu}"));
+        }
+    }
+    // The ReLU of NaN and of −0 is +0, as the scalar rule gives.
+    for &kernel in &Kernel::available() {
+        let a = [f32::NAN, -0.0, 1.0];
+        let b = [1.0f32];
+        let mut c = [9.0f32; 3];
+        let epi = Epilogue {
+            relu: true,
+            ..Epilogue::NONE
+        };
+        Gemm::nn(3, 1, 1).run_threads_with(kernel, 1, &a, &b, &mut c, epi);
+        assert!(same_bits(&c, &[0.0, 0.0, 1.0]), "{} {c:?}", kernel.name());
+    }
+}
+
+#[test]
+fn the_gated_product_gives_the_bits_of_a_relu_backward_after_it() {
+    let mut rng = Stream::new(13, "test-gemm-gate");
+    for (m, k, n) in [
+        (1, 1, 1),
+        (9, 14, 33),
+        (100, 300, 70),
+        (257, 64, 129),
+        (520, 262, 256),
+    ] {
+        let a = random(m * k, &mut rng);
+        let b = random(k * n, &mut rng);
+        // The ReLU's inputs: positive, negative, ±0 and NaN.
+        let mut gate = random(m * n, &mut rng);
+        for (i, g) in gate.iter_mut().enumerate() {
+            match i % 7 {
+                1 => *g = 0.0,
+                2 => *g = -0.0,
+                3 => *g = f32::NAN,
+                _ => {}
+            }
+        }
+        for g in [Gemm::nn(m, k, n), Gemm::nt(m, k, n)] {
+            // The unfused backward: the product, then if v > 0 { d } else { 0 }.
+            let mut want = vec![0.0f32; m * n];
+            g.run_threads(Kernel::SoftFma, 1, &a, &b, &mut want);
+            for (d, &v) in want.iter_mut().zip(&gate) {
+                *d = if v > 0.0 { *d } else { 0.0 };
+            }
+            let epi = Epilogue {
+                gate: Some(&gate),
+                ..Epilogue::NONE
+            };
+            every_kernel_gives(g, (&a, &b), epi, &want, "gated");
+        }
+    }
+}
+
+#[test]
+fn large_products_are_split_and_small_ones_are_not() {
+    assert_eq!(Gemm::nn(4096, 128, 128).parts(2), 2);
+    assert_eq!(Gemm::nn(4096, 128, 128).parts(3), 3);
+    assert_eq!(Gemm::nn(4096, 128, 128).parts(1), 1);
+    assert_eq!(Gemm::nn(1, 128, 128).parts(2), 1);
+    assert_eq!(Gemm::nn(256, 14, 4).parts(2), 1);
+}
+
+#[test]
+fn products_match_a_hand_computation() {
+    // A = [[1, 2], [3, 4]], B = [[5, 6], [7, 8]]:
+    // AB = [[19, 22], [43, 50]], AᵀB = [[26, 30], [38, 44]], ABᵀ = [[17, 23], [39, 53]].
+    let a = [1.0, 2.0, 3.0, 4.0];
+    let b = [5.0, 6.0, 7.0, 8.0];
+    for (g, want) in [
+        (Gemm::nn(2, 2, 2), [19.0, 22.0, 43.0, 50.0]),
+        (Gemm::tn(2, 2, 2), [26.0, 30.0, 38.0, 44.0]),
+        (Gemm::nt(2, 2, 2), [17.0, 23.0, 39.0, 53.0]),
+    ] {
+        for kernel in Kernel::available() {
+            let mut c = [0.0f32; 4];
+            g.run_with(kernel, &a, &b, &mut c);
+            assert_eq!(c, want, "{}", kernel.name());
+        }
+    }
+}
+
+#[test]
+fn every_step_is_one_fused_multiply_add_in_k_order() {
+    // 1e8 + 1 − 1e8 in k order gives 0 (1e8 + 1 rounds to 1e8); a reordered sum gives 1.
+    let a = [1.0e8f32, 1.0, -1.0e8];
+    let b = [1.0f32, 1.0, 1.0];
+    for kernel in Kernel::available() {
+        let mut c = [9.0f32];
+        Gemm::nn(1, 3, 1).run_with(kernel, &a, &b, &mut c);
+        assert_eq!(c[0], 0.0, "{}", kernel.name());
+    }
+    // A product only a fused step keeps exact: x = 1 + 2⁻¹², x² = 1 + 2⁻¹¹ + 2⁻²⁴, which
+    // rounds to 1 + 2⁻¹¹ in f32. The first step rounds x·x; the second,
+    // fma(−(1 + 2⁻¹¹), 1, x·x rounded), is exact: 0. The other order (the unrounded x²
+    // inside an fma) shows that the step is fused: fma(x, x, −(1 + 2⁻¹¹)) = 2⁻²⁴.
+    let x = 1.0f32 + 2f32.powi(-12);
+    let a = [-(1.0 + 2f32.powi(-11)), x];
+    let b = [1.0, x];
+    for kernel in Kernel::available() {
+        let mut c = [9.0f32];
+        Gemm::nn(1, 2, 1).run_with(kernel, &a, &b, &mut c);
+        assert_eq!(c[0], 2f32.powi(-24), "{}", kernel.name());
+    }
+}

@@ -1,0 +1,410 @@
+//! SIMD kernels. Each is the same generic register-tiled loop over a vector type; the
+//! `#[target_feature]` entry points compile it with that instruction set.
+//!
+//! Memory safety rests on facts established by the caller, [`Gemm::run_into`]: the CPU
+//! has the instruction set, and [`Gemm::check`] passed for (a, b, c), so every
+//! `a[i·rs_a + k·cs_a]` (i < m, k < k) and `b[k·rs_b + j·cs_b]` (j < n) is in bounds and
+//! C is m·n f32 at a raw pointer (possibly uninitialised: the first k block writes each
+//! element before a later block reads it); an epilogue's bias has n values and its gate
+//! m·n (asserted there). Each unsafe block below says which offsets it touches.
+#![deny(unsafe_op_in_unsafe_fn)]
+
+use std::arch::x86_64::*;
+
+use super::{pack_b, Epilogue, Gemm, KC, PACKED};
+
+/// The operations a kernel needs.
+///
+/// # Safety
+/// Every method requires the CPU to support the vector's instruction set. `load` reads and
+/// `store` writes `LANES` consecutive f32 at `p`, which must be valid for that (no
+/// alignment needed).
+trait Vector: Copy {
+    const LANES: usize;
+    unsafe fn zero() -> Self;
+    unsafe fn splat(x: f32) -> Self;
+    unsafe fn load(p: *const f32) -> Self;
+    unsafe fn store(self, p: *mut f32);
+    /// `self·b + c`, rounded once per lane (IEEE fusedMultiplyAdd).
+    unsafe fn fma(self, b: Self, c: Self) -> Self;
+    /// `self + b` per lane (IEEE addition).
+    unsafe fn add(self, b: Self) -> Self;
+    /// `self` where `self > 0`, else +0 (NaN and −0 too): `max(self, 0)` with the
+    /// instruction's rule that the second operand wins unless the first is greater.
+    unsafe fn relu(self) -> Self;
+    /// `self` where `gate > 0`, else +0 (a NaN gate too).
+    unsafe fn gated(self, gate: Self) -> Self;
+}
+
+#[derive(Clone, Copy)]
+struct V8(__m256);
+#[derive(Clone, Copy)]
+struct V16(__m512);
+
+impl Vector for V8 {
+    const LANES: usize = 8;
+    #[inline(always)]
+    unsafe fn zero() -> Self {
+        // SAFETY: the caller upholds the trait's contract (instruction set).
+        unsafe { V8(_mm256_setzero_ps()) }
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self {
+        // SAFETY: as for `zero`.
+        unsafe { V8(_mm256_set1_ps(x)) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self {
+        // SAFETY: the caller vouches for 8 readable f32 at `p` and the instruction set.
+        unsafe { V8(_mm256_loadu_ps(p)) }
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32) {
+        // SAFETY: the caller vouches for 8 writable f32 at `p` and the instruction set.
+        unsafe { _mm256_storeu_ps(p, self.0) }
+    }
+    #[inline(always)]
+    unsafe fn fma(self, b: Self, c: Self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX2 and FMA).
+        unsafe { V8(_mm256_fmadd_ps(self.0, b.0, c.0)) }
+    }
+    #[inline(always)]
+    unsafe fn add(self, b: Self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX2).
+        unsafe { V8(_mm256_add_ps(self.0, b.0)) }
+    }
+    #[inline(always)]
+    unsafe fn relu(self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX2).
+        unsafe { V8(_mm256_max_ps(self.0, _mm256_setzero_ps())) }
+    }
+    #[inline(always)]
+    unsafe fn gated(self, gate: Self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX2). The ordered, quiet
+        // comparison is all ones where gate > 0 (false for NaN); the AND keeps those lanes
+        // and leaves +0 in the others.
+        unsafe {
+            let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(gate.0, _mm256_setzero_ps());
+            V8(_mm256_and_ps(self.0, keep))
+        }
+    }
+}
+
+impl Vector for V16 {
+    const LANES: usize = 16;
+    #[inline(always)]
+    unsafe fn zero() -> Self {
+        // SAFETY: the caller upholds the trait's contract (instruction set).
+        unsafe { V16(_mm512_setzero_ps()) }
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self {
+        // SAFETY: as for `zero`.
+        unsafe { V16(_mm512_set1_ps(x)) }
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self {
+        // SAFETY: the caller vouches for 16 readable f32 at `p` and the instruction set.
+        unsafe { V16(_mm512_loadu_ps(p)) }
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32) {
+        // SAFETY: the caller vouches for 16 writable f32 at `p` and the instruction set.
+        unsafe { _mm512_storeu_ps(p, self.0) }
+    }
+    #[inline(always)]
+    unsafe fn fma(self, b: Self, c: Self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX-512F).
+        unsafe { V16(_mm512_fmadd_ps(self.0, b.0, c.0)) }
+    }
+    #[inline(always)]
+    unsafe fn add(self, b: Self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX-512F).
+        unsafe { V16(_mm512_add_ps(self.0, b.0)) }
+    }
+    #[inline(always)]
+    unsafe fn relu(self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX-512F).
+        unsafe { V16(_mm512_max_ps(self.0, _mm512_setzero_ps())) }
+    }
+    #[inline(always)]
+    unsafe fn gated(self, gate: Self) -> Self {
+        // SAFETY: the caller upholds the trait's contract (AVX-512F). The mask has the
+        // lanes where gate > 0 (ordered, quiet: false for NaN); the others become +0.
+        unsafe {
+            let keep = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(gate.0, _mm512_setzero_ps());
+            V16(_mm512_maskz_mov_ps(keep, self.0))
+        }
+    }
+}
+
+/// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over one k block of `kc` steps,
+/// its accumulators in registers: started at zero for the first block (`first`), else at
+/// the partial sums in C. `FULL` tiles (rows = MR, cols = NV·LANES) have constant loop
+/// bounds, so the accumulators stay in registers, and load and store C directly.
+///
+/// A's element (r, kk) of the block is at `ap + kk·ka + r·ra`; with `UNIT_RA` (a packed
+/// micro-panel, or a transposed operand read in place) ra is 1 and the MR values of one kk
+/// sit side by side, read from one pointer at constant offsets. B's row kk of the panel is
+/// at `bp + kk·ldb`.
+///
+/// # Safety
+/// The CPU supports `V`'s instruction set; rows i0..i0 + rows and columns j0..j0 + cols
+/// are inside C (n columns; cols ≤ NV·LANES ≤ 64), with cols = NV·LANES when `FULL`;
+/// `ap + kk·ka + r·ra` is readable for kk < kc, r < rows; `bp` is valid for reading
+/// `(kc − 1)·ldb + NV·LANES` f32. On the last k block the epilogue is applied before the
+/// store; its bias, if any, has n values, its gate m·n.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile<
+    V: Vector,
+    const MR: usize,
+    const NV: usize,
+    const FULL: bool,
+    const UNIT_RA: bool,
+    const UNROLL: bool,
+>(
+    n: usize,
+    (ap, ka, ra): (*const f32, usize, usize),
+    (bp, ldb): (*const f32, usize),
+    (i0, rows): (usize, usize),
+    (j0, cols): (usize, usize),
+    kc: usize,
+    first: bool,
+    epi: Option<&Epilogue>,
+    cp: *mut f32,
+) {
+    // SAFETY: C offsets (i0 + r)·n + j0 + v·LANES with r < rows and v·LANES < cols stay
+    // inside the tile, which is inside C (and the gate, laid out as C); A and B reads are
+    // at the offsets the caller vouches for. Partial tiles go through the 64-float `buf`
+    // and padded copies, never past `cols` elements of a C, bias or gate row.
+    unsafe {
+        let rows = if FULL { MR } else { rows };
+        let ra = if UNIT_RA { 1 } else { ra };
+        let mut buf = [0.0f32; 64];
+        let mut acc = [[V::zero(); NV]; MR];
+        if !first {
+            for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                let at = cp.add((i0 + r) * n + j0);
+                if FULL {
+                    for (v, x) in row.iter_mut().enumerate() {
+                        *x = V::load(at.add(v * V::LANES));
+                    }
+                } else {
+                    buf[..cols].copy_from_slice(std::slice::from_raw_parts(at, cols));
+                    for (v, x) in row.iter_mut().enumerate() {
+                        *x = V::load(buf.as_ptr().add(v * V::LANES));
+                    }
+                }
+            }
+        }
+        let mut pa = ap;
+        let mut pb = bp;
+        // Full tiles step k four at a time: the same fused multiply-adds in the same k
+        // order, with a quarter of the pointer arithmetic.
+        let unrolled = if FULL && UNROLL { kc / 4 * 4 } else { 0 };
+        for _ in 0..unrolled / 4 {
+            for u in 0..4 {
+                let mut bv = [V::zero(); NV];
+                for (v, b) in bv.iter_mut().enumerate() {
+                    *b = V::load(pb.add(u * ldb + v * V::LANES));
+                }
+                for (r, row) in acc.iter_mut().enumerate() {
+                    let av = V::splat(*pa.add(u * ka + r * ra));
+                    for v in 0..NV {
+                        row[v] = av.fma(bv[v], row[v]);
+                    }
+                }
+            }
+            pa = pa.add(4 * ka);
+            pb = pb.add(4 * ldb);
+        }
+        for _ in unrolled..kc {
+            let mut bv = [V::zero(); NV];
+            for (v, b) in bv.iter_mut().enumerate() {
+                *b = V::load(pb.add(v * V::LANES));
+            }
+            for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                let av = V::splat(*pa.add(r * ra));
+                for v in 0..NV {
+                    row[v] = av.fma(bv[v], row[v]);
+                }
+            }
+            pa = pa.add(ka);
+            pb = pb.add(ldb);
+        }
+        if let Some(epi) = epi {
+            if let Some(bias) = epi.bias {
+                // Bias values j0.. of this tile: read in place for a full tile (j0 + cols
+                // ≤ n), else through a zero-padded copy of its `cols` values.
+                let mut padded = [0.0f32; 64];
+                let bp = if FULL {
+                    bias.as_ptr().add(j0)
+                } else {
+                    padded[..cols].copy_from_slice(&bias[j0..j0 + cols]);
+                    padded.as_ptr()
+                };
+                let mut bv = [V::zero(); NV];
+                for (v, b) in bv.iter_mut().enumerate() {
+                    *b = V::load(bp.add(v * V::LANES));
+                }
+                for row in acc.iter_mut().take(rows) {
+                    for v in 0..NV {
+                        row[v] = row[v].add(bv[v]);
+                    }
+                }
+            }
+            if epi.relu {
+                for row in acc.iter_mut().take(rows) {
+                    for x in row.iter_mut() {
+                        *x = x.relu();
+                    }
+                }
+            }
+            if let Some(gate) = epi.gate {
+                // The gate's tile, as C's: in place when full, else a padded copy of
+                // each row's `cols` values.
+                let mut padded = [0.0f32; 64];
+                for (r, row) in acc.iter_mut().enumerate().take(rows) {
+                    let at = (i0 + r) * n + j0;
+                    let gp = if FULL {
+                        gate.as_ptr().add(at)
+                    } else {
+                        padded[..cols].copy_from_slice(&gate[at..at + cols]);
+                        padded.as_ptr()
+                    };
+                    for (v, x) in row.iter_mut().enumerate() {
+                        *x = x.gated(V::load(gp.add(v * V::LANES)));
+                    }
+                }
+            }
+        }
+        for (r, row) in acc.iter().enumerate().take(rows) {
+            let at = cp.add((i0 + r) * n + j0);
+            if FULL {
+                for (v, x) in row.iter().enumerate() {
+                    x.store(at.add(v * V::LANES));
+                }
+            } else {
+                for (v, x) in row.iter().enumerate() {
+                    x.store(buf.as_mut_ptr().add(v * V::LANES));
+                }
+                std::ptr::copy_nonoverlapping(buf.as_ptr(), at, cols);
+            }
+        }
+    }
+}
+
+/// The whole product (k ≥ 1) in k blocks of `kc`, tile by tile. B is read in place where
+/// its columns are contiguous, unless `pack_all` (then every panel is packed, which keeps
+/// a panel whose rows are a multiple of 1 KB apart from mapping onto a few L1 sets).
+///
+/// # Safety
+/// The CPU supports `V`'s instruction set, [`Gemm::check`] passed for (a, b) and `c`
+/// points to m·n writable f32, which need not be initialised: the first k block writes
+/// every element before a later one reads it.
+#[inline(always)]
+unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
+    g: &Gemm,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    epi: Epilogue,
+    (kc_max, pack_all): (usize, bool),
+) {
+    let nr = NV * V::LANES;
+    debug_assert!(nr <= 64);
+    let panels = g.n.div_ceil(nr);
+    // With unit column stride, full panels are read from B in place (row stride rs_b);
+    // only the last, partial panel is packed. Otherwise every panel is packed.
+    let direct = g.cs_b == 1 && !pack_all;
+    let full = if direct { g.n / nr } else { 0 };
+    // The thread's packing buffer, taken out for the product and put back after (no
+    // closure: the tiles must inline into this target-feature function).
+    let mut packed = PACKED.take();
+    let mut k0 = 0;
+    while k0 < g.k {
+        let kc = kc_max.min(g.k - k0);
+        let last = (k0 + kc == g.k && !epi.is_none()).then_some(&epi);
+        pack_b(g, b, nr, k0, kc, full, &mut packed);
+        let mut i0 = 0;
+        while i0 < g.m {
+            let rows = MR.min(g.m - i0);
+            // A's rows i0.. from column k0 on: element (r, kk) at r·rs_a + kk·cs_a.
+            let apanel = (
+                a.as_ptr().wrapping_add(i0 * g.rs_a + k0 * g.cs_a),
+                g.cs_a,
+                g.rs_a,
+            );
+            for p in 0..panels {
+                let cols = nr.min(g.n - p * nr);
+                let src = if p < full {
+                    (b.as_ptr().wrapping_add(k0 * g.rs_b + p * nr), g.rs_b)
+                } else {
+                    (packed.as_ptr().wrapping_add((p - full) * kc * nr), nr)
+                };
+                let (ri, cj) = ((i0, rows), (p * nr, cols));
+                let f = k0 == 0;
+                // SAFETY: rows = min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
+                // tile inside C; A's elements (i0 + r, k0 + kk), r < rows, kk < kc, are
+                // inside A by `check` (k0 + kc ≤ k); `src` is a panel as described above;
+                // the caller's instruction-set guarantee carries over.
+                unsafe {
+                    match (rows == MR && cols == nr, apanel.2 == 1) {
+                        (true, true) => tile::<V, MR, NV, true, true, UNROLL>(
+                            g.n, apanel, src, ri, cj, kc, f, last, c,
+                        ),
+                        (false, true) => tile::<V, MR, NV, false, true, UNROLL>(
+                            g.n, apanel, src, ri, cj, kc, f, last, c,
+                        ),
+                        (true, false) => tile::<V, MR, NV, true, false, UNROLL>(
+                            g.n, apanel, src, ri, cj, kc, f, last, c,
+                        ),
+                        (false, false) => tile::<V, MR, NV, false, false, UNROLL>(
+                            g.n, apanel, src, ri, cj, kc, f, last, c,
+                        ),
+                    }
+                }
+            }
+            i0 += MR;
+        }
+        k0 += kc;
+    }
+    PACKED.set(packed);
+}
+
+/// The product with AVX2 vectors and FMA3: 6 × 16 tiles.
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA, and (a, b, c) are as [`run`] requires.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
+    // SAFETY: forwarded from this function's contract.
+    unsafe { run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, false)) }
+}
+
+/// The product with AVX-512F vectors. The tile shape depends on the product (measured
+/// with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a transposed left
+/// operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128; a short sum
+/// (k < 32, the first layers) 8 × 32, whose accumulators are loaded and stored less
+/// often per row; otherwise 12 × 32 (24 accumulators, 14 loads per 24 fused
+/// multiply-adds), B packed when its rows alias in L1.
+///
+/// # Safety
+/// The CPU supports AVX-512F, and (a, b, c) are as [`run`] requires.
+#[target_feature(enable = "avx512f")]
+pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
+    // SAFETY: forwarded from this function's contract.
+    unsafe {
+        if g.rs_a == 1 {
+            run::<V16, 6, 4, true>(g, a, b, c, epi, (128, false))
+        } else if g.k < 32 {
+            run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false))
+        } else {
+            // Rows of B 1 KB apart (or a multiple) fall into 4 of the 64 L1 sets; with
+            // enough rows of A to use each packed panel, packing pays.
+            let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(256) && g.m >= 512;
+            run::<V16, 12, 2, true>(g, a, b, c, epi, (KC, aliases))
+        }
+    }
+}

@@ -1,0 +1,85 @@
+//! The worker threads of the products: one process-wide pool shared by every stage that runs
+//! at once, and the thread count each product uses (set with `--threads`, or the cores shared
+//! among the stages running). Threads split a product's output elements, never one element's
+//! sum, so no result depends on any of this.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::OnceLock;
+
+use rayon::prelude::*;
+
+static THREADS: AtomicUsize = AtomicUsize::new(0);
+
+/// Sets the number of threads products (and large element-wise maps) use, for the whole
+/// process. 0 (the default) means the cores shared among the stages running (see
+/// [`threads`]). Results do not depend on it.
+pub fn set_threads(n: usize) {
+    THREADS.store(n, Ordering::Relaxed);
+}
+
+/// Stages running now (kept by the runner); without an explicit thread count each gets its
+/// share of the cores.
+static RUNNING: AtomicUsize = AtomicUsize::new(0);
+
+/// Marks a stage as running until the guard drops.
+pub struct Running(());
+
+impl Running {
+    pub fn start() -> Running {
+        RUNNING.fetch_add(1, Ordering::Relaxed);
+        Running(())
+    }
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        RUNNING.fetch_sub(1, Ordering::Relaxed);
+    }
+}
+
+/// The thread count in effect: the one set, or else the cores divided among the stages
+/// running now (at least 1). Two stages feeding one 2-thread pool with SAC-sized products
+/// spent a quarter of their time in the kernel waking workers (6–15 updates/s each); with a
+/// thread each, 60–90. Results do not depend on it.
+pub fn threads() -> usize {
+    match THREADS.load(Ordering::Relaxed) {
+        0 => (cores() / RUNNING.load(Ordering::Relaxed).max(1)).max(1),
+        n => n,
+    }
+}
+
+/// The machine's cores, read once (`available_parallelism` reads cgroup files each call).
+fn cores() -> usize {
+    static CORES: OnceLock<usize> = OnceLock::new();
+    *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+/// The shared worker pool (as many workers as cores, or more if more threads were asked for).
+fn pool() -> &'static rayon::ThreadPool {
+    static POOL: OnceLock<rayon::ThreadPool> = OnceLock::new();
+    POOL.get_or_init(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads().max(cores()))
+            .thread_name(|i| format!("softq-gemm-{i}"))
+            .build()
+            .expect("a thread pool")
+    })
+}
+
+/// Runs `f` on `parts` disjoint chunks of `out` (each `chunk` elements long, the last
+/// shorter), in the pool when `parts > 1`. Which thread runs a chunk never changes its bits:
+/// the chunks do not share any output element.
+pub fn for_chunks<T: Send, F>(out: &mut [T], chunk: usize, parts: usize, f: F)
+where
+    F: Fn(usize, &mut [T]) + Sync,
+{
+    if parts <= 1 || out.len() <= chunk {
+        f(0, out);
+        return;
+    }
+    pool().install(|| {
+        out.par_chunks_mut(chunk)
+            .enumerate()
+            .for_each(|(i, c)| f(i, c));
+    });
+}
