@@ -559,23 +559,7 @@ fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     let experiments = load_all(&[file.to_path_buf()], &spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
-    let mut wave: std::collections::BTreeMap<&str, usize> = std::collections::BTreeMap::new();
-    let mut waves: Vec<Vec<&crate::plan::Node>> = Vec::new();
-    for node in plan.nodes.iter().filter(|n| !store.has(n)) {
-        // Nodes come in dependency order: every input's wave is known.
-        let w = node
-            .inputs
-            .iter()
-            .filter_map(|(_, h)| wave.get(h.as_str()))
-            .map(|w| w + 1)
-            .max()
-            .unwrap_or(0);
-        wave.insert(&node.hash, w);
-        if waves.len() <= w {
-            waves.resize(w + 1, Vec::new());
-        }
-        waves[w].push(node);
-    }
+    let waves = plan.waves(|n| !store.has(n));
     let quote = |s: &str| format!("'{}'", s.replace('\'', "'\\''"));
     let mut args = vec![
         "--results".to_string(),
@@ -603,7 +587,7 @@ fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
          set -euo pipefail\nSOFTQ=${{SOFTQ:-softq}}\nCPUS=${{CPUS:-2}}\nSBATCH_ARGS=${{SBATCH_ARGS:-}}\nLOGS=${{LOGS:-.}}\nprev=\"\"",
         file.display(),
         spec.profile,
-        wave.len(),
+        waves.iter().map(Vec::len).sum::<usize>(),
         waves.len()
     )
     .expect("string");

@@ -72,6 +72,32 @@ pub struct Plan {
     pub experiments: Vec<ExperimentPlan>,
 }
 
+impl Plan {
+    /// The nodes `pending` selects, grouped into dependency waves: a node's wave is one more
+    /// than the latest wave among its pending inputs (0 when it has none), so every wave
+    /// depends only on earlier ones (what a cluster submits as one job array per wave).
+    pub fn waves(&self, pending: impl Fn(&Node) -> bool) -> Vec<Vec<&Node>> {
+        let mut wave: BTreeMap<&str, usize> = BTreeMap::new();
+        let mut waves: Vec<Vec<&Node>> = Vec::new();
+        for node in self.nodes.iter().filter(|n| pending(n)) {
+            // Nodes come in dependency order: every pending input's wave is known.
+            let w = node
+                .inputs
+                .iter()
+                .filter_map(|(_, h)| wave.get(h.as_str()))
+                .map(|w| w + 1)
+                .max()
+                .unwrap_or(0);
+            wave.insert(&node.hash, w);
+            if waves.len() <= w {
+                waves.resize(w + 1, Vec::new());
+            }
+            waves[w].push(node);
+        }
+        waves
+    }
+}
+
 /// The hash preimage of a stage (see the module docs).
 pub fn hash_text(config: &StageConfig, seed: Option<u64>, inputs: &[(String, String)]) -> String {
     let json = serde_json::to_string(config).expect("stage configs serialise");
