@@ -1,0 +1,263 @@
+//! The tables of a report: a stage's own rows, the hyperparameters of the configs that ran,
+//! and summaries over grid points with the paper's values beside ours.
+
+use super::*;
+
+/// A table straight from a stage: one block of rows per grid point.
+pub(super) fn stage_table(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    spec: &crate::spec::TableSpec,
+) -> Result<Frame> {
+    let stage = spec.stage.as_ref().expect("validated: stage or rows");
+    let mut all = Frame::new();
+    let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
+    for f in stage_frame(exp, eplan, plan, store, stage.get_ref(), file)? {
+        all.append(&f);
+    }
+    if let Some(columns) = &spec.columns {
+        let grid: Vec<String> = exp.points[0].label.iter().map(|(k, _)| k.clone()).collect();
+        let mut keep = Frame::new();
+        for name in grid.iter().chain(columns.iter().map(|c| c.get_ref())) {
+            keep.push(name, all.get(name).expect("validated column").clone());
+        }
+        all = keep;
+    }
+    if let Some(paper) = &spec.paper {
+        all = with_paper_row(&all, paper.get_ref());
+    }
+    Ok(all)
+}
+
+/// The resolved configs of `stages` (distinct values over the grid points joined by " / "),
+/// each beside the paper's value; `≠` marks ours where they differ.
+pub(super) fn config_table(
+    exp: &Experiment,
+    stages: &[toml::Spanned<String>],
+    spec: &crate::spec::TableSpec,
+) -> Frame {
+    let rows = spec
+        .hyperparameters
+        .as_deref()
+        .expect("validated: config has rows");
+    let mut frame = Frame::new();
+    frame.push(
+        "parameter",
+        Values::Str(rows.iter().map(|r| r.label.clone()).collect()),
+    );
+    frame.push(
+        "key",
+        Values::Str(rows.iter().map(|r| r.key.get_ref().clone()).collect()),
+    );
+    for (j, stage) in stages.iter().enumerate() {
+        let mut ours = Vec::new();
+        let mut paper = Vec::new();
+        for row in rows {
+            let mut values: Vec<String> = Vec::new();
+            for point in &exp.points {
+                let leaf = point
+                    .config_value(stage.get_ref(), row.key.get_ref())
+                    .map_or("–".to_string(), |v| {
+                        v.to_string().trim_matches('"').to_string()
+                    });
+                if !values.contains(&leaf) {
+                    values.push(leaf);
+                }
+            }
+            let theirs = row.paper.get_ref()[j].clone();
+            let same = theirs.is_empty()
+                || values
+                    .iter()
+                    .all(|v| match (v.parse::<f64>(), theirs.parse::<f64>()) {
+                        (Ok(a), Ok(b)) => a == b,
+                        _ => *v == theirs,
+                    });
+            let mut text = values.join(" / ");
+            if !same {
+                text.push_str(" ≠");
+            }
+            ours.push(text);
+            paper.push(theirs);
+        }
+        frame.push(stage.get_ref(), Values::Str(ours));
+        frame.push(&format!("{} (paper)", stage.get_ref()), Values::Str(paper));
+    }
+    frame
+}
+
+/// A grid point's label without its seed: the stratum its runs are resampled in.
+pub(crate) fn stratum_of(point: &crate::spec::GridPoint) -> String {
+    let parts: Vec<String> = point
+        .label
+        .iter()
+        .filter(|(a, _)| a != "seed")
+        .map(|(a, v)| format!("{a}={v}"))
+        .collect();
+    parts.join(", ")
+}
+
+/// A summary table: per row, every distinct computation of its sources over the grid points,
+/// and per column "[min, max] / mean" and "mean [95 % CI]"; the paper's row below each.
+pub(super) fn summary_table(
+    exp: &Experiment,
+    eplan: &ExperimentPlan,
+    plan: &Plan,
+    store: &Store,
+    spec: &crate::spec::TableSpec,
+    rows: &[crate::spec::SummaryRow],
+) -> Result<(Frame, Option<Frame>)> {
+    let columns: Vec<&str> = spec
+        .columns
+        .iter()
+        .flatten()
+        .map(|c| c.get_ref().as_str())
+        .collect();
+    let mut out: Vec<Vec<String>> = Vec::new();
+    // Columns read from a measurement file (`timing_*`: wall clock), split off below.
+    let mut measured: Vec<&str> = Vec::new();
+    for row in rows {
+        let sources = row.sources();
+        // One sample per distinct set of source stages (a stage no grid axis reaches is one
+        // computation, however many points share it).
+        let mut seen: Vec<Vec<&str>> = Vec::new();
+        let mut samples: BTreeMap<&str, Vec<(String, f64)>> = BTreeMap::new();
+        for (point, hashes) in exp.points.iter().zip(&eplan.points) {
+            let key: Vec<&str> = sources
+                .iter()
+                .map(|(stage, _)| hashes[stage.get_ref()].as_str())
+                .collect();
+            if seen.contains(&key) {
+                continue;
+            }
+            let mut joined = Frame::new();
+            for ((_, file), hash) in sources.iter().zip(&key) {
+                let node = plan.node(hash).expect("planned");
+                let name = file.as_ref().map_or("table", |f| f.get_ref().as_str());
+                let f = Frame::read_parquet(&store.dir_of(node).join(format!("{name}.parquet")))?;
+                if crate::artifact::is_measurement(name) {
+                    measured.extend(columns.iter().filter(|c| f.get(c).is_some()));
+                }
+                joined.columns.extend(f.columns);
+            }
+            seen.push(key);
+            let stratum = stratum_of(point);
+            for c in &columns {
+                let v = joined.f64(c).and_then(|v| v.first().copied());
+                samples
+                    .entry(c)
+                    .or_default()
+                    .push((stratum.clone(), v.unwrap_or(f64::NAN)));
+            }
+        }
+        let mut cells = vec![
+            row.label.clone(),
+            "softq".to_string(),
+            seen.len().to_string(),
+        ];
+        for c in &columns {
+            // One stream per row and column: the same numbers get the same interval in
+            // every table. Resampled within each grid cell (seeds of one v_ref together).
+            let mut rng = crate::rng::Stream::new(0, &format!("bootstrap/{}/{c}", row.label));
+            let mut strata: Vec<(String, Vec<f64>)> = Vec::new();
+            for (stratum, x) in samples[c].iter().filter(|(_, x)| x.is_finite()) {
+                match strata.iter_mut().find(|(s, _)| s == stratum) {
+                    Some((_, v)) => v.push(*x),
+                    None => strata.push((stratum.clone(), vec![*x])),
+                }
+            }
+            let strata: Vec<Vec<f64>> = strata.into_iter().map(|(_, v)| v).collect();
+            let v = stats::pooled(&strata);
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            match stats::bootstrap(&strata, stats::mean, stats::RESAMPLES, &mut rng) {
+                Some(e) if v.len() > 1 => {
+                    cells.push(format!("[{}, {}] / {}", sig3(lo), sig3(hi), sig3(e.point)));
+                    cells.push(format!(
+                        "{} [{}, {}]",
+                        sig3(e.point),
+                        sig3(e.lo),
+                        sig3(e.hi)
+                    ));
+                }
+                Some(e) => {
+                    cells.push(sig3(e.point));
+                    cells.push(format!("{} (one run)", sig3(e.point)));
+                }
+                None => cells.extend(["–".to_string(), "–".to_string()]),
+            }
+        }
+        out.push(cells);
+        if !row.paper.is_empty() {
+            let mut cells = vec![row.label.clone(), "paper".to_string(), String::new()];
+            for c in &columns {
+                cells.push(row.paper.get(*c).cloned().unwrap_or_default());
+                cells.push(String::new());
+            }
+            out.push(cells);
+        }
+    }
+    let mut names = vec!["row".to_string(), "source".to_string(), "n".to_string()];
+    for c in &columns {
+        names.push(format!("{c} [min, max] / mean"));
+        names.push(format!("{c} mean [95 % CI]"));
+    }
+    // Columns 0..3 (row, source, n) head both tables; each value column is two columns.
+    let is_measured = |i: usize| i >= 3 && measured.contains(&columns[(i - 3) / 2]);
+    let (mut results, mut timing) = (Frame::new(), Frame::new());
+    for (i, name) in names.iter().enumerate() {
+        let values = Values::Str(out.iter().map(|r| r[i].clone()).collect());
+        if i < 3 {
+            timing.push(name, values.clone());
+        }
+        if is_measured(i) {
+            timing.push(name, values);
+        } else {
+            results.push(name, values);
+        }
+    }
+    Ok((results, (timing.columns.len() > 3).then_some(timing)))
+}
+
+/// Three significant digits: plain notation, scientific below 10⁻⁴ (`1.11e-16`).
+pub(super) fn sig3(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    if x.abs() < 1e-4 {
+        return format!("{x:.2e}");
+    }
+    // libm: the same digits on every machine (the report is compared byte for byte).
+    let digits = (2 - libm::floor(libm::log10(x.abs())) as i32).max(0) as usize;
+    format!("{x:.digits$}")
+}
+
+/// `frame` with a `source` column in front (`softq`) and a last row of the paper's values
+/// (`paper`; NaN where the paper gives none).
+pub(super) fn with_paper_row(
+    frame: &Frame,
+    paper: &std::collections::BTreeMap<String, f64>,
+) -> Frame {
+    let rows = frame.n_rows();
+    let mut out = Frame::new();
+    let mut source = vec!["softq".to_string(); rows];
+    source.push("paper".to_string());
+    out.push("source", Values::Str(source));
+    for (name, values) in &frame.columns {
+        let values = match values {
+            Values::F64(v) => {
+                let mut v = v.clone();
+                v.push(paper.get(name).copied().unwrap_or(f64::NAN));
+                Values::F64(v)
+            }
+            Values::Str(v) => {
+                let mut v = v.clone();
+                v.push(String::new());
+                Values::Str(v)
+            }
+        };
+        out.push(name, values);
+    }
+    out
+}
