@@ -84,7 +84,10 @@ fn quick_gait_diagnosis_probes_and_ablations() {
         checked += 1;
     }
     // The quick profile gives the three MBRL batches one batch: one stage serves them.
-    assert_eq!(checked, 11, "MBRL, post-training ×8, a new agent with its settings, MFRL");
+    assert_eq!(
+        checked, 11,
+        "MBRL, post-training ×8, a new agent with its settings, MFRL"
+    );
     // The transfer stage: the simulator's settled start is the collection's s0, so both
     // closed-loop runs and the one-step predictions start from the same state.
     let transfer = dir.join("results/cache/transfer");

@@ -10,6 +10,7 @@
 
 mod claim;
 mod experiment;
+mod grid;
 mod profile;
 
 pub use claim::{CheckSpec, ClaimSpec, MetricSpec, Stat, Test};
