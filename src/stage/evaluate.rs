@@ -329,7 +329,13 @@ pub(crate) fn action_spread(actions: &[Vec<f64>]) -> f64 {
     let dims = actions[0].len();
     let sd = |i: usize| {
         let mean = actions.iter().map(|a| a[i]).sum::<f64>() / n;
-        libm::sqrt(actions.iter().map(|a| (a[i] - mean) * (a[i] - mean)).sum::<f64>() / n)
+        libm::sqrt(
+            actions
+                .iter()
+                .map(|a| (a[i] - mean) * (a[i] - mean))
+                .sum::<f64>()
+                / n,
+        )
     };
     (0..dims).map(sd).sum::<f64>() / dims as f64
 }
@@ -412,10 +418,16 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
         walk.energy = s.energy;
     };
     record(&env, &env.rest_action(), None);
-    rollout(&mut env, &mut driver.controller, obs, steps, |env, _, action, step| {
-        record(env, action, Some(step));
-        ControlFlow::Continue(())
-    });
+    rollout(
+        &mut env,
+        &mut driver.controller,
+        obs,
+        steps,
+        |env, _, action, step| {
+            record(env, action, Some(step));
+            ControlFlow::Continue(())
+        },
+    );
     let mut trace = Frame::new();
     for (name, values) in names[1].1.iter().zip(cols) {
         trace.push_f64(name, values);

@@ -134,17 +134,23 @@ impl Stage for ProbeConfig {
                 amplitude: amp,
                 rest: rest.clone(),
             };
-            let n = rollout(env.as_mut(), &mut controller, obs, self.steps, |_, i, a, s| {
-                let r = reward.reward(s, a);
-                for (sum, t) in terms.iter_mut().zip(reward.last_terms()) {
-                    *sum += t;
-                }
-                ret += r;
-                speed += s.info.velocity[0];
-                v_x[i] = s.info.velocity[0];
-                r_step[i] = r;
-                ControlFlow::Continue(())
-            });
+            let n = rollout(
+                env.as_mut(),
+                &mut controller,
+                obs,
+                self.steps,
+                |_, i, a, s| {
+                    let r = reward.reward(s, a);
+                    for (sum, t) in terms.iter_mut().zip(reward.last_terms()) {
+                        *sum += t;
+                    }
+                    ret += r;
+                    speed += s.info.velocity[0];
+                    v_x[i] = s.info.velocity[0];
+                    r_step[i] = r;
+                    ControlFlow::Continue(())
+                },
+            );
             let mut row = vec![amp, speed / n as f64, ret, n as f64];
             row.extend(terms);
             rows.push(row);

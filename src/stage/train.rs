@@ -35,8 +35,8 @@ use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig, GAIT_TERMS};
 use crate::rl::sac::{Sac, SacConfig};
 use crate::rl::train::{
-    episodes_to_convergence, plateau, steps_to_threshold, train, Checkpoint, EpisodeRecord, LoopState,
-    LoopTimes, Reward, TrainConfig, TrainError,
+    episodes_to_convergence, plateau, steps_to_threshold, train, Checkpoint, EpisodeRecord,
+    LoopState, LoopTimes, Reward, TrainConfig, TrainError,
 };
 
 use crate::robot::Robot;
@@ -349,7 +349,11 @@ impl TrainStageConfig {
     /// `episodes`: [`EPISODE_COLUMNS`], then `term_<name>` per reward term.
     fn episode_columns(&self) -> Vec<String> {
         let mut c = names(&EPISODE_COLUMNS);
-        c.extend(self.reward_terms().iter().map(|t| format!("{TERM_PREFIX}{t}")));
+        c.extend(
+            self.reward_terms()
+                .iter()
+                .map(|t| format!("{TERM_PREFIX}{t}")),
+        );
         c
     }
 
@@ -394,7 +398,10 @@ impl TrainStageConfig {
 }
 
 /// The environment and its reward.
-pub(crate) fn build(env: &EnvConfig, ctx: &StageContext) -> Result<(Box<dyn Env>, Box<dyn Reward>)> {
+pub(crate) fn build(
+    env: &EnvConfig,
+    ctx: &StageContext,
+) -> Result<(Box<dyn Env>, Box<dyn Reward>)> {
     Ok(match env {
         EnvConfig::PointMass { target } => {
             (Box::new(PointMass::new(*target)), Box::new(DistanceReward))
@@ -741,7 +748,11 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     for (name, v) in EPISODE_COLUMNS.iter().zip(values) {
         episodes.push_f64(name, v);
     }
-    assert_eq!(reward.term_names(), config.reward_terms(), "tables() names the terms");
+    assert_eq!(
+        reward.term_names(),
+        config.reward_terms(),
+        "tables() names the terms"
+    );
     for (i, name) in config.reward_terms().iter().enumerate() {
         episodes.push_f64(&format!("{TERM_PREFIX}{name}"), col(&|r| r.terms[i]));
     }

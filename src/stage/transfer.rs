@@ -205,7 +205,12 @@ impl Stage for TransferConfig {
         one_step_rows.extend(one_step);
         let mut trace = Frame::new();
         let mut columns = names[1].1.iter();
-        let mut next = || columns.next().expect("tables() names every column").as_str();
+        let mut next = || {
+            columns
+                .next()
+                .expect("tables() names every column")
+                .as_str()
+        };
         trace.push_f64(next(), (0..rows).map(|k| k as f64 * ts).collect());
         for states in [&sim_states, &sur_states, &open_states, &one_step_rows] {
             for c in 0..STATE_NAMES.len() {
@@ -240,11 +245,17 @@ fn closed_loop(
 ) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
     let mut states = vec![env.reset(0)];
     let mut actions: Vec<Vec<f64>> = Vec::new();
-    rollout(env, controller, states[0].clone(), steps, |_, _, action, step| {
-        actions.push(action.to_vec());
-        states.push(step.obs.clone());
-        ControlFlow::Continue(())
-    });
+    rollout(
+        env,
+        controller,
+        states[0].clone(),
+        steps,
+        |_, _, action, step| {
+            actions.push(action.to_vec());
+            states.push(step.obs.clone());
+            ControlFlow::Continue(())
+        },
+    );
     (states, actions)
 }
 

@@ -19,7 +19,6 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::evaluate::{controller_inputs, Controller, Driver};
-use crate::rl::controller::Controller as RlController;
 use super::{names, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
@@ -28,6 +27,7 @@ use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
 use crate::real::kalman::KalmanConfig;
 use crate::real::{Estimate, Estimator, SensorSuite, Truth};
+use crate::rl::controller::Controller as RlController;
 use crate::robot::{Deviations, Robot};
 use crate::sim::{observation, EnvOptions, SoftqEnv};
 
