@@ -16,6 +16,8 @@
 //! by more than 0.05 m/s). The simulator runs at the RL training gains, as the MBRL agent's
 //! evaluation and post-training do [S], or with `gains = "collection"` at the gains the
 //! surrogate's data were collected with, which separates the gains' mismatch from the model's.
+//! Both runs observe analog foot forces without noise (the surrogate's observations), also
+//! for an agent trained with binary contacts.
 
 use std::ops::ControlFlow;
 
