@@ -192,6 +192,17 @@ fn a_locked_results_folder_is_refused() {
     );
     assert!(!dir.join("figures").exists());
     drop(lock);
+    // A flock belongs to the open file description: a child that another test thread forks
+    // while the lock is held keeps a copy of it until its exec closes it, which under load can
+    // outlast the drop above. Wait (up to 5 s) until the lock is really free.
+    let probe = File::open(dir.join("results/.lock")).unwrap();
+    for _ in 0..100 {
+        if probe.try_lock().is_ok() {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    drop(probe);
     expert_run(&dir);
 }
 
