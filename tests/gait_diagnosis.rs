@@ -7,6 +7,23 @@ mod common;
 
 use common::{csv_column as column, scratch, softq, stderr};
 
+/// Every row of the table at `path`: the `term_*` columns (eq. 12's terms) add up to `return`.
+fn terms_add_up(path: &std::path::Path) {
+    let ret = column(path, "return");
+    let terms: Vec<Vec<f64>> = ["alive", "speed", "jerk", "band", "ma16", "lateral"]
+        .iter()
+        .map(|t| column(path, &format!("term_{t}")))
+        .collect();
+    for (row, r) in ret.iter().enumerate() {
+        let sum: f64 = terms.iter().map(|t| t[row]).sum();
+        assert!(
+            (sum - r).abs() < 1e-9,
+            "{} row {row}: {sum} vs {r}",
+            path.display()
+        );
+    }
+}
+
 #[test]
 fn quick_gait_diagnosis_probes_and_ablations() {
     let dir = scratch("diagnosis_quick");
@@ -21,15 +38,7 @@ fn quick_gait_diagnosis_probes_and_ablations() {
     let results = dir.join("results/gait_diagnosis");
     for probe in ["probe_sim", "probe_sim_pt", "probe_dnn", "probe_lstm"] {
         let path = results.join(format!("{probe}.csv"));
-        let ret = column(&path, "return");
-        let terms: Vec<Vec<f64>> = ["alive", "speed", "jerk", "band", "ma16", "lateral"]
-            .iter()
-            .map(|t| column(&path, &format!("term_{t}")))
-            .collect();
-        for (row, r) in ret.iter().enumerate() {
-            let sum: f64 = terms.iter().map(|t| t[row]).sum();
-            assert!((sum - r).abs() < 1e-9, "{probe} row {row}: {sum} vs {r}");
-        }
+        terms_add_up(&path);
         // The quick profile's amplitudes: the rest action, then the expert.
         assert_eq!(column(&path, "amplitude"), [0.0, 1.0], "{probe}");
     }
@@ -72,15 +81,7 @@ fn quick_gait_diagnosis_probes_and_ablations() {
         .flatten()
     {
         let path = e.path().join("episodes.csv");
-        let ret = column(&path, "return");
-        let terms: Vec<Vec<f64>> = ["alive", "speed", "jerk", "band", "ma16", "lateral"]
-            .iter()
-            .map(|t| column(&path, &format!("term_{t}")))
-            .collect();
-        for (row, r) in ret.iter().enumerate() {
-            let sum: f64 = terms.iter().map(|t| t[row]).sum();
-            assert!((sum - r).abs() < 1e-9, "{}: {sum} vs {r}", path.display());
-        }
+        terms_add_up(&path);
         checked += 1;
     }
     // The quick profile gives the three MBRL batches one batch: one stage serves them.

@@ -35,6 +35,21 @@ pub(crate) fn names(columns: &[&str]) -> Vec<String> {
     columns.iter().map(|c| c.to_string()).collect()
 }
 
+/// A spec's `steps` of control steps for one run of a fixed controller or an agent: 1 to
+/// 100 000, default 100 (5 s at T_s = 0.05 s, the paper's episode [P] Table 2).
+pub(crate) fn episode_steps(
+    steps: Option<Spanned<usize>>,
+    src: &Source,
+) -> Result<usize, InputError> {
+    match steps {
+        Some(s) if !(1..=100_000).contains(s.get_ref()) => {
+            Err(src.error(Some(s.span()), "expected 1 <= steps <= 100000"))
+        }
+        Some(s) => Ok(s.into_inner()),
+        None => Ok(100),
+    }
+}
+
 /// One stage kind. Implemented by the kind's resolved config, whose JSON is hashed.
 pub trait Stage: Debug + Clone + PartialEq + Serialize + Sized {
     /// The name in specs (`kind = "..."`) and in the cache (`results/cache/<kind>/`).

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::train::{build, resolve_env, EnvConfig, RawEnv};
-use super::{names, Resolved, Stage, StageContext, Tables};
+use super::{episode_steps, names, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{InputError, Result};
 use crate::input::Source;
@@ -83,13 +83,7 @@ impl Stage for ProbeConfig {
             Some(a) => a.into_inner(),
             None => DEFAULT_AMPLITUDES.to_vec(),
         };
-        let steps = match raw.steps {
-            Some(s) if !(1..=100_000).contains(s.get_ref()) => {
-                return Err(src.error(Some(s.span()), "expected 1 <= steps <= 100000"))
-            }
-            Some(s) => s.into_inner(),
-            None => 100,
-        };
+        let steps = episode_steps(raw.steps, src)?;
         Ok(Resolved {
             config: ProbeConfig {
                 env,

@@ -27,7 +27,7 @@ use toml::Spanned;
 use super::collect::STATE_NAMES;
 use super::evaluate::Driver;
 use super::train::collection_s0;
-use super::{CollectStageConfig, FitStageConfig, TrainStageConfig};
+use super::{episode_steps, CollectStageConfig, FitStageConfig, TrainStageConfig};
 use super::{InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::env::Env;
@@ -82,13 +82,7 @@ impl Stage for TransferConfig {
     type Raw = Raw;
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
-        let steps = match raw.steps {
-            Some(s) if !(1..=100_000).contains(s.get_ref()) => {
-                return Err(src.error(Some(s.span()), "expected 1 <= steps <= 100000"))
-            }
-            Some(s) => s.into_inner(),
-            None => 100,
-        };
+        let steps = episode_steps(raw.steps, src)?;
         Ok(Resolved {
             config: TransferConfig {
                 steps,
