@@ -124,6 +124,10 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("table_with_rows_and_config", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\"] }}]\ncolumns = [\"t_s\"]\nrows = [{{ label = \"a\", from = [\"nope\"] }}]\n"), "check", vec![]),
         ("table_with_stage_and_rows", with("stage = \"inverse\"", "stage = \"inverse\"\ncolumns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"inverse\"] }]"), "check", vec![]),
         ("summary_unknown_source_file", with("stage = \"inverse\"", "columns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"gait:trace\"] }]"), "check", vec![]),
+        // A key of another kind of table, which that kind would ignore.
+        ("summary_with_a_file", with("stage = \"inverse\"", "file = \"table\"\ncolumns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"inverse\"] }]"), "check", vec![]),
+        ("stage_table_with_hyperparameters", with("stage = \"inverse\"", "stage = \"inverse\"\nhyperparameters = [{ key = \"periods\", label = \"l\", paper = [\"1\"] }]"), "check", vec![]),
+        ("config_table_with_columns", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\"] }}]\ncolumns = [\"t_s\"]\n"), "check", vec![]),
     ];
     let mut lines = Vec::new();
     for (name, text, cmd, extra) in &cases {

@@ -1,13 +1,13 @@
 //! Nothing lost under faults (issue 14): the quick profile of every experiment, killed at many
-//! points — by SIGKILL at seeded random moments and by an abort at seeded random fault points
-//! inside artifact writes and commits — and resumed each time, ends with the digests of an
-//! uninterrupted run and no temporary files left behind.
+//! points — by SIGKILL once a seeded number of stages have been computed and by an abort at
+//! seeded random fault points inside artifact writes and commits — and resumed each time, ends
+//! with the digests of an uninterrupted run and no temporary files left behind.
 
 mod common;
 
+use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 use common::{command, digests, run_spec, scratch};
 
@@ -57,10 +57,9 @@ impl Rng {
 fn killed_anywhere_the_run_resumes_to_the_same_bits() {
     // The uninterrupted run: its digests, its wall time and how many fault points it passes.
     let reference = scratch("faults-reference");
-    let start = Instant::now();
     let out = reproduce(&reference, Some(0)).output().unwrap();
-    let wall = start.elapsed();
     let err = String::from_utf8_lossy(&out.stderr).to_string();
+    let computed = err.lines().filter(|l| l.contains(" computed ")).count();
     assert!(out.status.success(), "{err}");
     let points: usize = err
         .lines()
@@ -70,8 +69,8 @@ fn killed_anywhere_the_run_resumes_to_the_same_bits() {
         .unwrap();
     let want = digests(&reference.join("results"));
     assert!(
-        want.len() >= 10 && points >= 50,
-        "{} stages, {points} points",
+        want.len() >= 10 && points >= 50 && computed >= 10,
+        "{} stages, {points} points, {computed} computed",
         want.len()
     );
 
@@ -89,17 +88,25 @@ fn killed_anywhere_the_run_resumes_to_the_same_bits() {
             }
             out.status.success()
         } else {
+            // SIGKILL once this run has computed the n-th stage, n within the first half of a
+            // full run's stages: an event of the run, not a moment of the clock, so a failing
+            // round replays (up to where the other job stands).
+            let n = 1 + rng.below(computed as u64 / 2) as usize;
             let mut child = reproduce(&dir, None).spawn().unwrap();
-            // Within the first half of a full run's time: most resumed runs have work left.
-            let after = Duration::from_millis(rng.below(wall.as_millis() as u64 / 2 + 1));
-            std::thread::sleep(after);
-            let done = child.try_wait().unwrap().is_some_and(|s| s.success());
-            if !done {
-                child.kill().unwrap(); // SIGKILL
-                kills += 1;
+            let stderr = BufReader::new(child.stderr.take().unwrap());
+            let mut seen = 0;
+            let mut killed = false;
+            for line in stderr.lines() {
+                seen += usize::from(line.unwrap().contains(" computed "));
+                if seen == n {
+                    child.kill().unwrap(); // SIGKILL
+                    killed = true;
+                    break;
+                }
             }
-            child.wait().unwrap();
-            done
+            let status = child.wait().unwrap();
+            kills += usize::from(killed);
+            !killed && status.success()
         };
         if finished {
             // A round ended in a complete run: it must equal the reference; start over.
@@ -170,10 +177,10 @@ fn a_killed_collection_resumes_from_its_blocks() {
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "{err}");
     assert_eq!(digests(&with.join("results")), want);
-    // Each block passes two fault points (its Parquet, its CSV): the third one is inside the
-    // second block, after the first was saved.
+    // Each block passes four fault points (its Parquet, its CSV, its marker, the swap into
+    // place): the sixth is inside the second block, after the first was saved.
     let dir = scratch("collect-killed");
-    let out = run_collect(&dir, "1", Some(3));
+    let out = run_collect(&dir, "1", Some(6));
     assert!(!out.status.success(), "the kill did not happen");
     let out = run_collect(&dir, "1", None);
     let err = String::from_utf8_lossy(&out.stderr).to_string();

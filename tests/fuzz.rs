@@ -1,16 +1,31 @@
 //! Hostile input (issue 14): seeded random mutations of the real specs and robot files, and
 //! hand-made extremes (deep nesting, huge numbers, NaN and inf, a grid of 10^9 points, a batch
 //! of 2^40), through the spec loader. Every case must give a value or an input error: never a
-//! panic, a hang or an allocation failure (which would abort this process).
+//! panic, a hang or an allocation failure (which would abort this process). Mutations of a
+//! computed spec's outputs go on through rendering: a spec that loads renders or fails with a
+//! message.
 //!
-//! `SOFTQ_FUZZ_CASES` (default 400) and `SOFTQ_FUZZ_SEED` (default 0) size and seed a run; the
-//! long run of the closing note used 10 minutes of cases.
+//! `SOFTQ_FUZZ_CASES` (default 400), `SOFTQ_FUZZ_RENDER_CASES` (default 200) and
+//! `SOFTQ_FUZZ_SEED` (default 0) size and seed a run; the long run of the closing note used 10
+//! minutes of cases.
+
+mod common;
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use softq::plan::Plan;
+use softq::report::{self, Paths};
 use softq::rng::Stream;
+use softq::runner::Store;
 use softq::spec::{self, Profile};
+
+fn env_or(name: &str, default: u64) -> u64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
 
 /// Tokens a mutation may insert: the shapes that break parsers and validators.
 const TOKENS: &[&str] = &[
@@ -131,14 +146,8 @@ fn scratch() -> PathBuf {
 
 #[test]
 fn mutated_specs_and_robots_give_errors_never_panics() {
-    let cases: usize = std::env::var("SOFTQ_FUZZ_CASES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(400);
-    let seed: u64 = std::env::var("SOFTQ_FUZZ_SEED")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(0);
+    let cases = env_or("SOFTQ_FUZZ_CASES", 400) as usize;
+    let seed = env_or("SOFTQ_FUZZ_SEED", 0);
     let dir = scratch();
     let specs: Vec<String> = files("experiments", "toml")
         .iter()
@@ -176,6 +185,73 @@ fn mutated_specs_and_robots_give_errors_never_panics() {
     eprintln!(
         "{errors} mutated cases in {:.1} s, seed {seed}",
         start.elapsed().as_secs_f64()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Mutations of the outputs of a computed spec (the quick expert walk's tables, figures and
+/// claims; its stages and profiles kept, so their artifacts are in the store): every one that
+/// loads must render or fail with a message, never panic.
+#[test]
+fn mutated_outputs_that_load_render_or_fail_with_a_message() {
+    let cases = env_or("SOFTQ_FUZZ_RENDER_CASES", 200) as usize;
+    let seed = env_or("SOFTQ_FUZZ_SEED", 0);
+    let dir = scratch().join("render");
+    std::fs::create_dir_all(&dir).unwrap();
+    let paths = Paths {
+        results: dir.join("results"),
+        figures: dir.join("figures"),
+    };
+    let spec_file = "experiments/expert_walk.toml";
+    // `softq` writes into `dir/results` and `dir/figures`, the `paths` above.
+    let out = common::softq(&dir, &["run", spec_file, "--profile", "quick"]);
+    assert!(out.status.success(), "{}", common::stderr(&out));
+    let text = std::fs::read_to_string(spec_file).unwrap();
+    let first = |marks: &[&str]| marks.iter().filter_map(|m| text.find(m)).min().unwrap();
+    let (from, to) = (
+        first(&["\n[[table]]", "\n[[figure]]", "\n[[claim]]"]),
+        first(&["\n[profile."]),
+    );
+    let store = Store::new(&paths.results);
+    let mut rng = Stream::new(seed, "fuzz-render");
+    let (mut rendered, mut refused, mut not_loaded) = (0, 0, 0);
+    for case in 0..cases {
+        let mut spec = text.as_bytes()[..from].to_vec();
+        spec.extend(mutate(&text[from..to], &mut rng));
+        spec.extend(&text.as_bytes()[to..]);
+        let path = dir.join("spec.toml");
+        std::fs::write(&path, &spec).unwrap();
+        let Ok(exp) = spec::load(&path, Profile::Quick, &[]) else {
+            not_loaded += 1;
+            continue;
+        };
+        let outcome = std::panic::catch_unwind(|| {
+            let plan = Plan::build(std::slice::from_ref(&exp));
+            let (part, part_plan, missing) =
+                report::complete_part(&exp, &plan.experiments[0], &plan, &store)
+                    .expect("the stages are those of the computed spec");
+            report::render_experiment(&part, &part_plan, &plan, &store, &paths, &missing)
+                .map(|_| ())
+        });
+        match outcome {
+            Ok(Ok(())) => rendered += 1,
+            Ok(Err(e)) => {
+                assert!(!e.to_string().is_empty(), "case {case}: an empty message");
+                refused += 1;
+            }
+            Err(_) => panic!(
+                "case {case}: rendering panicked on:\n{}",
+                String::from_utf8_lossy(&spec)
+            ),
+        }
+    }
+    eprintln!(
+        "{cases} mutated outputs: {rendered} rendered, {refused} refused with a message, \
+         {not_loaded} refused by the loader; seed {seed}"
+    );
+    assert!(
+        rendered > 0,
+        "no mutation rendered: the test exercised nothing"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

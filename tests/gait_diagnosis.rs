@@ -87,9 +87,9 @@ fn quick_gait_diagnosis_probes_and_ablations() {
     }
     // The quick profile gives the three MBRL batches one batch: one stage serves them.
     assert_eq!(
-        checked, 13,
-        "MBRL, post-training ×8, a new agent with its settings, MFRL, and post-training and \
-         MFRL with the servo travel cap"
+        checked, 15,
+        "MBRL, post-training ×8, a new agent with its settings, MFRL, post-training and MFRL \
+         with the servo travel cap, and post-training and MFRL with the actor every update"
     );
     // The transfer stage: the simulator's settled start is the collection's s0, so both
     // closed-loop runs and the one-step predictions start from the same state.

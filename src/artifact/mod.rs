@@ -129,11 +129,77 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Checkpoint folders of long stages (`cache/<kind>/.ckpt-<hash>`): each save is written to
 /// `<dir>.new`, complete once its marker file (written last) exists, then swapped for `dir`;
 /// a kill between the two steps leaves the complete `.new`, which [`checkpoint::latest`] finds.
+///
+/// Every resumable stage saves through [`checkpoint::save`] and restores through
+/// [`checkpoint::load`]: its files, then a marker TOML of its loop's state written last (a
+/// folder with the marker is complete), random stream positions as decimal text
+/// ([`checkpoint::positions`]). `train` saves its agent, replay and loop every N episodes,
+/// `fit` its model, optimiser and sample order every N epochs, `collect` each block of
+/// finished sequences once.
 pub mod checkpoint {
     use std::fs;
     use std::path::{Path, PathBuf};
 
-    use crate::error::{IoContext, Result};
+    use serde::de::DeserializeOwned;
+    use serde::Serialize;
+
+    use crate::error::{InputError, IoContext, Result};
+
+    /// One save of `dir`: `write` fills an empty staging folder, the marker (`state` as TOML)
+    /// goes in last, then the staged save replaces `dir`.
+    pub fn save<T: Serialize>(
+        dir: &Path,
+        marker: &str,
+        state: &T,
+        write: impl FnOnce(&Path) -> Result<()>,
+    ) -> Result<()> {
+        let new = begin(dir)?;
+        write(&new)?;
+        let text = toml::to_string(state).expect("checkpoint state serialises");
+        super::write_atomic(&new.join(marker), text.as_bytes())?;
+        finish(dir)
+    }
+
+    /// The newest complete save of `dir` (see [`latest`]) and its marker's state; `None`
+    /// when there is none.
+    pub fn load<T: DeserializeOwned>(dir: &Path, marker: &str) -> Result<Option<(PathBuf, T)>> {
+        let Some(dir) = latest(dir, marker) else {
+            return Ok(None);
+        };
+        let path = dir.join(marker);
+        let text = fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+        let state = toml::from_str(&text)
+            .map_err(|e| InputError::at_path(&path, format!("not a checkpoint: {e}")))?;
+        Ok(Some((dir, state)))
+    }
+
+    /// Random stream positions (`u128`) as a checkpoint's TOML keeps them, decimal strings (a
+    /// TOML integer is an `i64`): `#[serde(with = "checkpoint::positions")]`.
+    pub mod positions {
+        use serde::{Deserialize, Deserializer, Serializer};
+
+        pub fn serialize<S: Serializer, const N: usize>(
+            p: &[u128; N],
+            s: S,
+        ) -> Result<S::Ok, S::Error> {
+            s.collect_seq(p.iter().map(|x| x.to_string()))
+        }
+
+        pub fn deserialize<'de, D: Deserializer<'de>, const N: usize>(
+            d: D,
+        ) -> Result<[u128; N], D::Error> {
+            let texts = Vec::<String>::deserialize(d)?;
+            let n = texts.len();
+            let parsed = texts
+                .iter()
+                .map(|t| t.parse::<u128>())
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|_| serde::de::Error::custom("stream position is not a number"))?;
+            parsed.try_into().map_err(|_| {
+                serde::de::Error::custom(format!("expected {N} stream positions, found {n}"))
+            })
+        }
+    }
 
     fn staging(dir: &Path) -> PathBuf {
         dir.with_extension("new")

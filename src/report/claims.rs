@@ -375,6 +375,8 @@ fn group_text(g: &Group, stat: Stat) -> String {
     format!("{what}{} (n = {})", estimate_text(&g.est), g.n)
 }
 
+/// One check decided: the values of `a` (and `b`), their groups with bootstrap intervals, the
+/// test by its family, then the one-run guard.
 fn evaluate_check(
     exp: &Experiment,
     eplan: &ExperimentPlan,
@@ -395,22 +397,11 @@ fn evaluate_check(
         (Some((v, d, seeded)), Some(spec)) => group(v, *d, *seeded, spec.stat, rng),
         _ => None,
     };
-    let part = check.part.clone().unwrap_or_else(|| {
-        match test {
-            Test::Value => "value",
-            Test::Close => "a ≈ b",
-            Test::Greater => "a > b",
-            Test::Less => "a < b",
-            Test::Above => "a > threshold",
-            Test::Below => "a < threshold",
-            Test::Increasing => "rising trend",
-            Test::Decreasing => "falling trend",
-            Test::Flat => "flat trend",
-        }
-        .to_string()
-    });
     let mut result = CheckResult {
-        part,
+        part: check
+            .part
+            .clone()
+            .unwrap_or_else(|| default_part(test).to_string()),
         decides: check.decides,
         test,
         outcome: CheckOutcome::NoData,
@@ -421,140 +412,19 @@ fn evaluate_check(
         trend: Vec::new(),
         ours: "no finite value".to_string(),
     };
-    let decide = |lo_ok: bool, point_ok: bool| {
-        if lo_ok {
-            CheckOutcome::Holds
-        } else if point_ok {
-            CheckOutcome::Inconclusive
-        } else {
-            CheckOutcome::Fails
-        }
-    };
     match test {
         Test::Value | Test::Above | Test::Below => {
-            let Some(a) = &a else { return Ok(result) };
-            let e = a.est;
-            result.outcome = match test {
-                Test::Value => {
-                    let expected = check.expected.expect("validated");
-                    let tol = check.tolerance.unwrap_or_else(|| {
-                        check.rel_tolerance.expect("validated") * expected.abs()
-                    });
-                    let (lo, hi) = (expected - tol, expected + tol);
-                    band_outcome(&e, lo, hi)
-                }
-                Test::Above => {
-                    let t = check.threshold.expect("validated");
-                    decide(e.lo > t, e.point > t)
-                }
-                _ => {
-                    let t = check.threshold.expect("validated");
-                    decide(e.hi < t, e.point < t)
-                }
-            };
-            result.ours = group_text(a, check.a.stat);
+            if let Some(a) = &a {
+                decide_on_one_group(check, a, &mut result);
+            }
         }
         Test::Close | Test::Greater | Test::Less => {
-            let (Some(ga), Some(gb), Some((bv, _, _))) = (&a, &b, &b_values) else {
-                return Ok(result);
-            };
-            let sa = strata(&a_values);
-            let sb = strata(bv);
-            let both_mean = check.a.stat == Stat::Mean
-                && check.b.as_ref().is_some_and(|b| b.stat == Stat::Mean);
-            let d = if both_mean {
-                stats::bootstrap_pair(&sa, &sb, stats::mean_difference, stats::RESAMPLES, rng)
-                    .expect("non-empty")
-            } else {
-                let p = ga.est.point - gb.est.point;
-                Estimate {
-                    point: p,
-                    lo: p,
-                    hi: p,
-                }
-            };
-            if both_mean && ga.n >= 2 && gb.n >= 2 {
-                result.poi = stats::bootstrap_pair(
-                    &sa,
-                    &sb,
-                    stats::probability_of_improvement,
-                    stats::RESAMPLES,
-                    rng,
-                );
+            if let (Some(ga), Some(gb), Some((bv, _, _))) = (&a, &b, &b_values) {
+                decide_between_groups(check, (ga, &a_values), (gb, bv), rng, &mut result);
             }
-            result.outcome = match test {
-                Test::Greater => decide(d.lo > 0.0, d.point > 0.0),
-                Test::Less => decide(d.hi < 0.0, d.point < 0.0),
-                _ => {
-                    let tol = check.tolerance.unwrap_or_else(|| {
-                        check.rel_tolerance.expect("validated") * gb.est.point.abs()
-                    });
-                    band_outcome(&d, -tol, tol)
-                }
-            };
-            let mut ours = format!(
-                "{} vs {}",
-                group_text(ga, check.a.stat),
-                group_text(gb, check.b.as_ref().expect("validated").stat)
-            );
-            if let Some(p) = &result.poi {
-                write!(ours, ", P(a > b) = {}", estimate_text(p)).expect("string");
-            }
-            result.ours = ours;
-            result.diff = Some(d);
         }
         Test::Increasing | Test::Decreasing | Test::Flat => {
-            let mut by_x: BTreeMap<u64, (f64, f64, usize)> = BTreeMap::new();
-            for v in &a_values {
-                let in_range = check.x_range.is_none_or(|[lo, hi]| v.x >= lo && v.x <= hi);
-                if in_range && v.x.is_finite() {
-                    let key = order_key(v.x);
-                    let e = by_x.entry(key).or_insert((v.x, 0.0, 0));
-                    e.1 += v.v;
-                    e.2 += 1;
-                }
-            }
-            result.trend = by_x.values().map(|(x, s, n)| (*x, s / *n as f64)).collect();
-            if result.trend.len() < 2 {
-                return Ok(result);
-            }
-            let tol = check.tolerance.unwrap_or(0.0);
-            let steps: Vec<f64> = result.trend.windows(2).map(|w| w[1].1 - w[0].1).collect();
-            let ys: Vec<f64> = result.trend.iter().map(|t| t.1).collect();
-            let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            let (first, last) = (result.trend[0], *result.trend.last().expect("≥ 2"));
-            let ok = match test {
-                Test::Increasing => steps.iter().all(|s| *s >= -tol),
-                Test::Decreasing => steps.iter().all(|s| *s <= tol),
-                _ => hi - lo <= tol,
-            };
-            result.outcome = if ok {
-                CheckOutcome::Holds
-            } else {
-                CheckOutcome::Fails
-            };
-            result.ours = match test {
-                Test::Flat => format!(
-                    "means {}–{} (band {}) over x = {}–{}",
-                    super::sig3(lo),
-                    super::sig3(hi),
-                    super::sig3(hi - lo),
-                    super::sig3(first.0),
-                    super::sig3(last.0)
-                ),
-                _ => {
-                    let rising = steps.iter().filter(|s| **s > 0.0).count();
-                    format!(
-                        "{} → {} from x = {} to {}, {rising} of {} steps rise",
-                        super::sig3(first.1),
-                        super::sig3(last.1),
-                        super::sig3(first.0),
-                        super::sig3(last.0),
-                        steps.len()
-                    )
-                }
-            };
+            decide_trend(check, &a_values, &mut result)
         }
     }
     // An interval from one run of a seeded stage is a point: nothing to be sure of.
@@ -565,6 +435,167 @@ fn evaluate_check(
         result.outcome = CheckOutcome::OneRun;
     }
     Ok(result)
+}
+
+/// What a check tests, when its spec gives no `part`.
+fn default_part(test: Test) -> &'static str {
+    match test {
+        Test::Value => "value",
+        Test::Close => "a ≈ b",
+        Test::Greater => "a > b",
+        Test::Less => "a < b",
+        Test::Above => "a > threshold",
+        Test::Below => "a < threshold",
+        Test::Increasing => "rising trend",
+        Test::Decreasing => "falling trend",
+        Test::Flat => "flat trend",
+    }
+}
+
+/// An order or threshold test: holds when the whole interval passes, inconclusive when only
+/// the point does, fails otherwise.
+fn decide(interval_ok: bool, point_ok: bool) -> CheckOutcome {
+    if interval_ok {
+        CheckOutcome::Holds
+    } else if point_ok {
+        CheckOutcome::Inconclusive
+    } else {
+        CheckOutcome::Fails
+    }
+}
+
+/// `value`, `above`, `below`: one group against the spec's band or threshold.
+fn decide_on_one_group(check: &CheckSpec, a: &Group, result: &mut CheckResult) {
+    let e = a.est;
+    result.outcome = match *check.test.get_ref() {
+        Test::Value => {
+            let expected = check.expected.expect("validated");
+            let tol = check
+                .tolerance
+                .unwrap_or_else(|| check.rel_tolerance.expect("validated") * expected.abs());
+            band_outcome(&e, expected - tol, expected + tol)
+        }
+        Test::Above => {
+            let t = check.threshold.expect("validated");
+            decide(e.lo > t, e.point > t)
+        }
+        _ => {
+            let t = check.threshold.expect("validated");
+            decide(e.hi < t, e.point < t)
+        }
+    };
+    result.ours = group_text(a, check.a.stat);
+}
+
+/// `close`, `greater`, `less`: the difference a − b (a paired bootstrap of the means when both
+/// are means, else the point difference), and P(a > b) when both have two runs or more.
+fn decide_between_groups(
+    check: &CheckSpec,
+    (ga, a_values): (&Group, &[Value]),
+    (gb, b_values): (&Group, &[Value]),
+    rng: &mut crate::rng::Stream,
+    result: &mut CheckResult,
+) {
+    let sa = strata(a_values);
+    let sb = strata(b_values);
+    let b_stat = check.b.as_ref().expect("validated").stat;
+    let both_mean = check.a.stat == Stat::Mean && b_stat == Stat::Mean;
+    let d = if both_mean {
+        stats::bootstrap_pair(&sa, &sb, stats::mean_difference, stats::RESAMPLES, rng)
+            .expect("non-empty")
+    } else {
+        let p = ga.est.point - gb.est.point;
+        Estimate {
+            point: p,
+            lo: p,
+            hi: p,
+        }
+    };
+    if both_mean && ga.n >= 2 && gb.n >= 2 {
+        result.poi = stats::bootstrap_pair(
+            &sa,
+            &sb,
+            stats::probability_of_improvement,
+            stats::RESAMPLES,
+            rng,
+        );
+    }
+    result.outcome = match *check.test.get_ref() {
+        Test::Greater => decide(d.lo > 0.0, d.point > 0.0),
+        Test::Less => decide(d.hi < 0.0, d.point < 0.0),
+        _ => {
+            let tol = check
+                .tolerance
+                .unwrap_or_else(|| check.rel_tolerance.expect("validated") * gb.est.point.abs());
+            band_outcome(&d, -tol, tol)
+        }
+    };
+    let mut ours = format!(
+        "{} vs {}",
+        group_text(ga, check.a.stat),
+        group_text(gb, b_stat)
+    );
+    if let Some(p) = &result.poi {
+        write!(ours, ", P(a > b) = {}", estimate_text(p)).expect("string");
+    }
+    result.ours = ours;
+    result.diff = Some(d);
+}
+
+/// `increasing`, `decreasing`, `flat`: the mean at each x (within `x_range`), then every step
+/// within the tolerance, or the whole band within it.
+fn decide_trend(check: &CheckSpec, a_values: &[Value], result: &mut CheckResult) {
+    let mut by_x: BTreeMap<u64, (f64, f64, usize)> = BTreeMap::new();
+    for v in a_values {
+        let in_range = check.x_range.is_none_or(|[lo, hi]| v.x >= lo && v.x <= hi);
+        if in_range && v.x.is_finite() {
+            let e = by_x.entry(order_key(v.x)).or_insert((v.x, 0.0, 0));
+            e.1 += v.v;
+            e.2 += 1;
+        }
+    }
+    result.trend = by_x.values().map(|(x, s, n)| (*x, s / *n as f64)).collect();
+    if result.trend.len() < 2 {
+        return;
+    }
+    let test = *check.test.get_ref();
+    let tol = check.tolerance.unwrap_or(0.0);
+    let steps: Vec<f64> = result.trend.windows(2).map(|w| w[1].1 - w[0].1).collect();
+    let ys: Vec<f64> = result.trend.iter().map(|t| t.1).collect();
+    let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let (first, last) = (result.trend[0], *result.trend.last().expect("≥ 2"));
+    let ok = match test {
+        Test::Increasing => steps.iter().all(|s| *s >= -tol),
+        Test::Decreasing => steps.iter().all(|s| *s <= tol),
+        _ => hi - lo <= tol,
+    };
+    result.outcome = if ok {
+        CheckOutcome::Holds
+    } else {
+        CheckOutcome::Fails
+    };
+    result.ours = match test {
+        Test::Flat => format!(
+            "means {}–{} (band {}) over x = {}–{}",
+            super::sig3(lo),
+            super::sig3(hi),
+            super::sig3(hi - lo),
+            super::sig3(first.0),
+            super::sig3(last.0)
+        ),
+        _ => {
+            let rising = steps.iter().filter(|s| **s > 0.0).count();
+            format!(
+                "{} → {} from x = {} to {}, {rising} of {} steps rise",
+                super::sig3(first.1),
+                super::sig3(last.1),
+                super::sig3(first.0),
+                super::sig3(last.0),
+                steps.len()
+            )
+        }
+    };
 }
 
 /// A key whose unsigned order is the numeric order of finite floats.

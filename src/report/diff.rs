@@ -210,9 +210,15 @@ fn keyed(text: &str, key: &[&str]) -> BTreeMap<Vec<String>, BTreeMap<String, Str
     out
 }
 
-/// Compares run `a` (the reference) with run `b`.
+/// Compares run `a` (the reference) with run `b`: stage digests, claim verdicts, table cells,
+/// then the wall-clock measurements (reported, never a difference).
 pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
-    let (fa, fb) = (a.files()?, b.files()?);
+    let runs = Pair {
+        a,
+        b,
+        fa: a.files()?,
+        fb: b.files()?,
+    };
     let mut d = Diff::default();
     let mut md = String::new();
     writeln!(
@@ -222,14 +228,11 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
         b.describe()
     )
     .expect("string");
-
-    // 1. Stage digests.
-    let mut stage_rows = Vec::new();
-    let mut equal = 0;
     let experiments: Vec<&str> = {
-        let mut e: Vec<&str> = fa
+        let mut e: Vec<&str> = runs
+            .fa
             .iter()
-            .chain(&fb)
+            .chain(&runs.fb)
             .filter(|f| f.ends_with("/digests.csv"))
             .map(|f| f.split('/').next().expect("experiment"))
             .collect();
@@ -237,10 +240,40 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
         e.dedup();
         e
     };
-    for exp in &experiments {
-        let file = format!("{exp}/digests.csv");
-        let ka = keyed(&read_listed(a, &fa, &file)?, &["stage", "point"]);
-        let kb = keyed(&read_listed(b, &fb, &file)?, &["stage", "point"]);
+    d.stages_changed = stage_section(&runs, &experiments, &mut md)?;
+    d.verdicts_changed = claim_section(&runs, &experiments, &mut md)?;
+    d.cells_changed = table_section(&runs, &mut md)?;
+    d.measurements_changed = measurement_section(a, b, &mut md)?;
+    d.markdown = md;
+    Ok(d)
+}
+
+/// Two runs and the result files each lists.
+struct Pair<'a> {
+    a: &'a Run,
+    b: &'a Run,
+    fa: Vec<String>,
+    fb: Vec<String>,
+}
+
+impl Pair<'_> {
+    /// `rel` of each run ("" where a run has no such file).
+    fn read(&self, rel: &str) -> Result<(String, String)> {
+        Ok((
+            read_listed(self.a, &self.fa, rel)?,
+            read_listed(self.b, &self.fb, rel)?,
+        ))
+    }
+}
+
+/// Stage instances whose hash or digest differs, with why: the count of those that differ.
+fn stage_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<usize> {
+    let mut stage_rows = Vec::new();
+    let mut equal = 0;
+    for exp in experiments {
+        let (ta, tb) = runs.read(&format!("{exp}/digests.csv"))?;
+        let ka = keyed(&ta, &["stage", "point"]);
+        let kb = keyed(&tb, &["stage", "point"]);
         let keys: std::collections::BTreeSet<&Vec<String>> = ka.keys().chain(kb.keys()).collect();
         for k in keys {
             let get = |m: &BTreeMap<Vec<String>, BTreeMap<String, String>>, c: &str| {
@@ -275,11 +308,11 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
             ));
         }
     }
-    d.stages_changed = stage_rows.len();
     writeln!(
         md,
         "## Stages\n\n{} stage instance(s) (stage × grid point) identical, {} differ.\n",
-        equal, d.stages_changed
+        equal,
+        stage_rows.len()
     )
     .expect("string");
     if !stage_rows.is_empty() {
@@ -288,21 +321,21 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
             writeln!(md, "{r}").expect("string");
         }
     }
+    Ok(stage_rows.len())
+}
 
-    // 2. Claim verdicts.
+/// Claims whose verdict differs: their count.
+fn claim_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<usize> {
+    let verdicts = |text: &str| -> BTreeMap<String, String> {
+        keyed(text, &["id", "part"])
+            .into_values()
+            .map(|r| (r["id"].clone(), r["verdict"].clone()))
+            .collect()
+    };
     let mut claim_rows = Vec::new();
-    for exp in &experiments {
-        let file = format!("{exp}/claims.csv");
-        let verdicts = |text: &str| -> BTreeMap<String, String> {
-            keyed(text, &["id", "part"])
-                .into_values()
-                .map(|r| (r["id"].clone(), r["verdict"].clone()))
-                .collect()
-        };
-        let (va, vb) = (
-            verdicts(&read_listed(a, &fa, &file)?),
-            verdicts(&read_listed(b, &fb, &file)?),
-        );
+    for exp in experiments {
+        let (ta, tb) = runs.read(&format!("{exp}/claims.csv"))?;
+        let (va, vb) = (verdicts(&ta), verdicts(&tb));
         let ids: std::collections::BTreeSet<&String> = va.keys().chain(vb.keys()).collect();
         for id in ids {
             let (x, y) = (
@@ -314,11 +347,10 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
             }
         }
     }
-    d.verdicts_changed = claim_rows.len();
     writeln!(
         md,
         "\n## Claims\n\n{} verdict(s) changed.\n",
-        d.verdicts_changed
+        claim_rows.len()
     )
     .expect("string");
     if !claim_rows.is_empty() {
@@ -327,28 +359,34 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
             writeln!(md, "{r}").expect("string");
         }
     }
+    Ok(claim_rows.len())
+}
 
-    // 3. Table cells.
+/// Cells that differ in every result table but the digests: their count.
+fn table_section(runs: &Pair, md: &mut String) -> Result<usize> {
     md.push_str("\n## Tables\n\n");
     let mut any = false;
-    for file in fa.iter().chain(fb.iter().filter(|f| !fa.contains(f))) {
+    let mut cells = 0;
+    let only_b = runs.fb.iter().filter(|f| !runs.fa.contains(f));
+    for file in runs.fa.iter().chain(only_b) {
         if file.ends_with("/digests.csv") {
             continue;
         }
-        let (ta, tb) = (
-            parse_csv(&read_listed(a, &fa, file)?),
-            parse_csv(&read_listed(b, &fb, file)?),
-        );
-        if let Some(n) = describe_table(&mut md, file, &ta, &tb) {
+        let (ta, tb) = runs.read(file)?;
+        if let Some(n) = describe_table(md, file, &parse_csv(&ta), &parse_csv(&tb)) {
             any = true;
-            d.cells_changed += n;
+            cells += n;
         }
     }
     if !any {
         md.push_str("Every table cell identical.\n");
     }
+    Ok(cells)
+}
 
-    // 4. Wall-clock measurements (`measured/`, never committed): reported, never a difference.
+/// Wall-clock measurements (`measured/`, never committed) that both runs have: the count of
+/// cells that differ, reported and never a difference.
+fn measurement_section(a: &Run, b: &Run, md: &mut String) -> Result<usize> {
     let (ma, mb) = (a.measured_files(), b.measured_files());
     md.push_str("\n## Measurements\n\n");
     let both: Vec<&String> = ma.iter().filter(|f| mb.contains(f)).collect();
@@ -358,15 +396,15 @@ pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
              results and never committed, and the two runs do not both have them.\n",
         );
     }
+    let mut changed = 0;
     for file in both {
         let (ta, tb) = (parse_csv(&a.read(file)?), parse_csv(&b.read(file)?));
-        match describe_table(&mut md, file, &ta, &tb) {
-            Some(n) => d.measurements_changed += n,
+        match describe_table(md, file, &ta, &tb) {
+            Some(n) => changed += n,
             None => writeln!(md, "- `{file}`: identical").expect("string"),
         }
     }
-    d.markdown = md;
-    Ok(d)
+    Ok(changed)
 }
 
 /// Appends what changed between two parsed CSV tables of `file` to `md`: `None` when nothing

@@ -15,7 +15,7 @@ use tables::*;
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::artifact::{Frame, Values};
 
@@ -23,7 +23,7 @@ use crate::artifact::write_atomic;
 use crate::error::{IoContext, Result};
 use crate::plan::{ExperimentPlan, Plan};
 use crate::runner::Store;
-use crate::spec::Experiment;
+use crate::spec::{Experiment, FigureSpec, TableKind, TableSpec};
 use crate::stats;
 
 /// The folder, inside an experiment's results, of the wall-clock columns of its summary tables
@@ -115,6 +115,12 @@ pub fn render_experiment(
     paths: &Paths,
     missing: &[String],
 ) -> Result<Rendered> {
+    let from = Sources {
+        exp,
+        eplan,
+        plan,
+        store,
+    };
     let results_dir = paths.results.join(&exp.name);
     let figures_dir = paths.figures.join(&exp.name);
     std::fs::create_dir_all(&results_dir).ctx(|| format!("creating {}", results_dir.display()))?;
@@ -127,9 +133,8 @@ pub fn render_experiment(
         claims: Vec::new(),
         tables_md: Vec::new(),
         figure_titles: Vec::new(),
-        missing: Vec::new(),
+        missing: missing.to_vec(),
     };
-    rendered.missing = missing.to_vec();
     let mut md = String::new();
     if !missing.is_empty() {
         writeln!(
@@ -141,128 +146,11 @@ pub fn render_experiment(
         )
         .expect("string");
     }
-
     for spec in &exp.tables {
-        let (all, measured) = match (&spec.rows, &spec.config) {
-            (Some(rows), _) => summary_table(exp, eplan, plan, store, spec, rows.get_ref())?,
-            (None, Some(stages)) => (config_table(exp, stages, spec), None),
-            (None, None) => (stage_table(exp, eplan, plan, store, spec)?, None),
-        };
-        let csv = results_dir.join(format!("{}.csv", spec.name.0));
-        write_csv_atomic(&all, &csv)?;
-        let table_md = all.to_markdown();
-        write_atomic(
-            &results_dir.join(format!("{}.md", spec.name.0)),
-            table_md.as_bytes(),
-        )?;
-        writeln!(md, "\n### Table `{}`\n\n{table_md}", spec.name.0).expect("string");
-        if let Some(measured) = measured {
-            // Wall-clock columns go beside the results, into a folder git ignores: they differ
-            // from run to run and machine to machine, so a correct reproduction leaves every
-            // committed file as it was.
-            let dir = results_dir.join(MEASURED_DIR);
-            std::fs::create_dir_all(&dir).ctx(|| format!("creating {}", dir.display()))?;
-            write_csv_atomic(&measured, &dir.join(format!("{}.csv", spec.name.0)))?;
-            write_atomic(
-                &dir.join(format!("{}.md", spec.name.0)),
-                measured.to_markdown().as_bytes(),
-            )?;
-            let names: Vec<String> = measured.names()[3..]
-                .iter()
-                .filter(|n| n.ends_with(" mean [95 % CI]"))
-                .map(|n| format!("`{}`", n.trim_end_matches(" mean [95 % CI]")))
-                .collect();
-            writeln!(
-                md,
-                "Wall-clock columns ({}) are measurements of the machine that ran, not results: \
-                 they are in `{MEASURED_DIR}/{}.md` beside this file (not committed, as they \
-                 differ between runs).\n",
-                names.join(", "),
-                spec.name.0
-            )
-            .expect("string");
-        }
-        rendered.tables.push(csv);
-        rendered
-            .tables_md
-            .push((spec.name.0.clone(), table_md, all.n_rows()));
+        render_table(&from, spec, &results_dir, &mut md, &mut rendered)?;
     }
-
     for spec in &exp.figures {
-        let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
-        let points = selected_points(exp, &spec.only);
-        let mut frames: BTreeMap<String, Vec<Frame>> = BTreeMap::new();
-        let mut stages = vec![spec.stage.get_ref().clone()];
-        stages.extend(
-            spec.panel
-                .iter()
-                .flat_map(|p| &p.series)
-                .filter_map(|s| s.stage.as_ref().map(|s| s.get_ref().clone())),
-        );
-        for stage in stages {
-            if let std::collections::btree_map::Entry::Vacant(e) = frames.entry(stage) {
-                let f = stage_frame(exp, eplan, plan, store, e.key(), file)?;
-                e.insert(f);
-            }
-        }
-        // The best point of each (stage, column), its `table` read once per figure.
-        let mut best: BTreeMap<(String, String), Option<usize>> = BTreeMap::new();
-        let mut panels = figure::Panels { panels: Vec::new() };
-        for panel in &spec.panel {
-            let mut lines = Vec::new();
-            for (k, series) in panel.series.iter().enumerate() {
-                let stage = series.stage.as_ref().unwrap_or(&spec.stage).get_ref();
-                let mut members = points.clone();
-                if let Some(column) = &series.best {
-                    let key = (stage.clone(), column.get_ref().clone());
-                    let pick = match best.get(&key) {
-                        Some(pick) => *pick,
-                        None => {
-                            let tables = stage_frame(exp, eplan, plan, store, stage, None)?;
-                            let pick = best_point(&tables, &points, column.get_ref());
-                            best.insert(key, pick);
-                            pick
-                        }
-                    };
-                    members = pick.into_iter().collect();
-                }
-                let ctx = SeriesContext {
-                    exp,
-                    spec,
-                    series,
-                    frames: &frames[stage],
-                    members: &members,
-                    index: k,
-                    per_panel: panel.series.len(),
-                };
-                match &spec.aggregate {
-                    None => lines.extend(point_lines(&ctx)),
-                    Some(agg) => lines.extend(aggregate_lines(&ctx, agg)),
-                }
-            }
-            // Reference marks span the x range of the panel's lines.
-            let xs = lines
-                .iter()
-                .flat_map(|l| l.points.iter().map(|p| p.0))
-                .filter(|x| x.is_finite());
-            let (x0, x1) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
-            if x0 <= x1 {
-                for mark in &panel.marks {
-                    lines.push(figure::Line {
-                        label: mark.label.clone(),
-                        points: vec![(x0, mark.y), (x1, mark.y)],
-                        style: crate::spec::LineStyle::Dashed,
-                        color: mark.color.unwrap_or(7),
-                        band: None,
-                    });
-                }
-            }
-            panels.panels.push(figure::Panel {
-                y_label: panel.y_label.clone(),
-                equal_aspect: panel.equal_aspect,
-                lines,
-            });
-        }
+        let panels = figure_panels(&from, spec)?;
         let stem = figures_dir.join(&spec.name.0);
         figure::render(spec, &panels, &stem)?;
         writeln!(
@@ -276,7 +164,6 @@ pub fn render_experiment(
             .figure_titles
             .push((spec.name.0.clone(), spec.title.clone()));
     }
-
     if !exp.claims.is_empty() {
         rendered.claims = claims::evaluate(exp, eplan, plan, store)?;
         write_csv_atomic(
@@ -297,4 +184,172 @@ pub fn render_experiment(
     write_csv_atomic(&digests, &results_dir.join("digests.csv"))?;
     write_atomic(&rendered.summary, rendered.summary_md.as_bytes())?;
     Ok(rendered)
+}
+
+/// Where an experiment's outputs read from: its spec, plan and the store of artifacts.
+pub(super) struct Sources<'a> {
+    exp: &'a Experiment,
+    eplan: &'a ExperimentPlan,
+    plan: &'a Plan,
+    store: &'a Store,
+}
+
+/// One table: computed by its kind, written as CSV and Markdown (wall-clock columns apart,
+/// under `measured/`), and added to the summary.
+fn render_table(
+    from: &Sources,
+    spec: &TableSpec,
+    results_dir: &Path,
+    md: &mut String,
+    rendered: &mut Rendered,
+) -> Result<()> {
+    let (all, measured) = match &spec.kind {
+        TableKind::Summary { rows, columns } => summary_table(from, &spec.name.0, rows, columns)?,
+        TableKind::Config {
+            stages,
+            hyperparameters,
+        } => (config_table(from.exp, stages, hyperparameters), None),
+        TableKind::Stage {
+            stage,
+            file,
+            columns,
+            paper,
+        } => {
+            let file = file.as_ref().map(|f| f.get_ref().as_str());
+            let columns = columns.as_deref();
+            let paper = paper.as_ref().map(|p| p.get_ref());
+            let frame = stage_table(from, stage, file, columns, paper)?;
+            (frame, None)
+        }
+    };
+    let csv = results_dir.join(format!("{}.csv", spec.name.0));
+    write_csv_atomic(&all, &csv)?;
+    let table_md = all.to_markdown();
+    write_atomic(
+        &results_dir.join(format!("{}.md", spec.name.0)),
+        table_md.as_bytes(),
+    )?;
+    writeln!(md, "\n### Table `{}`\n\n{table_md}", spec.name.0).expect("string");
+    if let Some(measured) = measured {
+        // Wall-clock columns go beside the results, into a folder git ignores: they differ
+        // from run to run and machine to machine, so a correct reproduction leaves every
+        // committed file as it was.
+        let dir = results_dir.join(MEASURED_DIR);
+        std::fs::create_dir_all(&dir).ctx(|| format!("creating {}", dir.display()))?;
+        write_csv_atomic(&measured, &dir.join(format!("{}.csv", spec.name.0)))?;
+        write_atomic(
+            &dir.join(format!("{}.md", spec.name.0)),
+            measured.to_markdown().as_bytes(),
+        )?;
+        let names: Vec<String> = measured.names()[3..]
+            .iter()
+            .filter(|n| n.ends_with(" mean [95 % CI]"))
+            .map(|n| format!("`{}`", n.trim_end_matches(" mean [95 % CI]")))
+            .collect();
+        writeln!(
+            md,
+            "Wall-clock columns ({}) are measurements of the machine that ran, not results: \
+             they are in `{MEASURED_DIR}/{}.md` beside this file (not committed, as they \
+             differ between runs).\n",
+            names.join(", "),
+            spec.name.0
+        )
+        .expect("string");
+    }
+    rendered.tables.push(csv);
+    rendered
+        .tables_md
+        .push((spec.name.0.clone(), table_md, all.n_rows()));
+    Ok(())
+}
+
+/// A figure's panels: each series' lines over the selected grid points (or the best one),
+/// then the panel's reference marks across its x range.
+fn figure_panels(from: &Sources, spec: &FigureSpec) -> Result<figure::Panels> {
+    let Sources {
+        exp,
+        eplan,
+        plan,
+        store,
+    } = *from;
+    let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
+    let points = selected_points(exp, &spec.only);
+    let mut frames: BTreeMap<String, Vec<Frame>> = BTreeMap::new();
+    let mut stages = vec![spec.stage.get_ref().clone()];
+    stages.extend(
+        spec.panel
+            .iter()
+            .flat_map(|p| &p.series)
+            .filter_map(|s| s.stage.as_ref().map(|s| s.get_ref().clone())),
+    );
+    for stage in stages {
+        if let std::collections::btree_map::Entry::Vacant(e) = frames.entry(stage) {
+            let f = stage_frame(exp, eplan, plan, store, e.key(), file)?;
+            e.insert(f);
+        }
+    }
+    // The best point of each (stage, column), its `table` read once per figure.
+    let mut best: BTreeMap<(String, String), Option<usize>> = BTreeMap::new();
+    let mut panels = figure::Panels { panels: Vec::new() };
+    for panel in &spec.panel {
+        let mut lines = Vec::new();
+        for (k, series) in panel.series.iter().enumerate() {
+            let stage = series.stage.as_ref().unwrap_or(&spec.stage).get_ref();
+            let mut members = points.clone();
+            if let Some(column) = &series.best {
+                let key = (stage.clone(), column.get_ref().clone());
+                let pick = match best.get(&key) {
+                    Some(pick) => *pick,
+                    None => {
+                        let tables = stage_frame(exp, eplan, plan, store, stage, None)?;
+                        let pick = best_point(&tables, &points, column.get_ref());
+                        best.insert(key, pick);
+                        pick
+                    }
+                };
+                members = pick.into_iter().collect();
+            }
+            let ctx = SeriesContext {
+                exp,
+                spec,
+                series,
+                frames: &frames[stage],
+                members: &members,
+                index: k,
+                per_panel: panel.series.len(),
+            };
+            match &spec.aggregate {
+                None => lines.extend(point_lines(&ctx)),
+                Some(agg) => lines.extend(aggregate_lines(&ctx, agg)),
+            }
+        }
+        add_marks(&mut lines, &panel.marks);
+        panels.panels.push(figure::Panel {
+            y_label: panel.y_label.clone(),
+            equal_aspect: panel.equal_aspect,
+            lines,
+        });
+    }
+    Ok(panels)
+}
+
+/// Reference marks (dashed, the paper's values) spanning the x range of the panel's lines.
+fn add_marks(lines: &mut Vec<figure::Line>, marks: &[crate::spec::MarkSpec]) {
+    let xs = lines
+        .iter()
+        .flat_map(|l| l.points.iter().map(|p| p.0))
+        .filter(|x| x.is_finite());
+    let (x0, x1) = xs.fold((f64::MAX, f64::MIN), |(a, b), x| (a.min(x), b.max(x)));
+    if x0 > x1 {
+        return;
+    }
+    for mark in marks {
+        lines.push(figure::Line {
+            label: mark.label.clone(),
+            points: vec![(x0, mark.y), (x1, mark.y)],
+            style: crate::spec::LineStyle::Dashed,
+            color: mark.color.unwrap_or(7),
+            band: None,
+        });
+    }
 }

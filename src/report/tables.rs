@@ -3,21 +3,26 @@
 
 use super::*;
 
-/// A table straight from a stage: one block of rows per grid point.
+/// A table straight from a stage: one block of rows per grid point, the grid's columns and
+/// `columns` kept (default all), the paper's row below.
 pub(super) fn stage_table(
-    exp: &Experiment,
-    eplan: &ExperimentPlan,
-    plan: &Plan,
-    store: &Store,
-    spec: &crate::spec::TableSpec,
+    from: &Sources,
+    stage: &toml::Spanned<String>,
+    file: Option<&str>,
+    columns: Option<&[toml::Spanned<String>]>,
+    paper: Option<&BTreeMap<String, f64>>,
 ) -> Result<Frame> {
-    let stage = spec.stage.as_ref().expect("validated: stage or rows");
+    let Sources {
+        exp,
+        eplan,
+        plan,
+        store,
+    } = *from;
     let mut all = Frame::new();
-    let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
     for f in stage_frame(exp, eplan, plan, store, stage.get_ref(), file)? {
         all.append(&f);
     }
-    if let Some(columns) = &spec.columns {
+    if let Some(columns) = columns {
         let grid: Vec<String> = exp.points[0].label.iter().map(|(k, _)| k.clone()).collect();
         let mut keep = Frame::new();
         for name in grid.iter().chain(columns.iter().map(|c| c.get_ref())) {
@@ -25,8 +30,8 @@ pub(super) fn stage_table(
         }
         all = keep;
     }
-    if let Some(paper) = &spec.paper {
-        all = with_paper_row(&all, paper.get_ref());
+    if let Some(paper) = paper {
+        all = with_paper_row(&all, paper);
     }
     Ok(all)
 }
@@ -36,12 +41,8 @@ pub(super) fn stage_table(
 pub(super) fn config_table(
     exp: &Experiment,
     stages: &[toml::Spanned<String>],
-    spec: &crate::spec::TableSpec,
+    rows: &[crate::spec::HyperRow],
 ) -> Frame {
-    let rows = spec
-        .hyperparameters
-        .as_deref()
-        .expect("validated: config has rows");
     let mut frame = Frame::new();
     frame.push(
         "parameter",
@@ -101,19 +102,18 @@ pub(crate) fn stratum_of(point: &crate::spec::GridPoint) -> String {
 /// A summary table: per row, every distinct computation of its sources over the grid points,
 /// and per column "[min, max] / mean" and "mean [95 % CI]"; the paper's row below each.
 pub(super) fn summary_table(
-    exp: &Experiment,
-    eplan: &ExperimentPlan,
-    plan: &Plan,
-    store: &Store,
-    spec: &crate::spec::TableSpec,
+    from: &Sources,
+    name: &str,
     rows: &[crate::spec::SummaryRow],
+    columns: &[toml::Spanned<String>],
 ) -> Result<(Frame, Option<Frame>)> {
-    let columns: Vec<&str> = spec
-        .columns
-        .iter()
-        .flatten()
-        .map(|c| c.get_ref().as_str())
-        .collect();
+    let Sources {
+        exp,
+        eplan,
+        plan,
+        store,
+    } = *from;
+    let columns: Vec<&str> = columns.iter().map(|c| c.get_ref().as_str()).collect();
     let mut out: Vec<Vec<String>> = Vec::new();
     // Columns read from a measurement file (`timing_*`: wall clock), split off below.
     let mut measured: Vec<&str> = Vec::new();
@@ -145,10 +145,7 @@ pub(super) fn summary_table(
             let stratum = stratum_of(point);
             let at = match &row.rows {
                 Some(want) => matching_row(&joined, want).map_err(|m| {
-                    crate::error::Error::failed(format!(
-                        "table `{}`, row `{}`: {m}",
-                        spec.name.0, row.label
-                    ))
+                    crate::error::Error::failed(format!("table `{name}`, row `{}`: {m}", row.label))
                 })?,
                 None => Some(0),
             };

@@ -1,8 +1,28 @@
 //! The replay buffer: fixed capacity, first in first out, uniform sampling with replacement from
 //! the caller's `replay` stream (as Stable-Baselines3).
 
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::error::{InputError, IoContext, Result};
+use crate::nn::safetensors;
 use crate::rng::Stream;
 use crate::tensor::Matrix;
+
+/// The buffer's file format, beside an agent in a checkpoint or a post-training input:
+/// `replay.safetensors` (tensors `obs`, `act`, `reward`, `next_obs`, `done`, each capacity ×
+/// width, F32, rows past `len` as they were) and `replay.toml` (capacity, widths, `len`,
+/// `head`).
+#[derive(Deserialize)]
+struct ReplayToml {
+    capacity: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    len: usize,
+    head: usize,
+}
 
 /// Transitions (s, a, r, s', done), stored as f32 rows.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,6 +52,62 @@ pub struct Batch {
 }
 
 impl Replay {
+    /// Writes `replay.safetensors` and `replay.toml` into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let mut t = safetensors::Tensors::new();
+        for (name, data, cols) in [
+            ("obs", &self.obs, self.obs_dim),
+            ("act", &self.act, self.act_dim),
+            ("reward", &self.reward, 1),
+            ("next_obs", &self.next_obs, self.obs_dim),
+            ("done", &self.done, 1),
+        ] {
+            t.insert(name.to_string(), (vec![self.capacity, cols], data.clone()));
+        }
+        crate::artifact::write_atomic(
+            &dir.join("replay.safetensors"),
+            &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
+        )?;
+        let meta = format!(
+            "capacity = {}\nobs_dim = {}\nact_dim = {}\nlen = {}\nhead = {}\n",
+            self.capacity, self.obs_dim, self.act_dim, self.len, self.head
+        );
+        crate::artifact::write_atomic(&dir.join("replay.toml"), meta.as_bytes())
+    }
+
+    /// Reads the buffer [`Replay::save`] wrote into `dir`.
+    pub fn load(dir: &Path) -> Result<Replay> {
+        let path = dir.join("replay.toml");
+        let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+        let m: ReplayToml = toml::from_str(&text)
+            .map_err(|e| InputError::at_path(&path, format!("not a replay description: {e}")))?;
+        let tpath = dir.join("replay.safetensors");
+        let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
+        let t = safetensors::parse(&bytes, &tpath)?;
+        let mut r = Replay::new(m.capacity, m.obs_dim, m.act_dim);
+        let take = |name: &str, dst: &mut Vec<f32>| -> Result<()> {
+            match t.get(name) {
+                Some((_, v)) if v.len() == dst.len() => {
+                    dst.copy_from_slice(v);
+                    Ok(())
+                }
+                _ => Err(InputError::at_path(
+                    &tpath,
+                    format!("tensor `{name}` missing or wrong size"),
+                )
+                .into()),
+            }
+        };
+        take("obs", &mut r.obs)?;
+        take("act", &mut r.act)?;
+        take("reward", &mut r.reward)?;
+        take("next_obs", &mut r.next_obs)?;
+        take("done", &mut r.done)?;
+        r.len = m.len;
+        r.head = m.head;
+        Ok(r)
+    }
+
     pub fn new(capacity: usize, obs_dim: usize, act_dim: usize) -> Replay {
         assert!(capacity > 0, "replay capacity");
         Replay {

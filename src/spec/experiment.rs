@@ -9,8 +9,9 @@ use serde::Deserialize;
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
-use super::claim::{ClaimSpec, MetricSpec, Test};
+use super::claim::ClaimSpec;
 use super::grid::{cartesian, grid_axes, is_named_axis, value_label, Axis, MAX_GRID_POINTS};
+use super::outputs::quoted;
 use super::Profile;
 use crate::error::InputError;
 use crate::input::value::Name;
@@ -86,7 +87,7 @@ struct RawDoc {
     #[serde(default)]
     figure: Vec<FigureSpec>,
     #[serde(default)]
-    table: Vec<TableSpec>,
+    table: Vec<RawTable>,
     #[serde(default)]
     claim: Vec<ClaimSpec>,
 }
@@ -185,30 +186,56 @@ pub enum LineStyle {
     Dashed,
 }
 
-/// A table output, written as `results/<experiment>/<name>.csv` and `.md`: either the stage's
-/// table, one block of rows per grid point (grid columns added), or with `rows` a summary over
-/// the grid points: per row and column "[min, max] / mean" and the mean with its 95 %
-/// bootstrap interval.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A table output, written as `results/<experiment>/<name>.csv` and `.md`, of one of three
+/// kinds (see [`TableKind`]).
+#[derive(Debug, Clone)]
 pub struct TableSpec {
     pub name: Name,
-    /// The stage (without `rows`).
+    pub kind: TableKind,
+}
+
+/// What a table shows. A spec's `[[table]]` is one of these by the key it gives — `stage`,
+/// `rows` or `config` — and a key of another kind beside it is an error at its position.
+#[derive(Debug, Clone)]
+pub enum TableKind {
+    /// A stage's table, one block of rows per grid point (grid columns added).
+    Stage {
+        stage: Spanned<String>,
+        /// Which of the stage's tables (default `table`).
+        file: Option<Spanned<String>>,
+        /// Columns to keep, in this order (default: all).
+        columns: Option<Vec<Spanned<String>>>,
+        /// The paper's values for some columns: written as a last row with `source = "paper"`
+        /// (computed rows say `softq`), so every table shows the paper's numbers beside ours.
+        paper: Option<Spanned<BTreeMap<String, f64>>>,
+    },
+    /// A summary over the grid points: per row and column "[min, max] / mean" and the mean
+    /// with its 95 % bootstrap interval.
+    Summary {
+        rows: Vec<SummaryRow>,
+        columns: Vec<Spanned<String>>,
+    },
+    /// Resolved stage configs (the paper's Table hyperpara or structure rendered from what
+    /// ran): these stages, one column each beside the paper's value, a row per key.
+    Config {
+        stages: Vec<Spanned<String>>,
+        hyperparameters: Vec<HyperRow>,
+    },
+}
+
+/// A `[[table]]` as written: the keys of every kind, sorted out into a [`TableSpec`] when the
+/// outputs are checked.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawTable {
+    pub name: Name,
     pub stage: Option<Spanned<String>>,
-    /// Summary rows over the grid points (instead of `stage`).
     pub rows: Option<Spanned<Vec<SummaryRow>>>,
-    /// Which of the stage's tables (default `table`).
     pub file: Option<Spanned<String>>,
-    /// Columns to keep, in this order (default: all).
-    pub columns: Option<Vec<Spanned<String>>>,
-    /// The paper's values for some columns: written as a last row with `source = "paper"`
-    /// (computed rows say `softq`), so every table shows the paper's numbers beside ours.
+    pub columns: Option<Spanned<Vec<Spanned<String>>>>,
     pub paper: Option<Spanned<BTreeMap<String, f64>>>,
-    /// A table of resolved stage configs instead (the paper's Table hyperpara or structure
-    /// rendered from what ran): these stages, one column each beside the paper's value.
-    pub config: Option<Vec<Spanned<String>>>,
-    /// With `config`: the rows, each a dotted config key with the paper's value per stage.
-    pub hyperparameters: Option<Vec<HyperRow>>,
+    pub config: Option<Spanned<Vec<Spanned<String>>>>,
+    pub hyperparameters: Option<Spanned<Vec<HyperRow>>>,
 }
 
 /// One row of a config table.
@@ -303,7 +330,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         .iter()
         .map(|assignment| resolve_point(&src, &root, &axes, assignment))
         .collect::<Result<Vec<_>, _>>()?;
-    check_outputs(&src, &raw, &points)?;
+    let tables = super::outputs::check(&src, &points, &raw.figure, raw.table, &raw.claim)?;
 
     Ok(Experiment {
         name: raw.experiment.name.0,
@@ -314,7 +341,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         profile,
         points,
         figures: raw.figure,
-        tables: raw.table,
+        tables,
         claims: raw.claim,
     })
 }
@@ -467,337 +494,6 @@ fn resolve_point<'i>(
         seed,
         stages: ordered,
     })
-}
-
-/// Figures and tables refer to existing stages, tables, columns and grid axes.
-fn check_outputs(src: &Source, raw: &RawDoc, points: &[GridPoint]) -> Result<(), InputError> {
-    let first = &points[0];
-    let stage_columns =
-        |s: &Spanned<String>, file: &Option<Spanned<String>>| -> Result<Vec<String>, InputError> {
-            let Some(st) = first.stages.iter().find(|st| &st.name == s.get_ref()) else {
-                let names: Vec<&str> = first.stages.iter().map(|s| s.name.as_str()).collect();
-                return Err(src.error(
-                    Some(s.span()),
-                    format!(
-                        "unknown stage `{}`, expected one of {}",
-                        s.get_ref(),
-                        quoted(&names)
-                    ),
-                ));
-            };
-            let files = st.config.files();
-            let wanted = file.as_ref().map_or("table", |f| f.get_ref().as_str());
-            match files.iter().find(|(name, _)| *name == wanted) {
-                Some((_, columns)) => Ok(columns.clone()),
-                None => {
-                    let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
-                    Err(src.error(
-                        file.as_ref().map(|f| f.span()),
-                        format!(
-                            "stage `{}` ({}) has no table `{wanted}`, expected one of {}",
-                            s.get_ref(),
-                            st.config.kind(),
-                            quoted(&names)
-                        ),
-                    ))
-                }
-            }
-        };
-    let check_column = |columns: &[String], c: &Spanned<String>| -> Result<(), InputError> {
-        if columns.iter().any(|k| k == c.get_ref()) {
-            return Ok(());
-        }
-        let hint = did_you_mean(c.get_ref(), columns.iter().map(String::as_str))
-            .map(|s| format!(" (did you mean `{s}`?)"))
-            .unwrap_or_default();
-        Err(src.error(
-            Some(c.span()),
-            format!("unknown column `{}`{hint}", c.get_ref()),
-        ))
-    };
-    let axes: Vec<String> = first.label.iter().map(|(a, _)| a.clone()).collect();
-    for fig in &raw.figure {
-        for axis in fig.aggregate.iter().flat_map(|a| &a.lines_by) {
-            if !axes.contains(axis.get_ref()) {
-                let names: Vec<&str> = axes.iter().map(String::as_str).collect();
-                return Err(src.error(
-                    Some(axis.span()),
-                    format!(
-                        "unknown grid axis `{}`, expected one of {}",
-                        axis.get_ref(),
-                        quoted(&names)
-                    ),
-                ));
-            }
-        }
-        for axis in fig.only.keys().chain(fig.labels.keys()) {
-            if !axes.contains(axis) {
-                let names: Vec<&str> = axes.iter().map(String::as_str).collect();
-                return Err(src.error(
-                    None,
-                    format!(
-                        "figure `{}`: `only` or `labels` names unknown grid axis `{axis}`, expected one of {}",
-                        fig.name.0,
-                        quoted(&names)
-                    ),
-                ));
-            }
-        }
-        let columns = stage_columns(&fig.stage, &fig.file)?;
-        check_column(&columns, &fig.x.column)?;
-        for series in fig.panel.iter().flat_map(|p| &p.series) {
-            let columns = match &series.stage {
-                Some(stage) => stage_columns(stage, &fig.file)?,
-                None => columns.clone(),
-            };
-            check_column(&columns, &series.column)?;
-            if let Some(x) = &series.x {
-                check_column(&columns, x)?;
-            }
-            if let Some(best) = &series.best {
-                let stage = series.stage.as_ref().unwrap_or(&fig.stage);
-                check_column(&stage_columns(stage, &None)?, best)?;
-            }
-        }
-    }
-    for table in &raw.table {
-        // A table is one of three kinds; two of `stage`, `rows` and `config` together would
-        // silently render one and skip checking the other.
-        // (name, its position where it has one), for those the table gives.
-        let given: Vec<(&str, Option<std::ops::Range<usize>>)> = [
-            table.stage.as_ref().map(|s| ("stage", Some(s.span()))),
-            table.rows.as_ref().map(|r| ("rows", Some(r.span()))),
-            table
-                .config
-                .as_ref()
-                .map(|c| ("config", c.first().map(|s| s.span()))),
-        ]
-        .into_iter()
-        .flatten()
-        .collect();
-        if given.len() > 1 {
-            let names: Vec<String> = given.iter().map(|(n, _)| format!("`{n}`")).collect();
-            return Err(src.error(
-                given[1].1.clone(),
-                format!(
-                    "table `{}`: expected one of `stage`, `rows` or `config`, found {}",
-                    table.name.0,
-                    names.join(" and ")
-                ),
-            ));
-        }
-        if let Some(stages) = &table.config {
-            let Some(rows) = &table.hyperparameters else {
-                return Err(src.error(
-                    None,
-                    format!("table `{}`: `config` needs `hyperparameters`", table.name.0),
-                ));
-            };
-            for stage in stages {
-                stage_columns(stage, &None)?;
-            }
-            for row in rows {
-                if row.paper.get_ref().len() != stages.len() {
-                    return Err(src.error(
-                        Some(row.paper.span()),
-                        format!(
-                            "expected {} paper value(s), one per stage of `config`, found {}",
-                            stages.len(),
-                            row.paper.get_ref().len()
-                        ),
-                    ));
-                }
-                for stage in stages {
-                    if first
-                        .config_value(stage.get_ref(), row.key.get_ref())
-                        .is_none()
-                    {
-                        return Err(src.error(
-                            Some(row.key.span()),
-                            format!(
-                                "stage `{}` has no config key `{}`",
-                                stage.get_ref(),
-                                row.key.get_ref()
-                            ),
-                        ));
-                    }
-                }
-            }
-            continue;
-        }
-        if let Some(rows) = &table.rows {
-            let Some(wanted) = &table.columns else {
-                return Err(src.error(
-                    Some(rows.span()),
-                    format!("table `{}`: `rows` needs `columns`", table.name.0),
-                ));
-            };
-            // Every column from some row (a row without it shows "–").
-            let mut have = Vec::new();
-            for row in rows.get_ref() {
-                for (stage, file) in row.sources() {
-                    have.extend(stage_columns(&stage, &file)?);
-                }
-            }
-            for c in wanted {
-                check_column(&have, c)?;
-            }
-            continue;
-        }
-        let Some(stage) = &table.stage else {
-            return Err(src.error(
-                None,
-                format!(
-                    "table `{}`: expected `stage`, `rows` or `config`",
-                    table.name.0
-                ),
-            ));
-        };
-        let columns = stage_columns(stage, &table.file)?;
-        for c in table.columns.iter().flatten() {
-            check_column(&columns, c)?;
-        }
-        if let Some(paper) = &table.paper {
-            for key in paper.get_ref().keys() {
-                let shown = match &table.columns {
-                    Some(cols) => cols.iter().any(|c| c.get_ref() == key),
-                    None => columns.contains(key),
-                };
-                if !shown {
-                    return Err(src.error(
-                        Some(paper.span()),
-                        format!("`paper` names column `{key}`, which the table does not show"),
-                    ));
-                }
-            }
-        }
-    }
-    let mut ids: Vec<&str> = Vec::new();
-    for claim in &raw.claim {
-        if ids.contains(&claim.id.0.as_str()) {
-            return Err(src.error(None, format!("two claims have the id `{}`", claim.id.0)));
-        }
-        ids.push(&claim.id.0);
-        if claim.checks.is_empty() && claim.not_comparable.is_none() {
-            return Err(src.error(
-                None,
-                format!(
-                    "claim `{}` has no `[[claim.check]]`, expected at least one (or `not_comparable = \"why\"`)",
-                    claim.id.0
-                ),
-            ));
-        }
-        for check in &claim.checks {
-            let test = *check.test.get_ref();
-            let at = Some(check.test.span());
-            let need = |ok: bool, what: &str| -> Result<(), InputError> {
-                if ok {
-                    Ok(())
-                } else {
-                    Err(src.error(
-                        at.clone(),
-                        format!(
-                            "claim `{}`: test `{}` needs {what}",
-                            claim.id.0,
-                            test.as_str()
-                        ),
-                    ))
-                }
-            };
-            let one_tolerance = check.tolerance.is_some() != check.rel_tolerance.is_some();
-            match test {
-                Test::Value => {
-                    need(check.expected.is_some(), "`expected`")?;
-                    need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?;
-                }
-                Test::Close => need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?,
-                Test::Flat => need(check.tolerance.is_some(), "`tolerance`")?,
-                Test::Above | Test::Below => need(check.threshold.is_some(), "`threshold`")?,
-                _ => {}
-            }
-            need(
-                test.needs_b() == check.b.is_some(),
-                if test.needs_b() {
-                    "`b`, the group to compare with"
-                } else {
-                    "no `b`"
-                },
-            )?;
-            need(
-                test.is_trend() == check.x.is_some(),
-                if test.is_trend() {
-                    "`x`, the column the trend runs along"
-                } else {
-                    "no `x`"
-                },
-            )?;
-            for metric in std::iter::once(&check.a).chain(&check.b) {
-                check_metric(src, points, &axes, metric, &stage_columns, &check_column)?;
-                if let Some(x) = &check.x {
-                    check_column(&stage_columns(&metric.stage, &metric.file)?, x)?;
-                }
-            }
-        }
-    }
-    Ok(())
-}
-
-/// The columns of a stage's table (`None`: `table`), or an error at the reference.
-type StageColumns<'a> =
-    dyn Fn(&Spanned<String>, &Option<Spanned<String>>) -> Result<Vec<String>, InputError> + 'a;
-/// Whether a column is among these, with a "did you mean" error if not.
-type CheckColumn<'a> = dyn Fn(&[String], &Spanned<String>) -> Result<(), InputError> + 'a;
-
-/// A claim's metric names an existing stage, table, column, grid axis values and row columns.
-fn check_metric(
-    src: &Source,
-    points: &[GridPoint],
-    axes: &[String],
-    metric: &MetricSpec,
-    stage_columns: &StageColumns,
-    check_column: &CheckColumn,
-) -> Result<(), InputError> {
-    let columns = stage_columns(&metric.stage, &metric.file)?;
-    check_column(&columns, &metric.column)?;
-    if let Some(rows) = &metric.rows {
-        for key in rows.get_ref().keys() {
-            check_column(&columns, &Spanned::new(rows.span(), key.clone()))?;
-        }
-    }
-    if let Some(only) = &metric.only {
-        for axis in only.get_ref().keys() {
-            if !axes.contains(axis) {
-                let names: Vec<&str> = axes.iter().map(String::as_str).collect();
-                return Err(src.error(
-                    Some(only.span()),
-                    format!(
-                        "`only` names unknown grid axis `{axis}`, expected one of {}",
-                        quoted(&names)
-                    ),
-                ));
-            }
-        }
-        let matches = points.iter().any(|p| {
-            only.get_ref()
-                .iter()
-                .all(|(axis, value)| p.label.iter().any(|(a, v)| a == axis && v == value))
-        });
-        if !matches {
-            return Err(src.error(
-                Some(only.span()),
-                "`only` matches no grid point, expected values as the grid writes them (e.g. \"0.2\")",
-            ));
-        }
-    }
-    Ok(())
-}
-
-fn quoted(names: &[&str]) -> String {
-    names
-        .iter()
-        .map(|n| format!("`{n}`"))
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// Leaf values of a nested override table as `(dotted.path, key span, value)`.

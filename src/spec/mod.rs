@@ -11,11 +11,12 @@
 mod claim;
 mod experiment;
 mod grid;
+mod outputs;
 mod profile;
 
 pub use claim::{CheckSpec, ClaimSpec, MetricSpec, Stat, Test};
 pub use experiment::{
     load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, HyperRow, LineStyle,
-    PanelSpec, SeriesSpec, StageInstance, SummaryRow, TableSpec,
+    MarkSpec, PanelSpec, SeriesSpec, StageInstance, SummaryRow, TableKind, TableSpec,
 };
 pub use profile::Profile;

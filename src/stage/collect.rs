@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::{Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::env::Env;
-use crate::error::{InputError, IoContext, Result};
+use crate::error::{InputError, Result};
 use crate::input::value::Count;
 use crate::input::Source;
 use crate::robot::Robot;
@@ -119,10 +119,11 @@ impl Stage for CollectStageConfig {
 const CHECKPOINT_BLOCK: usize = 100;
 
 /// The collection, in blocks of [`CHECKPOINT_BLOCK`] sequences when checkpoints are on: each
-/// finished block is saved as `block-<k>/table.parquet` in the checkpoint folder (written
-/// under a temporary name, then renamed), and a restarted stage reads the blocks it finds
-/// instead of collecting them again. Sequences depend only on their index, so the result is
-/// the same bits either way.
+/// finished block is saved once, through the checkpoint protocol of
+/// [`crate::artifact::checkpoint`], as `block-<k>/table.parquet` with `block.toml` (its
+/// sequences) in the checkpoint folder, and a restarted stage reads the blocks it finds instead
+/// of collecting them again. Sequences depend only on their index, so the result is the same
+/// bits either way.
 fn collect_checkpointed(
     config: &CollectStageConfig,
     ctx: &StageContext,
@@ -136,23 +137,25 @@ fn collect_checkpointed(
     let mut data = Vec::with_capacity(n);
     let mut resumed = 0;
     for (k, start) in (0..n).step_by(CHECKPOINT_BLOCK).enumerate() {
-        let end = (start + CHECKPOINT_BLOCK).min(n);
+        let block = BlockToml {
+            start,
+            end: (start + CHECKPOINT_BLOCK).min(n),
+        };
         let dir = ckpt.dir.join(format!("block-{k:05}"));
-        if dir.join("table.parquet").is_file() {
-            data.extend(read_sequences(&dir)?);
-            resumed += end - start;
-            continue;
+        match crate::artifact::checkpoint::load::<BlockToml>(&dir, "block.toml")? {
+            Some((saved_dir, saved)) if saved == block => {
+                data.extend(read_sequences(&saved_dir)?);
+                resumed += block.end - block.start;
+                continue;
+            }
+            _ => {}
         }
-        let block = collect_range(&config.collect, seed, threads, start..end);
-        let tmp = ckpt.dir.join(format!(".block-{k:05}.tmp"));
-        if tmp.exists() {
-            std::fs::remove_dir_all(&tmp).ctx(|| format!("removing {}", tmp.display()))?;
-        }
-        std::fs::create_dir_all(&tmp).ctx(|| format!("creating {}", tmp.display()))?;
-        sequences_frame(&block).write(&tmp, "table")?;
-        std::fs::rename(&tmp, &dir).ctx(|| format!("renaming {}", tmp.display()))?;
-        data.extend(block);
-        (ctx.progress)(format!("sequence {end}/{n}"));
+        let sequences = collect_range(&config.collect, seed, threads, block.start..block.end);
+        crate::artifact::checkpoint::save(&dir, "block.toml", &block, |new| {
+            sequences_frame(&sequences).write(new, "table")
+        })?;
+        data.extend(sequences);
+        (ctx.progress)(format!("sequence {}/{n}", block.end));
     }
     if resumed > 0 {
         eprintln!(
@@ -161,6 +164,13 @@ fn collect_checkpointed(
         );
     }
     Ok(data)
+}
+
+/// The marker of a saved block of a collection: its sequences `start..end`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct BlockToml {
+    start: usize,
+    end: usize,
 }
 
 /// The transition table of `data` (sequence numbers from 0).

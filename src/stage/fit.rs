@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::{initial_columns, read_sequences};
+use super::schema::{table, Table, Writes};
 use super::{names, CollectStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{Error, InputError, IoContext, Result};
@@ -16,6 +17,19 @@ use crate::input::Source;
 use crate::nn::safetensors;
 use crate::surrogate::model::Arch;
 use crate::surrogate::{fit_resumable, Epoch, FitConfig, FitState, Surrogate};
+
+table! {
+    /// `summary`: the size of the data fitted on and the last epoch's losses.
+    pub struct FitSummary in "summary" {
+        sequences,
+        /// Transitions (sequence steps).
+        samples,
+        final_train_loss,
+        final_val_loss,
+    }
+}
+
+impl Writes<FitSummary> for FitStageConfig {}
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -73,10 +87,7 @@ impl Stage for FitStageConfig {
     fn tables(&self) -> Tables {
         vec![
             ("table", names(&["epoch", "train_loss", "val_loss"])),
-            (
-                "summary",
-                names(&["sequences", "samples", "final_train_loss", "final_val_loss"]),
-            ),
+            FitSummary::declared(),
             ("initial", initial_columns()),
         ]
     }
@@ -86,38 +97,37 @@ impl Stage for FitStageConfig {
     }
 }
 
-/// Saves a fit's state into `<dir>.new` (`fit.toml` last), then swaps it for `dir`.
+/// Saves a fit's state (the model, Adam's moments and the sample order, then `fit.toml`)
+/// through the checkpoint protocol of [`crate::artifact::checkpoint`].
 fn save_checkpoint(dir: &Path, state: &mut FitState) -> Result<()> {
-    let new = crate::artifact::checkpoint::begin(dir)?;
-    state.model.save(&new)?;
-    let mut t = safetensors::Tensors::new();
-    for (i, (m, v)) in state.adam_moments.iter().enumerate() {
-        t.insert(format!("{i:03}.exp_avg"), (vec![m.len()], m.clone()));
-        t.insert(format!("{i:03}.exp_avg_sq"), (vec![v.len()], v.clone()));
-    }
-    // Sample indices are exact in f32 below 2^24 (16.7 million samples).
-    assert!(state.order.len() < 1 << 24, "sample order fits f32 exactly");
-    t.insert(
-        "order".into(),
-        (
-            vec![state.order.len()],
-            state.order.iter().map(|&i| i as f32).collect(),
-        ),
-    );
-    crate::artifact::write_atomic(
-        &new.join("fit_state.safetensors"),
-        &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
-    )?;
-    let toml_state = FitToml {
+    let marker = FitToml {
         epochs: state.epochs,
         adam_steps: state.adam_steps,
         moments: state.adam_moments.len(),
-        streams: state.streams.map(|p| p.to_string()),
+        streams: state.streams,
         curve: state.curve.clone(),
     };
-    let text = toml::to_string(&toml_state).expect("fit state serialises");
-    crate::artifact::write_atomic(&new.join("fit.toml"), text.as_bytes())?;
-    crate::artifact::checkpoint::finish(dir)
+    crate::artifact::checkpoint::save(dir, "fit.toml", &marker, |new| {
+        state.model.save(new)?;
+        let mut t = safetensors::Tensors::new();
+        for (i, (m, v)) in state.adam_moments.iter().enumerate() {
+            t.insert(format!("{i:03}.exp_avg"), (vec![m.len()], m.clone()));
+            t.insert(format!("{i:03}.exp_avg_sq"), (vec![v.len()], v.clone()));
+        }
+        // Sample indices are exact in f32 below 2^24 (16.7 million samples).
+        assert!(state.order.len() < 1 << 24, "sample order fits f32 exactly");
+        t.insert(
+            "order".into(),
+            (
+                vec![state.order.len()],
+                state.order.iter().map(|&i| i as f32).collect(),
+            ),
+        );
+        crate::artifact::write_atomic(
+            &new.join("fit_state.safetensors"),
+            &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
+        )
+    })
 }
 
 #[derive(Serialize, Deserialize)]
@@ -125,19 +135,16 @@ struct FitToml {
     epochs: usize,
     adam_steps: u64,
     moments: usize,
-    streams: [String; 2],
+    #[serde(with = "crate::artifact::checkpoint::positions")]
+    streams: [u128; 2],
     curve: Vec<Epoch>,
 }
 
 /// The newest complete fit checkpoint in `dir` (or `<dir>.new`), restored.
 fn load_checkpoint(dir: &Path) -> Result<Option<FitState>> {
-    let Some(dir) = crate::artifact::checkpoint::latest(dir, "fit.toml") else {
+    let Some((dir, saved)) = crate::artifact::checkpoint::load::<FitToml>(dir, "fit.toml")? else {
         return Ok(None);
     };
-    let path = dir.join("fit.toml");
-    let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-    let saved: FitToml = toml::from_str(&text)
-        .map_err(|e| InputError::at_path(&path, format!("not a fit checkpoint: {e}")))?;
     let model = Surrogate::load(&dir)?;
     let tpath = dir.join("fit_state.safetensors");
     let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
@@ -155,18 +162,12 @@ fn load_checkpoint(dir: &Path) -> Result<Option<FitState>> {
         ));
     }
     let order = get("order")?.into_iter().map(|x| x as usize).collect();
-    let mut streams = [0u128; 2];
-    for (p, text) in streams.iter_mut().zip(&saved.streams) {
-        *p = text
-            .parse()
-            .map_err(|_| InputError::at_path(&path, "stream position is not a number"))?;
-    }
     Ok(Some(FitState {
         epochs: saved.epochs,
         model,
         adam_steps: saved.adam_steps,
         adam_moments,
-        streams,
+        streams: saved.streams,
         order,
         curve: saved.curve,
     }))
@@ -213,21 +214,13 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
     t.push_f64("val_loss", curve.iter().map(|e| e.val_loss).collect());
     t.write(ctx.out_dir, "table")?;
     let last = curve.last().copied();
-    let mut s = Frame::new();
-    s.push_f64("sequences", vec![data.len() as f64]);
-    s.push_f64(
-        "samples",
-        vec![data.iter().map(|q| q.act.len()).sum::<usize>() as f64],
-    );
-    s.push_f64(
-        "final_train_loss",
-        vec![last.map_or(f64::NAN, |e| e.train_loss)],
-    );
-    s.push_f64(
-        "final_val_loss",
-        vec![last.map_or(f64::NAN, |e| e.val_loss)],
-    );
-    s.write(ctx.out_dir, "summary")?;
+    let summary = FitSummary {
+        sequences: data.len() as f64,
+        samples: data.iter().map(|q| q.act.len()).sum::<usize>() as f64,
+        final_train_loss: last.map_or(f64::NAN, |e| e.train_loss),
+        final_val_loss: last.map_or(f64::NAN, |e| e.val_loss),
+    };
+    FitSummary::write(&[summary], ctx.out_dir)?;
     let initial = Frame::read_parquet(&dir.join("initial.parquet"))?;
     initial.write(ctx.out_dir, "initial")
 }

@@ -26,6 +26,9 @@ pub(crate) use train::{progress_line, StageCheckpoint};
 use crate::error::{Error, InputError, Result};
 use crate::input::{did_you_mean, Source};
 
+pub mod schema;
+use schema::{Table, Writes};
+
 /// The tables a stage writes (`<name>.parquet` and `.csv`), each with its columns in order.
 /// The first is the default one, `table`.
 pub type Tables = Vec<(&'static str, Vec<String>)>;
@@ -148,6 +151,12 @@ impl StageContext<'_> {
                 S::KIND
             ))),
         }
+    }
+
+    /// The rows of table `T` of input `role`, a stage of kind `S`, which writes it.
+    pub fn table<S: Registered + Writes<T>, T: Table>(&self, role: &str) -> Result<Vec<T>> {
+        let (dir, _) = self.input::<S>(role)?;
+        T::read(dir)
     }
 
     fn input_ref(&self, role: &str) -> &Input<'_> {

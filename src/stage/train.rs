@@ -15,7 +15,6 @@
 //! - the agent: `actor.safetensors`, `critics.safetensors`, `optimiser.safetensors`,
 //!   `agent.toml`, and its replay buffer (`replay.safetensors`, `replay.toml`).
 
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -23,13 +22,13 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::initial_columns;
+use super::schema::{table, Table, Writes};
 use super::{names, InputRef, Resolved, Stage, StageContext, Tables};
 use super::{CollectStageConfig, FitStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
-use crate::error::{Error, InputError, IoContext, Result};
+use crate::error::{Error, InputError, Result};
 use crate::input::Source;
-use crate::nn::safetensors;
 use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig, GAIT_TERMS};
@@ -44,20 +43,54 @@ use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
 use crate::surrogate::env::SurrogateEnv;
 use crate::surrogate::Surrogate;
 
-/// `timing_total`: the stage's and the agent's whole wall time, the update rate, and where
-/// this run's training loop spent its seconds (measurements, outside the digest).
-const TIMING_TOTAL_COLUMNS: [&str; 10] = [
-    "wall_s",
-    "agent_wall_s",
-    "updates_per_s",
-    "update_s",
-    "sample_s",
-    "env_s",
-    "act_s",
-    "eval_s",
-    "checkpoint_s",
-    "other_s",
-];
+table! {
+    /// `table`: what the run came to, one row.
+    pub struct TrainSummary in "table" {
+        episodes,
+        env_steps,
+        updates,
+        final_eval_return,
+        best_eval_return,
+        final_eval_speed,
+        /// Environment steps until the evaluation return first reached the spec's threshold.
+        steps_to_threshold,
+        /// Of a converged run (see [`CONVERGENCE_WINDOW`]); NaN otherwise.
+        episodes_to_convergence,
+        /// 1 when the last episodes' returns are flat within their noise, else 0.
+        converged,
+        plateau_slope,
+        /// Half-width of the slope's 95 % interval.
+        plateau_slope_ci,
+        final_alpha,
+        final_entropy,
+        /// Environment steps of the agent's whole history (its `from` agents' included), on
+        /// the simulator and on a surrogate, and the simulated seconds of the former.
+        sim_steps,
+        model_steps,
+        sim_seconds,
+    }
+}
+
+table! {
+    /// `timing_total`: the stage's and the agent's whole wall time, the update rate, and where
+    /// this run's training loop spent its seconds (measurements, outside the digest).
+    pub struct TimingTotal in "timing_total" {
+        wall_s,
+        /// This stage's and its `from` agents' wall time.
+        agent_wall_s,
+        updates_per_s,
+        update_s,
+        sample_s,
+        env_s,
+        act_s,
+        eval_s,
+        checkpoint_s,
+        other_s,
+    }
+}
+
+impl Writes<TrainSummary> for TrainStageConfig {}
+impl Writes<TimingTotal> for TrainStageConfig {}
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -272,11 +305,11 @@ impl Stage for TrainStageConfig {
 
     fn tables(&self) -> Tables {
         vec![
-            ("table", names(&SUMMARY_COLUMNS)),
+            TrainSummary::declared(),
             ("episodes", self.episode_columns()),
             ("evals", names(&["episode", "env_steps", "eval_return"])),
             ("timing", names(&["episode", "wall_s"])),
-            ("timing_total", names(&TIMING_TOTAL_COLUMNS)),
+            TimingTotal::declared(),
         ]
     }
 
@@ -297,25 +330,6 @@ const EPISODE_COLUMNS: [&str; 11] = [
     "updates",
     "eval_return",
     "eval_speed",
-];
-
-const SUMMARY_COLUMNS: [&str; 16] = [
-    "episodes",
-    "env_steps",
-    "updates",
-    "final_eval_return",
-    "best_eval_return",
-    "final_eval_speed",
-    "steps_to_threshold",
-    "episodes_to_convergence",
-    "converged",
-    "plateau_slope",
-    "plateau_slope_ci",
-    "final_alpha",
-    "final_entropy",
-    "sim_steps",
-    "model_steps",
-    "sim_seconds",
 ];
 
 /// Convergence: the first episode whose 10-episode mean return covers 90 % of the way from
@@ -461,22 +475,16 @@ pub fn collection_s0(data_dir: &Path) -> Result<Vec<f64>> {
         .ok_or_else(|| Error::failed("the collection's `initial` table lacks s0"))
 }
 
-/// Environment steps of an agent's whole history: (simulator, surrogate).
-fn history_steps(env: &EnvConfig, steps: usize, start: Option<&Path>) -> Result<(f64, f64)> {
-    let (mut sim, mut model) = match start {
-        Some(dir) => {
-            let t = Frame::read_parquet(&dir.join("table.parquet"))?;
-            let get = |c: &str| t.f64(c).map_or(0.0, |v| v[0]);
-            (get("sim_steps"), get("model_steps"))
-        }
-        None => (0.0, 0.0),
-    };
+/// Environment steps of an agent's whole history, (simulator, surrogate): its `from` agent's
+/// (`start`, that stage's summary) and this run's `steps`.
+fn history_steps(env: &EnvConfig, steps: usize, start: Option<&TrainSummary>) -> (f64, f64) {
+    let (mut sim, mut model) = start.map_or((0.0, 0.0), |s| (s.sim_steps, s.model_steps));
     match env {
         EnvConfig::Softq { .. } => sim += steps as f64,
         EnvConfig::Surrogate { .. } => model += steps as f64,
         EnvConfig::PointMass { .. } => {}
     }
-    Ok((sim, model))
+    (sim, model)
 }
 
 /// Reports progress lines: episode k of n, last return, updates/s, ETA.
@@ -498,70 +506,6 @@ pub(crate) fn progress_line(
         (r.updates - updates0) as f64 / elapsed.max(1e-9),
         eta
     )
-}
-
-/// Saves a replay buffer next to an agent.
-fn save_replay(dir: &Path, replay: &Replay) -> Result<()> {
-    let mut t = safetensors::Tensors::new();
-    let rows = replay.capacity;
-    for (name, data, cols) in [
-        ("obs", &replay.obs, replay.obs_dim),
-        ("act", &replay.act, replay.act_dim),
-        ("reward", &replay.reward, 1),
-        ("next_obs", &replay.next_obs, replay.obs_dim),
-        ("done", &replay.done, 1),
-    ] {
-        t.insert(name.to_string(), (vec![rows, cols], data.clone()));
-    }
-    crate::artifact::write_atomic(
-        &dir.join("replay.safetensors"),
-        &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
-    )?;
-    let meta = format!(
-        "capacity = {}\nobs_dim = {}\nact_dim = {}\nlen = {}\nhead = {}\n",
-        replay.capacity, replay.obs_dim, replay.act_dim, replay.len, replay.head
-    );
-    crate::artifact::write_atomic(&dir.join("replay.toml"), meta.as_bytes())
-}
-
-#[derive(Deserialize)]
-struct ReplayToml {
-    capacity: usize,
-    obs_dim: usize,
-    act_dim: usize,
-    len: usize,
-    head: usize,
-}
-
-fn load_replay(dir: &Path) -> Result<Replay> {
-    let path = dir.join("replay.toml");
-    let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-    let m: ReplayToml = toml::from_str(&text)
-        .map_err(|e| InputError::at_path(&path, format!("not a replay description: {e}")))?;
-    let tpath = dir.join("replay.safetensors");
-    let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
-    let t = safetensors::parse(&bytes, &tpath)?;
-    let mut r = Replay::new(m.capacity, m.obs_dim, m.act_dim);
-    let take = |name: &str, dst: &mut Vec<f32>| -> Result<()> {
-        match t.get(name) {
-            Some((_, v)) if v.len() == dst.len() => {
-                dst.copy_from_slice(v);
-                Ok(())
-            }
-            _ => Err(
-                InputError::at_path(&tpath, format!("tensor `{name}` missing or wrong size"))
-                    .into(),
-            ),
-        }
-    };
-    take("obs", &mut r.obs)?;
-    take("act", &mut r.act)?;
-    take("reward", &mut r.reward)?;
-    take("next_obs", &mut r.next_obs)?;
-    take("done", &mut r.done)?;
-    r.len = m.len;
-    r.head = m.head;
-    Ok(r)
 }
 
 /// The agent and replay a training stage starts from: its `from` input's (post-training) or
@@ -590,7 +534,7 @@ fn fresh_agent(
                 agent.fresh_critics(ctx.seed);
             }
             let replay = if config.keep_replay {
-                load_replay(dir)?
+                Replay::load(dir)?
             } else {
                 Replay::new(config.sac.replay_capacity, obs_dim, act_dim)
             };
@@ -620,7 +564,8 @@ impl StageCheckpoint {
 
 #[derive(Serialize, Deserialize)]
 struct LoopToml {
-    agent_streams: [String; 2],
+    #[serde(with = "crate::artifact::checkpoint::positions")]
+    agent_streams: [u128; 2],
     state: LoopState,
 }
 
@@ -630,16 +575,14 @@ impl Checkpoint for StageCheckpoint {
     }
 
     fn save(&mut self, agent: &mut Sac, replay: &Replay, state: &LoopState) -> Result<()> {
-        let new = crate::artifact::checkpoint::begin(&self.dir)?;
-        agent.save(&new)?;
-        save_replay(&new, replay)?;
-        let text = toml::to_string(&LoopToml {
-            agent_streams: agent.stream_positions().map(|p| p.to_string()),
+        let marker = LoopToml {
+            agent_streams: agent.stream_positions(),
             state: state.clone(),
+        };
+        crate::artifact::checkpoint::save(&self.dir, "loop.toml", &marker, |new| {
+            agent.save(new)?;
+            replay.save(new)
         })
-        .expect("loop state serialises");
-        crate::artifact::write_atomic(&new.join("loop.toml"), text.as_bytes())?;
-        crate::artifact::checkpoint::finish(&self.dir)
     }
 }
 
@@ -650,23 +593,14 @@ fn load_checkpoint(
     seed: u64,
     config: &TrainStageConfig,
 ) -> Result<Option<(Sac, Replay, LoopState)>> {
-    let Some(dir) = crate::artifact::checkpoint::latest(dir, "loop.toml") else {
+    let Some((dir, saved)) = crate::artifact::checkpoint::load::<LoopToml>(dir, "loop.toml")?
+    else {
         return Ok(None);
     };
-    let path = dir.join("loop.toml");
-    let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-    let saved: LoopToml = toml::from_str(&text)
-        .map_err(|e| InputError::at_path(&path, format!("not a checkpoint: {e}")))?;
     let mut agent = Sac::load(&dir, seed)?;
     agent.set_config(config.sac);
-    let mut positions = [0u128; 2];
-    for (p, text) in positions.iter_mut().zip(&saved.agent_streams) {
-        *p = text
-            .parse()
-            .map_err(|_| InputError::at_path(&path, "stream position is not a number"))?;
-    }
-    agent.seek_streams(positions);
-    let replay = load_replay(&dir)?;
+    agent.seek_streams(saved.agent_streams);
+    let replay = Replay::load(&dir)?;
     Ok(Some((agent, replay, saved.state)))
 }
 
@@ -678,32 +612,8 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         env.action_dim(),
         "agent_dims follows the environment"
     );
-    let resumed = match &ctx.checkpoint {
-        Some(c) => load_checkpoint(&c.dir, ctx.seed, config)?,
-        None => None,
-    };
-    let (mut agent, mut replay, resume) = match resumed {
-        Some((agent, replay, state)) => {
-            // Always said, whatever the progress display: the run did not start over.
-            eprintln!(
-                "         resuming from {} after episode {} of {}",
-                ctx.checkpoint
-                    .as_ref()
-                    .expect("resumed from one")
-                    .dir
-                    .display(),
-                state.episodes,
-                config.schedule.episodes
-            );
-            (agent, replay, Some(state))
-        }
-        None => {
-            let (agent, replay) = fresh_agent(config, ctx, obs_dim, act_dim)?;
-            (agent, replay, None)
-        }
-    };
+    let (mut agent, mut replay, resume) = starting_point(config, ctx, obs_dim, act_dim)?;
     let start = Instant::now();
-
     let updates0 = agent.updates;
     let episodes = config.schedule.episodes;
     let first = resume.as_ref().map_or(0, |s| s.episodes);
@@ -729,9 +639,80 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         TrainError::Checkpoint(e) => e,
     })?;
     let wall_s = start.elapsed().as_secs_f64();
+    assert_eq!(
+        reward.term_names(),
+        config.reward_terms(),
+        "tables() names the terms"
+    );
+    write_records(config, &records, ctx.out_dir)?;
+    // The starting agent's summary and timing, for the whole history's steps and time.
+    let (from, before) = if ctx.inputs.contains_key("from") {
+        let summary = ctx.table::<TrainStageConfig, TrainSummary>("from")?;
+        let timing = ctx.table::<TrainStageConfig, TimingTotal>("from")?;
+        (
+            summary.first().copied(),
+            timing.first().map_or(0.0, |t| t.agent_wall_s),
+        )
+    } else {
+        (None, 0.0)
+    };
+    let summary = summarise(config, &records, &agent, from.as_ref(), env.ts());
+    TrainSummary::write(&[summary], ctx.out_dir)?;
+    // Where this run's loop spent its time (`softq bench train` measures the same parts).
+    let total = TimingTotal {
+        wall_s,
+        agent_wall_s: before + wall_s,
+        updates_per_s: (agent.updates - updates0) as f64 / wall_s.max(1e-9),
+        update_s: times.update,
+        sample_s: times.sample,
+        env_s: times.env,
+        act_s: times.act,
+        eval_s: times.eval,
+        checkpoint_s: times.checkpoint,
+        other_s: times.reward_replay + times.progress + times.bookkeeping(),
+    };
+    TimingTotal::write(&[total], ctx.out_dir)?;
+    agent.save(ctx.out_dir)?;
+    replay.save(ctx.out_dir)
+}
 
-    let mut episodes = Frame::new();
+/// Where a training stage starts: its checkpoint's agent, replay and loop state when it has
+/// one (said on stderr, whatever the progress display), else [`fresh_agent`].
+fn starting_point(
+    config: &TrainStageConfig,
+    ctx: &StageContext,
+    obs_dim: usize,
+    act_dim: usize,
+) -> Result<(Sac, Replay, Option<LoopState>)> {
+    let resumed = match &ctx.checkpoint {
+        Some(c) => load_checkpoint(&c.dir, ctx.seed, config)?,
+        None => None,
+    };
+    Ok(match resumed {
+        Some((agent, replay, state)) => {
+            eprintln!(
+                "         resuming from {} after episode {} of {}",
+                ctx.checkpoint
+                    .as_ref()
+                    .expect("resumed from one")
+                    .dir
+                    .display(),
+                state.episodes,
+                config.schedule.episodes
+            );
+            (agent, replay, Some(state))
+        }
+        None => {
+            let (agent, replay) = fresh_agent(config, ctx, obs_dim, act_dim)?;
+            (agent, replay, None)
+        }
+    })
+}
+
+/// The per-episode tables: `episodes` (with each reward term's sum), `evals` and `timing`.
+fn write_records(config: &TrainStageConfig, records: &[EpisodeRecord], dir: &Path) -> Result<()> {
     let col = |f: &dyn Fn(&EpisodeRecord) -> f64| -> Vec<f64> { records.iter().map(f).collect() };
+    let mut episodes = Frame::new();
     let values: [Vec<f64>; 11] = [
         col(&|r| r.episode as f64),
         col(&|r| r.episode_return),
@@ -748,15 +729,10 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     for (name, v) in EPISODE_COLUMNS.iter().zip(values) {
         episodes.push_f64(name, v);
     }
-    assert_eq!(
-        reward.term_names(),
-        config.reward_terms(),
-        "tables() names the terms"
-    );
     for (i, name) in config.reward_terms().iter().enumerate() {
         episodes.push_f64(&format!("{TERM_PREFIX}{name}"), col(&|r| r.terms[i]));
     }
-    episodes.write(ctx.out_dir, "episodes")?;
+    episodes.write(dir, "episodes")?;
     let evaluated: Vec<_> = records.iter().filter(|r| !r.eval_return.is_nan()).collect();
     let mut evals = Frame::new();
     evals.push_f64(
@@ -771,75 +747,53 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
         "eval_return",
         evaluated.iter().map(|r| r.eval_return).collect(),
     );
-    evals.write(ctx.out_dir, "evals")?;
+    evals.write(dir, "evals")?;
     let mut timing = Frame::new();
     timing.push_f64("episode", col(&|r| r.episode as f64));
     timing.push_f64("wall_s", col(&|r| r.wall_s));
-    timing.write(ctx.out_dir, "timing")?;
+    timing.write(dir, "timing")
+}
 
+/// What the run came to: its last and best evaluations, convergence and plateau, the final
+/// temperature and entropy, and the steps of the agent's whole history (`from`: the starting
+/// agent's summary).
+fn summarise(
+    config: &TrainStageConfig,
+    records: &[EpisodeRecord],
+    agent: &Sac,
+    from: Option<&TrainSummary>,
+    ts: f64,
+) -> TrainSummary {
     let evals: Vec<&EpisodeRecord> = records.iter().filter(|r| !r.eval_return.is_nan()).collect();
-    let last = records.last();
-    let env_steps = last.map_or(0, |r| r.env_steps);
-    let start_dir = ctx.inputs.get("from").map(|i| i.dir.as_path());
-    let (sim_steps, model_steps) = history_steps(&config.env, env_steps, start_dir)?;
+    let env_steps = records.last().map_or(0, |r| r.env_steps);
+    let (sim_steps, model_steps) = history_steps(&config.env, env_steps, from);
     let returns: Vec<f64> = records.iter().map(|r| r.episode_return).collect();
     let plateau = plateau(&returns);
-    let summary = [
-        records.len() as f64,
-        env_steps as f64,
-        agent.updates as f64,
-        evals.last().map_or(f64::NAN, |r| r.eval_return),
-        evals.iter().map(|r| r.eval_return).fold(f64::NAN, f64::max),
-        evals.last().map_or(f64::NAN, |r| r.eval_speed),
-        config
+    TrainSummary {
+        episodes: records.len() as f64,
+        env_steps: env_steps as f64,
+        updates: agent.updates as f64,
+        final_eval_return: evals.last().map_or(f64::NAN, |r| r.eval_return),
+        best_eval_return: evals.iter().map(|r| r.eval_return).fold(f64::NAN, f64::max),
+        final_eval_speed: evals.last().map_or(f64::NAN, |r| r.eval_speed),
+        steps_to_threshold: config
             .threshold
-            .and_then(|t| steps_to_threshold(&records, t))
+            .and_then(|t| steps_to_threshold(records, t))
             .map_or(f64::NAN, |s| s as f64),
-        episodes_to_convergence(&returns, CONVERGENCE_WINDOW, CONVERGENCE_FRACTION)
-            .filter(|_| plateau.is_some_and(|p| p.converged))
-            .map_or(f64::NAN, |e| e as f64),
-        plateau.map_or(0.0, |p| f64::from(u8::from(p.converged))),
-        plateau.map_or(f64::NAN, |p| p.slope),
-        plateau.map_or(f64::NAN, |p| p.half_width),
-        agent.alpha(),
-        final_entropy(&records),
+        episodes_to_convergence: episodes_to_convergence(
+            &returns,
+            CONVERGENCE_WINDOW,
+            CONVERGENCE_FRACTION,
+        )
+        .filter(|_| plateau.is_some_and(|p| p.converged))
+        .map_or(f64::NAN, |e| e as f64),
+        converged: plateau.map_or(0.0, |p| f64::from(u8::from(p.converged))),
+        plateau_slope: plateau.map_or(f64::NAN, |p| p.slope),
+        plateau_slope_ci: plateau.map_or(f64::NAN, |p| p.half_width),
+        final_alpha: agent.alpha(),
+        final_entropy: final_entropy(records),
         sim_steps,
         model_steps,
-        sim_steps * env.ts(),
-    ];
-    let mut table = Frame::new();
-    for (name, v) in SUMMARY_COLUMNS.iter().zip(summary) {
-        table.push_f64(name, vec![v]);
+        sim_seconds: sim_steps * ts,
     }
-    table.write(ctx.out_dir, "table")?;
-    let before = match start_dir {
-        Some(dir) => Frame::read_parquet(&dir.join("timing_total.parquet"))?
-            .f64("agent_wall_s")
-            .map_or(0.0, |v| v[0]),
-        None => 0.0,
-    };
-    let mut total = Frame::new();
-    total.push_f64("wall_s", vec![wall_s]);
-    total.push_f64("agent_wall_s", vec![before + wall_s]);
-    total.push_f64(
-        "updates_per_s",
-        vec![(agent.updates - updates0) as f64 / wall_s.max(1e-9)],
-    );
-    // Where this run's loop spent its time (`softq bench train` measures the same parts),
-    // in the order of `TIMING_TOTAL_COLUMNS` from `update_s` on.
-    let parts = [
-        times.update,
-        times.sample,
-        times.env,
-        times.act,
-        times.eval,
-        times.checkpoint,
-        times.reward_replay + times.progress + times.bookkeeping(),
-    ];
-    for (name, seconds) in TIMING_TOTAL_COLUMNS[3..].iter().zip(parts) {
-        total.push_f64(name, vec![seconds]);
-    }
-    total.write(ctx.out_dir, "timing_total")?;
-    agent.save(ctx.out_dir)?;
-    save_replay(ctx.out_dir, &replay)
 }

@@ -250,7 +250,9 @@ fn sensor_x(robot: &Robot, position: [f64; 3], yaw: f64) -> f64 {
     position[0] + robot.body.box_size[0] / 2.0 * libm::cos(yaw)
 }
 
-/// Runs the task: (table, trace).
+/// Runs the task: (table, trace). The controller walks toward a wall `start_distance_m`
+/// ahead until its estimate of the distance falls to `stop_distance_m`, then holds the rest
+/// action for `hold_s`; the trace has a row per control step, the table the outcome.
 pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Frame, Frame) {
     let robot = &config.robot;
     let options = driver.options(EnvOptions::training(robot));
@@ -258,17 +260,6 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
     let mut obs = env.reset(seed);
     let s0 = env.sim().state();
     let wall_x = sensor_x(robot, s0.position, s0.rpy[2]) + config.start_distance_m;
-    let mut sensors = match config.sensing {
-        SensingMode::TrueState => None,
-        SensingMode::Sensors => Some((
-            SensorSuite::new(robot, seed).expect("resolve checks the robot has sensors"),
-            Estimator::new(
-                robot,
-                config.kalman.expect("resolve sets the filter with sensors"),
-                config.start_distance_m,
-            ),
-        )),
-    };
     let to_wall = |s: &crate::sim::State| wall_x - sensor_x(robot, s.position, s.rpy[2]);
     let truth_of = |s: &crate::sim::State, previous: [f64; 3]| Truth {
         rpy: s.rpy,
@@ -277,59 +268,34 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         wall_distance: to_wall(s),
         foot_force: s.foot_force,
     };
+    let mut perception = Perception::new(config, &options, seed);
     // What the controller knows at the start (standing: no acceleration).
-    let (mut estimate, mut tof) = match &mut sensors {
-        None => (true_estimate(&truth_of(&s0, s0.velocity)), None),
-        Some((suite, est)) => {
-            let reading = suite.read(&truth_of(&s0, s0.velocity));
-            let estimate = est.initial(&reading);
-            obs = sensed_observation(robot, &options, &estimate, &reading);
-            (estimate, reading.tof)
-        }
-    };
+    let (mut estimate, mut tof) = perception.perceive(&truth_of(&s0, s0.velocity), true, &mut obs);
     let steps = (config.max_duration_s / robot.ts).round() as usize;
     let hold_steps = (config.hold_s / robot.ts).round() as usize;
     let expert_steps = driver.controller.expert_steps();
     let is_agent = matches!(driver.controller, RlController::Agent { .. });
-    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); TRACE.len()];
+    let mut trace: Vec<Vec<f64>> = vec![Vec::new(); TRACE.len()];
     let mut last_action = env.rest_action();
     let mut stopped_at: Option<(usize, f64)> = None; // (step, x at the stop command)
     let mut failed = false;
-    let (mut est_sum, mut err2, mut walking_steps) = (0.0, 0.0, 0usize);
+    let mut tracking = Tracking::default();
     let mut state = s0.clone();
     let mut k = 0;
     loop {
-        let wall_distance = to_wall(&state);
         // Who acts from this row on: 0 the expert's first steps, 1 the controller, 2 stopped.
         let phase = match stopped_at {
             Some(_) => 2.0,
             None if is_agent && k >= expert_steps => 1.0,
             None => 0.0,
         };
-        let row = [
-            state.t,
-            state.position[0],
-            wall_distance,
-            tof.unwrap_or(f64::NAN),
-            estimate.wall_distance,
-            state.velocity[0],
-            estimate.velocity[0],
-            estimate.velocity[1],
-            estimate.velocity[2],
-            estimate.forward_accel,
-            state.rpy[0],
-            state.rpy[1],
-            state.rpy[2],
-            phase,
-        ];
-        for (c, v) in cols.iter_mut().zip(row) {
+        let row = trace_row(&state, to_wall(&state), tof, &estimate, phase);
+        for (c, v) in trace.iter_mut().zip(row) {
             c.push(v);
         }
         if stopped_at.is_none() {
             if k > 0 {
-                est_sum += estimate.velocity[0];
-                err2 += (estimate.velocity[0] - state.velocity[0]).powi(2);
-                walking_steps += 1;
+                tracking.add(&estimate, &state);
             }
             if estimate.wall_distance <= config.stop_distance_m {
                 stopped_at = Some((k, state.position[0]));
@@ -352,59 +318,175 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         let previous = state.velocity;
         state = env.sim().state();
         failed = step.done;
-        let truth = truth_of(&state, previous);
-        match &mut sensors {
-            None => {
-                estimate = true_estimate(&truth);
-                obs = step.obs;
-            }
-            Some((suite, est)) => {
-                let reading = suite.read(&truth);
-                tof = reading.tof;
-                estimate = est.step(&reading);
-                obs = sensed_observation(robot, &options, &estimate, &reading);
-            }
-        }
+        obs = step.obs;
+        (estimate, tof) = perception.perceive(&truth_of(&state, previous), false, &mut obs);
         k += 1;
     }
-    let x0 = s0.position[0];
-    let t_end = state.t;
-    let (time, distance) = match stopped_at {
-        Some((at, x)) => (at as f64 * robot.ts, x - x0),
-        None => (t_end, state.position[0] - x0),
+    let outcome = Outcome {
+        stopped_at,
+        failed,
+        walked: state.position[0] - s0.position[0],
+        x0: s0.position[0],
+        t_end: state.t,
+        final_distance: to_wall(&state),
     };
-    let final_distance = to_wall(&state);
-    let walking = walking_steps.max(1) as f64;
-    let (est_speed, rmse) = match config.sensing {
-        SensingMode::TrueState => (f64::NAN, f64::NAN),
-        SensingMode::Sensors => (est_sum / walking, libm::sqrt(err2 / walking)),
-    };
-    let stop_error = final_distance - config.stop_distance_m;
-    let values = [
-        time,
-        f64::from(u8::from(stopped_at.is_some())),
-        f64::from(u8::from(failed)),
-        distance,
-        if time > 0.0 {
-            distance / time
-        } else {
-            f64::NAN
-        },
-        final_distance,
-        stop_error,
-        stop_error.abs(),
-        est_speed,
-        rmse,
-    ];
     let mut table = Frame::new();
-    for (name, v) in TABLE.iter().zip(values) {
+    for (name, v) in TABLE.iter().zip(outcome.values(config, &tracking)) {
         table.push_f64(name, vec![v]);
     }
-    let mut trace = Frame::new();
-    for (name, c) in TRACE.iter().zip(cols) {
-        trace.push_f64(name, c);
+    let mut frame = Frame::new();
+    for (name, c) in TRACE.iter().zip(trace) {
+        frame.push_f64(name, c);
     }
-    (table, trace)
+    (table, frame)
+}
+
+/// What the controller knows of the robot: the simulator's state itself, or its sensors
+/// through the Kalman filter of §5.3.
+enum Perception<'a> {
+    TrueState,
+    Sensors(Box<Sensed<'a>>),
+}
+
+/// The sensors, the filter, and what the observation of their estimate needs.
+struct Sensed<'a> {
+    suite: SensorSuite,
+    filter: Estimator,
+    robot: &'a Robot,
+    options: &'a EnvOptions,
+}
+
+impl<'a> Perception<'a> {
+    fn new(config: &'a TraverseConfig, options: &'a EnvOptions, seed: u64) -> Perception<'a> {
+        match config.sensing {
+            SensingMode::TrueState => Perception::TrueState,
+            SensingMode::Sensors => Perception::Sensors(Box::new(Sensed {
+                suite: SensorSuite::new(&config.robot, seed)
+                    .expect("resolve checks the robot has sensors"),
+                filter: Estimator::new(
+                    &config.robot,
+                    config.kalman.expect("resolve sets the filter with sensors"),
+                    config.start_distance_m,
+                ),
+                robot: &config.robot,
+                options,
+            })),
+        }
+    }
+
+    /// The estimate and the ToF reading after `truth` (the filter's first estimate when
+    /// `first`); with sensors, `obs` becomes the observation of the sensed state.
+    fn perceive(
+        &mut self,
+        truth: &Truth,
+        first: bool,
+        obs: &mut Vec<f64>,
+    ) -> (StateEstimate, Option<f64>) {
+        match self {
+            Perception::TrueState => (true_estimate(truth), None),
+            Perception::Sensors(s) => {
+                let reading = s.suite.read(truth);
+                let estimate = if first {
+                    s.filter.initial(&reading)
+                } else {
+                    s.filter.step(&reading)
+                };
+                *obs = sensed_observation(s.robot, s.options, &estimate, &reading);
+                (estimate, reading.tof)
+            }
+        }
+    }
+}
+
+/// One row of the trace, in the order of [`TRACE`].
+fn trace_row(
+    state: &crate::sim::State,
+    wall_distance: f64,
+    tof: Option<f64>,
+    estimate: &StateEstimate,
+    phase: f64,
+) -> [f64; 14] {
+    [
+        state.t,
+        state.position[0],
+        wall_distance,
+        tof.unwrap_or(f64::NAN),
+        estimate.wall_distance,
+        state.velocity[0],
+        estimate.velocity[0],
+        estimate.velocity[1],
+        estimate.velocity[2],
+        estimate.forward_accel,
+        state.rpy[0],
+        state.rpy[1],
+        state.rpy[2],
+        phase,
+    ]
+}
+
+/// The estimated forward speed against the true one while walking (after the first row).
+#[derive(Default)]
+struct Tracking {
+    est_sum: f64,
+    err2: f64,
+    steps: usize,
+}
+
+impl Tracking {
+    fn add(&mut self, estimate: &StateEstimate, state: &crate::sim::State) {
+        self.est_sum += estimate.velocity[0];
+        self.err2 += (estimate.velocity[0] - state.velocity[0]).powi(2);
+        self.steps += 1;
+    }
+}
+
+/// How a traverse ended.
+struct Outcome {
+    /// (step, x) of the stop command, if it came.
+    stopped_at: Option<(usize, f64)>,
+    failed: bool,
+    /// x at the end minus x at the start, m.
+    walked: f64,
+    x0: f64,
+    t_end: f64,
+    /// From the sensor to the wall at the end, m.
+    final_distance: f64,
+}
+
+impl Outcome {
+    /// The table's row, in the order of [`TABLE`].
+    fn values(&self, config: &TraverseConfig, tracking: &Tracking) -> [f64; 10] {
+        let ts = config.robot.ts;
+        let (time, distance) = match self.stopped_at {
+            Some((at, x)) => (at as f64 * ts, x - self.x0),
+            None => (self.t_end, self.walked),
+        };
+        let walking = tracking.steps.max(1) as f64;
+        let (est_speed, rmse) = match config.sensing {
+            SensingMode::TrueState => (f64::NAN, f64::NAN),
+            SensingMode::Sensors => (
+                tracking.est_sum / walking,
+                libm::sqrt(tracking.err2 / walking),
+            ),
+        };
+        let stop_error = self.final_distance - config.stop_distance_m;
+        [
+            time,
+            f64::from(u8::from(self.stopped_at.is_some())),
+            f64::from(u8::from(self.failed)),
+            distance,
+            if time > 0.0 {
+                distance / time
+            } else {
+                f64::NAN
+            },
+            self.final_distance,
+            stop_error,
+            stop_error.abs(),
+            est_speed,
+            rmse,
+        ]
+    }
 }
 
 /// The simulator's state as the controller's estimate (the `true_state` case).

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::collect::read_sequences;
+use super::fit::FitSummary;
 use super::{
     names, CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables,
 };
@@ -89,8 +90,8 @@ fn run(config: &ValidateStageConfig, ctx: &StageContext) -> Result<()> {
     let (model_dir, _) = ctx.input::<FitStageConfig>("model")?;
     let (data_dir, collection) = ctx.input::<CollectStageConfig>("data")?;
     let model = Surrogate::load(model_dir)?;
-    let summary = Frame::read_parquet(&model_dir.join("summary.parquet"))?;
-    let train_sequences = summary.f64("sequences").map_or(f64::NAN, |v| v[0]);
+    let summary = ctx.table::<FitStageConfig, FitSummary>("model")?;
+    let train_sequences = summary.first().map_or(f64::NAN, |s| s.sequences);
     let data = read_sequences(data_dir)?;
     let targets: Vec<Vec<f64>> = data.iter().flat_map(|s| s.obs[1..].to_vec()).collect();
     let range = ranges(&targets);

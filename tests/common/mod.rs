@@ -117,13 +117,40 @@ pub fn snapshot_tree(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     out
 }
 
-/// The digests as snapshot text: `<hash prefix> <digest>` per artifact, one per line.
+/// The digests as snapshot text, one artifact per line: its kind, the stages that reached it
+/// (`experiment/stage` and the grid point, from each experiment's `digests.csv`; a stage
+/// shared by several is listed once per use), its hash prefix and its digest; sorted.
 pub fn digest_lines(results: &Path) -> String {
-    digests(results)
+    let mut names: std::collections::BTreeMap<String, Vec<String>> = Default::default();
+    for exp in std::fs::read_dir(results).unwrap().flatten() {
+        let Ok(text) = std::fs::read_to_string(exp.path().join("digests.csv")) else {
+            continue;
+        };
+        let experiment = exp.file_name().to_string_lossy().to_string();
+        for row in softq::report::diff::parse_csv(&text).iter().skip(1) {
+            let (stage, point, hash) = (&row[0], &row[1], &row[3]);
+            let at = if point.is_empty() {
+                String::new()
+            } else {
+                format!(" {point}")
+            };
+            names
+                .entry(hash.clone())
+                .or_default()
+                .push(format!("{experiment}/{stage}{at}"));
+        }
+    }
+    let mut lines: Vec<String> = artifacts(results)
         .iter()
-        .map(|(h, d)| format!("{} {}", &h[..12], d))
-        .collect::<Vec<_>>()
-        .join("\n")
+        .map(|(kind, hash, digest)| {
+            let who = names
+                .get(hash)
+                .map_or("(in no experiment's digests)".into(), |v| v.join("; "));
+            format!("{kind} {who} {} {digest}", &hash[..12])
+        })
+        .collect();
+    lines.sort();
+    lines.join("\n")
 }
 
 /// Row `row` (0 = first data row) of a CSV written by softq, as a lookup by column name.

@@ -1,0 +1,456 @@
+//! Validation of a spec's outputs before anything runs: every figure, table and claim names
+//! stages, tables, columns and grid axes that exist. Each reference that does not exist is an
+//! error at its line and column, with the names that do.
+
+use toml::Spanned;
+
+use super::claim::{CheckSpec, ClaimSpec, MetricSpec, Test};
+use super::experiment::{
+    FigureSpec, GridPoint, HyperRow, RawTable, SummaryRow, TableKind, TableSpec,
+};
+use crate::error::InputError;
+use crate::input::{did_you_mean, Source};
+
+/// Checks every figure, table and claim against the stages of the first grid point (every
+/// point has the same stages and tables) and the grid's axes; the tables as written become
+/// [`TableSpec`]s of their kind.
+pub(super) fn check(
+    src: &Source,
+    points: &[GridPoint],
+    figures: &[FigureSpec],
+    tables: Vec<RawTable>,
+    claims: &[ClaimSpec],
+) -> Result<Vec<TableSpec>, InputError> {
+    let names = Names {
+        src,
+        points,
+        axes: points[0].label.iter().map(|(a, _)| a.clone()).collect(),
+    };
+    for figure in figures {
+        names.figure(figure)?;
+    }
+    let tables = tables
+        .into_iter()
+        .map(|t| names.table(t))
+        .collect::<Result<Vec<_>, _>>()?;
+    names.claims(claims)?;
+    Ok(tables)
+}
+
+/// What a spec's outputs may name: the stages (with their tables' columns) and grid axes.
+struct Names<'a> {
+    src: &'a Source,
+    points: &'a [GridPoint],
+    axes: Vec<String>,
+}
+
+impl Names<'_> {
+    /// The columns of `stage`'s table `file` (default `table`), or an error at the reference.
+    fn columns(
+        &self,
+        stage: &Spanned<String>,
+        file: &Option<Spanned<String>>,
+    ) -> Result<Vec<String>, InputError> {
+        let stages = &self.points[0].stages;
+        let Some(st) = stages.iter().find(|st| &st.name == stage.get_ref()) else {
+            let names: Vec<&str> = stages.iter().map(|s| s.name.as_str()).collect();
+            return Err(self.src.error(
+                Some(stage.span()),
+                format!(
+                    "unknown stage `{}`, expected one of {}",
+                    stage.get_ref(),
+                    quoted(&names)
+                ),
+            ));
+        };
+        let files = st.config.files();
+        let wanted = file.as_ref().map_or("table", |f| f.get_ref().as_str());
+        match files.iter().find(|(name, _)| *name == wanted) {
+            Some((_, columns)) => Ok(columns.clone()),
+            None => {
+                let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
+                Err(self.src.error(
+                    file.as_ref().map(|f| f.span()),
+                    format!(
+                        "stage `{}` ({}) has no table `{wanted}`, expected one of {}",
+                        stage.get_ref(),
+                        st.config.kind(),
+                        quoted(&names)
+                    ),
+                ))
+            }
+        }
+    }
+
+    /// `column` is among `columns`, or an error with a "did you mean".
+    fn column(&self, columns: &[String], column: &Spanned<String>) -> Result<(), InputError> {
+        if columns.iter().any(|k| k == column.get_ref()) {
+            return Ok(());
+        }
+        let hint = did_you_mean(column.get_ref(), columns.iter().map(String::as_str))
+            .map(|s| format!(" (did you mean `{s}`?)"))
+            .unwrap_or_default();
+        Err(self.src.error(
+            Some(column.span()),
+            format!("unknown column `{}`{hint}", column.get_ref()),
+        ))
+    }
+
+    /// `axis` is a grid axis; `what` says where it was named.
+    fn axis(
+        &self,
+        axis: &str,
+        at: Option<std::ops::Range<usize>>,
+        what: &str,
+    ) -> Result<(), InputError> {
+        if self.axes.iter().any(|a| a == axis) {
+            return Ok(());
+        }
+        let names: Vec<&str> = self.axes.iter().map(String::as_str).collect();
+        Err(self.src.error(
+            at,
+            format!(
+                "{what}unknown grid axis `{axis}`, expected one of {}",
+                quoted(&names)
+            ),
+        ))
+    }
+
+    fn figure(&self, fig: &FigureSpec) -> Result<(), InputError> {
+        for axis in fig.aggregate.iter().flat_map(|a| &a.lines_by) {
+            self.axis(axis.get_ref(), Some(axis.span()), "")?;
+        }
+        for axis in fig.only.keys().chain(fig.labels.keys()) {
+            let what = format!("figure `{}`: `only` or `labels` names ", fig.name.0);
+            self.axis(axis, None, &what)?;
+        }
+        let columns = self.columns(&fig.stage, &fig.file)?;
+        self.column(&columns, &fig.x.column)?;
+        for series in fig.panel.iter().flat_map(|p| &p.series) {
+            let columns = match &series.stage {
+                Some(stage) => self.columns(stage, &fig.file)?,
+                None => columns.clone(),
+            };
+            self.column(&columns, &series.column)?;
+            if let Some(x) = &series.x {
+                self.column(&columns, x)?;
+            }
+            if let Some(best) = &series.best {
+                let stage = series.stage.as_ref().unwrap_or(&fig.stage);
+                self.column(&self.columns(stage, &None)?, best)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A table as written becomes one of three kinds — a stage's table, summary `rows`, or a
+    /// `config` table — by the key it gives, and is checked as such.
+    fn table(&self, raw: RawTable) -> Result<TableSpec, InputError> {
+        let kind = self.table_kind(&raw)?;
+        let name = raw.name.0.clone();
+        // A key that belongs to another kind would be silently ignored: an error at it.
+        let stray = |key: &str, at: Option<std::ops::Range<usize>>| -> Result<(), InputError> {
+            match at {
+                None => Ok(()),
+                Some(at) => Err(self.src.error(
+                    Some(at),
+                    format!("table `{name}`: `{key}` does not go with `{kind}`"),
+                )),
+            }
+        };
+        let hyper_at = raw.hyperparameters.as_ref().map(|h| h.span());
+        let kind = match kind {
+            "config" => {
+                stray("file", raw.file.as_ref().map(|f| f.span()))?;
+                stray("columns", raw.columns.as_ref().map(|c| c.span()))?;
+                stray("paper", raw.paper.as_ref().map(|p| p.span()))?;
+                let Some(rows) = raw.hyperparameters else {
+                    return Err(self.src.error(
+                        None,
+                        format!("table `{name}`: `config` needs `hyperparameters`"),
+                    ));
+                };
+                let stages = raw.config.expect("the kind").into_inner();
+                let rows = rows.into_inner();
+                self.config_table(&stages, &rows)?;
+                TableKind::Config {
+                    stages,
+                    hyperparameters: rows,
+                }
+            }
+            "rows" => {
+                stray("file", raw.file.as_ref().map(|f| f.span()))?;
+                stray("paper", raw.paper.as_ref().map(|p| p.span()))?;
+                stray("hyperparameters", hyper_at)?;
+                let rows = raw.rows.expect("the kind");
+                let Some(columns) = raw.columns else {
+                    return Err(self.src.error(
+                        Some(rows.span()),
+                        format!("table `{name}`: `rows` needs `columns`"),
+                    ));
+                };
+                let (rows, columns) = (rows.into_inner(), columns.into_inner());
+                self.summary_table(&rows, &columns)?;
+                TableKind::Summary { rows, columns }
+            }
+            _ => {
+                stray("hyperparameters", hyper_at)?;
+                let stage = raw.stage.expect("the kind");
+                let columns = raw.columns.map(Spanned::into_inner);
+                self.stage_table(&stage, &raw.file, columns.as_deref(), &raw.paper)?;
+                TableKind::Stage {
+                    stage,
+                    file: raw.file,
+                    columns,
+                    paper: raw.paper,
+                }
+            }
+        };
+        Ok(TableSpec {
+            name: raw.name,
+            kind,
+        })
+    }
+
+    /// The key that says a table's kind: exactly one of `stage`, `rows` and `config` (two
+    /// together would render one and leave the other unchecked: an error at the second).
+    fn table_kind(&self, table: &RawTable) -> Result<&'static str, InputError> {
+        // (name, its position where it has one), for those the table gives.
+        let given: Vec<(&'static str, Option<std::ops::Range<usize>>)> = [
+            table.stage.as_ref().map(|s| ("stage", Some(s.span()))),
+            table.rows.as_ref().map(|r| ("rows", Some(r.span()))),
+            table.config.as_ref().map(|c| {
+                let first = c.get_ref().first().map(|s| s.span());
+                ("config", first.or(Some(c.span())))
+            }),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        match given.as_slice() {
+            [(kind, _)] => Ok(kind),
+            [] => Err(self.src.error(
+                None,
+                format!(
+                    "table `{}`: expected `stage`, `rows` or `config`",
+                    table.name.0
+                ),
+            )),
+            _ => {
+                let names: Vec<String> = given.iter().map(|(n, _)| format!("`{n}`")).collect();
+                Err(self.src.error(
+                    given[1].1.clone(),
+                    format!(
+                        "table `{}`: expected one of `stage`, `rows` or `config`, found {}",
+                        table.name.0,
+                        names.join(" and ")
+                    ),
+                ))
+            }
+        }
+    }
+
+    /// Every stage exists, and every row has one paper value per stage and a key each has.
+    fn config_table(
+        &self,
+        stages: &[Spanned<String>],
+        rows: &[HyperRow],
+    ) -> Result<(), InputError> {
+        for stage in stages {
+            self.columns(stage, &None)?;
+        }
+        for row in rows {
+            if row.paper.get_ref().len() != stages.len() {
+                return Err(self.src.error(
+                    Some(row.paper.span()),
+                    format!(
+                        "expected {} paper value(s), one per stage of `config`, found {}",
+                        stages.len(),
+                        row.paper.get_ref().len()
+                    ),
+                ));
+            }
+            for stage in stages {
+                if self.points[0]
+                    .config_value(stage.get_ref(), row.key.get_ref())
+                    .is_none()
+                {
+                    return Err(self.src.error(
+                        Some(row.key.span()),
+                        format!(
+                            "stage `{}` has no config key `{}`",
+                            stage.get_ref(),
+                            row.key.get_ref()
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Every wanted column comes from some row's source (a row without it shows "–").
+    fn summary_table(
+        &self,
+        rows: &[SummaryRow],
+        wanted: &[Spanned<String>],
+    ) -> Result<(), InputError> {
+        let mut have = Vec::new();
+        for row in rows {
+            for (stage, file) in row.sources() {
+                have.extend(self.columns(&stage, &file)?);
+            }
+        }
+        for c in wanted {
+            self.column(&have, c)?;
+        }
+        Ok(())
+    }
+
+    /// The kept columns exist, and the paper's values name columns the table shows.
+    fn stage_table(
+        &self,
+        stage: &Spanned<String>,
+        file: &Option<Spanned<String>>,
+        kept: Option<&[Spanned<String>]>,
+        paper: &Option<Spanned<std::collections::BTreeMap<String, f64>>>,
+    ) -> Result<(), InputError> {
+        let columns = self.columns(stage, file)?;
+        for c in kept.into_iter().flatten() {
+            self.column(&columns, c)?;
+        }
+        let Some(paper) = paper else {
+            return Ok(());
+        };
+        for key in paper.get_ref().keys() {
+            let shown = match kept {
+                Some(cols) => cols.iter().any(|c| c.get_ref() == key),
+                None => columns.contains(key),
+            };
+            if !shown {
+                return Err(self.src.error(
+                    Some(paper.span()),
+                    format!("`paper` names column `{key}`, which the table does not show"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Ids are unique, every claim has a check or says why it is not comparable, and each
+    /// check is complete for its test and names metrics that exist.
+    fn claims(&self, claims: &[ClaimSpec]) -> Result<(), InputError> {
+        let mut ids: Vec<&str> = Vec::new();
+        for claim in claims {
+            if ids.contains(&claim.id.0.as_str()) {
+                return Err(self
+                    .src
+                    .error(None, format!("two claims have the id `{}`", claim.id.0)));
+            }
+            ids.push(&claim.id.0);
+            if claim.checks.is_empty() && claim.not_comparable.is_none() {
+                return Err(self.src.error(
+                    None,
+                    format!(
+                        "claim `{}` has no `[[claim.check]]`, expected at least one (or `not_comparable = \"why\"`)",
+                        claim.id.0
+                    ),
+                ));
+            }
+            for check in &claim.checks {
+                self.check_fields(claim, check)?;
+                for metric in std::iter::once(&check.a).chain(&check.b) {
+                    self.metric(metric)?;
+                    if let Some(x) = &check.x {
+                        self.column(&self.columns(&metric.stage, &metric.file)?, x)?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// A check has the fields its test needs and none it does not use.
+    fn check_fields(&self, claim: &ClaimSpec, check: &CheckSpec) -> Result<(), InputError> {
+        let test = *check.test.get_ref();
+        let need = |ok: bool, what: &str| -> Result<(), InputError> {
+            if ok {
+                return Ok(());
+            }
+            Err(self.src.error(
+                Some(check.test.span()),
+                format!(
+                    "claim `{}`: test `{}` needs {what}",
+                    claim.id.0,
+                    test.as_str()
+                ),
+            ))
+        };
+        let one_tolerance = check.tolerance.is_some() != check.rel_tolerance.is_some();
+        match test {
+            Test::Value => {
+                need(check.expected.is_some(), "`expected`")?;
+                need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?;
+            }
+            Test::Close => need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?,
+            Test::Flat => need(check.tolerance.is_some(), "`tolerance`")?,
+            Test::Above | Test::Below => need(check.threshold.is_some(), "`threshold`")?,
+            _ => {}
+        }
+        need(
+            test.needs_b() == check.b.is_some(),
+            if test.needs_b() {
+                "`b`, the group to compare with"
+            } else {
+                "no `b`"
+            },
+        )?;
+        need(
+            test.is_trend() == check.x.is_some(),
+            if test.is_trend() {
+                "`x`, the column the trend runs along"
+            } else {
+                "no `x`"
+            },
+        )
+    }
+
+    /// A claim's metric names an existing stage, table, column, grid axis values and row
+    /// columns.
+    fn metric(&self, metric: &MetricSpec) -> Result<(), InputError> {
+        let columns = self.columns(&metric.stage, &metric.file)?;
+        self.column(&columns, &metric.column)?;
+        if let Some(rows) = &metric.rows {
+            for key in rows.get_ref().keys() {
+                self.column(&columns, &Spanned::new(rows.span(), key.clone()))?;
+            }
+        }
+        let Some(only) = &metric.only else {
+            return Ok(());
+        };
+        for axis in only.get_ref().keys() {
+            self.axis(axis, Some(only.span()), "`only` names ")?;
+        }
+        let matches = self.points.iter().any(|p| {
+            only.get_ref()
+                .iter()
+                .all(|(axis, value)| p.label.iter().any(|(a, v)| a == axis && v == value))
+        });
+        if matches {
+            return Ok(());
+        }
+        Err(self.src.error(
+            Some(only.span()),
+            "`only` matches no grid point, expected values as the grid writes them (e.g. \"0.2\")",
+        ))
+    }
+}
+
+/// `a`, `b`, `c` as an error message lists names.
+pub(super) fn quoted(names: &[&str]) -> String {
+    names
+        .iter()
+        .map(|n| format!("`{n}`"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
