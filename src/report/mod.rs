@@ -194,6 +194,13 @@ pub(super) struct Sources<'a> {
     store: &'a Store,
 }
 
+impl<'a> Sources<'a> {
+    /// The four, for functions that take them apart.
+    fn parts(&self) -> (&'a Experiment, &'a ExperimentPlan, &'a Plan, &'a Store) {
+        (self.exp, self.eplan, self.plan, self.store)
+    }
+}
+
 /// One table: computed by its kind, written as CSV and Markdown (wall-clock columns apart,
 /// under `measured/`), and added to the summary.
 fn render_table(
@@ -266,12 +273,7 @@ fn render_table(
 /// A figure's panels: each series' lines over the selected grid points (or the best one),
 /// then the panel's reference marks across its x range.
 fn figure_panels(from: &Sources, spec: &FigureSpec) -> Result<figure::Panels> {
-    let Sources {
-        exp,
-        eplan,
-        plan,
-        store,
-    } = *from;
+    let (exp, eplan, plan, store) = from.parts();
     let file = spec.file.as_ref().map(|f| f.get_ref().as_str());
     let points = selected_points(exp, &spec.only);
     let mut frames: BTreeMap<String, Vec<Frame>> = BTreeMap::new();

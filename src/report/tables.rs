@@ -12,12 +12,7 @@ pub(super) fn stage_table(
     columns: Option<&[toml::Spanned<String>]>,
     paper: Option<&BTreeMap<String, f64>>,
 ) -> Result<Frame> {
-    let Sources {
-        exp,
-        eplan,
-        plan,
-        store,
-    } = *from;
+    let (exp, eplan, plan, store) = from.parts();
     let mut all = Frame::new();
     for f in stage_frame(exp, eplan, plan, store, stage.get_ref(), file)? {
         all.append(&f);
@@ -107,12 +102,7 @@ pub(super) fn summary_table(
     rows: &[crate::spec::SummaryRow],
     columns: &[toml::Spanned<String>],
 ) -> Result<(Frame, Option<Frame>)> {
-    let Sources {
-        exp,
-        eplan,
-        plan,
-        store,
-    } = *from;
+    let (exp, eplan, plan, store) = from.parts();
     let columns: Vec<&str> = columns.iter().map(|c| c.get_ref().as_str()).collect();
     let mut out: Vec<Vec<String>> = Vec::new();
     // Columns read from a measurement file (`timing_*`: wall clock), split off below.
