@@ -126,6 +126,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
 }
 
+/// The TOML file `path` as a `T`; an error naming the file when it cannot be read, or says
+/// it is not `what` (e.g. "an agent state") when it does not parse.
+pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text = fs::read_to_string(path).ctx(|| format!("reading {}", path.display()))?;
+    toml::from_str(&text)
+        .map_err(|e| crate::error::InputError::at_path(path, format!("not {what}: {e}")).into())
+}
+
 /// Checkpoint folders of long stages (`cache/<kind>/.ckpt-<hash>`): each save is written to
 /// `<dir>.new`, complete once its marker file (written last) exists, then swapped for `dir`;
 /// a kill between the two steps leaves the complete `.new`, which [`checkpoint::latest`] finds.
@@ -143,7 +151,7 @@ pub mod checkpoint {
     use serde::de::DeserializeOwned;
     use serde::Serialize;
 
-    use crate::error::{InputError, IoContext, Result};
+    use crate::error::{IoContext, Result};
 
     /// One save of `dir`: `write` fills an empty staging folder, the marker (`state` as TOML)
     /// goes in last, then the staged save replaces `dir`.
@@ -166,10 +174,7 @@ pub mod checkpoint {
         let Some(dir) = latest(dir, marker) else {
             return Ok(None);
         };
-        let path = dir.join(marker);
-        let text = fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-        let state = toml::from_str(&text)
-            .map_err(|e| InputError::at_path(&path, format!("not a checkpoint: {e}")))?;
+        let state = super::read_toml(&dir.join(marker), "a checkpoint")?;
         Ok(Some((dir, state)))
     }
 

@@ -77,10 +77,8 @@ impl Replay {
 
     /// Reads the buffer [`Replay::save`] wrote into `dir`.
     pub fn load(dir: &Path) -> Result<Replay> {
-        let path = dir.join("replay.toml");
-        let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-        let m: ReplayToml = toml::from_str(&text)
-            .map_err(|e| InputError::at_path(&path, format!("not a replay description: {e}")))?;
+        let m: ReplayToml =
+            crate::artifact::read_toml(&dir.join("replay.toml"), "a replay description")?;
         let tpath = dir.join("replay.safetensors");
         let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
         let t = safetensors::parse(&bytes, &tpath)?;

@@ -465,11 +465,8 @@ impl Sac {
 
     /// Loads an agent saved by [`Sac::save`]; its streams start from `seed`.
     pub fn load(dir: &Path, seed: u64) -> Result<Sac> {
-        let path = dir.join("agent.toml");
-        let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-        let state: AgentToml = toml::from_str(&text).map_err(|e| {
-            crate::error::InputError::at_path(&path, format!("not an agent state: {e}"))
-        })?;
+        let state: AgentToml =
+            crate::artifact::read_toml(&dir.join("agent.toml"), "an agent state")?;
         let mut agent = Sac::new(state.obs_dim, state.act_dim, state.config, seed);
         safetensors::load(&dir.join("actor.safetensors"), &mut agent.actor)?;
         let crit_path = dir.join("critics.safetensors");

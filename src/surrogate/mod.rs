@@ -12,7 +12,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{InputError, IoContext, Result};
+use crate::error::Result;
 use crate::nn::adam::{Adam, AdamConfig};
 use crate::nn::{mse, safetensors, zero_grad, Mode, Module, Param};
 use crate::rng::{streams, Stream};
@@ -173,10 +173,8 @@ impl Surrogate {
     }
 
     pub fn load(dir: &Path) -> Result<Surrogate> {
-        let path = dir.join("surrogate.toml");
-        let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-        let d: SurrogateToml = toml::from_str(&text)
-            .map_err(|e| InputError::at_path(&path, format!("not a surrogate description: {e}")))?;
+        let d: SurrogateToml =
+            crate::artifact::read_toml(&dir.join("surrogate.toml"), "a surrogate description")?;
         let mut net = Net::new(d.arch, &mut Stream::new(0, streams::INIT));
         safetensors::load(&dir.join("model.safetensors"), &mut net)?;
         Ok(Surrogate {
