@@ -127,6 +127,10 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         // A key of another kind of table, which that kind would ignore.
         ("summary_with_a_file", with("stage = \"inverse\"", "file = \"table\"\ncolumns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"inverse\"] }]"), "check", vec![]),
         ("stage_table_with_hyperparameters", with("stage = \"inverse\"", "stage = \"inverse\"\nhyperparameters = [{ key = \"periods\", label = \"l\", paper = [\"1\"] }]"), "check", vec![]),
+        // A field the check's test does not use (it would be ignored), and two tolerances.
+        ("claim_threshold_on_an_order_test", format!("{GOOD}{CLAIM}test = \"greater\"\nthreshold = 1.0\na = {{ stage = \"inverse\", column = \"t_s\" }}\nb = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("claim_both_tolerances", format!("{GOOD}{CLAIM}test = \"value\"\nexpected = 1.0\ntolerance = 0.1\nrel_tolerance = 0.1\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("claim_flat_without_tolerance", format!("{GOOD}{CLAIM}test = \"flat\"\nx = \"t_s\"\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
         ("config_table_with_columns", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\"] }}]\ncolumns = [\"t_s\"]\n"), "check", vec![]),
     ];
     let mut lines = Vec::new();

@@ -17,7 +17,7 @@ use crate::artifact::{Frame, Values};
 use crate::error::Result;
 use crate::plan::{ExperimentPlan, Plan};
 use crate::runner::Store;
-use crate::spec::{CheckSpec, ClaimSpec, Experiment, MetricSpec, Stat, Test};
+use crate::spec::{Check, CheckSpec, ClaimSpec, Experiment, MetricSpec, Stat, Test};
 use crate::stats::{self, Estimate};
 
 /// One value of a metric: its stratum (grid point without the seed), x (trend tests) and value.
@@ -385,15 +385,15 @@ fn evaluate_check(
     check: &CheckSpec,
     rng: &mut crate::rng::Stream,
 ) -> Result<CheckResult> {
-    let test = *check.test.get_ref();
-    let x = check.x.as_ref().map(|x| x.get_ref().as_str());
+    let test = check.test.kind();
+    let x = check.x().map(|x| x.get_ref().as_str());
     let (a_values, a_dropped, a_seeded) = metric_values(exp, eplan, plan, store, &check.a, x)?;
-    let b_values = match &check.b {
+    let b_values = match check.b() {
         Some(b) => Some(metric_values(exp, eplan, plan, store, b, x)?),
         None => None,
     };
     let a = group(&a_values, a_dropped, a_seeded, check.a.stat, rng);
-    let b = match (&b_values, &check.b) {
+    let b = match (&b_values, check.b()) {
         (Some((v, d, seeded)), Some(spec)) => group(v, *d, *seeded, spec.stat, rng),
         _ => None,
     };
@@ -412,20 +412,23 @@ fn evaluate_check(
         trend: Vec::new(),
         ours: "no finite value".to_string(),
     };
-    match test {
-        Test::Value | Test::Above | Test::Below => {
+    match &check.test {
+        Check::Value { .. } | Check::Above { .. } | Check::Below { .. } => {
             if let Some(a) = &a {
                 decide_on_one_group(check, a, &mut result);
             }
         }
-        Test::Close | Test::Greater | Test::Less => {
+        Check::Close { .. } | Check::Greater { .. } | Check::Less { .. } => {
             if let (Some(ga), Some(gb), Some((bv, _, _))) = (&a, &b, &b_values) {
                 decide_between_groups(check, (ga, &a_values), (gb, bv), rng, &mut result);
             }
         }
-        Test::Increasing | Test::Decreasing | Test::Flat => {
-            decide_trend(check, &a_values, &mut result)
-        }
+        Check::Trend {
+            test,
+            tolerance,
+            x_range,
+            ..
+        } => decide_trend((*test, *tolerance, *x_range), &a_values, &mut result),
     }
     // An interval from one run of a seeded stage is a point: nothing to be sure of.
     let one_run = [&result.a, &result.b]
@@ -467,22 +470,17 @@ fn decide(interval_ok: bool, point_ok: bool) -> CheckOutcome {
 /// `value`, `above`, `below`: one group against the spec's band or threshold.
 fn decide_on_one_group(check: &CheckSpec, a: &Group, result: &mut CheckResult) {
     let e = a.est;
-    result.outcome = match *check.test.get_ref() {
-        Test::Value => {
-            let expected = check.expected.expect("validated");
-            let tol = check
-                .tolerance
-                .unwrap_or_else(|| check.rel_tolerance.expect("validated") * expected.abs());
+    result.outcome = match check.test {
+        Check::Value {
+            expected,
+            tolerance,
+        } => {
+            let tol = tolerance.around(expected);
             band_outcome(&e, expected - tol, expected + tol)
         }
-        Test::Above => {
-            let t = check.threshold.expect("validated");
-            decide(e.lo > t, e.point > t)
-        }
-        _ => {
-            let t = check.threshold.expect("validated");
-            decide(e.hi < t, e.point < t)
-        }
+        Check::Above { threshold: t } => decide(e.lo > t, e.point > t),
+        Check::Below { threshold: t } => decide(e.hi < t, e.point < t),
+        _ => unreachable!("a test on one group"),
     };
     result.ours = group_text(a, check.a.stat);
 }
@@ -498,7 +496,7 @@ fn decide_between_groups(
 ) {
     let sa = strata(a_values);
     let sb = strata(b_values);
-    let b_stat = check.b.as_ref().expect("validated").stat;
+    let b_stat = check.b().expect("a test between two groups").stat;
     let both_mean = check.a.stat == Stat::Mean && b_stat == Stat::Mean;
     let d = if both_mean {
         stats::bootstrap_pair(&sa, &sb, stats::mean_difference, stats::RESAMPLES, rng)
@@ -520,15 +518,14 @@ fn decide_between_groups(
             rng,
         );
     }
-    result.outcome = match *check.test.get_ref() {
-        Test::Greater => decide(d.lo > 0.0, d.point > 0.0),
-        Test::Less => decide(d.hi < 0.0, d.point < 0.0),
-        _ => {
-            let tol = check
-                .tolerance
-                .unwrap_or_else(|| check.rel_tolerance.expect("validated") * gb.est.point.abs());
+    result.outcome = match &check.test {
+        Check::Greater { .. } => decide(d.lo > 0.0, d.point > 0.0),
+        Check::Less { .. } => decide(d.hi < 0.0, d.point < 0.0),
+        Check::Close { tolerance, .. } => {
+            let tol = tolerance.around(gb.est.point);
             band_outcome(&d, -tol, tol)
         }
+        _ => unreachable!("a test between two groups"),
     };
     let mut ours = format!(
         "{} vs {}",
@@ -544,10 +541,14 @@ fn decide_between_groups(
 
 /// `increasing`, `decreasing`, `flat`: the mean at each x (within `x_range`), then every step
 /// within the tolerance, or the whole band within it.
-fn decide_trend(check: &CheckSpec, a_values: &[Value], result: &mut CheckResult) {
+fn decide_trend(
+    (test, tol, x_range): (Test, f64, Option<[f64; 2]>),
+    a_values: &[Value],
+    result: &mut CheckResult,
+) {
     let mut by_x: BTreeMap<u64, (f64, f64, usize)> = BTreeMap::new();
     for v in a_values {
-        let in_range = check.x_range.is_none_or(|[lo, hi]| v.x >= lo && v.x <= hi);
+        let in_range = x_range.is_none_or(|[lo, hi]| v.x >= lo && v.x <= hi);
         if in_range && v.x.is_finite() {
             let e = by_x.entry(order_key(v.x)).or_insert((v.x, 0.0, 0));
             e.1 += v.v;
@@ -558,8 +559,6 @@ fn decide_trend(check: &CheckSpec, a_values: &[Value], result: &mut CheckResult)
     if result.trend.len() < 2 {
         return;
     }
-    let test = *check.test.get_ref();
-    let tol = check.tolerance.unwrap_or(0.0);
     let steps: Vec<f64> = result.trend.windows(2).map(|w| w[1].1 - w[0].1).collect();
     let ys: Vec<f64> = result.trend.iter().map(|t| t.1).collect();
     let lo = ys.iter().copied().fold(f64::INFINITY, f64::min);

@@ -20,8 +20,8 @@ use toml::Spanned;
 
 use crate::input::value::Name;
 
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A `[[claim]]`, checked: its checks are complete for their tests (see [`Check`]).
+#[derive(Debug, Clone)]
 pub struct ClaimSpec {
     pub id: Name,
     /// The paper's words, quoted short.
@@ -33,8 +33,20 @@ pub struct ClaimSpec {
     /// Why the run cannot decide this claim (e.g. a metric defined differently); the checks,
     /// if any, are still shown.
     pub not_comparable: Option<String>,
-    #[serde(default, rename = "check")]
     pub checks: Vec<CheckSpec>,
+}
+
+/// A `[[claim]]` as written; `spec::outputs` turns it into a [`ClaimSpec`].
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawClaim {
+    pub id: Name,
+    pub says: String,
+    pub at: String,
+    pub paper: String,
+    pub not_comparable: Option<String>,
+    #[serde(default, rename = "check")]
+    pub checks: Vec<RawCheck>,
 }
 
 /// The tests a check can make. Each decides `holds`, `fails` or `inconclusive` (the direction
@@ -86,26 +98,111 @@ impl Test {
     }
 }
 
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// One check of a claim: a test on the metric `a`, with what that test needs and nothing
+/// else (the spec's fields are sorted into [`Check`] when it loads).
+#[derive(Debug, Clone)]
 pub struct CheckSpec {
     /// What this part of the claim is ("at 1 s", "stability"); shown when a claim holds in part.
     pub part: Option<String>,
     /// `false`: the check is evaluated and shown beside the others (another reading of the
     /// paper, for example) but does not enter the verdict. Default `true`.
+    pub decides: bool,
+    pub a: MetricSpec,
+    pub test: Check,
+}
+
+impl CheckSpec {
+    /// The group `a` is compared with, for the tests between two groups.
+    pub fn b(&self) -> Option<&MetricSpec> {
+        match &self.test {
+            Check::Close { b, .. } | Check::Greater { b } | Check::Less { b } => Some(b),
+            _ => None,
+        }
+    }
+
+    /// The column a trend runs along, for the trend tests.
+    pub fn x(&self) -> Option<&Spanned<String>> {
+        match &self.test {
+            Check::Trend { x, .. } => Some(x),
+            _ => None,
+        }
+    }
+}
+
+/// A test with the numbers it needs.
+#[derive(Debug, Clone)]
+pub enum Check {
+    /// `a`'s statistic within the tolerance of `expected`.
+    Value { expected: f64, tolerance: Tolerance },
+    /// `a` and `b` within the tolerance of each other (relative to |b|).
+    Close { b: MetricSpec, tolerance: Tolerance },
+    /// `a` > `b` (difference of the statistics, bootstrap interval above 0).
+    Greater { b: MetricSpec },
+    /// `a` < `b`.
+    Less { b: MetricSpec },
+    /// `a` > `threshold`.
+    Above { threshold: f64 },
+    /// `a` < `threshold`.
+    Below { threshold: f64 },
+    /// The mean of `a` at each value of column `x` (within `x_range`, inclusive; default
+    /// all): rises (`Test::Increasing`, each step ≥ −`tolerance`), falls (each step ≤
+    /// `tolerance`) or stays within a band of width `tolerance` (`Test::Flat`).
+    Trend {
+        test: Test,
+        x: Spanned<String>,
+        tolerance: f64,
+        x_range: Option<[f64; 2]>,
+    },
+}
+
+impl Check {
+    /// Which test this is.
+    pub fn kind(&self) -> Test {
+        match self {
+            Check::Value { .. } => Test::Value,
+            Check::Close { .. } => Test::Close,
+            Check::Greater { .. } => Test::Greater,
+            Check::Less { .. } => Test::Less,
+            Check::Above { .. } => Test::Above,
+            Check::Below { .. } => Test::Below,
+            Check::Trend { test, .. } => *test,
+        }
+    }
+}
+
+/// A band's half-width: absolute, or relative to the size of what it is compared with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Tolerance {
+    Absolute(f64),
+    Relative(f64),
+}
+
+impl Tolerance {
+    /// The half-width around `reference`.
+    pub fn around(self, reference: f64) -> f64 {
+        match self {
+            Tolerance::Absolute(t) => t,
+            Tolerance::Relative(r) => r * reference.abs(),
+        }
+    }
+}
+
+/// A `[[claim.check]]` as written: the fields of every test.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawCheck {
+    pub part: Option<String>,
     #[serde(default = "deciding")]
     pub decides: bool,
     pub test: Spanned<Test>,
     pub a: MetricSpec,
-    pub b: Option<MetricSpec>,
-    pub expected: Option<f64>,
-    pub tolerance: Option<f64>,
-    pub rel_tolerance: Option<f64>,
-    pub threshold: Option<f64>,
-    /// Trend tests: the column along which `a` rises or falls.
+    pub b: Option<Spanned<MetricSpec>>,
+    pub expected: Option<Spanned<f64>>,
+    pub tolerance: Option<Spanned<f64>>,
+    pub rel_tolerance: Option<Spanned<f64>>,
+    pub threshold: Option<Spanned<f64>>,
     pub x: Option<Spanned<String>>,
-    /// Flat: the x interval (inclusive) the band covers (default: all).
-    pub x_range: Option<[f64; 2]>,
+    pub x_range: Option<Spanned<[f64; 2]>>,
 }
 
 fn deciding() -> bool {

@@ -9,7 +9,7 @@ use serde::Deserialize;
 use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
-use super::claim::ClaimSpec;
+use super::claim::{ClaimSpec, RawClaim};
 use super::grid::{cartesian, grid_axes, is_named_axis, value_label, Axis, MAX_GRID_POINTS};
 use super::outputs::quoted;
 use super::Profile;
@@ -89,7 +89,7 @@ struct RawDoc {
     #[serde(default)]
     table: Vec<RawTable>,
     #[serde(default)]
-    claim: Vec<ClaimSpec>,
+    claim: Vec<RawClaim>,
 }
 
 /// A line figure: panels stacked vertically sharing the x axis, each with a list of series.
@@ -330,7 +330,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         .iter()
         .map(|assignment| resolve_point(&src, &root, &axes, assignment))
         .collect::<Result<Vec<_>, _>>()?;
-    let tables = super::outputs::check(&src, &points, &raw.figure, raw.table, &raw.claim)?;
+    let (tables, claims) = super::outputs::check(&src, &points, &raw.figure, raw.table, raw.claim)?;
 
     Ok(Experiment {
         name: raw.experiment.name.0,
@@ -342,7 +342,7 @@ pub fn load(path: &Path, profile: Profile, sets: &[String]) -> Result<Experiment
         points,
         figures: raw.figure,
         tables,
-        claims: raw.claim,
+        claims,
     })
 }
 

@@ -14,7 +14,7 @@ mod grid;
 mod outputs;
 mod profile;
 
-pub use claim::{CheckSpec, ClaimSpec, MetricSpec, Stat, Test};
+pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Stat, Test, Tolerance};
 pub use experiment::{
     load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, HyperRow, LineStyle,
     MarkSpec, PanelSpec, SeriesSpec, StageInstance, SummaryRow, TableKind, TableSpec,

@@ -4,7 +4,7 @@
 
 use toml::Spanned;
 
-use super::claim::{CheckSpec, ClaimSpec, MetricSpec, Test};
+use super::claim::{Check, CheckSpec, ClaimSpec, MetricSpec, RawCheck, RawClaim, Test, Tolerance};
 use super::experiment::{
     FigureSpec, GridPoint, HyperRow, RawTable, SummaryRow, TableKind, TableSpec,
 };
@@ -12,15 +12,15 @@ use crate::error::InputError;
 use crate::input::{did_you_mean, Source};
 
 /// Checks every figure, table and claim against the stages of the first grid point (every
-/// point has the same stages and tables) and the grid's axes; the tables as written become
-/// [`TableSpec`]s of their kind.
+/// point has the same stages and tables) and the grid's axes; the tables and claims as
+/// written become [`TableSpec`]s of their kind and [`ClaimSpec`]s of complete checks.
 pub(super) fn check(
     src: &Source,
     points: &[GridPoint],
     figures: &[FigureSpec],
     tables: Vec<RawTable>,
-    claims: &[ClaimSpec],
-) -> Result<Vec<TableSpec>, InputError> {
+    claims: Vec<RawClaim>,
+) -> Result<(Vec<TableSpec>, Vec<ClaimSpec>), InputError> {
     let names = Names {
         src,
         points,
@@ -33,8 +33,8 @@ pub(super) fn check(
         .into_iter()
         .map(|t| names.table(t))
         .collect::<Result<Vec<_>, _>>()?;
-    names.claims(claims)?;
-    Ok(tables)
+    let claims = names.claims(claims)?;
+    Ok((tables, claims))
 }
 
 /// What a spec's outputs may name: the stages (with their tables' columns) and grid axes.
@@ -338,81 +338,150 @@ impl Names<'_> {
     }
 
     /// Ids are unique, every claim has a check or says why it is not comparable, and each
-    /// check is complete for its test and names metrics that exist.
-    fn claims(&self, claims: &[ClaimSpec]) -> Result<(), InputError> {
-        let mut ids: Vec<&str> = Vec::new();
-        for claim in claims {
-            if ids.contains(&claim.id.0.as_str()) {
+    /// check is complete for its test and names metrics that exist; the claims as written
+    /// become [`ClaimSpec`]s.
+    fn claims(&self, claims: Vec<RawClaim>) -> Result<Vec<ClaimSpec>, InputError> {
+        let mut done: Vec<ClaimSpec> = Vec::new();
+        for raw in claims {
+            if done.iter().any(|c| c.id.0 == raw.id.0) {
                 return Err(self
                     .src
-                    .error(None, format!("two claims have the id `{}`", claim.id.0)));
+                    .error(None, format!("two claims have the id `{}`", raw.id.0)));
             }
-            ids.push(&claim.id.0);
-            if claim.checks.is_empty() && claim.not_comparable.is_none() {
+            if raw.checks.is_empty() && raw.not_comparable.is_none() {
                 return Err(self.src.error(
                     None,
                     format!(
                         "claim `{}` has no `[[claim.check]]`, expected at least one (or `not_comparable = \"why\"`)",
-                        claim.id.0
+                        raw.id.0
                     ),
                 ));
             }
-            for check in &claim.checks {
-                self.check_fields(claim, check)?;
-                for metric in std::iter::once(&check.a).chain(&check.b) {
-                    self.metric(metric)?;
-                    if let Some(x) = &check.x {
-                        self.column(&self.columns(&metric.stage, &metric.file)?, x)?;
-                    }
-                }
-            }
+            let checks = raw
+                .checks
+                .into_iter()
+                .map(|check| self.check(&raw.id.0, check))
+                .collect::<Result<Vec<_>, _>>()?;
+            done.push(ClaimSpec {
+                id: raw.id,
+                says: raw.says,
+                at: raw.at,
+                paper: raw.paper,
+                not_comparable: raw.not_comparable,
+                checks,
+            });
         }
-        Ok(())
+        Ok(done)
     }
 
-    /// A check has the fields its test needs and none it does not use.
-    fn check_fields(&self, claim: &ClaimSpec, check: &CheckSpec) -> Result<(), InputError> {
-        let test = *check.test.get_ref();
-        let need = |ok: bool, what: &str| -> Result<(), InputError> {
-            if ok {
-                return Ok(());
-            }
-            Err(self.src.error(
-                Some(check.test.span()),
-                format!(
-                    "claim `{}`: test `{}` needs {what}",
-                    claim.id.0,
-                    test.as_str()
-                ),
-            ))
+    /// A check as written becomes its test with the fields that test needs: a missing one is
+    /// an error at the test, a field the test does not use an error at that field. Its
+    /// metrics (and trend column) must exist.
+    fn check(&self, claim: &str, raw: RawCheck) -> Result<CheckSpec, InputError> {
+        let test = *raw.test.get_ref();
+        let at = raw.test.span();
+        let needs = |what: &str| {
+            self.src.error(
+                Some(at.clone()),
+                format!("claim `{claim}`: test `{}` needs {what}", test.as_str()),
+            )
         };
-        let one_tolerance = check.tolerance.is_some() != check.rel_tolerance.is_some();
-        match test {
-            Test::Value => {
-                need(check.expected.is_some(), "`expected`")?;
-                need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?;
+        let uses: &[&str] = match test {
+            Test::Value => &["expected", "tolerance", "rel_tolerance"],
+            Test::Close => &["b", "tolerance", "rel_tolerance"],
+            Test::Greater | Test::Less => &["b"],
+            Test::Above | Test::Below => &["threshold"],
+            Test::Increasing | Test::Decreasing | Test::Flat => &["x", "tolerance", "x_range"],
+        };
+        let span = |v: &Option<Spanned<f64>>| v.as_ref().map(|v| v.span());
+        let given = [
+            ("b", raw.b.as_ref().map(|b| b.span())),
+            ("expected", span(&raw.expected)),
+            ("tolerance", span(&raw.tolerance)),
+            ("rel_tolerance", span(&raw.rel_tolerance)),
+            ("threshold", span(&raw.threshold)),
+            ("x", raw.x.as_ref().map(|x| x.span())),
+            ("x_range", raw.x_range.as_ref().map(|r| r.span())),
+        ];
+        for (key, place) in given {
+            if let (Some(place), false) = (place, uses.contains(&key)) {
+                return Err(self.src.error(
+                    Some(place),
+                    format!(
+                        "claim `{claim}`: test `{}` does not use `{key}`, expected only {}",
+                        test.as_str(),
+                        quoted(uses)
+                    ),
+                ));
             }
-            Test::Close => need(one_tolerance, "one of `tolerance` or `rel_tolerance`")?,
-            Test::Flat => need(check.tolerance.is_some(), "`tolerance`")?,
-            Test::Above | Test::Below => need(check.threshold.is_some(), "`threshold`")?,
-            _ => {}
         }
-        need(
-            test.needs_b() == check.b.is_some(),
-            if test.needs_b() {
-                "`b`, the group to compare with"
-            } else {
-                "no `b`"
+        let value = |v: Option<Spanned<f64>>| v.map(Spanned::into_inner);
+        let tolerance = match (value(raw.tolerance), value(raw.rel_tolerance)) {
+            (Some(t), None) => Some(Tolerance::Absolute(t)),
+            (None, Some(r)) => Some(Tolerance::Relative(r)),
+            (None, None) => None,
+            (Some(_), Some(_)) => {
+                return Err(needs("one of `tolerance` or `rel_tolerance`, not both"))
+            }
+        };
+        let band = || tolerance.ok_or_else(|| needs("one of `tolerance` or `rel_tolerance`"));
+        let b = || {
+            raw.b
+                .clone()
+                .map(Spanned::into_inner)
+                .ok_or_else(|| needs("`b`, the group to compare with"))
+        };
+        let threshold = || value(raw.threshold).ok_or_else(|| needs("`threshold`"));
+        let check = match test {
+            Test::Value => Check::Value {
+                expected: value(raw.expected).ok_or_else(|| needs("`expected`"))?,
+                tolerance: band()?,
             },
-        )?;
-        need(
-            test.is_trend() == check.x.is_some(),
-            if test.is_trend() {
-                "`x`, the column the trend runs along"
-            } else {
-                "no `x`"
+            Test::Close => Check::Close {
+                b: b()?,
+                tolerance: band()?,
             },
-        )
+            Test::Greater => Check::Greater { b: b()? },
+            Test::Less => Check::Less { b: b()? },
+            Test::Above => Check::Above {
+                threshold: threshold()?,
+            },
+            Test::Below => Check::Below {
+                threshold: threshold()?,
+            },
+            Test::Increasing | Test::Decreasing | Test::Flat => {
+                let x = raw
+                    .x
+                    .clone()
+                    .ok_or_else(|| needs("`x`, the column the trend runs along"))?;
+                // Absolute only (`rel_tolerance` is not among the fields a trend uses).
+                let tolerance = match (test, tolerance) {
+                    (_, Some(Tolerance::Absolute(t))) => t,
+                    (Test::Flat, _) => return Err(needs("`tolerance`")),
+                    // Rising or falling: every step, exactly.
+                    _ => 0.0,
+                };
+                Check::Trend {
+                    test,
+                    x,
+                    tolerance,
+                    x_range: raw.x_range.map(Spanned::into_inner),
+                }
+            }
+        };
+        let check = CheckSpec {
+            part: raw.part,
+            decides: raw.decides,
+            a: raw.a,
+            test: check,
+        };
+        for metric in std::iter::once(&check.a).chain(check.b()) {
+            self.metric(metric)?;
+            if let Some(x) = check.x() {
+                self.column(&self.columns(&metric.stage, &metric.file)?, x)?;
+            }
+        }
+        Ok(check)
     }
 
     /// A claim's metric names an existing stage, table, column, grid axis values and row
