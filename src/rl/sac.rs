@@ -22,7 +22,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::replay::Replay;
+use super::replay::{Batch, Replay};
 use crate::error::{IoContext, Result};
 use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
@@ -308,8 +308,34 @@ impl Sac {
         let sampling = std::time::Instant::now();
         let batch = replay.sample(c.batch, &mut self.replay);
         let sample_s = sampling.elapsed().as_secs_f64();
-        let b = c.batch as f32;
+        let critic_loss = self.update_critics(&batch, alpha);
+        self.updates += 1;
+        let mut stats = UpdateStats {
+            critic_loss,
+            actor_loss: None,
+            entropy: None,
+            alpha: alpha as f64,
+            sample_s,
+        };
+        // 3. Actor and temperature, every `policy_every` critic updates.
+        if self.updates.is_multiple_of(c.policy_every as u64) {
+            let (actor_loss, entropy) = self.update_policy(&batch, alpha);
+            stats.actor_loss = Some(actor_loss);
+            stats.entropy = Some(entropy);
+        }
+        // 4. Polyak averaging of the target critics.
+        for (target, critic) in self.targets.iter_mut().zip(self.critics.iter_mut()) {
+            polyak(target, critic, c.tau as f32);
+            flush_tiny(&mut target.params());
+        }
+        stats
+    }
 
+    /// Steps 1 and 2: the soft target of every transition, then one Adam step of both
+    /// critics on their squared errors. Returns the critic loss J_Q.
+    fn update_critics(&mut self, batch: &Batch, alpha: f32) -> f64 {
+        let c = self.config;
+        let b = c.batch as f32;
         // 1. Target y = r + γ(1 − d)(min_j Q'_j(s', ã') − α ln π(ã' | s')).
         let (next, _) = self.actor.forward(&batch.next_obs, &mut self.policy);
         let (q1t, _) = self.targets[0].forward(&batch.next_obs, &next.action);
@@ -343,64 +369,51 @@ impl Sac {
         }
         flush_tiny(&mut Pair(&mut self.critics).params());
         self.opt_critic.flush_tiny_moments();
-        self.updates += 1;
+        critic_loss
+    }
 
-        // 3. Actor and temperature, every `policy_every` critic updates.
-        let mut stats = UpdateStats {
-            critic_loss,
-            actor_loss: None,
-            entropy: None,
-            alpha: alpha as f64,
-            sample_s,
-        };
-        if self.updates.is_multiple_of(c.policy_every as u64) {
-            let (fresh, cache) = self.actor.forward(&batch.obs, &mut self.policy);
-            let (q1, c1) = self.critics[0].forward(&batch.obs, &fresh.action);
-            let (q2, c2) = self.critics[1].forward(&batch.obs, &fresh.action);
-            // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
-            let mut dq1 = Matrix::zeros(c.batch, 1);
-            let mut dq2 = Matrix::zeros(c.batch, 1);
-            let mut actor_loss = 0.0f64;
-            for i in 0..c.batch {
-                let q = q1.data[i].min(q2.data[i]);
-                actor_loss += (alpha * fresh.logp[i] - q) as f64;
-                if q1.data[i] <= q2.data[i] {
-                    dq1.data[i] = -1.0 / b;
-                } else {
-                    dq2.data[i] = -1.0 / b;
-                }
+    /// Step 3: one Adam step of the actor on J_π through the updated critics, then one of the
+    /// temperature toward the target entropy. Returns (J_π, the batch's entropy estimate).
+    fn update_policy(&mut self, batch: &Batch, alpha: f32) -> (f64, f64) {
+        let c = self.config;
+        let b = c.batch as f32;
+        let (fresh, cache) = self.actor.forward(&batch.obs, &mut self.policy);
+        let (q1, c1) = self.critics[0].forward(&batch.obs, &fresh.action);
+        let (q2, c2) = self.critics[1].forward(&batch.obs, &fresh.action);
+        // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
+        let mut dq1 = Matrix::zeros(c.batch, 1);
+        let mut dq2 = Matrix::zeros(c.batch, 1);
+        let mut actor_loss = 0.0f64;
+        for i in 0..c.batch {
+            let q = q1.data[i].min(q2.data[i]);
+            actor_loss += (alpha * fresh.logp[i] - q) as f64;
+            if q1.data[i] <= q2.data[i] {
+                dq1.data[i] = -1.0 / b;
+            } else {
+                dq2.data[i] = -1.0 / b;
             }
-            // Only the action gradient of the critics is needed here.
-            let da1 = self.critics[0].action_gradient(&dq1, &c1);
-            let da2 = self.critics[1].action_gradient(&dq2, &c2);
-            let d_action = da1.zip(&da2, |x, y| x + y);
-            let d_logp = vec![alpha / b; c.batch];
-            zero_grad(&mut self.actor);
-            self.actor.accumulate(&d_action, &d_logp, &cache);
-            let mut params: Vec<&mut Param> =
-                self.actor.params().into_iter().map(|(_, p)| p).collect();
-            if let Some(clip) = c.grad_clip {
-                clip_grad_norm(&mut params, clip as f32);
-            }
-            self.opt_actor.step(&mut params);
-            flush_tiny(&mut self.actor.params());
-            self.opt_actor.flush_tiny_moments();
-
-            // J(α) = −mean(ln α·(ln π + H')): dJ/d ln α = −mean(ln π + H').
-            let h = self.target_entropy();
-            let grad = -(mean(&fresh.logp) + h);
-            self.log_alpha.d.data[0] = grad as f32;
-            self.opt_alpha.step(&mut [&mut self.log_alpha]);
-            stats.actor_loss = Some(actor_loss / c.batch as f64);
-            stats.entropy = Some(-mean(&fresh.logp));
         }
-
-        // 4. Polyak averaging of the target critics.
-        for (target, critic) in self.targets.iter_mut().zip(self.critics.iter_mut()) {
-            polyak(target, critic, c.tau as f32);
-            flush_tiny(&mut target.params());
+        // Only the action gradient of the critics is needed here.
+        let da1 = self.critics[0].action_gradient(&dq1, &c1);
+        let da2 = self.critics[1].action_gradient(&dq2, &c2);
+        let d_action = da1.zip(&da2, |x, y| x + y);
+        let d_logp = vec![alpha / b; c.batch];
+        zero_grad(&mut self.actor);
+        self.actor.accumulate(&d_action, &d_logp, &cache);
+        let mut params: Vec<&mut Param> = self.actor.params().into_iter().map(|(_, p)| p).collect();
+        if let Some(clip) = c.grad_clip {
+            clip_grad_norm(&mut params, clip as f32);
         }
-        stats
+        self.opt_actor.step(&mut params);
+        flush_tiny(&mut self.actor.params());
+        self.opt_actor.flush_tiny_moments();
+
+        // J(α) = −mean(ln α·(ln π + H')): dJ/d ln α = −mean(ln π + H').
+        let h = self.target_entropy();
+        let grad = -(mean(&fresh.logp) + h);
+        self.log_alpha.d.data[0] = grad as f32;
+        self.opt_alpha.step(&mut [&mut self.log_alpha]);
+        (actor_loss / c.batch as f64, -mean(&fresh.logp))
     }
 
     /// Saves the agent into `dir`: `actor.safetensors`, `critics.safetensors` (critics and

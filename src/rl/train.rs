@@ -291,23 +291,12 @@ pub fn train(
     times: &mut LoopTimes,
 ) -> Result<Vec<EpisodeRecord>, TrainError> {
     let loop_start = Instant::now();
-    let mut episode_seeds = Stream::new(seed, "episodes");
-    let mut eval_seeds = Stream::new(seed, "eval-episodes");
-    let mut warmup = Stream::new(seed, "warmup");
+    let mut streams = Streams::new(seed);
     let mut records = Vec::with_capacity(cfg.episodes);
     let mut env_steps = 0usize;
     let mut first = 0;
     if let Some(state) = resume {
-        for (stream, pos) in [&mut episode_seeds, &mut eval_seeds, &mut warmup]
-            .into_iter()
-            .zip(&state.streams)
-        {
-            stream.seek(pos.parse().map_err(|_| {
-                TrainError::Checkpoint(crate::error::Error::failed(format!(
-                    "checkpoint stream position `{pos}` is not a number"
-                )))
-            })?);
-        }
+        streams.seek(&state.streams)?;
         first = state.episodes;
         env_steps = state.env_steps;
         records = state.records;
@@ -315,87 +304,17 @@ pub fn train(
     for episode in first..cfg.episodes {
         let start = Instant::now();
         let mut t = start;
-        let mut obs = env.reset(episode_seeds.next_u64());
-        times.env += lap(&mut t);
-        reward.reset();
-        let mut last = env.rest_action();
-        let mut state = observe(&obs, &last, cfg.append_last_action);
-        let (mut ret, mut length) = (0.0, 0);
-        let mut terms = vec![0.0; reward.term_names().len()];
-        let (mut critic, mut actor, mut entropy) = (Vec::new(), Vec::new(), Vec::new());
-        for k in 0..cfg.max_steps {
-            lap(&mut t);
-            let action = choose(cfg, env.ts(), k, || {
-                if env_steps < cfg.warmup_steps {
-                    (0..env.action_dim()).map(|_| warmup.uniform()).collect()
-                } else {
-                    agent.act(&state, false).0
-                }
-            });
-            times.act += lap(&mut t);
-            let diverged = |quantity, value| Divergence {
-                episode,
-                step: k,
-                quantity,
-                value,
-            };
-            if let Some(v) = non_finite(&action) {
-                return Err(TrainError::Diverged(diverged("action", v)));
-            }
-            let step = env.step(&action);
-            times.env += lap(&mut t);
-            let r = reward.reward(&step, &action);
-            if let Some(v) = non_finite(&step.obs) {
-                return Err(TrainError::Diverged(diverged("observation", v)));
-            }
-            if !r.is_finite() {
-                return Err(TrainError::Diverged(diverged("reward", r)));
-            }
-            let next = observe(&step.obs, &action, cfg.append_last_action);
-            replay.push(&state, &action, r, &next, step.done);
-            times.reward_replay += lap(&mut t);
-            ret += r;
-            for (sum, term) in terms.iter_mut().zip(reward.last_terms()) {
-                *sum += term;
-            }
-            length += 1;
-            env_steps += 1;
-            times.steps += 1;
-            if env_steps >= cfg.warmup_steps {
-                for _ in 0..cfg.updates_per_step {
-                    let s = agent.update(replay);
-                    times.sample += s.sample_s;
-                    if !s.critic_loss.is_finite() {
-                        return Err(TrainError::Diverged(diverged("critic loss", s.critic_loss)));
-                    }
-                    if let Some(a) = s.actor_loss.filter(|a| !a.is_finite()) {
-                        return Err(TrainError::Diverged(diverged("actor loss", a)));
-                    }
-                    if !s.alpha.is_finite() {
-                        return Err(TrainError::Diverged(diverged("temperature", s.alpha)));
-                    }
-                    critic.push(s.critic_loss);
-                    if let Some(a) = s.actor_loss {
-                        actor.push(a);
-                    }
-                    if let Some(e) = s.entropy {
-                        entropy.push(e);
-                    }
-                }
-                times.update += lap(&mut t);
-            }
-            obs = step.obs.clone();
-            last = action;
-            state = observe(&obs, &last, cfg.append_last_action);
-            if step.done {
-                break;
-            }
-        }
+        let run = Episode {
+            index: episode,
+            env_steps_before: env_steps,
+        };
+        let sums = run.train(env, reward, agent, replay, cfg, &mut streams, &mut t, times)?;
+        env_steps += sums.length;
         lap(&mut t);
         let (eval_return, eval_speed) = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0
         {
             let runs: Vec<(f64, f64)> = (0..cfg.eval_episodes.max(1))
-                .map(|_| evaluate(env, reward, agent, cfg, eval_seeds.next_u64()))
+                .map(|_| evaluate(env, reward, agent, cfg, streams.eval.next_u64()))
                 .collect();
             let (r, v): (Vec<f64>, Vec<f64>) = runs.into_iter().unzip();
             (mean(&r), mean(&v))
@@ -405,17 +324,17 @@ pub fn train(
         times.eval += lap(&mut t);
         records.push(EpisodeRecord {
             episode,
-            episode_return: ret,
-            length,
-            entropy: mean(&entropy),
+            episode_return: sums.ret,
+            length: sums.length,
+            entropy: mean(&sums.entropy),
             alpha: agent.alpha(),
-            critic_loss: mean(&critic),
-            actor_loss: mean(&actor),
+            critic_loss: mean(&sums.critic),
+            actor_loss: mean(&sums.actor),
             env_steps,
             updates: agent.updates,
             eval_return,
             eval_speed,
-            terms,
+            terms: sums.terms,
             wall_s: start.elapsed().as_secs_f64(),
         });
         lap(&mut t);
@@ -427,8 +346,7 @@ pub fn train(
                 let state = LoopState {
                     episodes: done,
                     env_steps,
-                    streams: [&episode_seeds, &eval_seeds, &warmup]
-                        .map(|s| s.position().to_string()),
+                    streams: streams.positions(),
                     records: records.clone(),
                 };
                 c.save(agent, replay, &state)
@@ -439,6 +357,176 @@ pub fn train(
     }
     times.total += loop_start.elapsed().as_secs_f64();
     Ok(records)
+}
+
+/// The loop's random streams: the training episodes' resets, the evaluation episodes' resets
+/// and the warm-up's uniform actions, each its own named stream of the seed.
+struct Streams {
+    episodes: Stream,
+    eval: Stream,
+    warmup: Stream,
+}
+
+impl Streams {
+    fn new(seed: u64) -> Streams {
+        Streams {
+            episodes: Stream::new(seed, "episodes"),
+            eval: Stream::new(seed, "eval-episodes"),
+            warmup: Stream::new(seed, "warmup"),
+        }
+    }
+
+    /// Back to the positions a [`LoopState`] saved.
+    fn seek(&mut self, positions: &[String; 3]) -> Result<(), TrainError> {
+        for (stream, pos) in [&mut self.episodes, &mut self.eval, &mut self.warmup]
+            .into_iter()
+            .zip(positions)
+        {
+            stream.seek(pos.parse().map_err(|_| {
+                TrainError::Checkpoint(crate::error::Error::failed(format!(
+                    "checkpoint stream position `{pos}` is not a number"
+                )))
+            })?);
+        }
+        Ok(())
+    }
+
+    /// The positions, as a [`LoopState`] keeps them.
+    fn positions(&self) -> [String; 3] {
+        [&self.episodes, &self.eval, &self.warmup].map(|s| s.position().to_string())
+    }
+}
+
+/// One training episode: its index and the environment steps before it (the warm-up runs
+/// on the total).
+struct Episode {
+    index: usize,
+    env_steps_before: usize,
+}
+
+/// What an episode's steps add up to: its return and length, each reward term's sum, and the
+/// losses and entropies of the updates made during it.
+struct EpisodeSums {
+    ret: f64,
+    length: usize,
+    terms: Vec<f64>,
+    critic: Vec<f64>,
+    actor: Vec<f64>,
+    entropy: Vec<f64>,
+}
+
+impl Episode {
+    /// Acts (expert prefix, warm-up or the sampled policy), steps, rewards, stores the
+    /// transition and updates the agent, step by step until the episode ends.
+    #[allow(clippy::too_many_arguments)]
+    fn train(
+        &self,
+        env: &mut dyn Env,
+        reward: &mut dyn Reward,
+        agent: &mut Sac,
+        replay: &mut Replay,
+        cfg: &TrainConfig,
+        streams: &mut Streams,
+        t: &mut Instant,
+        times: &mut LoopTimes,
+    ) -> Result<EpisodeSums, TrainError> {
+        let mut obs = env.reset(streams.episodes.next_u64());
+        times.env += lap(t);
+        reward.reset();
+        let mut last = env.rest_action();
+        let mut state = observe(&obs, &last, cfg.append_last_action);
+        let mut sums = EpisodeSums {
+            ret: 0.0,
+            length: 0,
+            terms: vec![0.0; reward.term_names().len()],
+            critic: Vec::new(),
+            actor: Vec::new(),
+            entropy: Vec::new(),
+        };
+        for k in 0..cfg.max_steps {
+            let env_steps = self.env_steps_before + sums.length;
+            lap(t);
+            let action = choose(cfg, env.ts(), k, || {
+                if env_steps < cfg.warmup_steps {
+                    (0..env.action_dim())
+                        .map(|_| streams.warmup.uniform())
+                        .collect()
+                } else {
+                    agent.act(&state, false).0
+                }
+            });
+            times.act += lap(t);
+            let diverged = |quantity, value| Divergence {
+                episode: self.index,
+                step: k,
+                quantity,
+                value,
+            };
+            if let Some(v) = non_finite(&action) {
+                return Err(TrainError::Diverged(diverged("action", v)));
+            }
+            let step = env.step(&action);
+            times.env += lap(t);
+            let r = reward.reward(&step, &action);
+            if let Some(v) = non_finite(&step.obs) {
+                return Err(TrainError::Diverged(diverged("observation", v)));
+            }
+            if !r.is_finite() {
+                return Err(TrainError::Diverged(diverged("reward", r)));
+            }
+            let next = observe(&step.obs, &action, cfg.append_last_action);
+            replay.push(&state, &action, r, &next, step.done);
+            times.reward_replay += lap(t);
+            sums.ret += r;
+            for (sum, term) in sums.terms.iter_mut().zip(reward.last_terms()) {
+                *sum += term;
+            }
+            sums.length += 1;
+            times.steps += 1;
+            if env_steps + 1 >= cfg.warmup_steps {
+                for _ in 0..cfg.updates_per_step {
+                    update(agent, replay, &mut sums, times).map_err(|(q, v)| diverged(q, v))?;
+                }
+                times.update += lap(t);
+            }
+            obs = step.obs.clone();
+            last = action;
+            state = observe(&obs, &last, cfg.append_last_action);
+            if step.done {
+                break;
+            }
+        }
+        Ok(sums)
+    }
+}
+
+/// One SAC update, its losses and entropy added to the episode's; a non-finite loss or
+/// temperature is returned as (what, value).
+fn update(
+    agent: &mut Sac,
+    replay: &Replay,
+    sums: &mut EpisodeSums,
+    times: &mut LoopTimes,
+) -> Result<(), (&'static str, f64)> {
+    let s = agent.update(replay);
+    times.sample += s.sample_s;
+    if !s.critic_loss.is_finite() {
+        return Err(("critic loss", s.critic_loss));
+    }
+    if let Some(a) = s.actor_loss.filter(|a| !a.is_finite()) {
+        return Err(("actor loss", a));
+    }
+    if !s.alpha.is_finite() {
+        return Err(("temperature", s.alpha));
+    }
+    sums.critic.push(s.critic_loss);
+    if let Some(a) = s.actor_loss {
+        sums.actor.push(a);
+    }
+    if let Some(e) = s.entropy {
+        sums.entropy.push(e);
+    }
+    Ok(())
 }
 
 /// Why training stopped early.

@@ -378,14 +378,26 @@ impl Names<'_> {
     /// an error at the test, a field the test does not use an error at that field. Its
     /// metrics (and trend column) must exist.
     fn check(&self, claim: &str, raw: RawCheck) -> Result<CheckSpec, InputError> {
-        let test = *raw.test.get_ref();
-        let at = raw.test.span();
-        let needs = |what: &str| {
-            self.src.error(
-                Some(at.clone()),
-                format!("claim `{claim}`: test `{}` needs {what}", test.as_str()),
-            )
+        self.unused_fields(claim, &raw)?;
+        let test = self.test(claim, &raw)?;
+        let check = CheckSpec {
+            part: raw.part,
+            decides: raw.decides,
+            a: raw.a,
+            test,
         };
+        for metric in std::iter::once(&check.a).chain(check.b()) {
+            self.metric(metric)?;
+            if let Some(x) = check.x() {
+                self.column(&self.columns(&metric.stage, &metric.file)?, x)?;
+            }
+        }
+        Ok(check)
+    }
+
+    /// A field the check's test would ignore: an error at it, with the fields it uses.
+    fn unused_fields(&self, claim: &str, raw: &RawCheck) -> Result<(), InputError> {
+        let test = *raw.test.get_ref();
         let uses: &[&str] = match test {
             Test::Value => &["expected", "tolerance", "rel_tolerance"],
             Test::Close => &["b", "tolerance", "rel_tolerance"],
@@ -415,8 +427,20 @@ impl Names<'_> {
                 ));
             }
         }
-        let value = |v: Option<Spanned<f64>>| v.map(Spanned::into_inner);
-        let tolerance = match (value(raw.tolerance), value(raw.rel_tolerance)) {
+        Ok(())
+    }
+
+    /// The check's test with the numbers it needs; a missing one is an error at the test.
+    fn test(&self, claim: &str, raw: &RawCheck) -> Result<Check, InputError> {
+        let test = *raw.test.get_ref();
+        let needs = |what: &str| {
+            self.src.error(
+                Some(raw.test.span()),
+                format!("claim `{claim}`: test `{}` needs {what}", test.as_str()),
+            )
+        };
+        let value = |v: &Option<Spanned<f64>>| v.as_ref().map(|v| *v.get_ref());
+        let tolerance = match (value(&raw.tolerance), value(&raw.rel_tolerance)) {
             (Some(t), None) => Some(Tolerance::Absolute(t)),
             (None, Some(r)) => Some(Tolerance::Relative(r)),
             (None, None) => None,
@@ -427,14 +451,14 @@ impl Names<'_> {
         let band = || tolerance.ok_or_else(|| needs("one of `tolerance` or `rel_tolerance`"));
         let b = || {
             raw.b
-                .clone()
-                .map(Spanned::into_inner)
+                .as_ref()
+                .map(|b| b.get_ref().clone())
                 .ok_or_else(|| needs("`b`, the group to compare with"))
         };
-        let threshold = || value(raw.threshold).ok_or_else(|| needs("`threshold`"));
-        let check = match test {
+        let threshold = || value(&raw.threshold).ok_or_else(|| needs("`threshold`"));
+        Ok(match test {
             Test::Value => Check::Value {
-                expected: value(raw.expected).ok_or_else(|| needs("`expected`"))?,
+                expected: value(&raw.expected).ok_or_else(|| needs("`expected`"))?,
                 tolerance: band()?,
             },
             Test::Close => Check::Close {
@@ -449,39 +473,22 @@ impl Names<'_> {
             Test::Below => Check::Below {
                 threshold: threshold()?,
             },
-            Test::Increasing | Test::Decreasing | Test::Flat => {
-                let x = raw
+            Test::Increasing | Test::Decreasing | Test::Flat => Check::Trend {
+                test,
+                x: raw
                     .x
                     .clone()
-                    .ok_or_else(|| needs("`x`, the column the trend runs along"))?;
-                // Absolute only (`rel_tolerance` is not among the fields a trend uses).
-                let tolerance = match (test, tolerance) {
+                    .ok_or_else(|| needs("`x`, the column the trend runs along"))?,
+                // Absolute only (`rel_tolerance` is not among the fields a trend uses);
+                // rising or falling without one: every step, exactly.
+                tolerance: match (test, tolerance) {
                     (_, Some(Tolerance::Absolute(t))) => t,
                     (Test::Flat, _) => return Err(needs("`tolerance`")),
-                    // Rising or falling: every step, exactly.
                     _ => 0.0,
-                };
-                Check::Trend {
-                    test,
-                    x,
-                    tolerance,
-                    x_range: raw.x_range.map(Spanned::into_inner),
-                }
-            }
-        };
-        let check = CheckSpec {
-            part: raw.part,
-            decides: raw.decides,
-            a: raw.a,
-            test: check,
-        };
-        for metric in std::iter::once(&check.a).chain(check.b()) {
-            self.metric(metric)?;
-            if let Some(x) = check.x() {
-                self.column(&self.columns(&metric.stage, &metric.file)?, x)?;
-            }
-        }
-        Ok(check)
+                },
+                x_range: raw.x_range.as_ref().map(|r| *r.get_ref()),
+            },
+        })
     }
 
     /// A claim's metric names an existing stage, table, column, grid axis values and row

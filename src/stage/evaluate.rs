@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use toml::Spanned;
 
+use super::schema::{table, Table, Writes};
 use super::train::EnvConfig;
 use super::{InputRef, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::{Frame, Values};
@@ -158,7 +159,7 @@ impl Stage for EvaluateConfig {
         };
         let (trace, metrics, skeleton) = evaluate(self, driver, ctx.seed);
         trace.write(ctx.out_dir, "trace")?;
-        metrics.write(ctx.out_dir, "table")?;
+        Evaluation::write(&[metrics], ctx.out_dir)?;
         skeleton.write(ctx.out_dir, "skeleton")
     }
 }
@@ -195,8 +196,52 @@ pub(crate) fn controller_inputs(
 
 const LEGS: [&str; 4] = ["fl", "fr", "rr", "rl"];
 
-/// Columns of each output file.
+table! {
+    /// An evaluation's metrics ([`crate::metrics`]), one row.
+    pub struct Evaluation in "table" {
+        /// Time walked before a termination rule fired (the whole run if none did), s.
+        time_s,
+        /// 1 when a termination rule fired, else 0.
+        failed,
+        /// Forward distance x(T) − x(0), m.
+        distance_m,
+        /// distance_m / time_s, the expert's prefix included, m/s.
+        speed_m_s,
+        stability,
+        cot as "cot_j_per_kg_m",
+        cot_mech as "cot_mech_j_per_kg_m",
+        cot_s as "cot_s_j_per_m",
+        stability_s,
+        swing_period_s,
+        mean_power_w,
+        /// When the agent takes over from the expert's prefix (0 without one), s.
+        handover_s,
+        speed_after_handover_m_s,
+        /// The freeze measure: mean per-component standard deviation of the actions applied
+        /// from 2 s on.
+        action_std_after_2s,
+    }
+}
+
+impl Writes<Evaluation> for EvaluateConfig {}
+
+/// The stage's tables: the metrics, the per-step trace and the robot pictures.
 fn files() -> Vec<(&'static str, Vec<String>)> {
+    let mut skeleton = vec!["ground_x_m".to_string(), "ground_z_m".to_string()];
+    for k in 0..SNAPSHOTS {
+        for axis in ["x", "y", "z"] {
+            skeleton.push(format!("{axis}_{k}_m"));
+        }
+    }
+    vec![
+        Evaluation::declared(),
+        ("trace", trace_columns()),
+        ("skeleton", skeleton),
+    ]
+}
+
+/// The trace's columns, one value per state (see [`evaluate`]'s record).
+fn trace_columns() -> Vec<String> {
     let mut trace: Vec<String> = [
         "t_s",
         "x_m",
@@ -235,31 +280,7 @@ fn files() -> Vec<(&'static str, Vec<String>)> {
     for i in 0..4 {
         trace.push(format!("a_{i}"));
     }
-    let table = [
-        "time_s",
-        "failed",
-        "distance_m",
-        "speed_m_s",
-        "stability",
-        "cot_j_per_kg_m",
-        "cot_mech_j_per_kg_m",
-        "cot_s_j_per_m",
-        "stability_s",
-        "swing_period_s",
-        "mean_power_w",
-        "handover_s",
-        "speed_after_handover_m_s",
-        "action_std_after_2s",
-    ]
-    .map(String::from)
-    .to_vec();
-    let mut skeleton = vec!["ground_x_m".to_string(), "ground_z_m".to_string()];
-    for k in 0..SNAPSHOTS {
-        for axis in ["x", "y", "z"] {
-            skeleton.push(format!("{axis}_{k}_m"));
-        }
-    }
-    vec![("table", table), ("trace", trace), ("skeleton", skeleton)]
+    trace
 }
 
 /// A controller and the environment options it acts with.
@@ -355,16 +376,20 @@ const SNAPSHOTS: usize = 4;
 /// Horizontal spacing of the robot pictures of successive instants, m.
 const PICTURE_SPACING: f64 = 0.35;
 
-/// Runs the evaluation: (trace, metrics, skeleton) frames.
-pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Frame, Frame, Frame) {
+/// Runs the evaluation: the trace, the metrics and the skeleton frame.
+pub fn evaluate(
+    config: &EvaluateConfig,
+    mut driver: Driver,
+    seed: u64,
+) -> (Frame, Evaluation, Frame) {
     let robot = &config.robot;
     let options = driver.options(config.options);
     let mut env = SoftqEnv::new(robot, options);
     let obs = env.reset(seed);
     let steps = (config.duration_s / robot.ts).round() as usize;
     let mounts = crate::sim::mounts(robot);
-    let names = files();
-    let mut cols: Vec<Vec<f64>> = vec![Vec::with_capacity(steps + 1); names[1].1.len()];
+    let names = trace_columns();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::with_capacity(steps + 1); names.len()];
     let mut walk = Walk::of_mass(robot.mass());
     let mut snapshots: Vec<Skeleton> = Vec::new();
     let handover_s = driver.handover_s(robot.ts);
@@ -427,32 +452,27 @@ pub fn evaluate(config: &EvaluateConfig, mut driver: Driver, seed: u64) -> (Fram
         },
     );
     let mut trace = Frame::new();
-    for (name, values) in names[1].1.iter().zip(cols) {
+    for (name, values) in names.iter().zip(cols) {
         trace.push_f64(name, values);
     }
 
     let m = walk.metrics();
-    let mut table = Frame::new();
-    let mean_power = walk.energy / (walk.t[walk.t.len() - 1] - walk.t[0]);
-    let after = walk.speed_after(handover_s);
-    for (name, v) in names[0].1.iter().zip([
-        m.time_s,
-        f64::from(u8::from(m.failed)),
-        m.distance_m,
-        m.speed_m_s,
-        m.stability,
-        m.cot,
-        m.cot_mech,
-        m.cot_s,
-        m.stability_s,
-        m.swing_period_s,
-        mean_power,
+    let table = Evaluation {
+        time_s: m.time_s,
+        failed: f64::from(u8::from(m.failed)),
+        distance_m: m.distance_m,
+        speed_m_s: m.speed_m_s,
+        stability: m.stability,
+        cot: m.cot,
+        cot_mech: m.cot_mech,
+        cot_s: m.cot_s,
+        stability_s: m.stability_s,
+        swing_period_s: m.swing_period_s,
+        mean_power_w: walk.energy / (walk.t[walk.t.len() - 1] - walk.t[0]),
         handover_s,
-        after,
-        action_spread(&late_actions),
-    ]) {
-        table.push_f64(name, vec![v]);
-    }
+        speed_after_handover_m_s: walk.speed_after(handover_s),
+        action_std_after_2s: action_spread(&late_actions),
+    };
     (trace, table, skeleton_frame(&snapshots))
 }
 
@@ -592,7 +612,7 @@ mod tests {
         // The agent's own actions after the hand-over are not the expert's.
         let expert = crate::gait::expert_trot(10.0 * robot.ts, EXPERT_PERIOD_S).0;
         assert_ne!(seen.0[10], expert.to_vec());
-        assert_eq!(table.f64("handover_s").unwrap()[0], 5.0 * robot.ts);
+        assert_eq!(table.handover_s, 5.0 * robot.ts);
     }
 
     #[test]

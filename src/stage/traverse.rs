@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
 use super::evaluate::{controller_inputs, Controller, Driver};
+use super::schema::{table, Table, Writes};
 use super::{names, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
@@ -110,18 +111,31 @@ fn is_mean(p: &Policy) -> bool {
     *p == Policy::Mean
 }
 
-const TABLE: [&str; 10] = [
-    "time_s",
-    "stopped",
-    "failed",
-    "distance_m",
-    "speed_m_s",
-    "final_distance_m",
-    "stop_error_m",
-    "abs_stop_error_m",
-    "est_speed_m_s",
-    "velocity_rmse_m_s",
-];
+table! {
+    /// A traverse's outcome, one row.
+    pub struct TraverseRow in "table" {
+        /// Time of the stop command (else the run's end or the fall), s.
+        time_s,
+        /// 1 when the estimate reached the stop distance.
+        stopped,
+        /// 1 when a termination rule fired.
+        failed,
+        /// Forward distance walked until then, m.
+        distance_m,
+        speed_m_s,
+        /// Distance to the wall at the end, m.
+        final_distance_m,
+        /// `final_distance_m` minus the stop distance, m.
+        stop_error_m,
+        abs_stop_error_m,
+        /// Mean estimated forward speed while walking (sensors only), m/s.
+        est_speed_m_s,
+        /// RMS error of the estimated forward velocity while walking (sensors only), m/s.
+        velocity_rmse_m_s,
+    }
+}
+
+impl Writes<TraverseRow> for TraverseConfig {}
 
 const TRACE: [&str; 14] = [
     "t_s",
@@ -218,7 +232,7 @@ impl Stage for TraverseConfig {
     }
 
     fn tables(&self) -> Tables {
-        vec![("table", names(&TABLE)), ("trace", names(&TRACE))]
+        vec![TraverseRow::declared(), ("trace", names(&TRACE))]
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
@@ -240,7 +254,7 @@ impl Stage for TraverseConfig {
             }
         };
         let (table, trace) = traverse(self, driver, ctx.seed);
-        table.write(ctx.out_dir, "table")?;
+        TraverseRow::write(&[table], ctx.out_dir)?;
         trace.write(ctx.out_dir, "trace")
     }
 }
@@ -253,7 +267,7 @@ fn sensor_x(robot: &Robot, position: [f64; 3], yaw: f64) -> f64 {
 /// Runs the task: (table, trace). The controller walks toward a wall `start_distance_m`
 /// ahead until its estimate of the distance falls to `stop_distance_m`, then holds the rest
 /// action for `hold_s`; the trace has a row per control step, the table the outcome.
-pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Frame, Frame) {
+pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (TraverseRow, Frame) {
     let robot = &config.robot;
     let options = driver.options(EnvOptions::training(robot));
     let mut env = SoftqEnv::new(robot, options);
@@ -330,10 +344,7 @@ pub fn traverse(config: &TraverseConfig, mut driver: Driver, seed: u64) -> (Fram
         t_end: state.t,
         final_distance: to_wall(&state),
     };
-    let mut table = Frame::new();
-    for (name, v) in TABLE.iter().zip(outcome.values(config, &tracking)) {
-        table.push_f64(name, vec![v]);
-    }
+    let table = outcome.row(config, &tracking);
     let mut frame = Frame::new();
     for (name, c) in TRACE.iter().zip(trace) {
         frame.push_f64(name, c);
@@ -454,8 +465,8 @@ struct Outcome {
 }
 
 impl Outcome {
-    /// The table's row, in the order of [`TABLE`].
-    fn values(&self, config: &TraverseConfig, tracking: &Tracking) -> [f64; 10] {
+    /// The table's row.
+    fn row(&self, config: &TraverseConfig, tracking: &Tracking) -> TraverseRow {
         let ts = config.robot.ts;
         let (time, distance) = match self.stopped_at {
             Some((at, x)) => (at as f64 * ts, x - self.x0),
@@ -470,22 +481,22 @@ impl Outcome {
             ),
         };
         let stop_error = self.final_distance - config.stop_distance_m;
-        [
-            time,
-            f64::from(u8::from(self.stopped_at.is_some())),
-            f64::from(u8::from(self.failed)),
-            distance,
-            if time > 0.0 {
+        TraverseRow {
+            time_s: time,
+            stopped: f64::from(u8::from(self.stopped_at.is_some())),
+            failed: f64::from(u8::from(self.failed)),
+            distance_m: distance,
+            speed_m_s: if time > 0.0 {
                 distance / time
             } else {
                 f64::NAN
             },
-            self.final_distance,
-            stop_error,
-            stop_error.abs(),
-            est_speed,
-            rmse,
-        ]
+            final_distance_m: self.final_distance,
+            stop_error_m: stop_error,
+            abs_stop_error_m: stop_error.abs(),
+            est_speed_m_s: est_speed,
+            velocity_rmse_m_s: rmse,
+        }
     }
 }
 
@@ -535,10 +546,6 @@ mod tests {
         }
     }
 
-    fn column(frame: &Frame, name: &str) -> f64 {
-        frame.f64(name).expect("column")[0]
-    }
-
     #[test]
     fn the_expert_walks_to_the_stop_and_stands() {
         let (table, trace) = traverse(
@@ -547,14 +554,14 @@ mod tests {
             0,
         );
         // The expert walks about 0.09 m/s (Fig. simu): 0.2 m in a little over 2 s.
-        assert_eq!(column(&table, "stopped"), 1.0);
-        assert_eq!(column(&table, "failed"), 0.0);
-        let speed = column(&table, "speed_m_s");
+        assert_eq!(table.stopped, 1.0);
+        assert_eq!(table.failed, 0.0);
+        let speed = table.speed_m_s;
         assert!((0.06..0.12).contains(&speed), "{speed}");
-        let time = column(&table, "time_s");
-        assert!((column(&table, "distance_m") / time - speed).abs() < 1e-12);
+        let time = table.time_s;
+        assert!((table.distance_m / time - speed).abs() < 1e-12);
         // It stops when the distance reaches 0.1 m, within one step of walking, and stands.
-        let error = column(&table, "stop_error_m");
+        let error = table.stop_error_m;
         assert!(error.abs() < 0.02, "stop error {error}");
         let phase = trace.f64("phase").unwrap();
         let steps = phase.len();
@@ -570,8 +577,8 @@ mod tests {
         assert_eq!(robot.deviations.len(), 8);
         let c = config(robot, SensingMode::Sensors);
         let (table, trace) = traverse(&c, Driver::expert(), 3);
-        assert_eq!(column(&table, "stopped"), 1.0);
-        let rmse = column(&table, "velocity_rmse_m_s");
+        assert_eq!(table.stopped, 1.0);
+        let rmse = table.velocity_rmse_m_s;
         assert!(rmse.is_finite() && rmse > 0.0 && rmse < 0.1, "{rmse}");
         // The stop came from the estimate: it reached 0.1 m on the step before the first
         // stopped one, and not earlier.

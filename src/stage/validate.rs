@@ -6,10 +6,10 @@ use toml::Spanned;
 
 use super::collect::read_sequences;
 use super::fit::FitSummary;
+use super::schema::{table, Table, Writes};
 use super::{
-    names, CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables,
+    CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables,
 };
-use crate::artifact::{Frame, Values};
 use crate::error::{InputError, Result};
 use crate::input::value::Count;
 use crate::input::Source;
@@ -72,18 +72,26 @@ impl Stage for ValidateStageConfig {
     }
 }
 
+table! {
+    /// The surrogate's accuracy at one horizon T, a row per horizon.
+    pub struct Validation in "table" {
+        horizon_steps,
+        horizon_s,
+        /// Sequences the model was fitted on (its fit summary).
+        train_sequences,
+        /// R^T of the open-loop rollouts (eq. 8; eq. 6 at T = 1).
+        r_t,
+        /// NRMSE^T of the open-loop rollouts (eq. 9; eq. 7 at T = 1).
+        nrmse_t,
+        /// Rollouts of this horizon (their starts in the validation data).
+        starts,
+    }
+}
+
+impl Writes<Validation> for ValidateStageConfig {}
+
 fn files() -> Tables {
-    vec![(
-        "table",
-        names(&[
-            "horizon_steps",
-            "horizon_s",
-            "train_sequences",
-            "r_t",
-            "nrmse_t",
-            "starts",
-        ]),
-    )]
+    vec![Validation::declared()]
 }
 
 fn run(config: &ValidateStageConfig, ctx: &StageContext) -> Result<()> {
@@ -96,7 +104,7 @@ fn run(config: &ValidateStageConfig, ctx: &StageContext) -> Result<()> {
     let targets: Vec<Vec<f64>> = data.iter().flat_map(|s| s.obs[1..].to_vec()).collect();
     let range = ranges(&targets);
     let ts = collection.collect.robot.ts;
-    let mut rows: Vec<[f64; 6]> = Vec::new();
+    let mut rows: Vec<Validation> = Vec::new();
     for &h in &config.horizons {
         let (truth, pred) = model.rollouts(&data, h as usize, config.stride as usize);
         let (r, e) = if truth.is_empty() {
@@ -104,18 +112,14 @@ fn run(config: &ValidateStageConfig, ctx: &StageContext) -> Result<()> {
         } else {
             multi_step(&truth, &pred, &range)
         };
-        rows.push([
-            h as f64,
-            h as f64 * ts,
+        rows.push(Validation {
+            horizon_steps: h as f64,
+            horizon_s: h as f64 * ts,
             train_sequences,
-            r,
-            e,
-            truth.len() as f64,
-        ]);
+            r_t: r,
+            nrmse_t: e,
+            starts: truth.len() as f64,
+        });
     }
-    let mut t = Frame::new();
-    for (k, name) in files()[0].1.iter().enumerate() {
-        t.push(name, Values::F64(rows.iter().map(|r| r[k]).collect()));
-    }
-    t.write(ctx.out_dir, "table")
+    Validation::write(&rows, ctx.out_dir)
 }
