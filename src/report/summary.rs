@@ -160,6 +160,19 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
     )
     .expect("string");
     s.push_str(&claims_table(&all, true));
+    experiments_index(&mut s, entries);
+    for e in entries {
+        if let Some(r) = &e.rendered {
+            experiment_section(&mut s, &e.experiment, r);
+        }
+    }
+    let path = paths.results.join("REPORT.md");
+    write_atomic(&path, s.as_bytes())?;
+    Ok(path)
+}
+
+/// The index of experiments: what each reproduces, its profile, and what it rendered.
+fn experiments_index(s: &mut String, entries: &[ReportEntry]) {
     s.push_str(
         "\n## Experiments\n\n| experiment | reproduces | profile | outputs |\n|---|---|---|---|\n",
     );
@@ -192,33 +205,31 @@ pub fn write_report(entries: &[ReportEntry], paths: &Paths) -> Result<PathBuf> {
         )
         .expect("string");
     }
-    for e in entries {
-        let Some(r) = &e.rendered else { continue };
-        let exp = &e.experiment;
-        writeln!(s, "\n---\n\n## {}\n\nReproduces {}. [Summary]({}/summary.md): stage hashes, result digests, every table, claims in detail.\n", exp.title, exp.reproduces.join(", "), exp.name).expect("string");
-        for (name, title) in &r.figure_titles {
-            writeln!(s, "![{title}](../figures/{}/{name}.svg)\n", exp.name).expect("string");
-        }
-        if let Some((name, md, rows)) = r.tables_md.first() {
-            if *rows <= INLINE_ROWS {
-                writeln!(s, "Table `{name}`:\n\n{md}").expect("string");
-            }
-        }
-        let links: Vec<String> = r
-            .tables_md
-            .iter()
-            .map(|(name, _, rows)| {
-                format!(
-                    "`{name}` ([csv]({0}/{name}.csv), [md]({0}/{name}.md), {rows} rows)",
-                    exp.name
-                )
-            })
-            .collect();
-        writeln!(s, "Tables: {}.", links.join(", ")).expect("string");
+}
+
+/// One experiment's section: its figures, its first table inline when short, links to the
+/// rest.
+fn experiment_section(s: &mut String, exp: &Experiment, r: &Rendered) {
+    writeln!(s, "\n---\n\n## {}\n\nReproduces {}. [Summary]({}/summary.md): stage hashes, result digests, every table, claims in detail.\n", exp.title, exp.reproduces.join(", "), exp.name).expect("string");
+    for (name, title) in &r.figure_titles {
+        writeln!(s, "![{title}](../figures/{}/{name}.svg)\n", exp.name).expect("string");
     }
-    let path = paths.results.join("REPORT.md");
-    write_atomic(&path, s.as_bytes())?;
-    Ok(path)
+    if let Some((name, md, rows)) = r.tables_md.first() {
+        if *rows <= INLINE_ROWS {
+            writeln!(s, "Table `{name}`:\n\n{md}").expect("string");
+        }
+    }
+    let links: Vec<String> = r
+        .tables_md
+        .iter()
+        .map(|(name, _, rows)| {
+            format!(
+                "`{name}` ([csv]({0}/{name}.csv), [md]({0}/{name}.md), {rows} rows)",
+                exp.name
+            )
+        })
+        .collect();
+    writeln!(s, "Tables: {}.", links.join(", ")).expect("string");
 }
 
 /// An experiment cut to its grid points whose every stage is committed (after a run with

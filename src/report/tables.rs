@@ -102,89 +102,19 @@ pub(super) fn summary_table(
     rows: &[crate::spec::SummaryRow],
     columns: &[toml::Spanned<String>],
 ) -> Result<(Frame, Option<Frame>)> {
-    let (exp, eplan, plan, store) = from.parts();
     let columns: Vec<&str> = columns.iter().map(|c| c.get_ref().as_str()).collect();
     let mut out: Vec<Vec<String>> = Vec::new();
     // Columns read from a measurement file (`timing_*`: wall clock), split off below.
     let mut measured: Vec<&str> = Vec::new();
     for row in rows {
-        let sources = row.sources();
-        // One sample per distinct set of source stages (a stage no grid axis reaches is one
-        // computation, however many points share it).
-        let mut seen: Vec<Vec<&str>> = Vec::new();
-        let mut samples: BTreeMap<&str, Vec<(String, f64)>> = BTreeMap::new();
-        for (point, hashes) in exp.points.iter().zip(&eplan.points) {
-            let key: Vec<&str> = sources
-                .iter()
-                .map(|(stage, _)| hashes[stage.get_ref()].as_str())
-                .collect();
-            if seen.contains(&key) {
-                continue;
-            }
-            let mut joined = Frame::new();
-            for ((_, file), hash) in sources.iter().zip(&key) {
-                let node = plan.node(hash).expect("planned");
-                let name = file.as_ref().map_or("table", |f| f.get_ref().as_str());
-                let f = Frame::read_parquet(&store.dir_of(node).join(format!("{name}.parquet")))?;
-                if crate::artifact::is_measurement(name) {
-                    measured.extend(columns.iter().filter(|c| f.get(c).is_some()));
-                }
-                joined.columns.extend(f.columns);
-            }
-            seen.push(key);
-            let stratum = stratum_of(point);
-            let at = match &row.rows {
-                Some(want) => matching_row(&joined, want).map_err(|m| {
-                    crate::error::Error::failed(format!("table `{name}`, row `{}`: {m}", row.label))
-                })?,
-                None => Some(0),
-            };
-            for c in &columns {
-                let v = joined
-                    .f64(c)
-                    .and_then(|v| at.and_then(|i| v.get(i)).copied());
-                samples
-                    .entry(c)
-                    .or_default()
-                    .push((stratum.clone(), v.unwrap_or(f64::NAN)));
-            }
-        }
+        let (computations, samples) = summary_samples(from, name, row, &columns, &mut measured)?;
         let mut cells = vec![
             row.label.clone(),
             "softq".to_string(),
-            seen.len().to_string(),
+            computations.to_string(),
         ];
         for c in &columns {
-            // One stream per row and column: the same numbers get the same interval in
-            // every table. Resampled within each grid cell (seeds of one v_ref together).
-            let mut rng = crate::rng::Stream::new(0, &format!("bootstrap/{}/{c}", row.label));
-            let mut strata: Vec<(String, Vec<f64>)> = Vec::new();
-            for (stratum, x) in samples[c].iter().filter(|(_, x)| x.is_finite()) {
-                match strata.iter_mut().find(|(s, _)| s == stratum) {
-                    Some((_, v)) => v.push(*x),
-                    None => strata.push((stratum.clone(), vec![*x])),
-                }
-            }
-            let strata: Vec<Vec<f64>> = strata.into_iter().map(|(_, v)| v).collect();
-            let v = stats::pooled(&strata);
-            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-            match stats::bootstrap(&strata, stats::mean, stats::RESAMPLES, &mut rng) {
-                Some(e) if v.len() > 1 => {
-                    cells.push(format!("[{}, {}] / {}", sig3(lo), sig3(hi), sig3(e.point)));
-                    cells.push(format!(
-                        "{} [{}, {}]",
-                        sig3(e.point),
-                        sig3(e.lo),
-                        sig3(e.hi)
-                    ));
-                }
-                Some(e) => {
-                    cells.push(sig3(e.point));
-                    cells.push(format!("{} (one run)", sig3(e.point)));
-                }
-                None => cells.extend(["–".to_string(), "–".to_string()]),
-            }
+            cells.extend(summary_cells(&row.label, c, &samples[c]));
         }
         out.push(cells);
         if !row.paper.is_empty() {
@@ -216,6 +146,86 @@ pub(super) fn summary_table(
         }
     }
     Ok((results, (timing.columns.len() > 3).then_some(timing)))
+}
+
+/// A summary row's samples: per column, one (grid stratum, value) per distinct computation
+/// of the row's sources (a stage no grid axis reaches is one computation, however many
+/// points share it), and how many computations there are. Columns found in a measurement
+/// file are added to `measured`.
+fn summary_samples<'c>(
+    from: &Sources,
+    name: &str,
+    row: &crate::spec::SummaryRow,
+    columns: &[&'c str],
+    measured: &mut Vec<&'c str>,
+) -> Result<(usize, BTreeMap<&'c str, Vec<(String, f64)>>)> {
+    let (exp, eplan, plan, store) = from.parts();
+    let sources = row.sources();
+    let mut seen: Vec<Vec<&str>> = Vec::new();
+    let mut samples: BTreeMap<&str, Vec<(String, f64)>> = BTreeMap::new();
+    for (point, hashes) in exp.points.iter().zip(&eplan.points) {
+        let key: Vec<&str> = sources
+            .iter()
+            .map(|(stage, _)| hashes[stage.get_ref()].as_str())
+            .collect();
+        if seen.contains(&key) {
+            continue;
+        }
+        let mut joined = Frame::new();
+        for ((_, file), hash) in sources.iter().zip(&key) {
+            let node = plan.node(hash).expect("planned");
+            let file = file.as_ref().map_or("table", |f| f.get_ref().as_str());
+            let f = Frame::read_parquet(&store.dir_of(node).join(format!("{file}.parquet")))?;
+            if crate::artifact::is_measurement(file) {
+                measured.extend(columns.iter().filter(|c| f.get(c).is_some()));
+            }
+            joined.columns.extend(f.columns);
+        }
+        seen.push(key);
+        let stratum = stratum_of(point);
+        let at = match &row.rows {
+            Some(want) => matching_row(&joined, want).map_err(|m| {
+                crate::error::Error::failed(format!("table `{name}`, row `{}`: {m}", row.label))
+            })?,
+            None => Some(0),
+        };
+        for c in columns {
+            let v = joined
+                .f64(c)
+                .and_then(|v| at.and_then(|i| v.get(i)).copied());
+            samples
+                .entry(c)
+                .or_default()
+                .push((stratum.clone(), v.unwrap_or(f64::NAN)));
+        }
+    }
+    Ok((seen.len(), samples))
+}
+
+/// A summary cell pair for column `c` of row `label`: "[min, max] / mean" and "mean [95 %
+/// CI]" of the finite samples, the interval resampled within each grid stratum.
+fn summary_cells(label: &str, c: &str, samples: &[(String, f64)]) -> [String; 2] {
+    // One stream per row and column: the same numbers get the same interval in every table.
+    let mut rng = crate::rng::Stream::new(0, &format!("bootstrap/{label}/{c}"));
+    let mut strata: Vec<(String, Vec<f64>)> = Vec::new();
+    for (stratum, x) in samples.iter().filter(|(_, x)| x.is_finite()) {
+        match strata.iter_mut().find(|(s, _)| s == stratum) {
+            Some((_, v)) => v.push(*x),
+            None => strata.push((stratum.clone(), vec![*x])),
+        }
+    }
+    let strata: Vec<Vec<f64>> = strata.into_iter().map(|(_, v)| v).collect();
+    let v = stats::pooled(&strata);
+    let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    match stats::bootstrap(&strata, stats::mean, stats::RESAMPLES, &mut rng) {
+        Some(e) if v.len() > 1 => [
+            format!("[{}, {}] / {}", sig3(lo), sig3(hi), sig3(e.point)),
+            format!("{} [{}, {}]", sig3(e.point), sig3(e.lo), sig3(e.hi)),
+        ],
+        Some(e) => [sig3(e.point), format!("{} (one run)", sig3(e.point))],
+        None => ["–".to_string(), "–".to_string()],
+    }
 }
 
 /// The first row of `frame` whose columns `want` hold those values (to 1e-9); `None` when no

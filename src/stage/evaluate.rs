@@ -406,36 +406,12 @@ pub fn evaluate(
             walk.account(step, robot.ts);
         }
         let s = env.sim().state();
-        let t = s.t;
         if snapshots.len() < config.snapshots_s.len()
-            && t + 1e-9 >= config.snapshots_s[snapshots.len()]
+            && s.t + 1e-9 >= config.snapshots_s[snapshots.len()]
         {
             snapshots.push(env.sim().skeleton());
         }
-        let mut row = vec![t];
-        row.extend(s.position);
-        row.extend(s.rpy);
-        row.extend(s.rates);
-        row.extend(s.velocity);
-        for (foot, mount) in s.feet_body.iter().zip(&mounts) {
-            row.extend((0..3).map(|i| (foot[i] - mount[i]) * 1000.0));
-        }
-        for f in s.foot_force {
-            row.push(f);
-            row.push(f64::from(u8::from(f > robot.sensing.contact_threshold)));
-        }
-        row.push(s.power.mech + s.power.loss);
-        row.push(s.power.mech);
-        row.push(s.energy);
-        row.push(s.power.terminal);
-        row.push(s.energy_terminal);
-        // The four trot actions (NaN for the 12-motor space).
-        if action.len() == 4 {
-            row.extend(action);
-        } else {
-            row.extend([f64::NAN; 4]);
-        }
-        for (c, v) in cols.iter_mut().zip(row) {
+        for (c, v) in cols.iter_mut().zip(trace_row(robot, &s, &mounts, action)) {
             c.push(v);
         }
         walk.sample(&s, &mounts);
@@ -474,6 +450,39 @@ pub fn evaluate(
         action_std_after_2s: action_spread(&late_actions),
     };
     (trace, table, skeleton_frame(&snapshots))
+}
+
+/// A state's row of the trace (columns [`trace_columns`]), with the action that led to it.
+fn trace_row(
+    robot: &Robot,
+    s: &crate::sim::State,
+    mounts: &[[f64; 3]],
+    action: &[f64],
+) -> Vec<f64> {
+    let mut row = vec![s.t];
+    row.extend(s.position);
+    row.extend(s.rpy);
+    row.extend(s.rates);
+    row.extend(s.velocity);
+    for (foot, mount) in s.feet_body.iter().zip(mounts) {
+        row.extend((0..3).map(|i| (foot[i] - mount[i]) * 1000.0));
+    }
+    for f in s.foot_force {
+        row.push(f);
+        row.push(f64::from(u8::from(f > robot.sensing.contact_threshold)));
+    }
+    row.push(s.power.mech + s.power.loss);
+    row.push(s.power.mech);
+    row.push(s.energy);
+    row.push(s.power.terminal);
+    row.push(s.energy_terminal);
+    // The four trot actions (NaN for the 12-motor space).
+    if action.len() == 4 {
+        row.extend(action);
+    } else {
+        row.extend([f64::NAN; 4]);
+    }
+    row
 }
 
 /// Polylines of the robot at each snapshot, separated by NaN rows: per instant k, columns

@@ -120,6 +120,36 @@ impl Stage for TransferConfig {
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
+        let (_, data) = ctx.input::<CollectStageConfig>("data")?;
+        let robot = &data.collect.robot;
+        let runs = self.runs(ctx)?;
+        let names = self.tables();
+        let mut table = Frame::new();
+        for (name, v) in names[0].1.iter().zip(runs.table_row(robot)) {
+            table.push_f64(name, vec![v]);
+        }
+        table.write(ctx.out_dir, "table")?;
+        runs.trace(&names[1].1, self.steps, robot.ts)
+            .write(ctx.out_dir, "trace")
+    }
+}
+
+/// The four runs of the agent: closed loop on the simulator and on the surrogate, the
+/// surrogate open loop on the simulator's actions, and its one-step predictions along the
+/// simulator run (s_1.. as predicted from the simulator's s_k, a_k).
+struct Runs {
+    sim_states: Vec<Vec<f64>>,
+    sim_actions: Vec<Vec<f64>>,
+    sur_states: Vec<Vec<f64>>,
+    sur_actions: Vec<Vec<f64>>,
+    open_states: Vec<Vec<f64>>,
+    one_step: Vec<Vec<f64>>,
+}
+
+impl TransferConfig {
+    /// Runs the agent of input `agent` on the simulator and on the surrogate of `model`,
+    /// from the s0 of collection `data`.
+    fn runs(&self, ctx: &StageContext) -> Result<Runs> {
         let (agent_dir, train) = ctx.input::<TrainStageConfig>("agent")?;
         let (model_dir, _) = ctx.input::<FitStageConfig>("model")?;
         let (data_dir, data) = ctx.input::<CollectStageConfig>("data")?;
@@ -155,8 +185,21 @@ impl Stage for TransferConfig {
             }
         }
         let one_step = teacher_forced(&model()?, &sim_states, &sim_actions);
+        Ok(Runs {
+            sim_states,
+            sim_actions,
+            sur_states,
+            sur_actions,
+            open_states,
+            one_step,
+        })
+    }
+}
 
-        let ts = robot.ts;
+impl Runs {
+    /// The table's row: the three runs' mean forward speeds, when the two closed-loop speeds
+    /// first differ by more than [`DIVERGED_M_S`], and the one-step RMSE per component.
+    fn table_row(&self, robot: &crate::robot::Robot) -> Vec<f64> {
         let v_x = |states: &[Vec<f64>]| -> Vec<f64> {
             states
                 .iter()
@@ -167,40 +210,38 @@ impl Stage for TransferConfig {
             let v = v_x(&states[1..]);
             v.iter().sum::<f64>() / v.len().max(1) as f64
         };
-        let (vs, vu) = (v_x(&sim_states), v_x(&sur_states));
+        let (vs, vu) = (v_x(&self.sim_states), v_x(&self.sur_states));
         let diverged = vs
             .iter()
             .zip(&vu)
             .position(|(a, b)| (a - b).abs() > DIVERGED_M_S)
-            .map_or(f64::NAN, |k| k as f64 * ts);
+            .map_or(f64::NAN, |k| k as f64 * robot.ts);
         let mut row = vec![
-            mean_speed(&sim_states),
-            mean_speed(&sur_states),
-            mean_speed(&open_states),
+            mean_speed(&self.sim_states),
+            mean_speed(&self.sur_states),
+            mean_speed(&self.open_states),
             diverged,
         ];
         for c in 0..STATE_NAMES.len() {
-            let sq: Vec<f64> = one_step
+            let sq: Vec<f64> = self
+                .one_step
                 .iter()
-                .zip(&sim_states[1..])
+                .zip(&self.sim_states[1..])
                 .map(|(p, s)| (p[c] - s[c]) * (p[c] - s[c]))
                 .collect();
             row.push(libm::sqrt(sq.iter().sum::<f64>() / sq.len().max(1) as f64));
         }
-        let names = self.tables();
-        let mut table = Frame::new();
-        for (name, v) in names[0].1.iter().zip(row) {
-            table.push_f64(name, vec![v]);
-        }
-        table.write(ctx.out_dir, "table")?;
+        row
+    }
 
-        // The trace: step k's state (k = 0 is s0; the one-step prediction of s0 is s0 itself)
-        // and the action applied from it; NaN past a run's end.
-        let rows = self.steps + 1;
-        let mut one_step_rows = vec![sim_states[0].clone()];
-        one_step_rows.extend(one_step);
+    /// The trace (columns `names`): step k's state (k = 0 is s0; the one-step prediction of
+    /// s0 is s0 itself) and the action applied from it; NaN past a run's end.
+    fn trace(&self, names: &[String], steps: usize, ts: f64) -> Frame {
+        let rows = steps + 1;
+        let mut one_step_rows = vec![self.sim_states[0].clone()];
+        one_step_rows.extend(self.one_step.iter().cloned());
         let mut trace = Frame::new();
-        let mut columns = names[1].1.iter();
+        let mut columns = names.iter();
         let mut next = || {
             columns
                 .next()
@@ -208,7 +249,12 @@ impl Stage for TransferConfig {
                 .as_str()
         };
         trace.push_f64(next(), (0..rows).map(|k| k as f64 * ts).collect());
-        for states in [&sim_states, &sur_states, &open_states, &one_step_rows] {
+        for states in [
+            &self.sim_states,
+            &self.sur_states,
+            &self.open_states,
+            &one_step_rows,
+        ] {
             for c in 0..STATE_NAMES.len() {
                 trace.push_f64(
                     next(),
@@ -218,7 +264,7 @@ impl Stage for TransferConfig {
                 );
             }
         }
-        for actions in [&sim_actions, &sur_actions] {
+        for actions in [&self.sim_actions, &self.sur_actions] {
             for i in 0..4 {
                 trace.push_f64(
                     next(),
@@ -228,7 +274,7 @@ impl Stage for TransferConfig {
                 );
             }
         }
-        trace.write(ctx.out_dir, "trace")
+        trace
     }
 }
 

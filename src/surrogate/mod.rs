@@ -229,48 +229,23 @@ pub fn fit_resumable(
     resume: Option<FitState>,
     on_epoch: &mut dyn FnMut(&mut FitState) -> Result<()>,
 ) -> Result<(Surrogate, Vec<Epoch>)> {
-    // Hold out whole sequences, chosen by a shuffle of the `split` stream.
-    let mut order: Vec<usize> = (0..data.len()).collect();
-    let mut split = Stream::new(seed, "split");
-    for i in (1..order.len()).rev() {
-        let j = split.below(i as u64 + 1) as usize;
-        order.swap(i, j);
-    }
-    let held =
-        ((cfg.holdout * data.len() as f64).round() as usize).min(data.len().saturating_sub(1));
-    let (val_idx, train_idx) = order.split_at(held);
     let w = arch.window();
-    let samples = |idx: &[usize]| -> (Vec<Vec<Vec<f64>>>, Vec<Vec<f64>>) {
-        let mut xs = Vec::new();
-        let mut ys = Vec::new();
-        for &s in idx {
-            let seq = &data[s];
-            for t in 0..seq.act.len() {
-                xs.push(window(seq, t, w));
-                ys.push(seq.obs[t + 1].clone());
-            }
-        }
-        (xs, ys)
-    };
-    let (train_x, train_y) = samples(train_idx);
-    let (val_x, val_y) = samples(val_idx);
-    let flat: Vec<Vec<f64>> = train_x.iter().map(|win| win[w - 1].clone()).collect();
+    let samples = Samples::split(data, w, cfg.holdout, seed);
+    // The normaliser sees each sample's last window step.
+    let flat: Vec<Vec<f64>> = samples
+        .train_x
+        .iter()
+        .map(|win| win[w - 1].clone())
+        .collect();
     let norm = match cfg.scaling {
-        Scaling::ZScore => Normaliser::fit(&flat, &train_y),
-        Scaling::MinMax => Normaliser::fit_min_max(&flat, &train_y),
+        Scaling::ZScore => Normaliser::fit(&flat, &samples.train_y),
+        Scaling::MinMax => Normaliser::fit_min_max(&flat, &samples.train_y),
     };
     let mut init = Stream::new(seed, streams::INIT);
     let mut model = Surrogate {
         arch,
         net: Net::new(arch, &mut init),
         norm,
-    };
-    let targets = |ys: &[Vec<f64>], idx: &[usize], norm: &Normaliser| {
-        Matrix::from_vec(
-            idx.len(),
-            STATE,
-            idx.iter().flat_map(|&i| norm.output(&ys[i])).collect(),
-        )
     };
     let mut adam = Adam::new(AdamConfig {
         lr: cfg.lr,
@@ -279,21 +254,7 @@ pub fn fit_resumable(
     let mut shuffle = Stream::new(seed, "fit-shuffle");
     let mut dropout = Stream::new(seed, streams::DROPOUT);
     let mut curve = Vec::new();
-    let val_loss = |model: &Surrogate| -> f64 {
-        if val_x.is_empty() {
-            return f64::NAN;
-        }
-        let mut sum = 0.0;
-        let all: Vec<usize> = (0..val_x.len()).collect();
-        for chunk in all.chunks(cfg.batch.max(1)) {
-            let wins: Vec<Vec<Vec<f64>>> = chunk.iter().map(|&i| val_x[i].clone()).collect();
-            let (y, _) = model.net.forward(&model.inputs(&wins), &mut Mode::Eval);
-            let (l, _) = mse(&y, &targets(&val_y, chunk, &model.norm));
-            sum += l * chunk.len() as f64;
-        }
-        sum / val_x.len() as f64
-    };
-    let mut idx: Vec<usize> = (0..train_x.len()).collect();
+    let mut idx: Vec<usize> = (0..samples.train_x.len()).collect();
     let mut first = 0;
     if let Some(state) = resume {
         model = state.model;
@@ -304,28 +265,20 @@ pub fn fit_resumable(
         curve = state.curve;
         first = state.epochs;
     }
+    let batch = cfg.batch.max(1);
     for epoch in first..cfg.epochs {
         for i in (1..idx.len()).rev() {
             let j = shuffle.below(i as u64 + 1) as usize;
             idx.swap(i, j);
         }
         let mut sum = 0.0;
-        for chunk in idx.chunks(cfg.batch.max(1)) {
-            let wins: Vec<Vec<Vec<f64>>> = chunk.iter().map(|&i| train_x[i].clone()).collect();
-            let inputs = model.inputs(&wins);
-            let (y, cache) = model.net.forward(&inputs, &mut Mode::Train(&mut dropout));
-            let (l, dy) = mse(&y, &targets(&train_y, chunk, &model.norm));
-            sum += l * chunk.len() as f64;
-            zero_grad(&mut model.net);
-            model.net.backward(&dy, &cache);
-            let mut params: Vec<&mut Param> =
-                model.net.params().into_iter().map(|(_, p)| p).collect();
-            adam.step(&mut params);
+        for chunk in idx.chunks(batch) {
+            sum += samples.train_step(&mut model, &mut adam, chunk, &mut dropout);
         }
         curve.push(Epoch {
             epoch,
-            train_loss: sum / train_x.len().max(1) as f64,
-            val_loss: val_loss(&model),
+            train_loss: sum / samples.train_x.len().max(1) as f64,
+            val_loss: samples.validation_loss(&model, batch),
         });
         if epoch + 1 < cfg.epochs {
             let mut state = FitState {
@@ -347,6 +300,95 @@ pub fn fit_resumable(
     // The trained model carries no stale gradients (so saved and loaded models compare equal).
     zero_grad(&mut model.net);
     Ok((model, curve))
+}
+
+/// A fit's training and held-out samples: input windows and the next states.
+struct Samples {
+    train_x: Vec<Vec<Vec<f64>>>,
+    train_y: Vec<Vec<f64>>,
+    val_x: Vec<Vec<Vec<f64>>>,
+    val_y: Vec<Vec<f64>>,
+}
+
+impl Samples {
+    /// Holds out whole sequences (the fraction `holdout`, at least one left to train on),
+    /// chosen by a shuffle of the `split` stream; every step of a sequence is a sample of
+    /// windows of `w` steps.
+    fn split(data: &[Sequence], w: usize, holdout: f64, seed: u64) -> Samples {
+        let mut order: Vec<usize> = (0..data.len()).collect();
+        let mut split = Stream::new(seed, "split");
+        for i in (1..order.len()).rev() {
+            let j = split.below(i as u64 + 1) as usize;
+            order.swap(i, j);
+        }
+        let held =
+            ((holdout * data.len() as f64).round() as usize).min(data.len().saturating_sub(1));
+        let (val_idx, train_idx) = order.split_at(held);
+        let samples = |idx: &[usize]| -> (Vec<Vec<Vec<f64>>>, Vec<Vec<f64>>) {
+            let mut xs = Vec::new();
+            let mut ys = Vec::new();
+            for &s in idx {
+                let seq = &data[s];
+                for t in 0..seq.act.len() {
+                    xs.push(window(seq, t, w));
+                    ys.push(seq.obs[t + 1].clone());
+                }
+            }
+            (xs, ys)
+        };
+        let (train_x, train_y) = samples(train_idx);
+        let (val_x, val_y) = samples(val_idx);
+        Samples {
+            train_x,
+            train_y,
+            val_x,
+            val_y,
+        }
+    }
+
+    /// One Adam step of the model on the training samples `chunk`; returns their summed loss.
+    fn train_step(
+        &self,
+        model: &mut Surrogate,
+        adam: &mut Adam,
+        chunk: &[usize],
+        dropout: &mut Stream,
+    ) -> f64 {
+        let wins: Vec<Vec<Vec<f64>>> = chunk.iter().map(|&i| self.train_x[i].clone()).collect();
+        let inputs = model.inputs(&wins);
+        let (y, cache) = model.net.forward(&inputs, &mut Mode::Train(dropout));
+        let (l, dy) = mse(&y, &targets(&self.train_y, chunk, &model.norm));
+        zero_grad(&mut model.net);
+        model.net.backward(&dy, &cache);
+        let mut params: Vec<&mut Param> = model.net.params().into_iter().map(|(_, p)| p).collect();
+        adam.step(&mut params);
+        l * chunk.len() as f64
+    }
+
+    /// The model's mean loss on the held-out samples, in batches (NaN without any).
+    fn validation_loss(&self, model: &Surrogate, batch: usize) -> f64 {
+        if self.val_x.is_empty() {
+            return f64::NAN;
+        }
+        let mut sum = 0.0;
+        let all: Vec<usize> = (0..self.val_x.len()).collect();
+        for chunk in all.chunks(batch) {
+            let wins: Vec<Vec<Vec<f64>>> = chunk.iter().map(|&i| self.val_x[i].clone()).collect();
+            let (y, _) = model.net.forward(&model.inputs(&wins), &mut Mode::Eval);
+            let (l, _) = mse(&y, &targets(&self.val_y, chunk, &model.norm));
+            sum += l * chunk.len() as f64;
+        }
+        sum / self.val_x.len() as f64
+    }
+}
+
+/// The normalised next states of samples `idx`, a row each.
+fn targets(ys: &[Vec<f64>], idx: &[usize], norm: &Normaliser) -> Matrix {
+    Matrix::from_vec(
+        idx.len(),
+        STATE,
+        idx.iter().flat_map(|&i| norm.output(&ys[i])).collect(),
+    )
 }
 
 #[cfg(test)]
