@@ -148,6 +148,9 @@ pub(super) fn summary_table(
     Ok((results, (timing.columns.len() > 3).then_some(timing)))
 }
 
+/// Per column, the (grid stratum, value) samples of a summary row.
+type Samples<'c> = BTreeMap<&'c str, Vec<(String, f64)>>;
+
 /// A summary row's samples: per column, one (grid stratum, value) per distinct computation
 /// of the row's sources (a stage no grid axis reaches is one computation, however many
 /// points share it), and how many computations there are. Columns found in a measurement
@@ -158,11 +161,11 @@ fn summary_samples<'c>(
     row: &crate::spec::SummaryRow,
     columns: &[&'c str],
     measured: &mut Vec<&'c str>,
-) -> Result<(usize, BTreeMap<&'c str, Vec<(String, f64)>>)> {
+) -> Result<(usize, Samples<'c>)> {
     let (exp, eplan, plan, store) = from.parts();
     let sources = row.sources();
     let mut seen: Vec<Vec<&str>> = Vec::new();
-    let mut samples: BTreeMap<&str, Vec<(String, f64)>> = BTreeMap::new();
+    let mut samples: Samples = BTreeMap::new();
     for (point, hashes) in exp.points.iter().zip(&eplan.points) {
         let key: Vec<&str> = sources
             .iter()
