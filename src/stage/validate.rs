@@ -7,9 +7,7 @@ use toml::Spanned;
 use super::collect::read_sequences;
 use super::fit::FitSummary;
 use super::schema::{table, Table, Writes};
-use super::{
-    CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables,
-};
+use super::{CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::error::{InputError, Result};
 use crate::input::value::Count;
 use crate::input::Source;
