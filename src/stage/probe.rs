@@ -14,8 +14,9 @@ use std::ops::ControlFlow;
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
+use super::schema::{table, Table, Writes};
 use super::train::{build, resolve_env, EnvConfig, RawEnv};
-use super::{episode_steps, names, Resolved, Stage, StageContext, Tables};
+use super::{episode_steps, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{InputError, Result};
 use crate::input::Source;
@@ -44,8 +45,24 @@ pub struct ProbeConfig {
 
 const DEFAULT_AMPLITUDES: [f64; 6] = [0.0, 0.1, 0.25, 0.5, 0.75, 1.0];
 
-/// Columns of `table` before the terms (`term_<name>` follow, one per eq. 12 term).
-const COLUMNS: [&str; 4] = ["amplitude", "speed_m_s", "return", "steps"];
+table! {
+    /// One controller's probe: the scaled expert at `amplitude`, its mean forward speed, eq.
+    /// 12 return and steps, and each term's sum (in the order of [`GAIT_TERMS`]).
+    pub struct ProbeRow in "table" {
+        amplitude,
+        speed_m_s,
+        episode_return as "return",
+        steps,
+        term_alive,
+        term_speed,
+        term_jerk,
+        term_band,
+        term_ma16,
+        term_lateral,
+    }
+}
+
+impl Writes<ProbeRow> for ProbeConfig {}
 
 impl Stage for ProbeConfig {
     const KIND: &'static str = "probe";
@@ -100,21 +117,19 @@ impl Stage for ProbeConfig {
     }
 
     fn tables(&self) -> Tables {
-        let mut table = names(&COLUMNS);
-        table.extend(GAIT_TERMS.iter().map(|t| format!("term_{t}")));
         let mut trace = vec!["step".to_string(), "t_s".to_string()];
         for k in 0..self.amplitudes.len() {
             trace.push(format!("a_{k}_v_x_m_s"));
             trace.push(format!("a_{k}_reward"));
         }
-        vec![("table", table), ("trace", trace)]
+        vec![ProbeRow::declared(), ("trace", trace)]
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
         let (mut env, mut reward) = build(&self.env, ctx)?;
         let ts = env.ts();
         let rest = env.rest_action();
-        let mut rows: Vec<Vec<f64>> = Vec::new();
+        let mut rows: Vec<ProbeRow> = Vec::new();
         let mut trace = Frame::new();
         trace.push_f64("step", (0..self.steps).map(|k| k as f64).collect());
         trace.push_f64("t_s", (0..self.steps).map(|k| k as f64 * ts).collect());
@@ -145,17 +160,34 @@ impl Stage for ProbeConfig {
                     ControlFlow::Continue(())
                 },
             );
-            let mut row = vec![amp, speed / n as f64, ret, n as f64];
-            row.extend(terms);
-            rows.push(row);
+            let [alive, speed_term, jerk, band, ma16, lateral] = terms;
+            rows.push(ProbeRow {
+                amplitude: amp,
+                speed_m_s: speed / n as f64,
+                episode_return: ret,
+                steps: n as f64,
+                term_alive: alive,
+                term_speed: speed_term,
+                term_jerk: jerk,
+                term_band: band,
+                term_ma16: ma16,
+                term_lateral: lateral,
+            });
             trace.push_f64(&format!("a_{k}_v_x_m_s"), v_x);
             trace.push_f64(&format!("a_{k}_reward"), r_step);
         }
-        let mut table = Frame::new();
-        for (i, name) in self.tables()[0].1.iter().enumerate() {
-            table.push_f64(name, rows.iter().map(|r| r[i]).collect());
-        }
-        table.write(ctx.out_dir, "table")?;
+        ProbeRow::write(&rows, ctx.out_dir)?;
         trace.write(ctx.out_dir, "trace")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_term_columns_follow_the_reward_terms() {
+        let terms: Vec<String> = GAIT_TERMS.iter().map(|t| format!("term_{t}")).collect();
+        assert_eq!(ProbeRow::COLUMNS[4..], terms);
     }
 }

@@ -26,6 +26,7 @@ use toml::Spanned;
 
 use super::collect::STATE_NAMES;
 use super::evaluate::Driver;
+use super::schema::{table, Table, Writes};
 use super::train::collection_s0;
 use super::{episode_steps, CollectStageConfig, FitStageConfig, TrainStageConfig};
 use super::{InputRef, Resolved, Stage, StageContext, Tables};
@@ -102,13 +103,6 @@ impl Stage for TransferConfig {
     }
 
     fn tables(&self) -> Tables {
-        let mut table = vec![
-            "speed_sim_m_s".to_string(),
-            "speed_surrogate_m_s".to_string(),
-            "speed_open_loop_m_s".to_string(),
-            "diverged_s".to_string(),
-        ];
-        table.extend(STATE_NAMES.iter().map(|c| format!("one_step_rmse_{c}")));
         let mut trace = vec!["t_s".to_string()];
         for run in RUNS {
             trace.extend(STATE_NAMES.iter().map(|c| format!("{run}_{c}")));
@@ -116,23 +110,43 @@ impl Stage for TransferConfig {
         for run in ["sim", "surrogate"] {
             trace.extend((0..4).map(|i| format!("{run}_a_{i}")));
         }
-        vec![("table", table), ("trace", trace)]
+        vec![TransferRow::declared(), ("trace", trace)]
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
         let (_, data) = ctx.input::<CollectStageConfig>("data")?;
         let robot = &data.collect.robot;
         let runs = self.runs(ctx)?;
-        let names = self.tables();
-        let mut table = Frame::new();
-        for (name, v) in names[0].1.iter().zip(runs.table_row(robot)) {
-            table.push_f64(name, vec![v]);
-        }
-        table.write(ctx.out_dir, "table")?;
-        runs.trace(&names[1].1, self.steps, robot.ts)
+        TransferRow::write(&[runs.table_row(robot)], ctx.out_dir)?;
+        runs.trace(&self.tables()[1].1, self.steps, robot.ts)
             .write(ctx.out_dir, "trace")
     }
 }
+
+table! {
+    /// The agent on the simulator against the surrogate, one row: mean forward speeds of the
+    /// closed-loop runs and of the open-loop prediction (m/s), when the two closed-loop speeds
+    /// first differ by more than [`DIVERGED_M_S`] (s, NaN if never), and the one-step RMSE
+    /// of each state component (in the order of [`STATE_NAMES`], normalised observation units).
+    pub struct TransferRow in "table" {
+        speed_sim_m_s,
+        speed_surrogate_m_s,
+        speed_open_loop_m_s,
+        diverged_s,
+        one_step_rmse_roll,
+        one_step_rmse_pitch,
+        one_step_rmse_yaw,
+        one_step_rmse_vx,
+        one_step_rmse_vy,
+        one_step_rmse_vz,
+        one_step_rmse_f_fl,
+        one_step_rmse_f_fr,
+        one_step_rmse_f_rr,
+        one_step_rmse_f_rl,
+    }
+}
+
+impl Writes<TransferRow> for TransferConfig {}
 
 /// The four runs of the agent: closed loop on the simulator and on the surrogate, the
 /// surrogate open loop on the simulator's actions, and its one-step predictions along the
@@ -199,7 +213,7 @@ impl TransferConfig {
 impl Runs {
     /// The table's row: the three runs' mean forward speeds, when the two closed-loop speeds
     /// first differ by more than [`DIVERGED_M_S`], and the one-step RMSE per component.
-    fn table_row(&self, robot: &crate::robot::Robot) -> Vec<f64> {
+    fn table_row(&self, robot: &crate::robot::Robot) -> TransferRow {
         let v_x = |states: &[Vec<f64>]| -> Vec<f64> {
             states
                 .iter()
@@ -216,22 +230,31 @@ impl Runs {
             .zip(&vu)
             .position(|(a, b)| (a - b).abs() > DIVERGED_M_S)
             .map_or(f64::NAN, |k| k as f64 * robot.ts);
-        let mut row = vec![
-            mean_speed(&self.sim_states),
-            mean_speed(&self.sur_states),
-            mean_speed(&self.open_states),
-            diverged,
-        ];
-        for c in 0..STATE_NAMES.len() {
+        let rmse = |c: usize| {
             let sq: Vec<f64> = self
                 .one_step
                 .iter()
                 .zip(&self.sim_states[1..])
                 .map(|(p, s)| (p[c] - s[c]) * (p[c] - s[c]))
                 .collect();
-            row.push(libm::sqrt(sq.iter().sum::<f64>() / sq.len().max(1) as f64));
+            libm::sqrt(sq.iter().sum::<f64>() / sq.len().max(1) as f64)
+        };
+        TransferRow {
+            speed_sim_m_s: mean_speed(&self.sim_states),
+            speed_surrogate_m_s: mean_speed(&self.sur_states),
+            speed_open_loop_m_s: mean_speed(&self.open_states),
+            diverged_s: diverged,
+            one_step_rmse_roll: rmse(0),
+            one_step_rmse_pitch: rmse(1),
+            one_step_rmse_yaw: rmse(2),
+            one_step_rmse_vx: rmse(3),
+            one_step_rmse_vy: rmse(4),
+            one_step_rmse_vz: rmse(5),
+            one_step_rmse_f_fl: rmse(6),
+            one_step_rmse_f_fr: rmse(7),
+            one_step_rmse_f_rr: rmse(8),
+            one_step_rmse_f_rl: rmse(9),
         }
-        row
     }
 
     /// The trace (columns `names`): step k's state (k = 0 is s0; the one-step prediction of
@@ -319,4 +342,18 @@ fn teacher_forced(model: &Surrogate, states: &[Vec<f64>], actions: &[Vec<f64>]) 
             model.predict(std::slice::from_ref(&history)).remove(0)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rmse_columns_follow_the_state_components() {
+        let rmse: Vec<String> = STATE_NAMES
+            .iter()
+            .map(|c| format!("one_step_rmse_{c}"))
+            .collect();
+        assert_eq!(TransferRow::COLUMNS[4..], rmse);
+    }
 }
