@@ -215,10 +215,50 @@ pub struct ActionGains {
     pub gain_z: f64,
 }
 
+/// The deviations that `choice` selects; a name defined twice is an error at its second
+/// definition, an unknown choice the caller's error (`unknown`).
+fn chosen_deviations<'a>(
+    src: &Source,
+    deviations: &'a [RawDeviation],
+    choice: &Deviations,
+    path: &Path,
+    unknown: &dyn Fn(String) -> InputError,
+) -> Result<Vec<&'a RawDeviation>, InputError> {
+    let names: Vec<&str> = deviations
+        .iter()
+        .map(|d| d.name.get_ref().as_str())
+        .collect();
+    for (i, d) in deviations.iter().enumerate() {
+        if names[..i].contains(&d.name.get_ref().as_str()) {
+            return Err(src.error(
+                Some(d.name.span()),
+                format!("deviation `{}` is defined twice", d.name.get_ref()),
+            ));
+        }
+    }
+    Ok(match choice {
+        Deviations::All => deviations.iter().collect(),
+        Deviations::None => Vec::new(),
+        Deviations::Only(name) => match deviations.iter().find(|d| d.name.get_ref() == name) {
+            Some(d) => vec![d],
+            None => {
+                return Err(unknown(format!(
+                    "{} has no deviation `{name}`, expected `all`, `none` or one of {}",
+                    path.display(),
+                    names
+                        .iter()
+                        .map(|n| format!("`{n}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )))
+            }
+        },
+    })
+}
+
 /// The robot of a parsed file (units converted, cross-key rules checked).
 fn build(raw: RawRobotFile, path: &Path) -> Result<Robot, InputError> {
     let g = 1e-3; // grams to kg
-    let deg = std::f64::consts::PI / 180.0;
     let (l, b) = (raw.leg, raw.body);
     let robot = Robot {
         name: raw.robot.name,
@@ -239,26 +279,7 @@ fn build(raw: RawRobotFile, path: &Path) -> Result<Robot, InputError> {
             bend_correction: l.bend_correction.0,
             alpha_r: l.alpha_r.0,
         },
-        mech: LegMechanics {
-            thigh_length: l.thigh_length.0,
-            thigh_mass: l.thigh_g.0 * g,
-            segments: l.segments.0,
-            core_radius: l.core_radius.0,
-            core_length: l.core_length.0,
-            core_mass: l.core_g.0 * g,
-            disk_side: l.disk_side.0,
-            disk_thickness: l.disk_thickness.0,
-            disk_mass: l.disk_g.0 * g,
-            foot_radius: l.foot_radius.0,
-            foot_mass: l.foot_g.0 * g,
-            bend_limit: l.bend_limit.0 * deg,
-            axial_limit: l.axial_limit.0,
-            bend_stiffness: l.bend_stiffness.0 / deg,
-            bend_damping: l.bend_damping.0 / deg,
-            axial_stiffness: l.axial_stiffness.0,
-            axial_damping: l.axial_damping.0,
-            tendon_stiffness: l.tendon_stiffness.0,
-        },
+        mech: l.mechanics(),
         servo: Servo {
             stall_torque: raw.servo.stall_torque.0,
             no_load_speed: raw.servo.no_load_speed.0,
@@ -284,27 +305,9 @@ fn build(raw: RawRobotFile, path: &Path) -> Result<Robot, InputError> {
                 .map_or(RAPIER_CONTACT[0], |v| v.0),
             raw.contact.damping_ratio.map_or(RAPIER_CONTACT[1], |v| v.0),
         ],
-        sensors: raw.sensors.map(|s| Sensors {
-            accel_noise: s.accel_noise.0,
-            accel_bias: s.accel_bias.map(|v| v.0),
-            angle_noise: s.angle_noise.0,
-            angle_bias: s.angle_bias.map(|v| v.0),
-            tof_noise: s.tof_noise.0,
-            tof_range: s.tof_range.0,
-            tof_dropout: s.tof_dropout.0,
-            force_noise: s.force_noise.0,
-            velocity_leak: s.velocity_leak.0,
-        }),
+        sensors: raw.sensors.map(|s| s.sensors()),
         deviations: Vec::new(),
-        sensing: Sensing {
-            gain_angle: raw.sensing.gain_angle.map(|v| v.0),
-            gain_velocity: raw.sensing.gain_velocity.0,
-            gain_force: raw.sensing.gain_force.0,
-            contact_threshold: raw.sensing.contact_threshold.0,
-            noise_var_angle: raw.sensing.noise_var_angle.0,
-            noise_var_velocity: raw.sensing.noise_var_velocity.0,
-            noise_var_force: raw.sensing.noise_var_force.0,
-        },
+        sensing: raw.sensing.sensing(),
         termination: Termination {
             max_roll: raw.termination.max_roll.0,
             max_pitch: raw.termination.max_pitch.0,
@@ -330,6 +333,65 @@ fn build(raw: RawRobotFile, path: &Path) -> Result<Robot, InputError> {
         ));
     }
     Ok(robot)
+}
+
+impl RawLeg {
+    /// The leg's masses, sizes, limits and joint constants in SI units (grams to kg, degrees
+    /// to radians).
+    fn mechanics(&self) -> LegMechanics {
+        let g = 1e-3;
+        let deg = std::f64::consts::PI / 180.0;
+        LegMechanics {
+            thigh_length: self.thigh_length.0,
+            thigh_mass: self.thigh_g.0 * g,
+            segments: self.segments.0,
+            core_radius: self.core_radius.0,
+            core_length: self.core_length.0,
+            core_mass: self.core_g.0 * g,
+            disk_side: self.disk_side.0,
+            disk_thickness: self.disk_thickness.0,
+            disk_mass: self.disk_g.0 * g,
+            foot_radius: self.foot_radius.0,
+            foot_mass: self.foot_g.0 * g,
+            bend_limit: self.bend_limit.0 * deg,
+            axial_limit: self.axial_limit.0,
+            bend_stiffness: self.bend_stiffness.0 / deg,
+            bend_damping: self.bend_damping.0 / deg,
+            axial_stiffness: self.axial_stiffness.0,
+            axial_damping: self.axial_damping.0,
+            tendon_stiffness: self.tendon_stiffness.0,
+        }
+    }
+}
+
+impl RawSensors {
+    fn sensors(&self) -> Sensors {
+        Sensors {
+            accel_noise: self.accel_noise.0,
+            accel_bias: self.accel_bias.map(|v| v.0),
+            angle_noise: self.angle_noise.0,
+            angle_bias: self.angle_bias.map(|v| v.0),
+            tof_noise: self.tof_noise.0,
+            tof_range: self.tof_range.0,
+            tof_dropout: self.tof_dropout.0,
+            force_noise: self.force_noise.0,
+            velocity_leak: self.velocity_leak.0,
+        }
+    }
+}
+
+impl RawSensing {
+    fn sensing(&self) -> Sensing {
+        Sensing {
+            gain_angle: self.gain_angle.map(|v| v.0),
+            gain_velocity: self.gain_velocity.0,
+            gain_force: self.gain_force.0,
+            contact_threshold: self.contact_threshold.0,
+            noise_var_angle: self.noise_var_angle.0,
+            noise_var_velocity: self.noise_var_velocity.0,
+            noise_var_force: self.noise_var_force.0,
+        }
+    }
 }
 
 #[derive(Deserialize)]
@@ -564,39 +626,7 @@ impl Robot {
         }
         let overlay: RawOverlay =
             toml::from_str(src.file_text()).map_err(|e| src.toml_error(&e))?;
-        let names: Vec<&str> = overlay
-            .deviation
-            .iter()
-            .map(|d| d.name.get_ref().as_str())
-            .collect();
-        for (i, d) in overlay.deviation.iter().enumerate() {
-            if names[..i].contains(&d.name.get_ref().as_str()) {
-                return Err(src.error(
-                    Some(d.name.span()),
-                    format!("deviation `{}` is defined twice", d.name.get_ref()),
-                ));
-            }
-        }
-        let chosen: Vec<&RawDeviation> = match choice {
-            Deviations::All => overlay.deviation.iter().collect(),
-            Deviations::None => Vec::new(),
-            Deviations::Only(name) => {
-                match overlay.deviation.iter().find(|d| d.name.get_ref() == name) {
-                    Some(d) => vec![d],
-                    None => {
-                        return Err(unknown(format!(
-                            "{} has no deviation `{name}`, expected `all`, `none` or one of {}",
-                            path.display(),
-                            names
-                                .iter()
-                                .map(|n| format!("`{n}`"))
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        )))
-                    }
-                }
-            }
-        };
+        let chosen = chosen_deviations(&src, &overlay.deviation, choice, path, unknown)?;
         let base = &overlay.robot.base;
         let base_path = path.parent().unwrap_or(Path::new(".")).join(base.get_ref());
         let base_src = Source::read(&base_path).map_err(|e| {
