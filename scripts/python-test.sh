@@ -26,5 +26,8 @@ trace="$(grep -l 'controller = "expert_trot"' "$work"/results/cache/evaluate/*/m
 "$softq" --results "$work/results" --figures "$work/figures" run experiments/surrogate_horizon.toml --profile quick >/dev/null
 fit="$(grep -l 'kind = "dnn"' "$work"/results/cache/fit/*/manifest.toml | head -n 1 | xargs dirname)"
 data="$work/results/cache/collect/$(sed -n 's/^from = "\([0-9a-f]*\)"/\1/p' "$fit/manifest.toml" | head -n 1)"
+# A quick trained agent, for the check of examples/load_agent.py's tensor names (no torch).
+"$softq" --results "$work/results" --figures "$work/figures" run experiments/sac_point_mass.toml --profile quick >/dev/null
+agent="$(ls -d "$work"/results/cache/train/*/ | head -n 1)"
 SOFTQ_ROBOT="$PWD/robots/softq.toml" SOFTQ_EXPERT_TRACE="$trace" SOFTQ_FIT="$fit" SOFTQ_FIT_DATA="$data" \
-    "$py" -m unittest discover -s python/softq-gym/tests -v
+    SOFTQ_AGENT="$agent" "$py" -m unittest discover -s python/softq-gym/tests -v
