@@ -70,6 +70,17 @@ pub fn save(
 /// The tensors of a safetensors file: name → (shape, values in row-major order).
 pub type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
+/// Writes `tensors` to `path` (atomically, no metadata).
+pub fn write(path: &Path, tensors: &Tensors) -> Result<()> {
+    crate::artifact::write_atomic(path, &tensors_to_bytes(tensors, &BTreeMap::new()))
+}
+
+/// The tensors of the file `path`.
+pub fn read(path: &Path) -> Result<Tensors> {
+    let bytes = std::fs::read(path).ctx(|| format!("reading {}", path.display()))?;
+    Ok(parse(&bytes, path)?)
+}
+
 /// Parses safetensors bytes (F32 tensors only); `what` names the source in errors.
 pub fn parse(bytes: &[u8], what: &Path) -> std::result::Result<Tensors, InputError> {
     let bad = |m: String| InputError::at_path(what, format!("not a valid safetensors file: {m}"));
@@ -131,9 +142,7 @@ fn numbers(entry: &Value, key: &str) -> Option<Vec<usize>> {
 
 /// Reads `path` into `module`: every parameter must be present with its PyTorch shape.
 pub fn load(path: &Path, module: &mut dyn Module) -> Result<()> {
-    let bytes = std::fs::read(path).ctx(|| format!("reading {}", path.display()))?;
-    let tensors = parse(&bytes, path)?;
-    load_tensors(&tensors, module, path).map_err(Error::from)
+    load_tensors(&read(path)?, module, path).map_err(Error::from)
 }
 
 /// Copies `tensors` into `module`'s parameters by name.

@@ -1,12 +1,11 @@
 //! The replay buffer: fixed capacity, first in first out, uniform sampling with replacement from
 //! the caller's `replay` stream (as Stable-Baselines3).
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::Deserialize;
 
-use crate::error::{InputError, IoContext, Result};
+use crate::error::{InputError, Result};
 use crate::nn::safetensors;
 use crate::rng::Stream;
 use crate::tensor::Matrix;
@@ -64,10 +63,7 @@ impl Replay {
         ] {
             t.insert(name.to_string(), (vec![self.capacity, cols], data.clone()));
         }
-        crate::artifact::write_atomic(
-            &dir.join("replay.safetensors"),
-            &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
-        )?;
+        safetensors::write(&dir.join("replay.safetensors"), &t)?;
         let meta = format!(
             "capacity = {}\nobs_dim = {}\nact_dim = {}\nlen = {}\nhead = {}\n",
             self.capacity, self.obs_dim, self.act_dim, self.len, self.head
@@ -80,8 +76,7 @@ impl Replay {
         let m: ReplayToml =
             crate::artifact::read_toml(&dir.join("replay.toml"), "a replay description")?;
         let tpath = dir.join("replay.safetensors");
-        let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
-        let t = safetensors::parse(&bytes, &tpath)?;
+        let t = safetensors::read(&tpath)?;
         let mut r = Replay::new(m.capacity, m.obs_dim, m.act_dim);
         let take = |name: &str, dst: &mut Vec<f32>| -> Result<()> {
             match t.get(name) {
@@ -101,6 +96,16 @@ impl Replay {
         take("reward", &mut r.reward)?;
         take("next_obs", &mut r.next_obs)?;
         take("done", &mut r.done)?;
+        if m.len > m.capacity || m.head >= m.capacity {
+            return Err(InputError::at_path(
+                &dir.join("replay.toml"),
+                format!(
+                    "len = {} and head = {} do not fit capacity = {}, expected len <= capacity and head < capacity",
+                    m.len, m.head, m.capacity
+                ),
+            )
+            .into());
+        }
         r.len = m.len;
         r.head = m.head;
         Ok(r)
@@ -199,5 +204,30 @@ mod tests {
         for v in [2.0, 3.0, 4.0] {
             assert!(b.obs.data.contains(&v));
         }
+    }
+
+    #[test]
+    fn a_saved_buffer_loads_equal_and_a_bad_description_is_an_error() {
+        let mut r = Replay::new(3, 2, 1);
+        for k in 0..4 {
+            let x = k as f64;
+            r.push(&[x, -x], &[0.5], x, &[x + 1.0, x], k == 3);
+        }
+        let dir = std::env::temp_dir().join(format!("softq-replay-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        r.save(&dir).unwrap();
+        assert_eq!(Replay::load(&dir).unwrap(), r);
+        // A length past the capacity would index past the stored rows.
+        std::fs::write(
+            dir.join("replay.toml"),
+            "capacity = 3\nobs_dim = 2\nact_dim = 1\nlen = 4\nhead = 1\n",
+        )
+        .unwrap();
+        let err = Replay::load(&dir).unwrap_err().to_string();
+        assert!(
+            err.contains("replay.toml") && err.contains("len = 4"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

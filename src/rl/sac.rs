@@ -23,7 +23,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::replay::{Batch, Replay};
-use crate::error::{IoContext, Result};
+use crate::error::Result;
 use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
 use crate::nn::{flush_tiny, safetensors, zero_grad, Module, Param, TorchLayout};
@@ -419,15 +419,15 @@ impl Sac {
     /// Saves the agent into `dir`: `actor.safetensors`, `critics.safetensors` (critics and
     /// targets, PyTorch names), `optimiser.safetensors` (Adam moments) and `agent.toml`.
     pub fn save(&mut self, dir: &Path) -> Result<()> {
-        let meta = BTreeMap::new();
-        safetensors::save(&dir.join("actor.safetensors"), &mut self.actor, &meta)?;
+        safetensors::save(
+            &dir.join("actor.safetensors"),
+            &mut self.actor,
+            &BTreeMap::new(),
+        )?;
         let mut nets = safetensors::tensors_of(&mut Pair(&mut self.critics));
         let targets = safetensors::tensors_of(&mut Pair(&mut self.targets));
         nets.extend(targets.into_iter().map(|(k, v)| (format!("target.{k}"), v)));
-        crate::artifact::write_atomic(
-            &dir.join("critics.safetensors"),
-            &safetensors::tensors_to_bytes(&nets, &meta),
-        )?;
+        safetensors::write(&dir.join("critics.safetensors"), &nets)?;
         let mut opt = safetensors::Tensors::new();
         for (name, adam) in [
             ("actor", &self.opt_actor),
@@ -445,10 +445,7 @@ impl Sac {
                 );
             }
         }
-        crate::artifact::write_atomic(
-            &dir.join("optimiser.safetensors"),
-            &safetensors::tensors_to_bytes(&opt, &meta),
-        )?;
+        safetensors::write(&dir.join("optimiser.safetensors"), &opt)?;
         let state = AgentToml {
             obs_dim: self.obs_dim,
             act_dim: self.act_dim,
@@ -483,8 +480,7 @@ impl Sac {
         let mut agent = Sac::new(state.obs_dim, state.act_dim, state.config, seed);
         safetensors::load(&dir.join("actor.safetensors"), &mut agent.actor)?;
         let crit_path = dir.join("critics.safetensors");
-        let bytes = std::fs::read(&crit_path).ctx(|| format!("reading {}", crit_path.display()))?;
-        let tensors = safetensors::parse(&bytes, &crit_path)?;
+        let tensors = safetensors::read(&crit_path)?;
         safetensors::load_tensors(&tensors, &mut Pair(&mut agent.critics), &crit_path)?;
         let targets: safetensors::Tensors = tensors
             .iter()
@@ -497,8 +493,7 @@ impl Sac {
         agent.log_alpha.value.data[0] = state.log_alpha;
         agent.updates = state.updates;
         let opt_path = dir.join("optimiser.safetensors");
-        let bytes = std::fs::read(&opt_path).ctx(|| format!("reading {}", opt_path.display()))?;
-        let opt = safetensors::parse(&bytes, &opt_path)?;
+        let opt = safetensors::read(&opt_path)?;
         let sizes = |m: &mut dyn Module| -> Vec<usize> {
             m.params().iter().map(|(_, p)| p.value.data.len()).collect()
         };

@@ -1,7 +1,6 @@
 //! `fit`: a DNN or LSTM surrogate on the first N sequences of a `collect` stage →
 //! `model.safetensors`, `surrogate.toml`, `table` (loss curve), `summary`, `initial`.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -11,7 +10,7 @@ use super::collect::{initial_columns, read_sequences};
 use super::schema::{table, Table, Writes};
 use super::{names, CollectStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
-use crate::error::{Error, InputError, IoContext, Result};
+use crate::error::{Error, InputError, Result};
 use crate::input::value::Count;
 use crate::input::Source;
 use crate::nn::safetensors;
@@ -123,10 +122,7 @@ fn save_checkpoint(dir: &Path, state: &mut FitState) -> Result<()> {
                 state.order.iter().map(|&i| i as f32).collect(),
             ),
         );
-        crate::artifact::write_atomic(
-            &new.join("fit_state.safetensors"),
-            &safetensors::tensors_to_bytes(&t, &BTreeMap::new()),
-        )
+        safetensors::write(&new.join("fit_state.safetensors"), &t)
     })
 }
 
@@ -147,8 +143,7 @@ fn load_checkpoint(dir: &Path) -> Result<Option<FitState>> {
     };
     let model = Surrogate::load(&dir)?;
     let tpath = dir.join("fit_state.safetensors");
-    let bytes = std::fs::read(&tpath).ctx(|| format!("reading {}", tpath.display()))?;
-    let t = safetensors::parse(&bytes, &tpath)?;
+    let t = safetensors::read(&tpath)?;
     let get = |key: &str| -> Result<Vec<f32>> {
         t.get(key)
             .map(|(_, v)| v.clone())
