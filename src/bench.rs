@@ -371,6 +371,44 @@ pub struct SurrogateBench {
     pub sim_steps_per_s: f64,
     pub speedup_single: f64,
     pub speedup_batched: f64,
+    /// One training step of the LSTM surrogate (forward and backward through time, dropout
+    /// on; batch 512 and window 10 as its fits [S]), ms, on one thread and on
+    /// `lstm_fit_threads` (the directions then run side by side).
+    pub lstm_fit_step_ms_1_thread: f64,
+    pub lstm_fit_step_ms: f64,
+    pub lstm_fit_threads: usize,
+}
+
+/// ms per LSTM surrogate training step (without the optimiser, which is element-wise) on
+/// `threads` threads.
+fn lstm_fit_step_ms(threads: usize) -> f64 {
+    use crate::nn::{zero_grad, Mode};
+    use crate::surrogate::model::{Arch, Net, INPUT, STATE};
+    use crate::tensor::Matrix;
+    let before = crate::tensor::pool::threads();
+    crate::tensor::pool::set_threads(threads);
+    let arch = Arch::Lstm {
+        bidirectional: true,
+        window: 10,
+    };
+    let mut net = Net::new(arch, &mut Stream::new(0, "bench-init"));
+    let mut data = Stream::new(0, "bench-data");
+    let mut normal = |rows: usize, cols: usize| {
+        let v = (0..rows * cols).map(|_| data.normal() as f32).collect();
+        Matrix::from_vec(rows, cols, v)
+    };
+    let (batch, window) = (512, 10);
+    let xs: Vec<Matrix> = (0..window).map(|_| normal(batch, INPUT)).collect();
+    let dy = normal(batch, STATE);
+    let mut dropout = Stream::new(0, "bench-dropout");
+    let steps = rate(|| {
+        let (_, cache) = net.forward(&xs, &mut Mode::Train(&mut dropout));
+        zero_grad(&mut net);
+        net.backward(&dy, &cache);
+        1
+    });
+    crate::tensor::pool::set_threads(before);
+    1e3 / steps
 }
 
 /// Steps per second of `step` run for at least 0.5 s.
@@ -424,7 +462,11 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
         batch.step_all(&actions);
         lanes
     });
+    let lstm_fit_threads = crate::tensor::pool::threads();
     let report = SurrogateBench {
+        lstm_fit_step_ms_1_thread: lstm_fit_step_ms(1),
+        lstm_fit_step_ms: lstm_fit_step_ms(lstm_fit_threads),
+        lstm_fit_threads,
         surrogate_steps_per_s: single_rate,
         surrogate_batched_steps_per_s: batched_rate,
         lstm_steps_per_s: lstm_rate,
@@ -456,6 +498,11 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
     println!(
         "| LSTM surrogate (window 10), one env | {lstm_rate:.0} | {:.0}x |",
         lstm_rate / sim_rate
+    );
+    println!(
+        "\nLSTM surrogate training step (batch 512, window 10, forward and backward): \
+         {:.1} ms on 1 thread, {:.1} ms on {} thread(s)",
+        report.lstm_fit_step_ms_1_thread, report.lstm_fit_step_ms, lstm_fit_threads
     );
     Ok(())
 }

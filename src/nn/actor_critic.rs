@@ -4,7 +4,7 @@
 //! - actor: FC256–ReLU–FC256–ReLU, then a mean branch and a std branch (FC128–ReLU–FC each
 //!   [S]), softplus on the std, tanh squashing to [0, 1] ([`gaussian`]).
 
-use std::rc::Rc;
+use std::sync::Arc;
 
 use super::gaussian::{self, HeadCache, Sample, StdParam};
 use super::{prefixed, Activation, Cache, Grads, Layer, Mode, Module, Param, Sequential};
@@ -117,8 +117,8 @@ impl Critic {
             Join::Concat => o.hcat(&a),
             Join::Add => o.zip(&a, |x, y| x + y),
         };
-        let (q, head_c) = self.head.forward_rc(Rc::new(joined), &mut Mode::Eval);
-        let q = Rc::try_unwrap(q).unwrap_or_else(|shared| (*shared).clone());
+        let (q, head_c) = self.head.forward_rc(Arc::new(joined), &mut Mode::Eval);
+        let q = Arc::try_unwrap(q).unwrap_or_else(|shared| (*shared).clone());
         (
             q,
             CriticCache {
@@ -229,10 +229,10 @@ impl Actor {
 
     fn heads(&self, obs: &Matrix) -> (Matrix, Matrix, Vec<Cache>, Vec<Cache>, Vec<Cache>) {
         // The trunk's output is shared by both branches' caches and its own last ReLU's.
-        let (h, body) = self.body.forward_rc(Rc::new(obs.clone()), &mut Mode::Eval);
+        let (h, body) = self.body.forward_rc(Arc::new(obs.clone()), &mut Mode::Eval);
         let (mu, mean) = self.mean.forward_rc(h.clone(), &mut Mode::Eval);
         let (s, std) = self.std.forward_rc(h, &mut Mode::Eval);
-        let owned = |m: Rc<Matrix>| Rc::try_unwrap(m).unwrap_or_else(|shared| (*shared).clone());
+        let owned = |m: Arc<Matrix>| Arc::try_unwrap(m).unwrap_or_else(|shared| (*shared).clone());
         (owned(mu), owned(s), body, mean, std)
     }
 

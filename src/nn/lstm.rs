@@ -86,62 +86,13 @@ impl Lstm {
 
     /// Runs the sequence `xs` (each batch × inputs); returns per step batch × outputs.
     pub fn forward(&self, xs: &[Matrix]) -> (Vec<Matrix>, LstmCache) {
-        let t_len = xs.len();
-        let batch = xs.first().map_or(0, |x| x.rows);
-        let h = self.hidden;
-        let mut per_dir_out: Vec<Vec<Matrix>> = Vec::new();
-        let mut steps = Vec::new();
-        for (d, dir) in self.dirs.iter().enumerate() {
-            let mut hs = vec![Matrix::zeros(batch, h); t_len];
-            let mut record = Vec::with_capacity(t_len);
-            let mut h_prev = Matrix::zeros(batch, h);
-            let mut c_prev = Matrix::zeros(batch, h);
-            for k in 0..t_len {
-                let t = if d == 0 { k } else { t_len - 1 - k };
-                let x = &xs[t];
-                let mut z = x.matmul(&dir.w_ih.value);
-                z.add_row(&dir.b_ih.value.data);
-                let mut zh = h_prev.matmul(&dir.w_hh.value);
-                zh.add_row(&dir.b_hh.value.data);
-                z.add_assign(&zh);
-                let mut gates = Matrix::zeros(batch, 4 * h);
-                let mut c = Matrix::zeros(batch, h);
-                let mut tanh_c = Matrix::zeros(batch, h);
-                let mut h_new = Matrix::zeros(batch, h);
-                for r in 0..batch {
-                    let zr = z.row(r);
-                    for j in 0..h {
-                        let i_g = sigmoid(zr[j]);
-                        let f_g = sigmoid(zr[h + j]);
-                        let g_g = libm::tanhf(zr[2 * h + j]);
-                        let o_g = sigmoid(zr[3 * h + j]);
-                        let g_row = gates.row_mut(r);
-                        g_row[j] = i_g;
-                        g_row[h + j] = f_g;
-                        g_row[2 * h + j] = g_g;
-                        g_row[3 * h + j] = o_g;
-                        let cv = f_g * c_prev.data[r * h + j] + i_g * g_g;
-                        let tc = libm::tanhf(cv);
-                        c.data[r * h + j] = cv;
-                        tanh_c.data[r * h + j] = tc;
-                        h_new.data[r * h + j] = o_g * tc;
-                    }
-                }
-                record.push(Step {
-                    x: x.clone(),
-                    h_prev: h_prev.clone(),
-                    c_prev: c_prev.clone(),
-                    gates,
-                    tanh_c,
-                });
-                hs[t] = h_new.clone();
-                h_prev = h_new;
-                c_prev = c;
-            }
-            per_dir_out.push(hs);
-            steps.push(record);
-        }
-        let outputs = (0..t_len)
+        let (per_dir_out, steps): (Vec<Vec<Matrix>>, Vec<Vec<Step>>) = self
+            .dirs
+            .iter()
+            .enumerate()
+            .map(|(d, dir)| self.forward_direction(dir, d == 1, xs))
+            .unzip();
+        let outputs = (0..xs.len())
             .map(|t| {
                 let mut out = per_dir_out[0][t].clone();
                 for dir_out in &per_dir_out[1..] {
@@ -153,57 +104,173 @@ impl Lstm {
         (outputs, LstmCache { steps })
     }
 
+    /// The output at the last step only (batch × outputs), as a many-to-one network reads it
+    /// (the surrogate, [P] §3.3): the same numbers as the last of [`Lstm::forward`]'s. The
+    /// reverse direction's output there is its first step, so it runs that one step only.
+    pub fn forward_last(&self, xs: &[Matrix]) -> (Matrix, LstmCache) {
+        let last = xs.len() - 1;
+        let (mut hs, record) = self.forward_direction(&self.dirs[0], false, xs);
+        let mut out = hs.swap_remove(last);
+        let mut steps = vec![record];
+        if let Some(reverse) = self.dirs.get(1) {
+            let (h_rev, record) = self.forward_direction(reverse, true, &xs[last..]);
+            out = out.hcat(&h_rev[0]);
+            steps.push(record);
+        }
+        (out, LstmCache { steps })
+    }
+
+    /// One direction over the sequence (from its end if `reversed`): h per time step (in
+    /// time order) and the steps' records (in processing order).
+    fn forward_direction(
+        &self,
+        dir: &Direction,
+        reversed: bool,
+        xs: &[Matrix],
+    ) -> (Vec<Matrix>, Vec<Step>) {
+        let t_len = xs.len();
+        let batch = xs.first().map_or(0, |x| x.rows);
+        let h = self.hidden;
+        let mut hs = vec![Matrix::zeros(batch, h); t_len];
+        let mut record = Vec::with_capacity(t_len);
+        let mut h_prev = Matrix::zeros(batch, h);
+        let mut c_prev = Matrix::zeros(batch, h);
+        for k in 0..t_len {
+            let t = if reversed { t_len - 1 - k } else { k };
+            let x = &xs[t];
+            let mut z = x.matmul(&dir.w_ih.value);
+            z.add_row(&dir.b_ih.value.data);
+            let mut zh = h_prev.matmul(&dir.w_hh.value);
+            zh.add_row(&dir.b_hh.value.data);
+            z.add_assign(&zh);
+            let mut gates = Matrix::zeros(batch, 4 * h);
+            let mut c = Matrix::zeros(batch, h);
+            let mut tanh_c = Matrix::zeros(batch, h);
+            let mut h_new = Matrix::zeros(batch, h);
+            for r in 0..batch {
+                let zr = z.row(r);
+                for j in 0..h {
+                    let i_g = sigmoid(zr[j]);
+                    let f_g = sigmoid(zr[h + j]);
+                    let g_g = libm::tanhf(zr[2 * h + j]);
+                    let o_g = sigmoid(zr[3 * h + j]);
+                    let g_row = gates.row_mut(r);
+                    g_row[j] = i_g;
+                    g_row[h + j] = f_g;
+                    g_row[2 * h + j] = g_g;
+                    g_row[3 * h + j] = o_g;
+                    let cv = f_g * c_prev.data[r * h + j] + i_g * g_g;
+                    let tc = libm::tanhf(cv);
+                    c.data[r * h + j] = cv;
+                    tanh_c.data[r * h + j] = tc;
+                    h_new.data[r * h + j] = o_g * tc;
+                }
+            }
+            record.push(Step {
+                x: x.clone(),
+                h_prev: h_prev.clone(),
+                c_prev: c_prev.clone(),
+                gates,
+                tanh_c,
+            });
+            hs[t] = h_new.clone();
+            h_prev = h_new;
+            c_prev = c;
+        }
+        (hs, record)
+    }
+
     /// Backpropagation through time: `d_out` per step (batch × outputs); returns d_input per
     /// step and adds the weight gradients.
     pub fn backward(&mut self, d_out: &[Matrix], cache: &LstmCache) -> Vec<Matrix> {
         let t_len = d_out.len();
-        let h = self.hidden;
         let batch = d_out.first().map_or(0, |m| m.rows);
-        let mut dxs: Vec<Matrix> = vec![Matrix::zeros(batch, self.inputs); t_len];
+        let (h, inputs) = (self.hidden, self.inputs);
+        let mut dxs: Vec<Matrix> = vec![Matrix::zeros(batch, inputs); t_len];
         for (d, dir) in self.dirs.iter_mut().enumerate() {
-            let record = &cache.steps[d];
-            let mut dh_next = Matrix::zeros(batch, h);
-            let mut dc_next = Matrix::zeros(batch, h);
-            for k in (0..t_len).rev() {
-                let t = if d == 0 { k } else { t_len - 1 - k };
-                let s = &record[k];
-                let dh_out = d_out[t].columns(d * h, (d + 1) * h);
-                let mut dz = Matrix::zeros(batch, 4 * h);
-                for r in 0..batch {
-                    let g = s.gates.row(r);
-                    for j in 0..h {
-                        let idx = r * h + j;
-                        let (i_g, f_g, g_g, o_g) = (g[j], g[h + j], g[2 * h + j], g[3 * h + j]);
-                        let tc = s.tanh_c.data[idx];
-                        let dh = dh_out.data[idx] + dh_next.data[idx];
-                        let d_o = dh * tc;
-                        let dc = dc_next.data[idx] + dh * o_g * (1.0 - tc * tc);
-                        let d_i = dc * g_g;
-                        let d_g = dc * i_g;
-                        let d_f = dc * s.c_prev.data[idx];
-                        dc_next.data[idx] = dc * f_g;
-                        let dzr = dz.row_mut(r);
-                        dzr[j] = d_i * i_g * (1.0 - i_g);
-                        dzr[h + j] = d_f * f_g * (1.0 - f_g);
-                        dzr[2 * h + j] = d_g * (1.0 - g_g * g_g);
-                        dzr[3 * h + j] = d_o * o_g * (1.0 - o_g);
-                    }
-                }
-                dir.w_ih.d.add_assign(&s.x.t_matmul(&dz));
-                dir.w_hh.d.add_assign(&s.h_prev.t_matmul(&dz));
-                let db = dz.column_sums();
-                for (a, b) in dir.b_ih.d.data.iter_mut().zip(&db) {
-                    *a += b;
-                }
-                for (a, b) in dir.b_hh.d.data.iter_mut().zip(&db) {
-                    *a += b;
-                }
-                dxs[t].add_assign(&dz.matmul_t(&dir.w_ih.value));
-                dh_next = dz.matmul_t(&dir.w_hh.value);
+            let dir_dx = backward_direction(dir, h, d, d_out, &cache.steps[d]);
+            for (dx, part) in dxs.iter_mut().zip(&dir_dx) {
+                dx.add_assign(part);
             }
         }
         dxs
     }
+
+    /// [`Lstm::backward`] after [`Lstm::forward_last`], for `d_last` (batch × outputs) at the
+    /// last step and zero at the others; returns d_input per step. The same bits as
+    /// `backward` with those zeros: there, the reverse direction's steps before its first
+    /// add products of zeros, which the kernels sum from +0 to +0, and x + (+0) is x for
+    /// every x a gradient sum can hold (the sums start from +0, so never hold −0).
+    pub fn backward_last(&mut self, d_last: &Matrix, cache: &LstmCache) -> Vec<Matrix> {
+        let t_len = cache.steps[0].len();
+        let (h, inputs) = (self.hidden, self.inputs);
+        let mut d_out = vec![Matrix::zeros(d_last.rows, d_last.cols); t_len];
+        d_out[t_len - 1] = d_last.clone();
+        let mut dxs = vec![Matrix::zeros(d_last.rows, inputs); t_len];
+        let forward = backward_direction(&mut self.dirs[0], h, 0, &d_out, &cache.steps[0]);
+        for (dx, part) in dxs.iter_mut().zip(&forward) {
+            dx.add_assign(part);
+        }
+        if let Some(reverse) = self.dirs.get_mut(1) {
+            let dx = backward_direction(reverse, h, 1, &d_out[t_len - 1..], &cache.steps[1]);
+            dxs[t_len - 1].add_assign(&dx[0]);
+        }
+        dxs
+    }
+}
+
+/// Direction `d`'s backward through time (`record` in its processing order): adds its
+/// weight gradients and returns its share of d_input per time step (in time order).
+fn backward_direction(
+    dir: &mut Direction,
+    h: usize,
+    d: usize,
+    d_out: &[Matrix],
+    record: &[Step],
+) -> Vec<Matrix> {
+    let t_len = d_out.len();
+    let batch = d_out.first().map_or(0, |m| m.rows);
+    let mut dxs: Vec<Matrix> = vec![Matrix::zeros(0, 0); t_len];
+    let mut dh_next = Matrix::zeros(batch, h);
+    let mut dc_next = Matrix::zeros(batch, h);
+    for k in (0..t_len).rev() {
+        let t = if d == 0 { k } else { t_len - 1 - k };
+        let s = &record[k];
+        let dh_out = d_out[t].columns(d * h, (d + 1) * h);
+        let mut dz = Matrix::zeros(batch, 4 * h);
+        for r in 0..batch {
+            let g = s.gates.row(r);
+            for j in 0..h {
+                let idx = r * h + j;
+                let (i_g, f_g, g_g, o_g) = (g[j], g[h + j], g[2 * h + j], g[3 * h + j]);
+                let tc = s.tanh_c.data[idx];
+                let dh = dh_out.data[idx] + dh_next.data[idx];
+                let d_o = dh * tc;
+                let dc = dc_next.data[idx] + dh * o_g * (1.0 - tc * tc);
+                let d_i = dc * g_g;
+                let d_g = dc * i_g;
+                let d_f = dc * s.c_prev.data[idx];
+                dc_next.data[idx] = dc * f_g;
+                let dzr = dz.row_mut(r);
+                dzr[j] = d_i * i_g * (1.0 - i_g);
+                dzr[h + j] = d_f * f_g * (1.0 - f_g);
+                dzr[2 * h + j] = d_g * (1.0 - g_g * g_g);
+                dzr[3 * h + j] = d_o * o_g * (1.0 - o_g);
+            }
+        }
+        dir.w_ih.d.add_assign(&s.x.t_matmul(&dz));
+        dir.w_hh.d.add_assign(&s.h_prev.t_matmul(&dz));
+        let db = dz.column_sums();
+        for (a, b) in dir.b_ih.d.data.iter_mut().zip(&db) {
+            *a += b;
+        }
+        for (a, b) in dir.b_hh.d.data.iter_mut().zip(&db) {
+            *a += b;
+        }
+        dxs[t] = dz.matmul_t(&dir.w_ih.value);
+        dh_next = dz.matmul_t(&dir.w_hh.value);
+    }
+    dxs
 }
 
 impl Module for Lstm {

@@ -13,7 +13,7 @@ pub mod gaussian;
 pub mod lstm;
 pub mod safetensors;
 
-use std::rc::Rc;
+use std::sync::Arc;
 
 use crate::rng::Stream;
 use crate::tensor::gemm::Epilogue;
@@ -268,13 +268,13 @@ pub enum Layer {
 }
 
 /// What one layer keeps for its backward pass. Activations are shared between the layer
-/// that produced them and the one that reads them (`Rc`), not copied.
+/// that produced them and the one that reads them (`Arc`), not copied.
 #[derive(Debug, Clone)]
 pub enum Cache {
     /// The layer's input.
-    Linear(Rc<Matrix>),
+    Linear(Arc<Matrix>),
     /// Input and output.
-    Act(Rc<Matrix>, Rc<Matrix>),
+    Act(Arc<Matrix>, Arc<Matrix>),
     /// The mask times 1/(1 − p), or `None` in evaluation.
     Dropout(Option<Matrix>),
 }
@@ -321,15 +321,15 @@ impl Sequential {
     }
 
     pub fn forward(&self, x: &Matrix, mode: &mut Mode) -> (Matrix, Vec<Cache>) {
-        let (out, caches) = self.forward_rc(Rc::new(x.clone()), mode);
-        let out = Rc::try_unwrap(out).unwrap_or_else(|shared| (*shared).clone());
+        let (out, caches) = self.forward_rc(Arc::new(x.clone()), mode);
+        let out = Arc::try_unwrap(out).unwrap_or_else(|shared| (*shared).clone());
         (out, caches)
     }
 
     /// [`Sequential::forward`] on a shared input, returning a shared output: the first layer's
     /// cache keeps `x` itself and a last activation's cache its output itself, where
     /// `forward` copies them (a 4096 × 256 activation is 4 MB).
-    pub fn forward_rc(&self, x: Rc<Matrix>, mode: &mut Mode) -> (Rc<Matrix>, Vec<Cache>) {
+    pub fn forward_rc(&self, x: Arc<Matrix>, mode: &mut Mode) -> (Arc<Matrix>, Vec<Cache>) {
         let mut caches = Vec::with_capacity(self.layers.len());
         let mut h = x;
         let mut fused_relu = false;
@@ -346,17 +346,17 @@ impl Sequential {
                 Layer::Linear(l) => {
                     fused_relu =
                         matches!(self.layers.get(i + 1), Some(Layer::Act(Activation::Relu)));
-                    (Rc::new(l.forward_relu(&h, fused_relu)), Cache::Linear(h))
+                    (Arc::new(l.forward_relu(&h, fused_relu)), Cache::Linear(h))
                 }
-                Layer::Act(Activation::Relu) if Rc::get_mut(&mut h).is_some() => {
+                Layer::Act(Activation::Relu) if Arc::get_mut(&mut h).is_some() => {
                     // An input nothing else holds is overwritten by its ReLU; the output
                     // stands in for the input in the cache, as for a fused ReLU above.
-                    let x = Rc::get_mut(&mut h).expect("checked in the guard");
+                    let x = Arc::get_mut(&mut h).expect("checked in the guard");
                     x.data.iter_mut().for_each(|v| *v = relu(*v));
                     (h.clone(), Cache::Act(h.clone(), h))
                 }
                 Layer::Act(a) => {
-                    let y = Rc::new(a.apply(&h));
+                    let y = Arc::new(a.apply(&h));
                     (y.clone(), Cache::Act(h, y))
                 }
                 Layer::Dropout(p) => match mode {
@@ -371,7 +371,7 @@ impl Sequential {
                                 .collect(),
                         );
                         (
-                            Rc::new(h.zip(&mask, |v, m| v * m)),
+                            Arc::new(h.zip(&mask, |v, m| v * m)),
                             Cache::Dropout(Some(mask)),
                         )
                     }
@@ -404,7 +404,7 @@ impl Sequential {
             Some((Layer::Act(Activation::Relu), Cache::Act(x, _))) => Some(x.clone()),
             _ => None,
         };
-        let gates: Vec<Option<Rc<Matrix>>> = (0..self.layers.len()).map(relu_below).collect();
+        let gates: Vec<Option<Arc<Matrix>>> = (0..self.layers.len()).map(relu_below).collect();
         let mut done_below = false;
         for (i, (layer, cache)) in self.layers.iter_mut().zip(caches).enumerate().rev() {
             if std::mem::take(&mut done_below) {

@@ -515,6 +515,52 @@ fn lstm_passes_a_finite_difference_check_in_both_directions() {
     }
 }
 
+/// Every bit of a module's parameter gradients.
+fn grad_bits(m: &mut dyn Module) -> Vec<u32> {
+    m.params()
+        .into_iter()
+        .flat_map(|(_, p)| p.d.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+        .collect()
+}
+
+#[test]
+fn the_last_step_alone_gives_the_bits_of_the_whole_sequence() {
+    let bits = |m: &Matrix| m.data.iter().map(|v| v.to_bits()).collect::<Vec<u32>>();
+    let mut rng = Stream::new(9, "test-lstm-last");
+    for bidirectional in [false, true] {
+        let lstm = Lstm::new(6, 5, bidirectional, &mut rng);
+        let xs: Vec<Matrix> = (0..7).map(|_| random(4, 6, &mut rng)).collect();
+        // Signed zeros where dropout zeroes the gradient (g·0 keeps g's sign).
+        let mut d_last = random(4, lstm.outputs(), &mut rng);
+        for (i, v) in d_last.data.iter_mut().enumerate() {
+            if i % 3 == 0 {
+                *v *= 0.0;
+            }
+        }
+        assert!(d_last
+            .data
+            .iter()
+            .any(|v| *v == 0.0 && v.is_sign_negative()));
+        let mut whole = lstm.clone();
+        let (hs, cache) = whole.forward(&xs);
+        let mut d_out = vec![Matrix::zeros(4, lstm.outputs()); xs.len()];
+        d_out[xs.len() - 1] = d_last.clone();
+        let dxs = whole.backward(&d_out, &cache);
+        let mut last = lstm.clone();
+        let (out, cache) = last.forward_last(&xs);
+        let dxs_last = last.backward_last(&d_last, &cache);
+        assert_eq!(bits(&out), bits(hs.last().unwrap()), "bi={bidirectional}");
+        assert_eq!(
+            grad_bits(&mut last),
+            grad_bits(&mut whole),
+            "bi={bidirectional}"
+        );
+        for (t, (a, b)) in dxs_last.iter().zip(&dxs).enumerate() {
+            assert_eq!(bits(a), bits(b), "dx[{t}] bi={bidirectional}");
+        }
+    }
+}
+
 #[test]
 fn gaussian_head_log_probability_and_its_gradients() {
     let mut rng = Stream::new(5, "test-head");

@@ -28,7 +28,7 @@ use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
 use crate::nn::{flush_tiny, safetensors, zero_grad, Module, Param, TorchLayout};
 use crate::rng::{streams, Stream};
-use crate::tensor::Matrix;
+use crate::tensor::{pool, Matrix};
 
 /// SAC's hyperparameters (defaults: the paper's MBRL settings, [P] Table hyperpara, [S]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -338,8 +338,9 @@ impl Sac {
         let b = c.batch as f32;
         // 1. Target y = r + γ(1 − d)(min_j Q'_j(s', ã') − α ln π(ã' | s')).
         let (next, _) = self.actor.forward(&batch.next_obs, &mut self.policy);
-        let (q1t, _) = self.targets[0].forward(&batch.next_obs, &next.action);
-        let (q2t, _) = self.targets[1].forward(&batch.next_obs, &next.action);
+        let [t1, t2] = &self.targets;
+        let target = |t: &Critic| t.forward(&batch.next_obs, &next.action).0;
+        let (q1t, q2t) = pool::join(|| target(t1), || target(t2));
         let gamma = c.gamma as f32;
         let y: Vec<f32> = (0..c.batch)
             .map(|i| {
@@ -350,15 +351,19 @@ impl Sac {
 
         // 2. Critics: J_Q = ½ Σ_j mean (Q_j − y)², so dJ/dQ_j = (Q_j − y)/B.
         zero_grad(&mut Pair(&mut self.critics));
-        let mut critic_loss = 0.0;
-        for critic in self.critics.iter_mut() {
+        // Each critic's loss and gradients on its own (on two threads when there are two).
+        let step = |critic: &mut Critic| {
             let (q, cache) = critic.forward(&batch.obs, &batch.act);
             let err: Vec<f32> = q.data.iter().zip(&y).map(|(q, y)| q - y).collect();
-            critic_loss +=
-                0.5 * err.iter().map(|&e| (e as f64) * (e as f64)).sum::<f64>() / b as f64;
             let dq = Matrix::from_vec(c.batch, 1, err.iter().map(|e| e / b).collect());
             critic.accumulate(&dq, &cache);
-        }
+            0.5 * err.iter().map(|&e| (e as f64) * (e as f64)).sum::<f64>() / b as f64
+        };
+        let [c1, c2] = &mut self.critics;
+        let (loss1, loss2) = pool::join(|| step(c1), || step(c2));
+        let mut critic_loss = 0.0;
+        critic_loss += loss1;
+        critic_loss += loss2;
         {
             let mut pair = Pair(&mut self.critics);
             let mut params: Vec<&mut Param> = pair.params().into_iter().map(|(_, p)| p).collect();
@@ -378,8 +383,9 @@ impl Sac {
         let c = self.config;
         let b = c.batch as f32;
         let (fresh, cache) = self.actor.forward(&batch.obs, &mut self.policy);
-        let (q1, c1) = self.critics[0].forward(&batch.obs, &fresh.action);
-        let (q2, c2) = self.critics[1].forward(&batch.obs, &fresh.action);
+        let [critic1, critic2] = &mut self.critics;
+        let q_of = |critic: &Critic| critic.forward(&batch.obs, &fresh.action);
+        let ((q1, c1), (q2, c2)) = pool::join(|| q_of(critic1), || q_of(critic2));
         // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
         let mut dq1 = Matrix::zeros(c.batch, 1);
         let mut dq2 = Matrix::zeros(c.batch, 1);
@@ -394,8 +400,10 @@ impl Sac {
             }
         }
         // Only the action gradient of the critics is needed here.
-        let da1 = self.critics[0].action_gradient(&dq1, &c1);
-        let da2 = self.critics[1].action_gradient(&dq2, &c2);
+        let (da1, da2) = pool::join(
+            || critic1.action_gradient(&dq1, &c1),
+            || critic2.action_gradient(&dq2, &c2),
+        );
         let d_action = da1.zip(&da2, |x, y| x + y);
         let d_logp = vec![alpha / b; c.batch];
         zero_grad(&mut self.actor);

@@ -241,8 +241,7 @@ impl Net {
                     .iter()
                     .map(|x| Activation::Relu.apply(&n.embed.forward(x)))
                     .collect();
-                let (hs, lstm) = n.lstm.forward(&embedded);
-                let last = hs.last().expect("a step").clone();
+                let (last, lstm) = n.lstm.forward_last(&embedded);
                 let mask = match mode {
                     Mode::Train(rng) => {
                         let keep = 1.0 / (1.0 - n.dropout);
@@ -302,10 +301,7 @@ impl Net {
                     Some(m) => d_last.zip(m, |g, k| g * k),
                     None => d_last,
                 };
-                let steps = xs.len();
-                let mut d_out: Vec<Matrix> = vec![Matrix::zeros(d_last.rows, d_last.cols); steps];
-                d_out[steps - 1] = d_last;
-                let d_emb = n.lstm.backward(&d_out, lstm);
+                let d_emb = n.lstm.backward_last(&d_last, lstm);
                 for ((x, e), de) in xs.iter().zip(embedded).zip(&d_emb) {
                     let dz = de.zip(e, |g, v| if v > 0.0 { g } else { 0.0 });
                     n.embed.accumulate(&dz, x);

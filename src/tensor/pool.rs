@@ -3,6 +3,7 @@
 //! among the stages running). Threads split a product's output elements, never one element's
 //! sum, so no result depends on any of this.
 
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
@@ -42,10 +43,47 @@ impl Drop for Running {
 /// spent a quarter of their time in the kernel waking workers (6–15 updates/s each); with a
 /// thread each, 60–90. Results do not depend on it.
 pub fn threads() -> usize {
+    if SERIAL.with(Cell::get) {
+        return 1;
+    }
     match THREADS.load(Ordering::Relaxed) {
         0 => (cores() / RUNNING.load(Ordering::Relaxed).max(1)).max(1),
         n => n,
     }
+}
+
+thread_local! {
+    /// Set while this thread runs one side of a [`join`]: its products then use one thread,
+    /// the other side having the other.
+    static SERIAL: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `a` and `b`: at once, one on each of two pool threads with their products on one
+/// thread each, when [`threads`] gives at least 2; else one after the other (`a` first).
+/// For work with no shared output — the two critics of SAC, the two directions of an LSTM —
+/// where splitting whole computations beats splitting each small product (at SAC's batch of
+/// 256 a product's halves are too small to be worth a wake-up). Neither result depends on
+/// which way it ran.
+pub fn join<RA: Send, RB: Send>(
+    a: impl FnOnce() -> RA + Send,
+    b: impl FnOnce() -> RB + Send,
+) -> (RA, RB) {
+    if threads() < 2 {
+        return (a(), b());
+    }
+    pool().install(|| rayon::join(|| serially(a), || serially(b)))
+}
+
+/// Runs `f` with this thread's products on one thread, then restores what was in effect.
+fn serially<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.with(|s| s.set(self.0));
+        }
+    }
+    let _restore = Restore(SERIAL.with(|s| s.replace(true)));
+    f()
 }
 
 /// The machine's cores, read once (`available_parallelism` reads cgroup files each call).
