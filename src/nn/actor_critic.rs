@@ -9,7 +9,7 @@ use std::sync::Arc;
 use super::gaussian::{self, HeadCache, Sample, StdParam};
 use super::{prefixed, Activation, Cache, Grads, Layer, Mode, Module, Param, Sequential};
 use crate::rng::Stream;
-use crate::tensor::Matrix;
+use crate::tensor::{pool, Matrix};
 
 /// Layer widths of the critic and actor (the paper's by default; smaller ones for tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -230,8 +230,10 @@ impl Actor {
     fn heads(&self, obs: &Matrix) -> (Matrix, Matrix, Vec<Cache>, Vec<Cache>, Vec<Cache>) {
         // The trunk's output is shared by both branches' caches and its own last ReLU's.
         let (h, body) = self.body.forward_rc(Arc::new(obs.clone()), &mut Mode::Eval);
-        let (mu, mean) = self.mean.forward_rc(h.clone(), &mut Mode::Eval);
-        let (s, std) = self.std.forward_rc(h, &mut Mode::Eval);
+        let branch = |b: &Sequential, h: Arc<Matrix>| b.forward_rc(h, &mut Mode::Eval);
+        let h_mean = h.clone();
+        let ((mu, mean), (s, std)) =
+            pool::join(|| branch(&self.mean, h_mean), || branch(&self.std, h));
         let owned = |m: Arc<Matrix>| Arc::try_unwrap(m).unwrap_or_else(|shared| (*shared).clone());
         (owned(mu), owned(s), body, mean, std)
     }
@@ -276,8 +278,12 @@ impl Actor {
         cache: &ActorCache,
     ) -> Matrix {
         let (d_mu, d_s) = gaussian::backward(d_action, d_logp, &cache.head);
-        let mut dh = self.mean.backward(&d_mu, &cache.mean);
-        dh.add_assign(&self.std.backward(&d_s, &cache.std));
+        let (mean, std) = (&mut self.mean, &mut self.std);
+        let (mut dh, dh_std) = pool::join(
+            || mean.backward(&d_mu, &cache.mean),
+            || std.backward(&d_s, &cache.std),
+        );
+        dh.add_assign(&dh_std);
         dh
     }
 }
