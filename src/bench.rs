@@ -18,6 +18,7 @@ use crate::rl::sac::{Sac, SacConfig};
 use crate::rng::Stream;
 use crate::robot::Robot;
 use crate::sim::{EnvOptions, SoftqEnv};
+use crate::surrogate::model::Arch;
 
 /// Prints a report as one JSON object.
 fn print_json(report: &impl Serialize) -> Result<()> {
@@ -263,6 +264,8 @@ pub struct CostModel {
     update_ms: Vec<((usize, usize, String), f64)>,
     /// ms per simulator control step (physics and observation), by robot.
     sim_step_ms: Vec<(String, f64)>,
+    /// ms per surrogate training step and per held-out forward, by network and minibatch.
+    fit_step_ms: Vec<((Arch, usize), (f64, f64))>,
 }
 
 impl CostModel {
@@ -288,6 +291,17 @@ impl CostModel {
         }
         let ms = robot.ts * 1e3 / sim_run(robot, 1.0, 1).real_time_factor;
         self.sim_step_ms.push((key, ms));
+        ms
+    }
+
+    /// ms per training step (with its Adam step) and per held-out forward of a surrogate of
+    /// `arch` on minibatches of `batch`, on one thread (measured once).
+    pub fn fit_step_ms(&mut self, arch: Arch, batch: usize) -> (f64, f64) {
+        if let Some((_, ms)) = self.fit_step_ms.iter().find(|(k, _)| *k == (arch, batch)) {
+            return *ms;
+        }
+        let ms = fit_step_ms(arch, batch, 1);
+        self.fit_step_ms.push(((arch, batch), ms));
         ms
     }
 }
@@ -371,44 +385,47 @@ pub struct SurrogateBench {
     pub sim_steps_per_s: f64,
     pub speedup_single: f64,
     pub speedup_batched: f64,
-    /// One training step of the LSTM surrogate (forward and backward through time, dropout
-    /// on; batch 512 and window 10 as its fits [S]), ms, on one thread and on
-    /// `lstm_fit_threads` (the directions then run side by side).
+    /// One training step of the LSTM surrogate (forward with dropout, backward through time,
+    /// the Adam step; batch 512 [S], window 10), ms, on one thread and on `lstm_fit_threads`.
     pub lstm_fit_step_ms_1_thread: f64,
     pub lstm_fit_step_ms: f64,
     pub lstm_fit_threads: usize,
 }
 
-/// ms per LSTM surrogate training step (without the optimiser, which is element-wise) on
-/// `threads` threads.
-fn lstm_fit_step_ms(threads: usize) -> f64 {
-    use crate::nn::{zero_grad, Mode};
-    use crate::surrogate::model::{Arch, Net, INPUT, STATE};
+/// ms per training step of a surrogate of `arch` on a minibatch of `batch` (forward with
+/// dropout, backward through time, the Adam step) and per forward of a held-out minibatch,
+/// on `threads` threads.
+fn fit_step_ms(arch: Arch, batch: usize, threads: usize) -> (f64, f64) {
+    use crate::nn::adam::{Adam, AdamConfig};
+    use crate::nn::{zero_grad, Mode, Module, Param};
+    use crate::surrogate::model::{Net, INPUT, STATE};
     use crate::tensor::Matrix;
     let before = crate::tensor::pool::threads();
     crate::tensor::pool::set_threads(threads);
-    let arch = Arch::Lstm {
-        bidirectional: true,
-        window: 10,
-    };
     let mut net = Net::new(arch, &mut Stream::new(0, "bench-init"));
     let mut data = Stream::new(0, "bench-data");
     let mut normal = |rows: usize, cols: usize| {
         let v = (0..rows * cols).map(|_| data.normal() as f32).collect();
         Matrix::from_vec(rows, cols, v)
     };
-    let (batch, window) = (512, 10);
-    let xs: Vec<Matrix> = (0..window).map(|_| normal(batch, INPUT)).collect();
+    let xs: Vec<Matrix> = (0..arch.window()).map(|_| normal(batch, INPUT)).collect();
     let dy = normal(batch, STATE);
     let mut dropout = Stream::new(0, "bench-dropout");
-    let steps = rate(|| {
+    let mut adam = Adam::new(AdamConfig::default());
+    let train = rate(|| {
         let (_, cache) = net.forward(&xs, &mut Mode::Train(&mut dropout));
         zero_grad(&mut net);
         net.backward(&dy, &cache);
+        let mut params: Vec<&mut Param> = net.params().into_iter().map(|(_, p)| p).collect();
+        adam.step(&mut params);
+        1
+    });
+    let eval = rate(|| {
+        net.forward(&xs, &mut Mode::Eval);
         1
     });
     crate::tensor::pool::set_threads(before);
-    1e3 / steps
+    (1e3 / train, 1e3 / eval)
 }
 
 /// Steps per second of `step` run for at least 0.5 s.
@@ -424,7 +441,6 @@ fn rate(mut step: impl FnMut() -> usize) -> f64 {
 /// `softq bench surrogate`.
 pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
     use crate::surrogate::env::{SurrogateBatch, SurrogateEnv};
-    use crate::surrogate::model::Arch;
     let robot = Robot::load(robot_path)?;
     // Both sides with the training noise on, as in MBRL.
     let mut options = EnvOptions::training(&robot);
@@ -464,8 +480,8 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
     });
     let lstm_fit_threads = crate::tensor::pool::threads();
     let report = SurrogateBench {
-        lstm_fit_step_ms_1_thread: lstm_fit_step_ms(1),
-        lstm_fit_step_ms: lstm_fit_step_ms(lstm_fit_threads),
+        lstm_fit_step_ms_1_thread: fit_step_ms(lstm, 512, 1).0,
+        lstm_fit_step_ms: fit_step_ms(lstm, 512, lstm_fit_threads).0,
         lstm_fit_threads,
         surrogate_steps_per_s: single_rate,
         surrogate_batched_steps_per_s: batched_rate,
@@ -500,7 +516,7 @@ pub fn bench_surrogate(robot_path: &Path, json: bool) -> Result<()> {
         lstm_rate / sim_rate
     );
     println!(
-        "\nLSTM surrogate training step (batch 512, window 10, forward and backward): \
+        "\nLSTM surrogate training step (batch 512, window 10, with its Adam step): \
          {:.1} ms on 1 thread, {:.1} ms on {} thread(s)",
         report.lstm_fit_step_ms_1_thread, report.lstm_fit_step_ms, lstm_fit_threads
     );

@@ -12,7 +12,7 @@ use crate::report::{self, Paths, ReportEntry};
 use crate::runner::{self, Lock, Outcome, RunOptions, Store};
 use crate::spec::{self, Experiment, Profile};
 use crate::stage::EnvConfig;
-use crate::stage::{Registered, TrainStageConfig};
+use crate::stage::{CollectStageConfig, FitStageConfig, Registered, TrainStageConfig};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -488,7 +488,61 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     if !training.is_empty() {
         print_training_estimate(&training);
     }
+    let fits: Vec<(&FitStageConfig, Option<&CollectStageConfig>)> = plan
+        .nodes
+        .iter()
+        .filter(|n| !store.has(n))
+        .filter_map(|n| {
+            let data = n
+                .inputs
+                .iter()
+                .find(|(role, _)| role == "from")
+                .and_then(|(_, hash)| plan.node(hash))
+                .and_then(|d| CollectStageConfig::of(&d.config));
+            FitStageConfig::of(&n.config).map(|f| (f, data))
+        })
+        .collect();
+    if !fits.is_empty() {
+        print_fit_estimate(&fits);
+    }
     Ok(())
+}
+
+/// The time the surrogate fits still to run will take on this machine: per fit, its epochs
+/// × its minibatches (the transitions of its training sequences, an upper bound: no
+/// sequence ends early) × a training step, plus the held-out forward passes, at costs
+/// measured now.
+fn print_fit_estimate(fits: &[(&FitStageConfig, Option<&CollectStageConfig>)]) {
+    let mut costs = CostModel::default();
+    let (mut steps, mut seconds) = (0.0, 0.0);
+    for (fit, data) in fits {
+        let Some(data) = data else { continue };
+        let sequences = fit.sequences.map_or(data.collect.sequences, |n| {
+            (n as usize).min(data.collect.sequences)
+        });
+        let f = &fit.fit;
+        // Whole sequences are held out, as `Samples::split` holds them out.
+        let held_out =
+            ((f.holdout * sequences as f64).round() as usize).min(sequences.saturating_sub(1));
+        let steps_of = |n: usize| (n * data.collect.steps) as f64;
+        let (train, held) = (steps_of(sequences - held_out), steps_of(held_out));
+        let batch = f.batch.max(1) as f64;
+        let (step_ms, forward_ms) = costs.fit_step_ms(fit.arch, f.batch.max(1));
+        let epoch_steps = (train / batch).ceil();
+        steps += f.epochs as f64 * epoch_steps;
+        seconds +=
+            f.epochs as f64 * (epoch_steps * step_ms + (held / batch).ceil() * forward_ms) / 1e3;
+    }
+    let hours = seconds / 3600.0;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let parallel = cores.min(fits.len()).max(1);
+    println!(
+        "estimate for the {} surrogate fit(s) to run, from costs measured now on one core: \
+         {steps:.0} training steps: {hours:.1} h on one core, about {:.1} h with one job per \
+         core on {cores} cores",
+        fits.len(),
+        hours / parallel as f64,
+    );
 }
 
 /// `run --stage HASH`: the one stage, under a lock of its own (a job that finds it locked waits,

@@ -147,6 +147,54 @@ fn plan_estimates_the_training_still_to_run_from_its_counts() {
     assert!(line.contains(" 0 simulator steps ("), "{line}");
 }
 
+#[test]
+fn plan_estimates_the_surrogate_fits_still_to_run_from_their_data() {
+    // 10 sequences of 20 steps. The first fit holds out round(0.2 · 10) = 2 sequences and
+    // trains on 8 · 20 = 160 transitions: ⌈160 / 32⌉ = 5 minibatches × 3 epochs = 15 steps.
+    // The second takes the first 5 sequences, holds out 1 and trains on 80: 3 × 3 = 9.
+    let spec = r#"
+[experiment]
+name = "fit_estimate_fixture"
+title = "Two small fits"
+reproduces = ["plan's fit estimate"]
+
+[stage.data]
+kind = "collect"
+robot = "robots/softq.toml"
+sequences = 10
+steps = 20
+data_seed = 0
+
+[stage.fit_all]
+kind = "fit"
+from = "data"
+arch = { kind = "dnn" }
+fit = { epochs = 3, batch = 32, lr = 1e-3, holdout = 0.2 }
+
+[stage.fit_half]
+kind = "fit"
+from = "data"
+arch = { kind = "lstm", window = 2 }
+sequences = 5
+fit = { epochs = 3, batch = 32, lr = 1e-3, holdout = 0.2 }
+
+[[table]]
+name = "fits"
+stage = "fit_all"
+"#;
+    let dir = scratch("sac_plan_fit_estimate");
+    let path = dir.join("fits.toml");
+    std::fs::write(&path, spec).unwrap();
+    let out = softq(&dir, &["plan", path.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = common::stdout(&out);
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("estimate for the 2 surrogate fit(s)"))
+        .unwrap_or_else(|| panic!("no fit estimate in {text}"));
+    assert!(line.contains(" 24 training steps: "), "{line}");
+}
+
 /// A learning rate no one would choose makes SAC diverge: that stage stops with an error naming
 /// it, its grid point, the episode and the quantity; with --keep-going the other seed finishes.
 #[test]
