@@ -128,21 +128,11 @@ fn plan_estimates_the_training_still_to_run_from_its_counts() {
     // warm-up on: 1200 − 500 + 1 = 701 updates (the number the run's summary reports), no
     // simulator steps.
     let dir = scratch("sac_plan_estimate");
-    let out = softq(
+    let line = plan_line(
         &dir,
-        &[
-            "plan",
-            "experiments/sac_point_mass.toml",
-            "--profile",
-            "quick",
-        ],
+        &["experiments/sac_point_mass.toml", "--profile", "quick"],
+        "estimate for the 1 training stage(s)",
     );
-    assert!(out.status.success(), "{}", stderr(&out));
-    let text = common::stdout(&out);
-    let line = text
-        .lines()
-        .find(|l| l.starts_with("estimate for the 1 training stage(s)"))
-        .unwrap_or_else(|| panic!("no estimate in {text}"));
     assert!(line.contains(" 701 SAC updates ("), "{line}");
     assert!(line.contains(" 0 simulator steps ("), "{line}");
 }
@@ -185,14 +175,23 @@ stage = "fit_all"
     let dir = scratch("sac_plan_fit_estimate");
     let path = dir.join("fits.toml");
     std::fs::write(&path, spec).unwrap();
-    let out = softq(&dir, &["plan", path.to_str().unwrap()]);
+    let line = plan_line(
+        &dir,
+        &[path.to_str().unwrap()],
+        "estimate for the 2 surrogate fit(s)",
+    );
+    assert!(line.contains(" 24 training steps: "), "{line}");
+}
+
+/// The line of `softq plan ARGS` that starts with `start`.
+fn plan_line(dir: &std::path::Path, args: &[&str], start: &str) -> String {
+    let out = softq(dir, &[&["plan"], args].concat());
     assert!(out.status.success(), "{}", stderr(&out));
     let text = common::stdout(&out);
-    let line = text
-        .lines()
-        .find(|l| l.starts_with("estimate for the 2 surrogate fit(s)"))
-        .unwrap_or_else(|| panic!("no fit estimate in {text}"));
-    assert!(line.contains(" 24 training steps: "), "{line}");
+    text.lines()
+        .find(|l| l.starts_with(start))
+        .unwrap_or_else(|| panic!("no line `{start}…` in {text}"))
+        .to_string()
 }
 
 /// A learning rate no one would choose makes SAC diverge: that stage stops with an error naming
