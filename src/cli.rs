@@ -488,18 +488,15 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     if !training.is_empty() {
         print_training_estimate(&training);
     }
-    let fits: Vec<(&FitStageConfig, Option<&CollectStageConfig>)> = plan
+    // A fit and the collection it reads (`from`, always a collect stage of the plan).
+    let fits: Vec<(&FitStageConfig, &CollectStageConfig)> = plan
         .nodes
         .iter()
         .filter(|n| !store.has(n))
         .filter_map(|n| {
-            let data = n
-                .inputs
-                .iter()
-                .find(|(role, _)| role == "from")
-                .and_then(|(_, hash)| plan.node(hash))
-                .and_then(|d| CollectStageConfig::of(&d.config));
-            FitStageConfig::of(&n.config).map(|f| (f, data))
+            let fit = FitStageConfig::of(&n.config)?;
+            let (_, from) = n.inputs.iter().find(|(role, _)| role == "from")?;
+            Some((fit, CollectStageConfig::of(&plan.node(from)?.config)?))
         })
         .collect();
     if !fits.is_empty() {
@@ -512,11 +509,10 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
 /// × its minibatches (the transitions of its training sequences, an upper bound: no
 /// sequence ends early) × a training step, plus the held-out forward passes, at costs
 /// measured now.
-fn print_fit_estimate(fits: &[(&FitStageConfig, Option<&CollectStageConfig>)]) {
+fn print_fit_estimate(fits: &[(&FitStageConfig, &CollectStageConfig)]) {
     let mut costs = CostModel::default();
     let (mut steps, mut seconds) = (0.0, 0.0);
     for (fit, data) in fits {
-        let Some(data) = data else { continue };
         let sequences = fit.sequences.map_or(data.collect.sequences, |n| {
             (n as usize).min(data.collect.sequences)
         });
@@ -526,23 +522,28 @@ fn print_fit_estimate(fits: &[(&FitStageConfig, Option<&CollectStageConfig>)]) {
             ((f.holdout * sequences as f64).round() as usize).min(sequences.saturating_sub(1));
         let steps_of = |n: usize| (n * data.collect.steps) as f64;
         let (train, held) = (steps_of(sequences - held_out), steps_of(held_out));
-        let batch = f.batch.max(1) as f64;
-        let (step_ms, forward_ms) = costs.fit_step_ms(fit.arch, f.batch.max(1));
+        let batch = f.batch as f64; // >= 1, checked when the spec loads
+        let (step_ms, forward_ms) = costs.fit_step_ms(fit.arch, f.batch);
         let epoch_steps = (train / batch).ceil();
         steps += f.epochs as f64 * epoch_steps;
         seconds +=
             f.epochs as f64 * (epoch_steps * step_ms + (held / batch).ceil() * forward_ms) / 1e3;
     }
     let hours = seconds / 3600.0;
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let parallel = cores.min(fits.len()).max(1);
+    let (spread, cores) = spread_over_cores(hours, fits.len());
     println!(
         "estimate for the {} surrogate fit(s) to run, from costs measured now on one core: \
-         {steps:.0} training steps: {hours:.1} h on one core, about {:.1} h with one job per \
-         core on {cores} cores",
+         {steps:.0} training steps: {hours:.1} h on one core, about {spread:.1} h with one job \
+         per core on {cores} cores",
         fits.len(),
-        hours / parallel as f64,
     );
+}
+
+/// `hours` of one-core work in `stages` stages spread one job per core, as far as there are
+/// stages (dependencies ignored), and the machine's cores.
+fn spread_over_cores(hours: f64, stages: usize) -> (f64, usize) {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    (hours / cores.min(stages).max(1) as f64, cores)
 }
 
 /// `run --stage HASH`: the one stage, under a lock of its own (a job that finds it locked waits,
@@ -697,18 +698,15 @@ fn print_training_estimate(stages: &[&TrainStageConfig]) {
         updates += w.updates;
     }
     let hours = (sim_s + update_s) / 3600.0;
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    // One job per core, as far as there are stages (dependencies ignored).
-    let parallel = cores.min(stages.len()).max(1);
+    let (spread, cores) = spread_over_cores(hours, stages.len());
     println!(
         "estimate for the {} training stage(s) to run, from costs measured now on one core: \
          {updates:.0} SAC updates ({:.2} h), {sim_steps:.0} simulator steps ({:.2} h), \
          {model_steps:.0} surrogate steps (not timed, microseconds each): {hours:.1} h on one \
-         core, about {:.1} h with one job per core on {cores} cores",
+         core, about {spread:.1} h with one job per core on {cores} cores",
         stages.len(),
         update_s / 3600.0,
         sim_s / 3600.0,
-        hours / parallel as f64,
     );
 }
 
