@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use softq::nn::actor_critic::{Actor, Critic};
 use softq::rng::Stream;
-use softq::tensor::gemm::{Gemm, Kernel};
+use softq::tensor::gemm::{fma_peak_gflops, Gemm, Kernel};
 use softq::tensor::Matrix;
 
 /// Seconds per call of `f` over 7 samples of at least 50 ms each: the median, and the fastest
@@ -40,61 +40,6 @@ fn time(mut f: impl FnMut()) -> Timing {
     }
 }
 
-/// GFLOP/s of independent fused multiply-adds on registers only (no memory traffic): the
-/// best a product can do on one core with this kernel's vector width. Twelve named
-/// accumulators (an array of them spills to the stack) cover the FMA latency on two ports.
-#[cfg(target_arch = "x86_64")]
-fn fma_peak(kernel: Kernel) -> f64 {
-    use std::arch::x86_64::*;
-    use std::hint::black_box;
-    /// Twelve chains of `iters` fused multiply-adds with vector type `$v`.
-    macro_rules! chains {
-        ($iters:expr, $set1:ident, $fma:ident) => {{
-            let z = $set1(black_box(0.0));
-            let (a, b) = ($set1(black_box(0.999_999)), $set1(black_box(1e-6)));
-            let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5] = [z; 6];
-            let [mut c6, mut c7, mut c8, mut c9, mut c10, mut c11] = [z; 6];
-            for _ in 0..$iters {
-                c0 = $fma(a, c0, b);
-                c1 = $fma(a, c1, b);
-                c2 = $fma(a, c2, b);
-                c3 = $fma(a, c3, b);
-                c4 = $fma(a, c4, b);
-                c5 = $fma(a, c5, b);
-                c6 = $fma(a, c6, b);
-                c7 = $fma(a, c7, b);
-                c8 = $fma(a, c8, b);
-                c9 = $fma(a, c9, b);
-                c10 = $fma(a, c10, b);
-                c11 = $fma(a, c11, b);
-            }
-            black_box([c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11]);
-        }};
-    }
-    #[target_feature(enable = "avx512f")]
-    unsafe fn run512(iters: usize) {
-        chains!(iters, _mm512_set1_ps, _mm512_fmadd_ps)
-    }
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn run256(iters: usize) {
-        chains!(iters, _mm256_set1_ps, _mm256_fmadd_ps)
-    }
-    let iters = black_box(1usize << 16);
-    let (lanes, s) = match kernel {
-        // SAFETY: Kernel::best() returned a kernel whose instruction set this CPU has.
-        Kernel::Avx512 => (16, time(|| unsafe { run512(iters) }).best),
-        // SAFETY: as above.
-        Kernel::Avx2Fma => (8, time(|| unsafe { run256(iters) }).best),
-        _ => return f64::NAN,
-    };
-    (iters * 12 * lanes * 2) as f64 / s / 1e9
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn fma_peak(_: Kernel) -> f64 {
-    f64::NAN
-}
-
 fn random(n: usize, rng: &mut Stream) -> Vec<f32> {
     (0..n).map(|_| rng.uniform_in(-1.0, 1.0) as f32).collect()
 }
@@ -105,12 +50,9 @@ fn main() {
     softq::tensor::pool::set_threads(1);
     let mut rng = Stream::new(0, "bench-nn");
     let kernel = Kernel::best();
-    let peak = fma_peak(kernel);
+    let peak = fma_peak_gflops(kernel, 1);
     // Two copies of the register loop at once: whether the second core adds FMA throughput.
-    let peak_two = std::thread::scope(|s| {
-        let other = s.spawn(|| fma_peak(kernel));
-        fma_peak(kernel) + other.join().expect("peak thread")
-    });
+    let peak_two = fma_peak_gflops(kernel, 2);
     let mut shapes = Vec::new();
     for batch in [4096usize, 256] {
         for (k, n) in [(14usize, 256usize), (256, 128), (128, 128)] {
@@ -189,6 +131,45 @@ fn main() {
             flops / s / 1e9,
             flops / two / 1e9,
         ));
+    }
+
+    // Every product of one `softq bench sac` update at batch 256, timed alone: (layer, in,
+    // out, forward, weight-gradient and input-gradient products per update). Forward
+    // x·W = nn(B, in, out), dW = xᵀ·dy = tn(in, B, out), dx = dy·Wᵀ = nt(B, out, in). Per
+    // critic layer: forward for the two targets, the critic step and the actor step; weights
+    // in the critic step; inputs where a gradient flows back (the critic step towards the
+    // observation branch, the actor step towards the action). Per actor layer: forward for
+    // π(s') and the actor step, weights and inputs in the actor step (no input gradient into
+    // the observations).
+    let batch = 256;
+    let layers: [(&str, usize, usize, usize, usize, usize); 9] = [
+        ("critic obs 1", 14, 128, 6, 2, 0),
+        ("critic obs 2", 128, 128, 6, 2, 2),
+        ("critic act", 4, 128, 6, 2, 2),
+        ("critic head 1", 256, 32, 6, 2, 4),
+        ("critic head 2", 32, 1, 6, 2, 4),
+        ("actor body 1", 14, 256, 2, 1, 0),
+        ("actor body 2", 256, 256, 2, 1, 1),
+        ("actor branch 1 (×2)", 256, 128, 4, 2, 2),
+        ("actor branch 2 (×2)", 128, 4, 4, 2, 2),
+    ];
+    let mut update_products = Vec::new();
+    for &(name, i, o, fwd, dw, dx) in &layers {
+        for (pass, count, g) in [
+            ("forward", fwd, Gemm::nn(batch, i, o)),
+            ("weights", dw, Gemm::tn(i, batch, o)),
+            ("inputs", dx, Gemm::nt(batch, o, i)),
+        ] {
+            if count == 0 {
+                continue;
+            }
+            let a = random(g.m() * g.k(), &mut rng);
+            let b = random(g.k() * g.n(), &mut rng);
+            let mut c = vec![0.0f32; g.m() * g.n()];
+            let s = time(|| g.run(&a, &b, &mut c)).median;
+            let flops = 2.0 * (g.m() * g.k() * g.n()) as f64;
+            update_products.push((name, pass, g.m(), g.k(), g.n(), count, flops, s));
+        }
     }
 
     let mut nets = Vec::new();
@@ -282,6 +263,27 @@ fn main() {
             100.0 * s / peak
         );
     }
+    println!("\nthe products of one `softq bench sac` update at batch 256, each timed alone\n");
+    println!("| layer | pass | m | k | n | per update | GFLOP/s | of peak | ms per update |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let (mut total_flops, mut total_s) = (0.0, 0.0);
+    for &(name, pass, m, k, n, count, flops, s) in &update_products {
+        println!(
+            "| {name} | {pass} | {m} | {k} | {n} | {count} | {:.1} | {:.0} % | {:.3} |",
+            flops / s / 1e9,
+            100.0 * flops / s / 1e9 / peak,
+            count as f64 * s * 1e3
+        );
+        total_flops += count as f64 * flops;
+        total_s += count as f64 * s;
+    }
+    println!(
+        "| all | | | | | | {:.1} | {:.0} % | {:.3} ({:.0} MFLOP) |",
+        total_flops / total_s / 1e9,
+        100.0 * total_flops / total_s / 1e9 / peak,
+        total_s * 1e3,
+        total_flops / 1e6
+    );
     println!("\nforward + backward of the paper's networks (14 inputs, 4 actions)\n");
     println!("| threads | batch | critic pair (ms) | actor (ms) |");
     println!("|---|---|---|---|");

@@ -11,7 +11,9 @@ Networks (paper Table structure [P], branches as the authors' code [S]):
 
 Usage:  python3 benches/sac_torch.py [--softq PATH] [--threads 1 2] [--json]
 With --softq (the softq binary), it runs `softq bench sac --json` in the same session and
-prints both, with the ratio. Without torch it says so and exits 0.
+prints both, with the ratio, and the update's products at the FMA peak (softq's floor_ms):
+PyTorch / floor is the largest ratio any implementation could reach on this machine.
+Without torch it says so and exits 0.
 """
 
 import argparse
@@ -150,22 +152,35 @@ def main():
             capture_output=True,
             text=True,
         ).stdout
-        softq = {(r["batch"], r["threads"]): r["ms_per_update"] for r in json.loads(out)["rows"]}
+        softq = {(r["batch"], r["threads"]): r for r in json.loads(out)["rows"]}
         for row in rows:
-            row["softq_ms"] = softq.get((row["batch"], row["threads"]))
-            if row["softq_ms"]:
+            theirs = softq.get((row["batch"], row["threads"]))
+            if theirs:
+                row["softq_ms"] = theirs["ms_per_update"]
                 row["torch_over_softq"] = row["torch_ms"] / row["softq_ms"]
+                # The same update's products at the FMA peak: no implementation is faster
+                # here, so torch_ms / floor_ms is the largest ratio any could reach.
+                row["floor_ms"] = theirs.get("floor_ms")
+                if row["floor_ms"]:
+                    row["torch_over_floor"] = row["torch_ms"] / row["floor_ms"]
     report = {"torch": torch.__version__, "rows": rows}
     if args.json:
         print(json.dumps(report))
         return
     print(f"PyTorch {torch.__version__}: ms per SAC update (median), paper networks")
-    print("| batch | threads | PyTorch ms | softq ms | PyTorch / softq |")
-    print("|---|---|---|---|---|")
+    print("| batch | threads | PyTorch ms | softq ms | PyTorch / softq | floor ms | PyTorch / floor |")
+    print("|---|---|---|---|---|---|---|")
     for r in rows:
         softq = f"{r['softq_ms']:.2f}" if r.get("softq_ms") else "–"
         ratio = f"{r['torch_over_softq']:.2f}x" if r.get("torch_over_softq") else "–"
-        print(f"| {r['batch']} | {r['threads']} | {r['torch_ms']:.2f} | {softq} | {ratio} |")
+        floor = f"{r['floor_ms']:.2f}" if r.get("floor_ms") else "–"
+        most = f"{r['torch_over_floor']:.2f}x" if r.get("torch_over_floor") else "–"
+        print(f"| {r['batch']} | {r['threads']} | {r['torch_ms']:.2f} | {softq} | {ratio} | {floor} | {most} |")
+    if any(r.get("floor_ms") for r in rows):
+        print(
+            "\nfloor: the update's products at this machine's FMA peak (softq bench sac); "
+            "PyTorch / floor is the largest ratio any implementation could reach here."
+        )
 
 
 if __name__ == "__main__":

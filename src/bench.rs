@@ -2,8 +2,9 @@
 //!
 //! `bench sim`: real-time factor (simulated seconds per wall second) of a robot under the
 //! expert gait on one core, median of several repeats, for the robot file's physics settings
-//! and, with `--sweep`, for cheaper settings beside it (fewer solver iterations, fewer leg
-//! segments) with the expert's speed under each, so the speed–fidelity trade-off is visible.
+//! and, with `--sweep`, for other settings beside it (fewer and more solver iterations, other
+//! substeps, fewer leg segments) with the expert's speed, stability and COT under each and
+//! its speed against the finest setting, so the speed–fidelity trade-off is visible.
 
 use std::path::Path;
 use std::time::Instant;
@@ -39,37 +40,45 @@ pub struct SimRun {
     pub real_time_factor: f64,
     /// Every repeat's real-time factor, in run order.
     pub repeats: Vec<f64>,
-    /// Forward speed of the expert over the run, m/s (the fidelity check beside the speed).
+    /// Physics solver steps per control step: substeps × solver iterations (rapier runs one
+    /// joint and contact solve per iteration), the unit of the simulator's cost.
+    pub solver_steps_per_control_step: u64,
+    /// The expert's walk over the run (the fidelity beside the speed): forward speed, m/s;
+    /// stability, eq. 13 and the authors' script's [S]; COT, J/(kg·m) and [S]'s J/m.
     pub expert_speed_m_s: f64,
+    pub stability: f64,
+    pub stability_s: f64,
+    pub cot: f64,
+    pub cot_s: f64,
     /// Whether a termination rule fired during the run.
     pub failed: bool,
 }
 
-/// Runs the expert gait for `seconds` on `robot` `repeats` times.
+/// Runs the expert gait for `seconds` on `robot` `repeats` times (every repeat walks the same
+/// bits; only the environment steps are timed).
 pub fn sim_run(robot: &Robot, seconds: f64, repeats: usize) -> SimRun {
     let steps = (seconds / robot.ts).round() as usize;
+    let mounts = crate::sim::mounts(robot);
     let mut rtf = Vec::new();
-    let mut speed = 0.0;
-    let mut failed = false;
+    let mut walk = crate::metrics::Walk::of_mass(robot.mass());
     for _ in 0..repeats {
         // Building and settling the robot is not part of the timed loop.
         let mut env = SoftqEnv::new(robot, EnvOptions::training(robot));
         env.reset(0);
-        let start = Instant::now();
-        let mut last = None;
+        walk = crate::metrics::Walk::of_mass(robot.mass());
+        walk.sample(&env.sim().state(), &mounts);
+        let mut wall = 0.0;
         for k in 0..steps {
             let a = expert_trot(k as f64 * robot.ts, EXPERT_PERIOD_S);
+            let start = Instant::now();
             let step = env.step(&a.0);
-            failed |= step.done;
-            last = Some(step);
+            wall += start.elapsed().as_secs_f64();
+            walk.account(&step, robot.ts);
+            walk.sample(&env.sim().state(), &mounts);
         }
-        let wall = start.elapsed().as_secs_f64();
         rtf.push(steps as f64 * robot.ts / wall);
-        let x = last
-            .and_then(|s| s.info.body)
-            .map_or(0.0, |b| b.position[0]);
-        speed = x / (steps as f64 * robot.ts);
     }
+    let m = walk.metrics();
     let mut sorted = rtf.clone();
     sorted.sort_by(f64::total_cmp);
     SimRun {
@@ -78,8 +87,13 @@ pub fn sim_run(robot: &Robot, seconds: f64, repeats: usize) -> SimRun {
         substep_s: robot.physics.substep,
         real_time_factor: sorted[sorted.len() / 2],
         repeats: rtf,
-        expert_speed_m_s: speed,
-        failed,
+        solver_steps_per_control_step: robot.substeps() as u64 * robot.physics.solver_iterations,
+        expert_speed_m_s: m.speed_m_s,
+        stability: m.stability,
+        stability_s: m.stability_s,
+        cot: m.cot,
+        cot_s: m.cot_s,
+        failed: m.failed,
     }
 }
 
@@ -107,10 +121,15 @@ pub fn bench_sim(
     let robot = Robot::load(robot_path)?;
     let mut configs = vec![robot.clone()];
     if sweep {
-        let variants: [(u64, u64, f64); 6] = [
+        // Cheaper solves, finer ones (the finest is the fidelity reference), the same solver
+        // steps split otherwise (longer substeps, more iterations each), and fewer segments.
+        let variants: [(u64, u64, f64); 9] = [
             (5, 4, 0.002),
             (5, 2, 0.002),
             (5, 8, 0.001),
+            (5, 16, 0.001),
+            (5, 16, 0.0005),
+            (5, 20, 0.005),
             (3, 8, 0.002),
             (2, 8, 0.002),
             (1, 8, 0.002),
@@ -150,19 +169,40 @@ pub fn bench_sim(
         "softq bench sim: {}, expert trot, {} s simulated, median of {} (one core)\n",
         report.robot, seconds, repeats
     );
-    println!("| segments | solver iterations | substep (ms) | real-time factor | vs SimScape (1/30) | expert speed (m/s) |");
-    println!("|---|---|---|---|---|---|");
+    // The fidelity reference: the most solver steps with the robot file's segments.
+    let finest = report
+        .runs
+        .iter()
+        .filter(|r| r.segments == robot.mech.segments)
+        .max_by_key(|r| r.solver_steps_per_control_step)
+        .expect("the robot file's run");
+    println!("| segments | solver iterations | substep (ms) | solver steps per control step | real-time factor | vs SimScape (1/30) | expert speed (m/s) | vs finest | stability (eq. 13) | stability [S] | COT (J/(kg·m)) | COT [S] (J/m) |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (i, r) in report.runs.iter().enumerate() {
         println!(
-            "| {}{} | {} | {} | {:.1}x | {:.0}x | {:.4}{} |",
+            "| {}{} | {} | {} | {} | {:.1}x | {:.0}x | {:.4}{} | {:+.1} % | {:.3} | {:.3} | {:.1} | {:.0} |",
             r.segments,
             if i == 0 { " (robot file)" } else { "" },
             r.solver_iterations,
             r.substep_s * 1000.0,
+            r.solver_steps_per_control_step,
             r.real_time_factor,
             r.real_time_factor * 30.0,
             r.expert_speed_m_s,
-            if r.failed { " (fell)" } else { "" }
+            if r.failed { " (fell)" } else { "" },
+            (r.expert_speed_m_s / finest.expert_speed_m_s - 1.0) * 100.0,
+            r.stability,
+            r.stability_s,
+            r.cot,
+            r.cot_s
+        );
+    }
+    if sweep {
+        println!(
+            "\nvs finest: the expert's speed against the run with the most solver steps per \
+             control step at the robot file's segments ({} iterations of {} ms).",
+            finest.solver_iterations,
+            finest.substep_s * 1000.0
         );
     }
     Ok(())
@@ -180,12 +220,25 @@ pub struct SacRow {
     pub updates_per_s: f64,
     /// Minor page faults per update (allocations the kernel had to map), mean.
     pub page_faults_per_update: f64,
+    /// The products' arithmetic of one update (2·m·k·n summed over its products), MFLOP.
+    pub mflop_per_update: f64,
+    /// Those FLOPs over the median update time, GFLOP/s, and that as a share of the FMA
+    /// peak of `threads` threads.
+    pub gflops: f64,
+    pub share_of_peak: f64,
+    /// The products alone at the FMA peak, ms: no update with these networks can be faster
+    /// on this machine.
+    pub floor_ms: f64,
 }
 
 /// The report of `softq bench sac`.
 #[derive(Debug, Clone, Serialize)]
 pub struct SacBench {
     pub kernel: &'static str,
+    /// GFLOP/s of fused multiply-adds on registers only, one thread and the rows' largest
+    /// thread count ([`crate::tensor::gemm::fma_peak_gflops`]).
+    pub fma_peak_gflops: f64,
+    pub fma_peak_gflops_threads: f64,
     pub rows: Vec<SacRow>,
 }
 
@@ -201,30 +254,46 @@ fn minor_faults() -> u64 {
         .unwrap_or(0)
 }
 
+/// What [`update_times`] measured.
+struct UpdateTimes {
+    /// Each timed update's wall time, ms, in run order.
+    ms: Vec<f64>,
+    /// Minor page faults per update.
+    faults: f64,
+    /// The products' FLOPs per update.
+    flops: f64,
+}
+
+/// Observations and actions of the `bench sac` update: the gait task's 10 observations with
+/// the last action appended, and its 4 actions.
+pub const BENCH_SAC_DIMS: (usize, usize) = (14, 4);
+
 /// One SAC update (critics, actor, temperature and targets, the actor every update) with the
-/// paper's networks, 14 observations and 4 actions, at `batch` on `threads` threads:
-/// (median ms, fastest ms, minor page faults per update).
-pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64, f64) {
+/// paper's networks ([`SacConfig::default`]) at `batch` on `threads` threads: (median ms,
+/// fastest ms, minor page faults per update, the products' FLOPs per update).
+pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64, f64, f64) {
     let config = SacConfig {
         batch,
         policy_every: 1,
         ..SacConfig::default()
     };
-    let (ms, faults) = update_times(config, 14, 4, updates, threads);
-    let mut sorted = ms.clone();
+    let (obs, act) = BENCH_SAC_DIMS;
+    let t = update_times(config, obs, act, updates, threads);
+    let mut sorted = t.ms.clone();
     sorted.sort_by(f64::total_cmp);
-    (sorted[sorted.len() / 2], sorted[0], faults)
+    (sorted[sorted.len() / 2], sorted[0], t.faults, t.flops)
 }
 
 /// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
-/// transitions, after one untimed update, and the minor page faults per update.
+/// transitions, after one untimed update, the minor page faults and the products' FLOPs per
+/// update.
 fn update_times(
     config: SacConfig,
     obs_dim: usize,
     act_dim: usize,
     updates: usize,
     threads: usize,
-) -> (Vec<f64>, f64) {
+) -> UpdateTimes {
     let before = crate::tensor::pool::threads();
     crate::tensor::pool::set_threads(threads);
     let mut agent = Sac::new(obs_dim, act_dim, config, 0);
@@ -245,15 +314,18 @@ fn update_times(
     }
     agent.update(&replay);
     let faults = minor_faults();
+    let flops = crate::tensor::gemm::flops_so_far();
     let mut ms = Vec::with_capacity(updates);
     for _ in 0..updates {
         let start = Instant::now();
         agent.update(&replay);
         ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
-    let faults = (minor_faults() - faults) as f64 / updates as f64;
+    let per = |n: u64| n as f64 / updates as f64;
+    let flops = per(crate::tensor::gemm::flops_so_far() - flops);
+    let faults = per(minor_faults() - faults);
     crate::tensor::pool::set_threads(before);
-    (ms, faults)
+    UpdateTimes { ms, faults, flops }
 }
 
 /// Measured costs behind a time estimate of training stages, on this machine now.
@@ -277,7 +349,7 @@ impl CostModel {
         }
         // Whole cycles of the actor's period, so its share is counted at its rate.
         let n = 2 * config.policy_every.max(1);
-        let (ms, _) = update_times(*config, obs_dim, act_dim, n, 1);
+        let ms = update_times(*config, obs_dim, act_dim, n, 1).ms;
         let mean = ms.iter().sum::<f64>() / n as f64;
         self.update_ms.push((key, mean));
         mean
@@ -312,10 +384,15 @@ impl CostModel {
 pub fn bench_sac(json: bool) -> Result<()> {
     let mut counts = vec![1, crate::tensor::pool::threads()];
     counts.dedup();
+    let kernel = crate::tensor::gemm::Kernel::best();
+    let peaks: Vec<f64> = counts
+        .iter()
+        .map(|&t| crate::tensor::gemm::fma_peak_gflops(kernel, t))
+        .collect();
     let mut rows = Vec::new();
-    for &threads in &counts {
+    for (&threads, &peak) in counts.iter().zip(&peaks) {
         for (batch, updates) in [(256, 41), (4096, 9)] {
-            let (ms, best_ms, faults) = sac_update_ms(batch, updates, threads);
+            let (ms, best_ms, faults, flops) = sac_update_ms(batch, updates, threads);
             rows.push(SacRow {
                 batch,
                 threads,
@@ -323,11 +400,17 @@ pub fn bench_sac(json: bool) -> Result<()> {
                 best_ms,
                 updates_per_s: 1e3 / ms,
                 page_faults_per_update: faults,
+                mflop_per_update: flops / 1e6,
+                gflops: flops / ms / 1e6,
+                share_of_peak: flops / ms / 1e6 / peak,
+                floor_ms: flops / peak / 1e6,
             });
         }
     }
     let report = SacBench {
-        kernel: crate::tensor::gemm::Kernel::best().name(),
+        kernel: kernel.name(),
+        fma_peak_gflops: peaks[0],
+        fma_peak_gflops_threads: peaks[peaks.len() - 1],
         rows,
     };
     if json {
@@ -338,17 +421,27 @@ pub fn bench_sac(json: bool) -> Result<()> {
          Polyak targets), the paper's networks, 14 observations, 4 actions, {} kernel, median\n",
         report.kernel
     );
-    println!("| batch | threads | ms/update | fastest ms | updates/s | page faults/update |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "FMA peak (registers only): {:.1} GFLOP/s on one thread, {:.1} on {}\n",
+        report.fma_peak_gflops,
+        report.fma_peak_gflops_threads,
+        counts[counts.len() - 1]
+    );
+    println!("| batch | threads | ms/update | fastest ms | updates/s | page faults/update | MFLOP/update | GFLOP/s | of peak | ms at peak |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for r in &report.rows {
         println!(
-            "| {} | {} | {:.2} | {:.2} | {:.1} | {:.0} |",
+            "| {} | {} | {:.2} | {:.2} | {:.1} | {:.0} | {:.0} | {:.1} | {:.0} % | {:.2} |",
             r.batch,
             r.threads,
             r.ms_per_update,
             r.best_ms,
             r.updates_per_s,
-            r.page_faults_per_update
+            r.page_faults_per_update,
+            r.mflop_per_update,
+            r.gflops,
+            r.share_of_peak * 100.0,
+            r.floor_ms
         );
     }
     let one = |batch| {
@@ -368,7 +461,12 @@ pub fn bench_sac(json: bool) -> Result<()> {
             );
         }
     }
-    println!("\nPyTorch beside it: python3 benches/sac_torch.py --softq <path of this binary>");
+    println!(
+        "\nms at peak: the update's products alone at the FMA peak, the least time any \
+         implementation of this update needs here (elementwise work, Adam and sampling not \
+         counted)."
+    );
+    println!("PyTorch beside it: python3 benches/sac_torch.py --softq <path of this binary>");
     Ok(())
 }
 
@@ -546,11 +644,23 @@ pub struct TrainRow {
     pub ms_checkpoint: f64,
     pub ms_progress: f64,
     pub ms_bookkeeping: f64,
+    /// The products' arithmetic of one step (the update's, acting's and a surrogate's),
+    /// MFLOP.
+    pub mflop_per_step: f64,
+    /// The least time a step can take here: its products at the FMA peak of one job's
+    /// threads, plus the simulator's measured step on the simulator (its time is rapier's,
+    /// not products), ms; and the steps per second that allows.
+    pub floor_ms_per_step: f64,
+    pub bound_steps_per_s: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainBench {
     pub kernel: &'static str,
+    /// GFLOP/s of fused multiply-adds on registers only, one thread, and on all the
+    /// `--jobs` threads at once ([`crate::tensor::gemm::fma_peak_gflops`]).
+    pub fma_peak_gflops: f64,
+    pub fma_peak_gflops_jobs: f64,
     /// Timed episodes of 100 steps per regime and job, after 10 warm-up episodes.
     pub episodes: usize,
     pub rows: Vec<TrainRow>,
@@ -591,14 +701,15 @@ fn bench_surrogate_model(arch: crate::surrogate::model::Arch) -> crate::surrogat
 }
 
 /// Where `episodes` timed episodes of the real training loop spend their time, after ten
-/// untimed ones (1000 random warm-up steps fill the replay buffer, as in the specs).
-/// `checkpoints` is a scratch folder for the every-10-episodes checkpoint.
+/// untimed ones (1000 random warm-up steps fill the replay buffer, as in the specs), and the
+/// FLOPs of their products. `checkpoints` is a scratch folder for the every-10-episodes
+/// checkpoint.
 pub fn train_loop_times(
     regime: Regime,
     robot: &Robot,
     episodes: usize,
     checkpoints: &Path,
-) -> Result<crate::rl::train::LoopTimes> {
+) -> Result<(crate::rl::train::LoopTimes, u64)> {
     use crate::rl::reward::{GaitReward, GaitRewardConfig};
     use crate::rl::train::{train, Checkpoint, LoopTimes, TrainConfig};
     let mut options = EnvOptions::training(robot);
@@ -653,6 +764,7 @@ pub fn train_loop_times(
     let mut checkpoint = crate::stage::StageCheckpoint::new(checkpoints.to_path_buf(), 10);
     let start = Instant::now();
     let updates0 = agent.updates;
+    let flops = crate::tensor::gemm::flops_so_far();
     train(
         env.as_mut(),
         &mut reward,
@@ -669,15 +781,20 @@ pub fn train_loop_times(
         &mut times,
     )
     .map_err(|e| crate::error::Error::failed(format!("bench train: {e:?}")))?;
+    let flops = crate::tensor::gemm::flops_so_far() - flops;
     let _ = std::fs::remove_dir_all(checkpoints);
-    Ok(times)
+    Ok((times, flops))
 }
 
+/// One row of `bench train`: the slowest of the jobs' `times`, the products' `flops_per_step`
+/// and the FMA `peak` of one job's threads, GFLOP/s.
 fn train_row(
     regime: Regime,
     jobs: usize,
     threads: usize,
     times: &[crate::rl::train::LoopTimes],
+    flops_per_step: f64,
+    peak: f64,
 ) -> TrainRow {
     // The slowest job sets the pace of a run whose jobs wait for each other.
     let t = times
@@ -686,6 +803,12 @@ fn train_row(
         .max_by(|a, b| a.total.total_cmp(&b.total))
         .expect("a job");
     let per = |s: f64| s * 1e3 / t.steps as f64;
+    let env = match regime {
+        Regime::Simulator => per(t.env),
+        // The surrogate's step is products, already in the FLOPs.
+        Regime::Surrogate => 0.0,
+    };
+    let floor = flops_per_step / peak / 1e6 + env;
     TrainRow {
         regime: regime.name().to_string(),
         jobs,
@@ -701,6 +824,9 @@ fn train_row(
         ms_checkpoint: per(t.checkpoint),
         ms_progress: per(t.progress),
         ms_bookkeeping: per(t.bookkeeping()),
+        mflop_per_step: flops_per_step / 1e6,
+        floor_ms_per_step: floor,
+        bound_steps_per_s: 1e3 / floor,
     }
 }
 
@@ -714,11 +840,14 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
     if jobs > 1 {
         splits.extend([(jobs, 1), (1, jobs)]);
     }
+    let kernel = crate::tensor::gemm::Kernel::best();
+    let peak = crate::tensor::gemm::fma_peak_gflops(kernel, 1);
+    let peak_jobs = crate::tensor::gemm::fma_peak_gflops(kernel, jobs);
     let mut rows = Vec::new();
     for regime in [Regime::Surrogate, Regime::Simulator] {
         for &(n, threads) in &splits {
             crate::tensor::pool::set_threads(threads);
-            let times: Vec<Result<crate::rl::train::LoopTimes>> = std::thread::scope(|s| {
+            let times: Vec<Result<_>> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..n)
                     .map(|j| {
                         let dir = scratch.join(format!("{regime:?}-{n}-{j}"));
@@ -731,8 +860,29 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
                     .map(|h| h.join().expect("bench job"))
                     .collect()
             });
-            let times = times.into_iter().collect::<Result<Vec<_>>>()?;
-            rows.push(train_row(regime, n, threads, &times));
+            let (times, flops): (Vec<_>, Vec<u64>) = times
+                .into_iter()
+                .collect::<Result<Vec<_>>>()?
+                .into_iter()
+                .unzip();
+            // Every job runs the same products (the count is each job's own).
+            let flops_per_step = flops[0] as f64 / times[0].steps as f64;
+            // Each job has one core of the two-job peak; a job of all the threads has all.
+            let job_peak = if n == 1 && threads == 1 {
+                peak
+            } else if n > 1 {
+                peak_jobs / n as f64
+            } else {
+                peak_jobs
+            };
+            rows.push(train_row(
+                regime,
+                n,
+                threads,
+                &times,
+                flops_per_step,
+                job_peak,
+            ));
             if !json {
                 eprintln!(
                     "  {} with {n} job(s) of {threads} thread(s): {:.0} steps/s",
@@ -745,7 +895,9 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
     let _ = std::fs::remove_dir_all(&scratch);
     crate::tensor::pool::set_threads(before);
     let report = TrainBench {
-        kernel: crate::tensor::gemm::Kernel::best().name(),
+        kernel: kernel.name(),
+        fma_peak_gflops: peak,
+        fma_peak_gflops_jobs: peak_jobs,
         episodes,
         rows,
     };
@@ -757,11 +909,15 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
          {episodes} episodes of 100 steps per job after 10 warm-up episodes, kernel {}\n",
         report.kernel
     );
-    println!("| regime | jobs × threads | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "FMA peak (registers only): {:.1} GFLOP/s on one thread, {:.1} on {jobs}\n",
+        report.fma_peak_gflops, report.fma_peak_gflops_jobs
+    );
+    println!("| regime | jobs × threads | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest | MFLOP/step | floor ms/step | bound steps/s |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &report.rows {
         println!(
-            "| {} | {} × {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            "| {} | {} × {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.2} | {:.0} |",
             r.regime,
             r.jobs,
             r.threads,
@@ -775,8 +931,16 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
             r.ms_eval,
             r.ms_checkpoint,
             r.ms_progress,
-            r.ms_bookkeeping
+            r.ms_bookkeeping,
+            r.mflop_per_step,
+            r.floor_ms_per_step,
+            r.bound_steps_per_s
         );
     }
+    println!(
+        "\nfloor: a step's products at the FMA peak of one job's cores, plus the simulator's \
+         measured step on the simulator (rapier's, not products); no loop with these networks \
+         and this simulator runs more steps per second here than the bound."
+    );
     Ok(())
 }

@@ -9,6 +9,8 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
+use super::gemm;
+
 static THREADS: AtomicUsize = AtomicUsize::new(0);
 
 /// Sets the number of threads products (and large element-wise maps) use, for the whole
@@ -71,7 +73,17 @@ pub fn join<RA: Send, RB: Send>(
     if threads() < 2 {
         return (a(), b());
     }
-    pool().install(|| rayon::join(|| serially(a), || serially(b)))
+    // Each side's product count moves to this thread, wherever the side ran.
+    let ((ra, fa), (rb, fb)) = pool().install(|| rayon::join(|| counted(a), || counted(b)));
+    gemm::add_flops(fa + fb);
+    (ra, rb)
+}
+
+/// Runs `f` serially and takes the FLOPs of its products out of this thread's count.
+fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    let before = gemm::flops_so_far();
+    let r = serially(f);
+    (r, gemm::take_flops_since(before))
 }
 
 /// Runs `f` with this thread's products on one thread, then restores what was in effect.

@@ -28,9 +28,10 @@
 //! stored folds a layer's bias and ReLU (forward) or a ReLU's backward (the gate) into the
 //! product, with the bits of the separate passes.
 
-use std::cell::RefCell;
+use std::cell::{Cell, RefCell};
 use std::mem::MaybeUninit;
 use std::sync::OnceLock;
+use std::time::Instant;
 
 use super::pool::{for_chunks, threads};
 
@@ -283,6 +284,7 @@ impl Gemm {
         epi: Epilogue,
     ) {
         self.check(a, b, c.len());
+        add_flops(2 * (self.m * self.k * self.n) as u64);
         if let Some(bias) = epi.bias {
             assert_eq!(bias.len(), self.n, "bias length");
         }
@@ -418,6 +420,79 @@ const KC: usize = 256;
 thread_local! {
     /// Each thread's buffer for packed panels of B, reused across products.
     static PACKED: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+thread_local! {
+    /// Floating-point operations (2·m·k·n per product) of the products this thread started.
+    static FLOPS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// The FLOPs of the products this thread has started so far, the work it handed to other
+/// threads included (row splits are counted where the product starts; [`super::pool::join`]
+/// brings its sides' counts back): the difference across a computation is its products'
+/// arithmetic, whatever the thread count and whatever other threads run meanwhile.
+pub fn flops_so_far() -> u64 {
+    FLOPS.with(Cell::get)
+}
+
+/// Adds `n` FLOPs to this thread's count.
+pub(crate) fn add_flops(n: u64) {
+    FLOPS.with(|f| f.set(f.get() + n));
+}
+
+/// Removes and returns the FLOPs this thread counted since `before` (a [`flops_so_far`]).
+pub(crate) fn take_flops_since(before: u64) -> u64 {
+    FLOPS.with(|f| f.replace(before) - before)
+}
+
+/// GFLOP/s of `kernel`'s fused multiply-adds on registers only (no memory traffic) on each
+/// of `threads` threads at once, summed: the most a product can do here. The fastest of
+/// seven samples of at least 20 ms (on a shared host the least disturbed one). NaN for the
+/// software kernel, which has no vector loop to measure.
+pub fn fma_peak_gflops(kernel: Kernel, threads: usize) -> f64 {
+    assert!(
+        Kernel::available().contains(&kernel),
+        "kernel {} is not available here",
+        kernel.name()
+    );
+    if kernel == Kernel::SoftFma {
+        return f64::NAN;
+    }
+    #[cfg(target_arch = "x86_64")]
+    let one = move || {
+        let iters = std::hint::black_box(1usize << 14);
+        let run = || match kernel {
+            // SAFETY: the kernel is one of Kernel::available() (asserted above), so the CPU
+            // has its instructions.
+            Kernel::Avx2Fma => unsafe { x86::fma_loop_avx2(iters) },
+            // SAFETY: as above.
+            Kernel::Avx512 => unsafe { x86::fma_loop_avx512(iters) },
+            Kernel::SoftFma => unreachable!("returned above"),
+        };
+        let mut best = 0.0f64;
+        for _ in 0..7 {
+            let start = Instant::now();
+            let mut flops = 0.0;
+            while start.elapsed().as_secs_f64() < 0.02 {
+                flops += run();
+            }
+            best = best.max(flops / start.elapsed().as_secs_f64() / 1e9);
+        }
+        best
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let one = move || {
+        let _ = (kernel, Instant::now());
+        f64::NAN
+    };
+    std::thread::scope(|s| {
+        let others: Vec<_> = (1..threads.max(1)).map(|_| s.spawn(one)).collect();
+        one()
+            + others
+                .into_iter()
+                .map(|h| h.join().expect("peak thread"))
+                .sum::<f64>()
+    })
 }
 
 #[cfg(target_arch = "x86_64")]

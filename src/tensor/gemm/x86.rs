@@ -408,3 +408,55 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
         }
     }
 }
+
+/// Twelve independent chains of `iters` fused multiply-adds on vector type `V`, registers
+/// only (twelve named accumulators: an array of them spills to the stack). Twelve chains cover
+/// the FMA latency on two ports, so the loop runs at the core's FMA throughput.
+#[inline(always)]
+unsafe fn fma_chains<V: Vector>(iters: usize) {
+    use std::hint::black_box;
+    // SAFETY (every call below): the caller's target feature is V's instruction set.
+    let z = unsafe { V::splat(black_box(0.0)) };
+    let (a, b) = unsafe { (V::splat(black_box(0.999_999)), V::splat(black_box(1e-6))) };
+    let [mut c0, mut c1, mut c2, mut c3, mut c4, mut c5] = [z; 6];
+    let [mut c6, mut c7, mut c8, mut c9, mut c10, mut c11] = [z; 6];
+    for _ in 0..iters {
+        unsafe {
+            c0 = a.fma(c0, b);
+            c1 = a.fma(c1, b);
+            c2 = a.fma(c2, b);
+            c3 = a.fma(c3, b);
+            c4 = a.fma(c4, b);
+            c5 = a.fma(c5, b);
+            c6 = a.fma(c6, b);
+            c7 = a.fma(c7, b);
+            c8 = a.fma(c8, b);
+            c9 = a.fma(c9, b);
+            c10 = a.fma(c10, b);
+            c11 = a.fma(c11, b);
+        }
+    }
+    black_box([c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11]);
+}
+
+/// The register loop with AVX2 + FMA; returns the FLOPs it did.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn fma_loop_avx2(iters: usize) -> f64 {
+    // SAFETY: this function's target features are V8's.
+    unsafe { fma_chains::<V8>(iters) };
+    (iters * 12 * V8::LANES * 2) as f64
+}
+
+/// The register loop with AVX-512F; returns the FLOPs it did.
+///
+/// # Safety
+/// The CPU must support AVX-512F.
+#[target_feature(enable = "avx512f")]
+pub(super) unsafe fn fma_loop_avx512(iters: usize) -> f64 {
+    // SAFETY: this function's target features are V16's.
+    unsafe { fma_chains::<V16>(iters) };
+    (iters * 12 * V16::LANES * 2) as f64
+}
