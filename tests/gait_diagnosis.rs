@@ -64,6 +64,7 @@ fn quick_gait_diagnosis_probes_and_ablations() {
         "MBRL+PT, sampled actions",
         "α restarted at 1",
         "fresh critics",
+        "fresh critics, MBRL's replay kept",
         "no expert prefix",
         "a new agent with post-training's settings (nothing inherited)",
         "MFRL (from scratch)",
@@ -87,8 +88,8 @@ fn quick_gait_diagnosis_probes_and_ablations() {
     }
     // The quick profile gives the three MBRL batches one batch: one stage serves them.
     assert_eq!(
-        checked, 15,
-        "MBRL, post-training ×8, a new agent with its settings, MFRL, post-training and MFRL \
+        checked, 16,
+        "MBRL, post-training ×9, a new agent with its settings, MFRL, post-training and MFRL \
          with the servo travel cap, and post-training and MFRL with the actor every update"
     );
     // The transfer stage: the simulator's settled start is the collection's s0, so both
