@@ -97,7 +97,12 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
     assert!(agent.contains("lr_critic = 0.001"), "{agent}");
     assert!(agent.contains("lr_actor = 0.0005"), "{agent}");
     // The fresh-critics ablation is post-training too (same rates), from the same MBRL agent.
-    let fresh = stage_dir(&results, "train", "fresh_critics = true", None);
+    let fresh = stage_dir(
+        &results,
+        "train",
+        "fresh_critics = true",
+        Some("keep_replay = true"),
+    );
     let fresh_agent = std::fs::read_to_string(fresh.join("agent.toml")).unwrap();
     assert!(fresh_agent.contains("lr_critic = 0.001"), "{fresh_agent}");
     let from = |dir: &std::path::Path| {
@@ -118,6 +123,15 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
     };
     assert_eq!(replay_len(&pt).as_deref(), Some("len = 100"));
     assert_eq!(replay_len(&fresh).as_deref(), Some("len = 40"));
+    // The second ablation keeps the MBRL replay with its new critics, from the same agent.
+    let fresh_keep = stage_dir(
+        &results,
+        "train",
+        "fresh_critics = true\nkeep_replay = true",
+        None,
+    );
+    assert_eq!(from(&fresh_keep), from(&pt));
+    assert_eq!(replay_len(&fresh_keep).as_deref(), Some("len = 100"));
     // Its history: surrogate steps of MBRL (3 episodes × 20), simulator steps of its own 2 × 20.
     let summary = csv_row(&pt.join("table.csv"), 0);
     assert_eq!(summary("model_steps"), "60.0");
