@@ -228,11 +228,22 @@ fn main() {
                 )
             })
             .collect();
+        let update: Vec<String> = update_products
+            .iter()
+            .map(|&(name, pass, m, k, n, count, flops, s)| {
+                format!(
+                    "{{\"layer\":\"{name}\",\"pass\":\"{pass}\",\"m\":{m},\"k\":{k},\"n\":{n},\"per_update\":{count},\"gflops\":{:.3},\"ms_per_update\":{:.4}}}",
+                    flops / s / 1e9,
+                    count as f64 * s * 1e3
+                )
+            })
+            .collect();
         println!(
-            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"networks\":[{}]}}",
+            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"sac_update_products\":[{}],\"networks\":[{}]}}",
             kernel.name(),
             shapes.join(","),
             backward.join(","),
+            update.join(","),
             nets.join(",")
         );
         return;
