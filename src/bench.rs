@@ -60,12 +60,12 @@ pub fn sim_run(robot: &Robot, seconds: f64, repeats: usize) -> SimRun {
     let steps = (seconds / robot.ts).round() as usize;
     let mounts = crate::sim::mounts(robot);
     let mut rtf = Vec::new();
-    let mut walk = crate::metrics::Walk::of_mass(robot.mass());
+    let mut metrics = None;
     for _ in 0..repeats {
         // Building and settling the robot is not part of the timed loop.
         let mut env = SoftqEnv::new(robot, EnvOptions::training(robot));
         env.reset(0);
-        walk = crate::metrics::Walk::of_mass(robot.mass());
+        let mut walk = crate::metrics::Walk::of_mass(robot.mass());
         walk.sample(&env.sim().state(), &mounts);
         let mut wall = 0.0;
         for k in 0..steps {
@@ -77,8 +77,9 @@ pub fn sim_run(robot: &Robot, seconds: f64, repeats: usize) -> SimRun {
             walk.sample(&env.sim().state(), &mounts);
         }
         rtf.push(steps as f64 * robot.ts / wall);
+        metrics = Some(walk.metrics());
     }
-    let m = walk.metrics();
+    let m = metrics.expect("at least one repeat");
     let mut sorted = rtf.clone();
     sorted.sort_by(f64::total_cmp);
     SimRun {
