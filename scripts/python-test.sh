@@ -9,7 +9,11 @@ cd "$(dirname "$0")/.."
 softq="$1"
 work="$(mktemp -d /tmp/softq-python.XXXXXX)"
 trap 'rm -rf "$work"' EXIT
-skip() { echo "python binding: skipped: $*"; exit 0; }
+# SOFTQ_STRICT=1 (set by .ci/run): a skip is a failure, so CI cannot pass without the check.
+skip() {
+  if [ "${SOFTQ_STRICT:-0}" = 1 ]; then echo "python binding: FAILED (strict mode, would skip): $*"; exit 1; fi
+  echo "python binding: skipped: $*"; exit 0
+}
 command -v python3 >/dev/null || skip "no python3"
 python3 -m venv "$work/venv" >/dev/null 2>&1 || skip "python3 cannot make a virtual environment"
 py="$work/venv/bin/python"

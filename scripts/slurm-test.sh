@@ -12,7 +12,11 @@ cd "$(dirname "$0")/.."
 SOFTQ=${1:-${CARGO_TARGET_DIR:-target}/release/softq}
 SOFTQ=$(readlink -f "$SOFTQ")
 
-skip() { echo "slurm-test: skipped: $*"; exit 0; }
+# SOFTQ_STRICT=1 (set by .ci/run): a skip is a failure, so CI cannot pass without the check.
+skip() {
+  if [ "${SOFTQ_STRICT:-0}" = 1 ]; then echo "slurm-test: FAILED (strict mode, would skip): $*"; exit 1; fi
+  echo "slurm-test: skipped: $*"; exit 0
+}
 [ "$(id -u)" = 0 ] || skip "needs root to run slurmctld and slurmd"
 [ -x "$SOFTQ" ] || skip "no softq binary at $SOFTQ"
 if ! command -v slurmctld >/dev/null || ! command -v slurmd >/dev/null || ! command -v sbatch >/dev/null || ! command -v munged >/dev/null; then

@@ -6,6 +6,8 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::bench::CostModel;
 use crate::error::{Error, InputError, IoContext, Result};
+use crate::input::domain::Domain;
+use crate::plan::estimate::Estimate;
 use crate::plan::Plan;
 use crate::report::diff::Run;
 use crate::report::{self, Paths, ReportEntry};
@@ -36,7 +38,7 @@ pub struct Cli {
     /// One pool shared by every stage that runs at once (`--jobs`). Default: the cores divided
     /// by the stages running at that moment (at least 1), so that stages running side by side
     /// do not wait on each other's threads.
-    #[arg(long, global = true)]
+    #[arg(long, global = true, value_parser = whole_in(flags::THREADS))]
     pub threads: Option<usize>,
 }
 
@@ -53,17 +55,18 @@ pub struct SpecArgs {
 #[derive(Args, Debug, Clone)]
 pub struct ExecArgs {
     /// Stages run in parallel (default: number of cores).
-    #[arg(long, short)]
+    #[arg(long, short, value_parser = whole_in(flags::JOBS))]
     pub jobs: Option<usize>,
     /// After a stage fails, finish every stage that does not depend on it.
     #[arg(long)]
     pub keep_going: bool,
     /// Testing aid: abort after this many stages were computed, as a kill would.
-    #[arg(long, hide = true)]
+    #[arg(long, hide = true, value_parser = whole_in(flags::HALT_AFTER))]
     pub halt_after: Option<usize>,
     /// Training stages save a checkpoint every N episodes (0: never); a stage restarted after
     /// a kill continues from its last one, to the same bits.
-    #[arg(long, value_name = "N", default_value_t = runner::DEFAULT_CHECKPOINT_EVERY)]
+    #[arg(long, value_name = "N", default_value_t = runner::DEFAULT_CHECKPOINT_EVERY,
+          value_parser = whole_in(flags::CHECKPOINT_EVERY))]
     pub checkpoint_every: usize,
 }
 
@@ -87,6 +90,9 @@ pub enum Command {
         /// job array per dependency wave, `afterok` between waves, then a job that renders).
         #[arg(long, value_name = "SCHEDULER")]
         emit: Option<String>,
+        /// Price the run for this many jobs at once (default: the cores).
+        #[arg(long, short, value_parser = whole_in(flags::JOBS))]
+        jobs: Option<usize>,
     },
     /// Run experiments and render their tables and figures.
     Run {
@@ -117,6 +123,38 @@ pub enum Command {
         /// committed at REV.
         #[arg(long, default_value = "git:HEAD", value_name = "RUN")]
         reference: String,
+        /// Only this experiment (repeatable); REPORT.md then covers these only and the
+        /// README's verdicts are left alone.
+        #[arg(long = "experiment", value_name = "NAME")]
+        only: Vec<String>,
+        /// Only the experiments that reproduce a figure or table of the paper (their
+        /// `reproduces` names a Fig., a Table or a §), not the diagnoses and checks.
+        #[arg(long)]
+        paper: bool,
+    },
+    /// Recompute a seeded random sample of the reference run's stages (with the inputs they
+    /// need) in a fresh folder, within a time budget priced as `plan` prices it, and compare
+    /// each digest with the reference's `digests.csv`: exit 1 on any difference.
+    Verify {
+        /// Wall time to spend, e.g. `30m`, `2h`, `90s` (the estimate, not a deadline).
+        #[arg(long, default_value = "30m", value_parser = duration_s)]
+        budget: f64,
+        /// Seed of the sample (the same seed draws the same stages).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// The run to check: a results folder, or `git:REV` for the results folder as
+        /// committed at REV.
+        #[arg(long, default_value = "git:HEAD", value_name = "RUN")]
+        reference: String,
+        /// Profile the reference was run with.
+        #[arg(long, default_value = "standard")]
+        profile: String,
+        /// Folder to recompute in (default: a new folder under the system's temporary one);
+        /// it must not hold a cache already.
+        #[arg(long, value_name = "DIR")]
+        into: Option<PathBuf>,
+        #[command(flatten)]
+        exec: ExecArgs,
     },
     /// Compare two runs: stage digests, claim verdicts and every table cell, as Markdown.
     Diff {
@@ -152,10 +190,10 @@ pub enum BenchCommand {
         #[arg(long, default_value = "robots/softq.toml")]
         robot: PathBuf,
         /// Simulated seconds per repeat.
-        #[arg(long, default_value_t = 20.0)]
+        #[arg(long, default_value_t = 20.0, value_parser = real_in(flags::SECONDS))]
         seconds: f64,
         /// Repeats (the median is reported).
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = whole_in(flags::REPEATS))]
         repeats: usize,
         /// Also measure cheaper physics settings (fewer iterations, segments) beside it.
         #[arg(long)]
@@ -181,11 +219,11 @@ pub enum BenchCommand {
         #[arg(long, default_value = "robots/softq.toml")]
         robot: PathBuf,
         /// Timed episodes (100 steps each) per regime and job, after 10 warm-up episodes.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = whole_in(flags::EPISODES))]
         episodes: usize,
         /// Jobs of one thread at once, and threads of one job, in the second and third
         /// measurements (default: the cores).
-        #[arg(long)]
+        #[arg(long, value_parser = whole_in(flags::JOBS))]
         jobs: Option<usize>,
         /// One JSON object on stdout instead of the table.
         #[arg(long)]
@@ -221,6 +259,36 @@ fn load_all(files: &[PathBuf], profile: &str, sets: &[String]) -> Result<Vec<Exp
     Ok(experiments)
 }
 
+/// The experiments `reproduce` runs: those named by `--experiment` (each must exist), or with
+/// `--paper` those that reproduce a paper artifact, or all.
+fn chosen(all: Vec<Experiment>, only: &[String], paper: bool) -> Result<Vec<Experiment>> {
+    for name in only {
+        if !all.iter().any(|e| &e.name == name) {
+            let names: Vec<&str> = all.iter().map(|e| e.name.as_str()).collect();
+            let hint = crate::input::did_you_mean(name, names.iter().copied())
+                .map(|s| format!(" (did you mean `{s}`?)"))
+                .unwrap_or_default();
+            return Err(InputError::bare(format!(
+                "--experiment: no experiment `{name}`{hint}, expected one of {}",
+                names.join(", ")
+            ))
+            .into());
+        }
+    }
+    Ok(all
+        .into_iter()
+        .filter(|e| only.is_empty() || only.contains(&e.name))
+        .filter(|e| !paper || reproduces_the_paper(e))
+        .collect())
+}
+
+/// Whether an experiment reproduces a figure or table of the paper (not a diagnosis or check).
+pub fn reproduces_the_paper(e: &Experiment) -> bool {
+    e.reproduces
+        .iter()
+        .any(|r| r.starts_with("Fig.") || r.starts_with("Table") || r.starts_with('§'))
+}
+
 /// Spec files of the experiments folder, sorted by name.
 pub fn spec_files(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -240,9 +308,40 @@ fn options(exec: &ExecArgs) -> RunOptions {
         ..RunOptions::default()
     };
     if let Some(j) = exec.jobs {
-        opts.jobs = j.max(1);
+        opts.jobs = j; // >= 1: flags::JOBS
     }
     opts
+}
+
+/// Writes REPORT.md and, when the results are the default folder of a standard-profile run
+/// (what `results/` commits) and `README.md` here has the verdict block's markers, that block
+/// (`report::readme`).
+fn write_report_and_readme(cli: &Cli, entries: &[ReportEntry]) -> Result<()> {
+    println!(
+        "wrote {}",
+        report::write_report(entries, &paths(cli))?.display()
+    );
+    let every = spec_files(&cli.experiments)?.len() == entries.len();
+    let readme = Path::new("README.md");
+    if !every {
+        return Ok(());
+    }
+    let standard = entries
+        .iter()
+        .all(|e| e.experiment.profile == Profile::Standard);
+    if cli.results != Path::new("results") || !standard || !readme.is_file() {
+        return Ok(());
+    }
+    let text = std::fs::read_to_string(readme).ctx(|| "reading README.md".to_string())?;
+    let experiments: Vec<Experiment> = entries.iter().map(|e| e.experiment.clone()).collect();
+    let block = report::readme::summary(&experiments, &cli.results)?;
+    if let Some(new) = report::readme::with_block(&text, &block) {
+        if new != text {
+            crate::artifact::write_atomic(readme, new.as_bytes())?;
+            println!("wrote the verdicts in README.md");
+        }
+    }
+    Ok(())
 }
 
 /// Runs the plan of `experiments`, renders each complete experiment, optionally REPORT.md.
@@ -255,19 +354,26 @@ fn run_and_render(
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let _lock = Lock::acquire(&cli.results)?;
-    let summary = runner::run(&plan, &store, &options(exec));
+    let mut opts = options(exec);
+    // Priced before it starts; the progress (and its ETA) weighted by the estimate.
+    let estimate = Estimate::of(&plan, |n| !store.has(n), &mut CostModel::default());
+    for line in estimate.lines(&plan, opts.jobs) {
+        println!("{line}");
+    }
+    opts.weights = Some(estimate.seconds.clone());
+    let start = std::time::Instant::now();
+    let summary = runner::run(&plan, &store, &opts);
     let computed = summary.count(|o| matches!(o, Outcome::Computed { .. }));
     let cached = summary.count(|o| *o == Outcome::Cached);
     println!(
-        "{} stage(s): {computed} computed, {cached} cached",
-        plan.nodes.len()
+        "{} stage(s): {computed} computed, {cached} cached; wall time {:.2} h (estimate {:.2} h)",
+        plan.nodes.len(),
+        start.elapsed().as_secs_f64() / 3600.0,
+        estimate.wall(&plan, opts.jobs) / 3600.0
     );
     let entries = render_all(cli, experiments, &plan, &store, false)?;
     if write_report {
-        println!(
-            "wrote {}",
-            report::write_report(&entries, &paths(cli))?.display()
-        );
+        write_report_and_readme(cli, &entries)?;
     }
     match summary.error {
         Some(e) => Err(e),
@@ -325,18 +431,85 @@ fn render_all(
     Ok(entries)
 }
 
+/// The domain of every number a flag takes, the rule spec keys follow
+/// ([`crate::input::domain`]); `--jobs 0` and `--threads 0` are errors alike.
+pub mod flags {
+    use crate::input::domain::{Domain, MANY};
+
+    pub const THREADS: Domain = Domain::count(4096);
+    pub const JOBS: Domain = Domain::count(4096);
+    pub const HALT_AFTER: Domain = Domain::whole(MANY);
+    pub const CHECKPOINT_EVERY: Domain = Domain::whole_or_zero(MANY, "never");
+    pub const SECONDS: Domain = Domain::POSITIVE;
+    pub const REPEATS: Domain = Domain::count(10_000);
+    pub const EPISODES: Domain = Domain::count(MANY);
+
+    /// Every flag's domain, by name (for the test that walks them).
+    pub const ALL: &[(&str, Domain)] = &[
+        ("--threads", THREADS),
+        ("--jobs", JOBS),
+        ("--halt-after", HALT_AFTER),
+        ("--checkpoint-every", CHECKPOINT_EVERY),
+        ("bench sim --seconds", SECONDS),
+        ("bench sim --repeats", REPEATS),
+        ("bench train --episodes", EPISODES),
+    ];
+}
+
+/// A flag's whole number, checked against `domain` (clap reports the error, exit code 2).
+fn whole_in(domain: Domain) -> impl Fn(&str) -> std::result::Result<usize, String> + Clone {
+    move |text| match text.parse::<i64>() {
+        Ok(v) if domain.admits(v as f64, true) => Ok(v as usize),
+        _ => Err(format!("expected {}, found {text}", domain.describe())),
+    }
+}
+
+/// A duration flag (`30m`, `2h`, `90s`, `45` = seconds) in seconds, > 0.
+fn duration_s(text: &str) -> std::result::Result<f64, String> {
+    let (number, unit) = match text.char_indices().find(|(_, c)| c.is_ascii_alphabetic()) {
+        Some((i, _)) => text.split_at(i),
+        None => (text, "s"),
+    };
+    let scale = match unit {
+        "s" => 1.0,
+        "m" | "min" => 60.0,
+        "h" => 3600.0,
+        _ => {
+            return Err(format!(
+                "expected a duration such as 30m, 2h or 90s, found {text}"
+            ))
+        }
+    };
+    match number.parse::<f64>() {
+        Ok(v) if Domain::POSITIVE.admits(v, false) => Ok(v * scale),
+        _ => Err(format!(
+            "expected a duration > 0 such as 30m, 2h or 90s, found {text}"
+        )),
+    }
+}
+
+/// A flag's real number, checked against `domain`.
+fn real_in(domain: Domain) -> impl Fn(&str) -> std::result::Result<f64, String> + Clone {
+    move |text| match text.parse::<f64>() {
+        Ok(v) if domain.admits(v, false) => Ok(v),
+        _ => Err(format!("expected {}, found {text}", domain.describe())),
+    }
+}
+
 pub fn execute(cli: &Cli) -> Result<()> {
     if let Some(n) = cli.threads {
-        if n == 0 {
-            return Err(InputError::bare("--threads: expected a whole number >= 1").into());
-        }
-        crate::tensor::pool::set_threads(n);
+        crate::tensor::pool::set_threads(n); // >= 1: flags::THREADS
     }
     match &cli.command {
         Command::List => list(cli),
         Command::Check { files, spec } => check(files, spec),
-        Command::Plan { file, spec, emit } => match emit.as_deref() {
-            None => plan(cli, file, spec),
+        Command::Plan {
+            file,
+            spec,
+            emit,
+            jobs,
+        } => match emit.as_deref() {
+            None => plan(cli, file, spec, *jobs),
             Some("slurm") => emit_slurm(cli, file, spec),
             Some(other) => Err(InputError::bare(format!(
                 "--emit: unknown scheduler `{other}`, expected `slurm`"
@@ -366,8 +539,11 @@ pub fn execute(cli: &Cli) -> Result<()> {
             exec,
             check,
             reference,
+            only,
+            paper,
         } => {
-            let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+            let all = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+            let experiments = chosen(all, only, *paper)?;
             run_and_render(cli, experiments, exec, true)?;
             if *check {
                 let reference = Run::parse(reference, &cli.results);
@@ -383,6 +559,22 @@ pub fn execute(cli: &Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Verify {
+            budget,
+            seed,
+            reference,
+            profile,
+            into,
+            exec,
+        } => verify(
+            cli,
+            *budget,
+            *seed,
+            reference,
+            profile,
+            into.as_deref(),
+            exec,
+        ),
         Command::Diff { a, b } => {
             let a = Run::parse(a, &cli.results);
             let b = match b {
@@ -398,11 +590,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
             let store = Store::new(&cli.results);
             let _lock = Lock::acquire(&cli.results)?;
             let entries = render_all(cli, experiments, &plan, &store, true)?;
-            println!(
-                "wrote {}",
-                report::write_report(&entries, &paths(cli))?.display()
-            );
-            Ok(())
+            write_report_and_readme(cli, &entries)
         }
         Command::Bench { what } => bench(what),
         Command::Clean { all } => clean(cli, *all),
@@ -442,7 +630,7 @@ fn check(files: &[PathBuf], spec: &SpecArgs) -> Result<()> {
     Ok(())
 }
 
-fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
+fn plan(cli: &Cli, file: &Path, spec: &SpecArgs, jobs: Option<usize>) -> Result<()> {
     let experiments = load_all(&[file.to_path_buf()], &spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
@@ -502,6 +690,11 @@ fn plan(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     if !fits.is_empty() {
         print_fit_estimate(&fits);
     }
+    let jobs = jobs.unwrap_or_else(|| RunOptions::default().jobs);
+    let estimate = Estimate::of(&plan, |n| !store.has(n), &mut CostModel::default());
+    for line in estimate.lines(&plan, jobs) {
+        println!("{line}");
+    }
     Ok(())
 }
 
@@ -513,21 +706,8 @@ fn print_fit_estimate(fits: &[(&FitStageConfig, &CollectStageConfig)]) {
     let mut costs = CostModel::default();
     let (mut steps, mut seconds) = (0.0, 0.0);
     for (fit, data) in fits {
-        let sequences = fit.sequences.map_or(data.collect.sequences, |n| {
-            (n as usize).min(data.collect.sequences)
-        });
-        let f = &fit.fit;
-        // Whole sequences are held out, as `Samples::split` holds them out.
-        let held_out =
-            ((f.holdout * sequences as f64).round() as usize).min(sequences.saturating_sub(1));
-        let steps_of = |n: usize| (n * data.collect.steps) as f64;
-        let (train, held) = (steps_of(sequences - held_out), steps_of(held_out));
-        let batch = f.batch as f64; // >= 1, checked when the spec loads
-        let (step_ms, forward_ms) = costs.fit_step_ms(fit.arch, f.batch);
-        let epoch_steps = (train / batch).ceil();
-        steps += f.epochs as f64 * epoch_steps;
-        seconds +=
-            f.epochs as f64 * (epoch_steps * step_ms + (held / batch).ceil() * forward_ms) / 1e3;
+        steps += crate::plan::estimate::fit_steps(fit, data);
+        seconds += crate::plan::estimate::fit_seconds(fit, data, &mut costs);
     }
     let hours = seconds / 3600.0;
     let (spread, cores) = spread_over_cores(hours, fits.len());
@@ -544,6 +724,77 @@ fn print_fit_estimate(fits: &[(&FitStageConfig, &CollectStageConfig)]) {
 fn spread_over_cores(hours: f64, stages: usize) -> (f64, usize) {
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     (hours / cores.min(stages).max(1) as f64, cores)
+}
+
+/// `softq verify` (see [`runner::verify`]).
+fn verify(
+    cli: &Cli,
+    budget_s: f64,
+    seed: u64,
+    reference: &str,
+    profile: &str,
+    into: Option<&Path>,
+    exec: &ExecArgs,
+) -> Result<()> {
+    let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+    let plan = Plan::build(&experiments);
+    let reference_run = Run::parse(reference, &cli.results);
+    let digests = report::diff::stage_digests(&reference_run)?;
+    let scratch = match into {
+        Some(d) => d.to_path_buf(),
+        None => std::env::temp_dir().join(format!(
+            "softq-verify-{}-{}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs())
+        )),
+    };
+    if scratch.join("cache").exists() {
+        return Err(InputError::at_path(
+            &scratch,
+            "holds a cache already, expected a fresh folder (verify trusts no cached artifact)",
+        )
+        .into());
+    }
+    std::fs::create_dir_all(&scratch).ctx(|| format!("creating {}", scratch.display()))?;
+    let _lock = Lock::acquire(&scratch)?;
+    let opts = options(exec);
+    let start = std::time::Instant::now();
+    let v = runner::verify::verify(&plan, &digests, budget_s, seed, &scratch, &opts)?;
+    println!(
+        "verify: {} of {} recorded stages sampled (seed {seed}; estimate {:.1} min on {} job(s), budget {:.1} min); {} stage(s) recomputed with their inputs in {:.1} min in {}",
+        v.sampled.len(),
+        v.candidates,
+        v.estimate_s / 60.0 / opts.jobs.max(1) as f64,
+        opts.jobs,
+        budget_s / 60.0,
+        v.recomputed.len(),
+        start.elapsed().as_secs_f64() / 60.0,
+        scratch.display()
+    );
+    let differences = v.differences();
+    if differences.is_empty() {
+        println!(
+            "{} of {} stages recomputed, all identical to {reference}",
+            v.compared(),
+            v.candidates
+        );
+        return Ok(());
+    }
+    for (hash, ours, theirs) in &differences {
+        println!(
+            "  differs: {} ours {} reference {}",
+            &hash[..12],
+            &ours[..12.min(ours.len())],
+            theirs.as_deref().map_or("", |t| &t[..12.min(t.len())])
+        );
+    }
+    Err(Error::Failed(format!(
+        "verify: {} of {} recomputed stage(s) differ from {reference}",
+        differences.len(),
+        v.compared()
+    )))
 }
 
 /// `run --stage HASH`: the one stage, under a lock of its own (a job that finds it locked waits,
@@ -735,12 +986,6 @@ fn bench(what: &BenchCommand) -> Result<()> {
             jobs,
             json,
         } => {
-            if *episodes == 0 || jobs == &Some(0) {
-                return Err(InputError::bare(
-                    "bench train: expected --episodes >= 1 and --jobs >= 1",
-                )
-                .into());
-            }
             let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
             crate::bench::bench_train(robot, *episodes, jobs.unwrap_or(cores), *json)
         }

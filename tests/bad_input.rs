@@ -260,7 +260,9 @@ fn check_validates_every_profile_not_only_the_chosen_one() {
     let text = format!("{GOOD}\n[profile.paper]\n\"stage.gait.periods\" = -2\n");
     let line = fails("bad_paper_profile", &text, "check", &["--profile", "quick"]);
     assert!(
-        line.ends_with("expected a whole number ≥ 1, found -2"),
+        line.ends_with(
+            "stage.gait.periods: expected a whole number from 1 to 1000000000, found -2"
+        ),
         "{line}"
     );
 }
@@ -454,6 +456,43 @@ fn bad_training_specs_are_one_line_with_exit_code_2() {
                 "[grid]\ntarget = { values = [1.0], sets = [\"stage.sac.env.target\", \"stage.nope.env.target\"] }\n\n[stage.sac]",
             ),
         ),
+        // Issue 38: the reward's numbers have domains, checked when the spec loads.
+        (
+            "reward_v_ref_zero",
+            with(
+                "env = { kind = \"point_mass\", target = 1.0 }",
+                "env = { kind = \"softq\", robot = \"robots/softq.toml\", reward = { v_ref = 0 } }",
+            ),
+        ),
+        (
+            "reward_v_ref_negative",
+            with(
+                "env = { kind = \"point_mass\", target = 1.0 }",
+                "env = { kind = \"softq\", robot = \"robots/softq.toml\", reward = { v_ref = -1 } }",
+            ),
+        ),
+        (
+            "reward_eps4_nan",
+            with(
+                "env = { kind = \"point_mass\", target = 1.0 }",
+                "env = { kind = \"softq\", robot = \"robots/softq.toml\", reward = { eps4 = nan } }",
+            ),
+        ),
+        (
+            "reward_ts_set_in_spec",
+            with(
+                "env = { kind = \"point_mass\", target = 1.0 }",
+                "env = { kind = \"softq\", robot = \"robots/softq.toml\", reward = { ts = 0.1 } }",
+            ),
+        ),
+        ("lr_actor_zero", with("batch = 16", "batch = 16, lr_actor = 0")),
+        (
+            "env_robot_missing",
+            with(
+                "env = { kind = \"point_mass\", target = 1.0 }",
+                "env = { kind = \"softq\", robot = \"robots/nope.toml\" }",
+            ),
+        ),
         (
             "restart_alpha_without_from",
             with("sac = { batch = 16 }", "restart_alpha = 1.0\nsac = { batch = 16 }"),
@@ -525,6 +564,11 @@ fn a_full_or_read_only_results_folder_is_a_clear_error() {
     };
     let full = dir.join("full");
     if !mount("size=300k", &full) {
+        // SOFTQ_STRICT=1 (set by .ci/run): CI cannot pass without this check.
+        assert!(
+            std::env::var("SOFTQ_STRICT").as_deref() != Ok("1"),
+            "strict mode: cannot mount a tmpfs here (needs root), the check would be skipped"
+        );
         eprintln!("skipped: cannot mount a tmpfs here (needs root)");
         return;
     }

@@ -282,11 +282,11 @@ fn extreme_specs_are_refused_quickly() {
         .collect();
     let cases: Vec<(&str, Case, &str)> = vec![
         ("grid of 10^9 points", text(base.replacen("[grid]\n", &format!("[grid]\n{named}"), 1)), "expected at most 100000"),
-        ("batch of 2^40", sac("batch = 1099511627776"), "batch <= 1048576"),
-        ("replay of 2^40", sac("replay_capacity = 1099511627776"), "replay_capacity <= 16777216"),
-        ("width of 2^30", sac("widths = { critic_obs = [1073741824, 8], critic_act = 8, critic_head = 4, actor_body = [8, 8], actor_branch = 4 }"), "every width from 1 to 16384"),
-        ("NaN learning rate", sac("lr_critic = nan"), "learning rates > 0"),
-        ("inf gamma", sac("gamma = inf"), "gamma <= 1"),
+        ("batch of 2^40", sac("batch = 1099511627776"), "sac.batch: expected a whole number from 1 to 1048576"),
+        ("replay of 2^40", sac("replay_capacity = 1099511627776"), "sac.replay_capacity: expected a whole number from 1 to 16777216"),
+        ("width of 2^30", sac("widths = { critic_obs = [1073741824, 8], critic_act = 8, critic_head = 4, actor_body = [8, 8], actor_branch = 4 }"), "sac.widths.critic_obs: expected a whole number from 1 to 16384"),
+        ("NaN learning rate", sac("lr_critic = nan"), "sac.lr_critic: expected a finite number > 0, found nan"),
+        ("inf gamma", sac("gamma = inf"), "sac.gamma: expected a number in [0, 1], found inf"),
         ("huge integer", sac("batch = 99999999999999999999999"), ""),
         ("deep nesting", text(format!("a = {}{}\n", "[".repeat(20_000), "]".repeat(20_000))), ""),
         ("huge key", text(format!("{base}\n[profile.standard]\n{} = 1\n", "k".repeat(1 << 20))), ""),

@@ -88,9 +88,10 @@ fn quick_gait_diagnosis_probes_and_ablations() {
     }
     // The quick profile gives the three MBRL batches one batch: one stage serves them.
     assert_eq!(
-        checked, 16,
+        checked, 18,
         "MBRL, post-training ×9, a new agent with its settings, MFRL, post-training and MFRL \
-         with the servo travel cap, and post-training and MFRL with the actor every update"
+         with the servo travel cap, post-training and MFRL with the actor every update, and \
+         MFRL at v_ref 0.3 at two batches"
     );
     // The transfer stage: the simulator's settled start is the collection's s0, so both
     // closed-loop runs and the one-step predictions start from the same state.

@@ -2,6 +2,7 @@
 //! ([`Source`], [`did_you_mean`]), and the validated scalar types specs and robot files are
 //! deserialised into ([`value`]). Imports nothing of softq but [`crate::error`].
 
+pub mod domain;
 mod source;
 pub mod value;
 

@@ -15,6 +15,8 @@
 //! File paths, profile names and grid labels are not in it: a stage is what it computes.
 //! Robot files enter through the values the stage resolved from them.
 
+pub mod estimate;
+
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 

@@ -104,6 +104,27 @@ impl Run {
     }
 }
 
+/// Every stage digest a run's `digests.csv` files record: hash → digest.
+pub fn stage_digests(run: &Run) -> Result<std::collections::BTreeMap<String, String>> {
+    let mut out = std::collections::BTreeMap::new();
+    for file in run.files()?.iter().filter(|f| f.ends_with("/digests.csv")) {
+        let rows = parse_csv(&run.read(file)?);
+        let Some(header) = rows.first() else {
+            continue;
+        };
+        let col = |name: &str| header.iter().position(|h| h == name);
+        let (Some(h), Some(d)) = (col("hash"), col("digest")) else {
+            continue;
+        };
+        for row in rows.iter().skip(1) {
+            if let (Some(hash), Some(digest)) = (row.get(h), row.get(d)) {
+                out.insert(hash.clone(), digest.clone());
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Names of the CSV files directly in `dir` (not hidden temporaries); none if it is absent.
 fn csv_names(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)

@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use super::train::Reward;
 use crate::env::Step;
+use crate::input::domain::{Domain, Key};
 
 /// Settings of eq. 12.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -49,6 +50,42 @@ impl Default for GaitRewardConfig {
             lateral_penalty: false,
         }
     }
+}
+
+impl GaitRewardConfig {
+    /// The domains of its spec keys (under `env.reward.`): v_ref > 0, as ε2 = 1/v_ref (a
+    /// negative v_ref turns the speed term's sign, 0 divides by zero); every ε ≥ 0, the signs
+    /// eq. 12 gives them (each term is added or subtracted as printed) [P] eq. 12.
+    pub const DOMAINS: &'static [Key] = &[
+        Key {
+            path: "v_ref",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "t_f",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "ts",
+            domain: Domain::Derived("T_s is the robot file's control period"),
+        },
+        Key {
+            path: "eps1",
+            domain: Domain::NON_NEGATIVE,
+        },
+        Key {
+            path: "eps3",
+            domain: Domain::NON_NEGATIVE,
+        },
+        Key {
+            path: "eps4",
+            domain: Domain::NON_NEGATIVE,
+        },
+        Key {
+            path: "eps5",
+            domain: Domain::NON_NEGATIVE,
+        },
+    ];
 }
 
 /// Names of eq. 12's terms in the order they are added: ε1·T_s/T_f (staying up), the speed

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use super::replay::{Batch, Replay};
 use crate::error::Result;
+use crate::input::domain::{Domain, Key, MANY};
 use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
 use crate::nn::{flush_tiny, safetensors, zero_grad, Module, Param, TorchLayout};
@@ -64,6 +65,84 @@ pub struct SacConfig {
 }
 
 impl SacConfig {
+    /// The domains of its spec keys (under `sac.`); [`SacConfig::problems`] checks what
+    /// relates two keys.
+    pub const DOMAINS: &'static [Key] = &[
+        Key {
+            path: "gamma",
+            domain: Domain::UNIT,
+        },
+        Key {
+            path: "tau",
+            domain: Domain::real(0.0, true, 1.0, false),
+        },
+        Key {
+            path: "lr_critic",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "lr_actor",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "lr_alpha",
+            domain: Domain::POSITIVE,
+        },
+        // Upper bounds keep absurd sizes from becoming allocation failures at run time.
+        Key {
+            path: "batch",
+            domain: Domain::count(1 << 20),
+        },
+        Key {
+            path: "replay_capacity",
+            domain: Domain::count(1 << 24),
+        },
+        Key {
+            path: "policy_every",
+            domain: Domain::count(MANY),
+        },
+        Key {
+            path: "target_entropy",
+            domain: Domain::FINITE,
+        },
+        Key {
+            path: "initial_alpha",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "l2_critic",
+            domain: Domain::NON_NEGATIVE,
+        },
+        Key {
+            path: "l2_actor",
+            domain: Domain::NON_NEGATIVE,
+        },
+        Key {
+            path: "grad_clip",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "widths.critic_obs[]",
+            domain: Domain::count(1 << 14),
+        },
+        Key {
+            path: "widths.critic_act",
+            domain: Domain::count(1 << 14),
+        },
+        Key {
+            path: "widths.critic_head",
+            domain: Domain::count(1 << 14),
+        },
+        Key {
+            path: "widths.actor_body[]",
+            domain: Domain::count(1 << 14),
+        },
+        Key {
+            path: "widths.actor_branch",
+            domain: Domain::count(1 << 14),
+        },
+    ];
+
     /// What is out of range, as "expected ..." phrases (empty when valid).
     pub fn problems(&self) -> Vec<String> {
         let mut p = Vec::new();
@@ -264,9 +343,30 @@ impl Sac {
         self.opt_critic = fresh.opt_critic;
     }
 
+    /// A new actor, initialised as [`Sac::new`] initialises it from `seed`, with a fresh actor
+    /// optimiser; the critics, their targets and optimiser, the temperature and the streams are
+    /// kept (an ablation of post-training: the inherited critics judge a new policy).
+    pub fn fresh_actor(&mut self, seed: u64) {
+        let fresh = Sac::new(self.obs_dim, self.act_dim, self.config, seed);
+        self.actor = fresh.actor;
+        self.opt_actor = fresh.opt_actor;
+    }
+
+    /// A fresh critic optimiser (Adam's moments and step count zero, as a new agent's); the
+    /// critics and their targets are kept (an ablation of post-training: the optimiser state
+    /// apart from the critics' values).
+    pub fn fresh_critic_optimiser(&mut self) {
+        self.opt_critic = Adam::new(self.opt_critic.config);
+    }
+
     /// Adam steps the critics' optimiser has taken.
     pub fn critic_adam_steps(&self) -> u64 {
         self.opt_critic.steps
+    }
+
+    /// Adam steps the actor's optimiser has taken.
+    pub fn actor_adam_steps(&self) -> u64 {
+        self.opt_actor.steps
     }
 
     /// The rates the optimisers use now: actor, critics, temperature.

@@ -278,6 +278,33 @@ fn post_training_ablations_reset_what_they_name_and_nothing_else() {
     // Its critic optimiser starts over (its moments with it).
     assert!(trained.critic_adam_steps() > 0);
     assert_eq!(fresh.critic_adam_steps(), 0);
+    // Fresh actor: the one a new agent of the same seed starts with, a fresh actor
+    // optimiser; the critics, their targets, their optimiser and α kept.
+    let mut actor = trained.clone();
+    actor.fresh_actor(11);
+    assert_eq!(actor.actor, new.actor);
+    assert_ne!(actor.actor, trained.actor);
+    assert!(trained.actor_adam_steps() > 0);
+    assert_eq!(actor.actor_adam_steps(), 0);
+    assert_eq!(actor.critics, trained.critics);
+    assert_eq!(actor.targets, trained.targets);
+    assert_eq!(actor.critic_adam_steps(), trained.critic_adam_steps());
+    assert_eq!(actor.alpha(), trained.alpha());
+    // Fresh critic optimiser: the networks all kept, only the critics' Adam state new; its
+    // first step then moves the critics as a new agent's first step would (by about lr per
+    // weight), unlike the trained optimiser's.
+    let mut optimiser = trained.clone();
+    optimiser.fresh_critic_optimiser();
+    assert_eq!(optimiser.critics, trained.critics);
+    assert_eq!(optimiser.targets, trained.targets);
+    assert_eq!(optimiser.actor, trained.actor);
+    assert_eq!(optimiser.critic_adam_steps(), 0);
+    assert_eq!(optimiser.actor_adam_steps(), trained.actor_adam_steps());
+    let mut kept = trained.clone();
+    optimiser.update(&replay);
+    kept.update(&replay);
+    assert_eq!(optimiser.critic_adam_steps(), 1);
+    assert_ne!(optimiser.critics, kept.critics);
     // Restarted temperature: α = 1 and a fresh optimiser, whose first step moves ln α by
     // the learning rate (Adam's first step is lr·sign(gradient)).
     let mut restarted = trained.clone();

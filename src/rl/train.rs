@@ -24,6 +24,7 @@ use super::controller::{expert_prefix, observe, rollout, AgentRef, Controller};
 use super::replay::Replay;
 use super::sac::Sac;
 use crate::env::{Env, Step};
+use crate::input::domain::{Domain, Key, MANY};
 use crate::rng::Stream;
 
 /// Turns environment steps into rewards.
@@ -81,6 +82,38 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// The domains of its spec keys (under `schedule.`).
+    pub const DOMAINS: &'static [Key] = &[
+        Key {
+            path: "episodes",
+            domain: Domain::count(10_000_000),
+        },
+        Key {
+            path: "max_steps",
+            domain: Domain::count(1_000_000),
+        },
+        Key {
+            path: "warmup_steps",
+            domain: Domain::whole(MANY),
+        },
+        Key {
+            path: "updates_per_step",
+            domain: Domain::whole_or_zero(1000, "no SAC updates, the agent only acts"),
+        },
+        Key {
+            path: "eval_every",
+            domain: Domain::whole_or_zero(10_000_000, "never evaluate"),
+        },
+        Key {
+            path: "eval_episodes",
+            domain: Domain::count(100_000),
+        },
+        Key {
+            path: "expert_steps",
+            domain: Domain::whole(1_000_000),
+        },
+    ];
+
     /// What is out of range, as "expected ..." phrases (empty when valid).
     pub fn problems(&self) -> Vec<String> {
         let mut p = Vec::new();

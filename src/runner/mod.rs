@@ -4,6 +4,7 @@
 //! scheduler can run single stages.
 
 mod store;
+pub mod verify;
 
 use std::collections::BTreeMap;
 use std::io::IsTerminal;
@@ -32,6 +33,9 @@ pub struct RunOptions {
     /// Long stages save a checkpoint every this many episodes (0: never). Not part of any
     /// hash: a resumed stage ends with the bits of an uninterrupted one.
     pub checkpoint_every: usize,
+    /// Estimated seconds per node of the plan (`plan::estimate`): the progress and its ETA
+    /// count these instead of stages. `None`: every stage counts one.
+    pub weights: Option<Vec<f64>>,
 }
 
 impl Default for RunOptions {
@@ -42,6 +46,7 @@ impl Default for RunOptions {
             halt_after: None,
             checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
             progress: std::io::stderr().is_terminal(),
+            weights: None,
         }
     }
 }
@@ -188,24 +193,56 @@ struct Shared {
 /// How often a running stage's progress is printed without a terminal.
 const STAGE_LINE_EVERY: std::time::Duration = std::time::Duration::from_secs(30);
 
-/// Progress on a terminal (a bar) or as log lines.
+/// Progress on a terminal (a bar) or as log lines, counted in stages or, with weights, in
+/// estimated seconds (so that the ETA of a run whose stages take 10 ms and 10 min means
+/// something).
 struct Progress {
     bar: Option<indicatif::ProgressBar>,
+    /// Milliseconds of estimate per node (1 per node without weights).
+    units: Vec<u64>,
+    total: u64,
+    done: std::sync::atomic::AtomicU64,
 }
 
 impl Progress {
-    fn new(enabled: bool, stages: usize) -> Progress {
+    fn new(enabled: bool, stages: usize, weights: Option<&[f64]>) -> Progress {
+        let units: Vec<u64> = match weights {
+            Some(w) => w
+                .iter()
+                .map(|s| (s * 1e3).round().max(0.0) as u64)
+                .collect(),
+            None => vec![1; stages],
+        };
+        let total = units.iter().sum::<u64>().max(1);
         let bar = enabled.then(|| {
-            let bar = indicatif::ProgressBar::new(stages as u64);
+            let bar = indicatif::ProgressBar::new(total);
+            let template = if weights.is_some() {
+                "{bar:30} {percent} % of the estimate, {elapsed} elapsed, ETA {eta} {msg}"
+            } else {
+                "{bar:30} {pos}/{len} stages, {elapsed} elapsed, ETA {eta} {msg}"
+            };
             bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{bar:30} {pos}/{len} stages, {elapsed} elapsed, ETA {eta} {msg}",
-                )
-                .expect("valid template"),
+                indicatif::ProgressStyle::with_template(template).expect("valid template"),
             );
             bar
         });
-        Progress { bar }
+        Progress {
+            bar,
+            units,
+            total,
+            done: std::sync::atomic::AtomicU64::new(0),
+        }
+    }
+
+    /// Node `i` finished: its share of the whole, in percent of the estimate so far.
+    fn finished(&self, i: usize) -> f64 {
+        use std::sync::atomic::Ordering;
+        let u = self.units.get(i).copied().unwrap_or(0);
+        if let Some(bar) = &self.bar {
+            bar.inc(u);
+        }
+        let done = self.done.fetch_add(u, Ordering::SeqCst) + u;
+        100.0 * done as f64 / self.total as f64
     }
 
     fn log(&self, line: String) {
@@ -255,7 +292,7 @@ pub fn run(plan: &Plan, store: &Store, opts: &RunOptions) -> RunSummary {
         first_error: None,
     });
     let wake = Condvar::new();
-    let progress = Progress::new(opts.progress, n);
+    let progress = Progress::new(opts.progress, n, opts.weights.as_deref());
     std::thread::scope(|scope| {
         for _ in 0..opts.jobs.max(1).min(n.max(1)) {
             scope.spawn(|| {
@@ -314,6 +351,12 @@ fn record(
     let node = &plan.nodes[i];
     s.finished += 1;
     let at = format!("[{}/{}]", s.finished, plan.nodes.len());
+    let share = progress.finished(i);
+    let of_estimate = if opts.weights.is_some() {
+        format!(", {share:.0} % of the estimate done")
+    } else {
+        String::new()
+    };
     let who = format!("{} {} {}", node.kind(), node.short(), node.users[0]);
     match result {
         Ok((manifest, cached)) => {
@@ -327,7 +370,7 @@ fn record(
             } else {
                 s.computed += 1;
                 progress.log(format!(
-                    "{at} computed {who} ({:.2} s)",
+                    "{at} computed {who} ({:.2} s{of_estimate})",
                     manifest.wall_time_s
                 ));
                 Outcome::Computed {
@@ -335,9 +378,6 @@ fn record(
                 }
             };
             s.summary.outcomes.insert(node.hash.clone(), outcome);
-            if let Some(bar) = &progress.bar {
-                bar.inc(1);
-            }
             if !cached && opts.halt_after == Some(s.computed) {
                 eprintln!(
                     "halting after {} computed stage(s) (--halt-after)",

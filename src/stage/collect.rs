@@ -2,17 +2,18 @@
 //! expert, s_t, a_t, s_{t+1}), `sequences` (per sequence: expert flag, length) and `initial`
 //! (the noise-free s0 every surrogate episode starts from).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use toml::Spanned;
 
 use super::{Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{InputError, Result};
+use crate::input::domain::{Domain, Key, Keys, MANY};
 use crate::input::value::Count;
 use crate::input::Source;
-use crate::robot::Robot;
 use crate::sim::{EnvOptions, SoftqEnv};
 use crate::surrogate::data::{collect, collect_range, CollectConfig, Sequence};
 use crate::surrogate::model::{ACTION, STATE};
@@ -38,7 +39,7 @@ pub(super) fn initial_columns() -> Vec<String> {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawCollect {
-    robot: String,
+    robot: Spanned<String>,
     sequences: Count,
     /// Control steps per sequence at most (100 = the paper's 5 s episodes).
     steps: Count,
@@ -63,9 +64,34 @@ impl Stage for CollectStageConfig {
     const KIND: &'static str = "collect";
     const VERSION: u32 = 3;
     type Raw = RawCollect;
+    const DOMAINS: &'static [Keys] = &[(
+        "",
+        &[
+            Key {
+                path: "sequences",
+                domain: Domain::count(MANY),
+            },
+            Key {
+                path: "steps",
+                domain: Domain::count(MANY),
+            },
+            Key {
+                path: "expert_fraction",
+                domain: Domain::UNIT,
+            },
+            Key {
+                path: "hold[]",
+                domain: Domain::count(MANY),
+            },
+            Key {
+                path: "data_seed",
+                domain: Domain::whole(i64::MAX as u64),
+            },
+        ],
+    )];
 
     fn resolve(raw: RawCollect, src: &Source) -> Result<Resolved<Self>, InputError> {
-        let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+        let robot = super::load_robot(src, &raw.robot)?;
         let fraction = raw.expert_fraction.unwrap_or(0.02);
         let [lo, hi] = raw
             .hold

@@ -8,7 +8,7 @@
 //! - `skeleton`: the robot's body outline and legs at a few instants, for pictures.
 
 use std::ops::ControlFlow;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -21,6 +21,7 @@ use crate::artifact::{Frame, Values};
 use crate::env::Env;
 use crate::error::{Error, InputError, Result};
 use crate::gait::EXPERT_PERIOD_S;
+use crate::input::domain::{Domain, Key, Keys};
 use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
 use crate::metrics::Walk;
@@ -33,7 +34,7 @@ use crate::sim::{EnvOptions, Skeleton, SoftqEnv};
 #[serde(deny_unknown_fields)]
 pub struct Raw {
     /// Robot file, relative to the working directory.
-    robot: String,
+    robot: Spanned<String>,
     controller: Option<Spanned<Controller>>,
     /// Simulated time in s (default 5, the paper's evaluation length).
     duration: Option<Positive>,
@@ -81,9 +82,26 @@ impl Stage for EvaluateConfig {
     // 5: the authors' script's COT and stability [S], the terminal power in the trace.
     const VERSION: u32 = 5;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[(
+        "",
+        &[
+            Key {
+                path: "duration",
+                domain: Domain::POSITIVE,
+            },
+            Key {
+                path: "snapshots[]",
+                domain: Domain::NON_NEGATIVE,
+            },
+            Key {
+                path: "expert_steps",
+                domain: Domain::whole(1_000_000),
+            },
+        ],
+    )];
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
-        let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+        let robot = super::load_robot(src, &raw.robot)?;
         let duration_s = raw.duration.map_or(5.0, |d| d.0);
         let snapshots_s = match raw.snapshots {
             Some(s) if s.get_ref().len() > SNAPSHOTS => {

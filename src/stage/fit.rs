@@ -11,6 +11,7 @@ use super::schema::{table, Table, Writes};
 use super::{names, CollectStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{Error, InputError, Result};
+use crate::input::domain::{Domain, Key, Keys, MANY};
 use crate::input::value::Count;
 use crate::input::Source;
 use crate::nn::safetensors;
@@ -57,6 +58,22 @@ impl Stage for FitStageConfig {
     const KIND: &'static str = "fit";
     const VERSION: u32 = 4;
     type Raw = RawFit;
+    const DOMAINS: &'static [Keys] = &[
+        (
+            "",
+            &[
+                Key {
+                    path: "sequences",
+                    domain: Domain::count(MANY),
+                },
+                Key {
+                    path: "arch.window",
+                    domain: Domain::count(100_000),
+                },
+            ],
+        ),
+        ("fit.", FitConfig::DOMAINS),
+    ];
 
     fn resolve(raw: RawFit, src: &Source) -> Result<Resolved<Self>, InputError> {
         let f = &raw.fit;

@@ -2,24 +2,24 @@
 //! (α_b in rad, z_l in mm) and tendon displacements d_A, d_B, d_C of every leg (eq. 2) —
 //! the data of paper Fig. expert.
 
-use std::path::PathBuf;
-
 use serde::{Deserialize, Serialize};
+use toml::Spanned;
 
 use super::{Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{InputError, Result};
 use crate::gait::{expert_trot, Leg, EXPERT_PERIOD_S};
+use crate::input::domain::{Domain, Key, Keys, MANY};
 use crate::input::value::{Count, Positive};
 use crate::input::Source;
 use crate::kinematics::tendon_displacements;
-use crate::robot::{ActionGains, LegGeometry, Robot};
+use crate::robot::{ActionGains, LegGeometry};
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Raw {
     /// Robot file, relative to the working directory.
-    robot: String,
+    robot: Spanned<String>,
     /// Which gait; only the expert trot exists so far.
     #[serde(default)]
     gait: Gait,
@@ -66,9 +66,26 @@ impl Stage for GaitTableConfig {
     const KIND: &'static str = "gait_table";
     const VERSION: u32 = 1;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[(
+        "",
+        &[
+            Key {
+                path: "period",
+                domain: Domain::POSITIVE,
+            },
+            Key {
+                path: "periods",
+                domain: Domain::count(MANY),
+            },
+            Key {
+                path: "ts",
+                domain: Domain::POSITIVE,
+            },
+        ],
+    )];
 
-    fn resolve(raw: Raw, _src: &Source) -> Result<Resolved<Self>, InputError> {
-        let robot = Robot::load(&PathBuf::from(&raw.robot))?;
+    fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
+        let robot = super::load_robot(src, &raw.robot)?;
         Ok(Resolved::alone(GaitTableConfig {
             gait: raw.gait,
             period_s: raw.period.map_or(EXPERT_PERIOD_S, |p| p.0),

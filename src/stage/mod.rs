@@ -24,6 +24,7 @@ pub use train::{collection_s0, EnvConfig};
 pub(crate) use train::{progress_line, StageCheckpoint};
 
 use crate::error::{Error, InputError, Result};
+use crate::input::domain::Keys;
 use crate::input::{did_you_mean, Source};
 
 pub mod schema;
@@ -53,6 +54,45 @@ pub(crate) fn episode_steps(
     }
 }
 
+/// `result` of reading a file the spec names at `at` (a robot file): an error about the file
+/// as a whole (it cannot be read) is placed at the spec's key, one inside the file keeps its
+/// own line and column and says where the spec named it.
+pub(crate) fn named_file<T>(
+    src: &Source,
+    at: Option<std::ops::Range<usize>>,
+    key: &str,
+    result: Result<T, InputError>,
+) -> Result<T, InputError> {
+    result.map_err(|e| match &e.place {
+        Some(crate::error::Place::Path(path)) => {
+            src.error(at, format!("{key}: {}: {}", path.display(), e.message))
+        }
+        // Already at a place in the spec (a choice the spec made about the file).
+        Some(crate::error::Place::File { path, .. }) if *path == src.path => e,
+        _ => {
+            let named = src.error(at, "");
+            let place = named.place.map(|p| p.to_string()).unwrap_or_default();
+            InputError::new(
+                e.place,
+                format!("{} (the file named by `{key}` at {place})", e.message),
+            )
+        }
+    })
+}
+
+/// The robot file a stage's `robot` key names, errors placed as [`named_file`] places them.
+pub(crate) fn load_robot(
+    src: &Source,
+    robot: &Spanned<String>,
+) -> Result<crate::robot::Robot, InputError> {
+    named_file(
+        src,
+        Some(robot.span()),
+        "robot",
+        crate::robot::Robot::load(Path::new(robot.get_ref())),
+    )
+}
+
 /// One stage kind. Implemented by the kind's resolved config, whose JSON is hashed.
 pub trait Stage: Debug + Clone + PartialEq + Serialize + Sized {
     /// The name in specs (`kind = "..."`) and in the cache (`results/cache/<kind>/`).
@@ -63,6 +103,10 @@ pub trait Stage: Debug + Clone + PartialEq + Serialize + Sized {
     const VERSION: u32;
     /// The `[stage.<name>]` table as written, without `kind` (unknown keys are rejected).
     type Raw: DeserializeOwned;
+    /// The domain of every numeric key of the spec table, checked before `Raw` is
+    /// deserialised ([`crate::input::domain`]; `tests/spec_domains.rs` fails on a numeric
+    /// config field no group declares).
+    const DOMAINS: &'static [Keys];
 
     /// Validates the raw table into the config (robot files loaded, defaults filled) and names
     /// its inputs.
@@ -180,8 +224,10 @@ pub trait Registered: Stage {
 /// Deserialises a stage table (without `kind`) into `S::Raw` and resolves it.
 fn parse_as<S: Stage>(
     src: &Source,
+    name: &str,
     table: Spanned<DeValue<'_>>,
 ) -> Result<Resolved<S>, InputError> {
+    crate::input::domain::check(src, name, &table, S::DOMAINS)?;
     let raw = S::Raw::deserialize(toml::de::ValueDeserializer::from(table))
         .map_err(|e| src.toml_error(&e))?;
     S::resolve(raw, src)
@@ -204,6 +250,13 @@ macro_rules! registry {
             $($(#[doc = $doc])* $variant(Box<$config>),)+
         }
 
+        /// Every kind's numeric spec keys ([`Stage::DOMAINS`]), by kind, sorted by kind.
+        pub fn domains() -> Vec<(&'static str, &'static [Keys])> {
+            let mut d = vec![$((<$config as Stage>::KIND, <$config as Stage>::DOMAINS)),+];
+            d.sort_unstable_by_key(|(k, _)| *k);
+            d
+        }
+
         /// Names of the stage kinds as written in specs, sorted.
         pub fn kinds() -> Vec<&'static str> {
             let mut k = vec![$(<$config as Stage>::KIND),+];
@@ -214,11 +267,12 @@ macro_rules! registry {
         fn dispatch(
             kind: &str,
             src: &Source,
+            name: &str,
             table: Spanned<DeValue<'_>>,
         ) -> Option<Result<Parsed, InputError>> {
             $(
                 if kind == <$config as Stage>::KIND {
-                    return Some(parse_as::<$config>(src, table).map(|r| Parsed {
+                    return Some(parse_as::<$config>(src, name, table).map(|r| Parsed {
                         config: StageConfig::$variant(Box::new(r.config)),
                         inputs: r.inputs,
                     }));
@@ -303,7 +357,7 @@ pub fn parse(src: &Source, name: &str, table: Spanned<DeValue<'_>>) -> Result<Pa
     let kind_span = kind.span();
     let kind: String = String::deserialize(toml::de::ValueDeserializer::from(kind))
         .map_err(|e| src.toml_error(&e))?;
-    match dispatch(&kind, src, Spanned::new(span, DeValue::Table(fields))) {
+    match dispatch(&kind, src, name, Spanned::new(span, DeValue::Table(fields))) {
         Some(parsed) => parsed,
         None => {
             let hint = did_you_mean(&kind, kinds())

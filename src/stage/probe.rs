@@ -19,6 +19,7 @@ use super::train::{build, resolve_env, EnvConfig, RawEnv};
 use super::{episode_steps, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{InputError, Result};
+use crate::input::domain::{Domain, Key, Keys};
 use crate::input::Source;
 use crate::rl::controller::{rollout, Controller};
 use crate::rl::reward::GAIT_TERMS;
@@ -68,10 +69,27 @@ impl Stage for ProbeConfig {
     const KIND: &'static str = "probe";
     const VERSION: u32 = 1;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[
+        (
+            "",
+            &[
+                Key {
+                    path: "amplitudes[]",
+                    domain: Domain::FINITE,
+                },
+                Key {
+                    path: "steps",
+                    domain: Domain::count(100_000),
+                },
+            ],
+        ),
+        super::train::ENV_DOMAINS[0],
+        super::train::ENV_DOMAINS[1],
+    ];
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
         let env_span = raw.env.span();
-        let (mut env, inputs) = resolve_env(raw.env)?;
+        let (mut env, inputs) = resolve_env(raw.env, src)?;
         match &mut env {
             EnvConfig::Softq { options, .. } => {
                 if options.action_space != ActionSpace::Trot4 {

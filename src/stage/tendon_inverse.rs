@@ -9,6 +9,7 @@ use super::{GaitTableConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::artifact::Frame;
 use crate::error::{InputError, Result};
 use crate::gait::Leg;
+use crate::input::domain::Keys;
 use crate::input::Source;
 use crate::kinematics::pose_from_tendons;
 
@@ -27,6 +28,7 @@ impl Stage for TendonInverseConfig {
     const KIND: &'static str = "tendon_inverse";
     const VERSION: u32 = 1;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[];
 
     fn resolve(raw: Raw, _src: &Source) -> Result<Resolved<Self>, InputError> {
         Ok(Resolved {

@@ -28,6 +28,7 @@ use super::{CollectStageConfig, FitStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{Error, InputError, Result};
+use crate::input::domain::{Domain, Key, Keys};
 use crate::input::Source;
 use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
@@ -110,6 +111,12 @@ pub struct Raw {
     /// With `from`: new critics and targets (from this stage's seed) and a fresh critic
     /// optimiser; only the actor is inherited (an ablation of post-training).
     fresh_critics: Option<Spanned<bool>>,
+    /// With `from`: a new actor (from this stage's seed) with a fresh actor optimiser,
+    /// trained against the inherited critics (an ablation of post-training).
+    fresh_actor: Option<Spanned<bool>>,
+    /// With `from`: the critics and targets kept, their Adam state started over (an ablation
+    /// of post-training).
+    fresh_critic_optimiser: Option<Spanned<bool>>,
 }
 
 #[derive(Deserialize)]
@@ -146,7 +153,10 @@ pub(crate) enum RawEnv {
 
 /// The environment of a spec's `env` table and the inputs it names (a surrogate's `model` and
 /// `data`).
-pub(crate) fn resolve_env(raw: Spanned<RawEnv>) -> Result<(EnvConfig, Vec<InputRef>), InputError> {
+pub(crate) fn resolve_env(
+    raw: Spanned<RawEnv>,
+    src: &Source,
+) -> Result<(EnvConfig, Vec<InputRef>), InputError> {
     let mut inputs = Vec::new();
     let env_span = raw.span();
     let env = match raw.into_inner() {
@@ -170,7 +180,13 @@ pub(crate) fn resolve_env(raw: Spanned<RawEnv>) -> Result<(EnvConfig, Vec<InputR
             binary_contacts,
             mut reward,
         } => {
-            let robot = Robot::load(&PathBuf::from(&robot))?;
+            // Spans inside an internally tagged enum are lost: point at the env table.
+            let robot = super::named_file(
+                src,
+                Some(env_span.clone()),
+                "env.robot",
+                Robot::load(&PathBuf::from(&robot)),
+            )?;
             let mut options = EnvOptions::training(&robot);
             options.action_space = action_space;
             options.noise = noise;
@@ -185,6 +201,18 @@ pub(crate) fn resolve_env(raw: Spanned<RawEnv>) -> Result<(EnvConfig, Vec<InputR
     };
     Ok((env, inputs))
 }
+
+/// The numeric keys of an `env` table: the point mass's target, eq. 12's settings.
+pub(crate) const ENV_DOMAINS: [Keys; 2] = [
+    (
+        "env.",
+        &[Key {
+            path: "target",
+            domain: Domain::FINITE,
+        }],
+    ),
+    ("env.reward.", GaitRewardConfig::DOMAINS),
+];
 
 fn one() -> f64 {
     1.0
@@ -218,6 +246,12 @@ pub struct TrainStageConfig {
     pub keep_replay: bool,
     pub restart_alpha: Option<f64>,
     pub fresh_critics: bool,
+    /// Left out of the hash text when false (as every stage before them had it), so adding
+    /// them changed no stage hash.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub fresh_actor: bool,
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub fresh_critic_optimiser: bool,
 }
 
 impl Stage for TrainStageConfig {
@@ -225,6 +259,25 @@ impl Stage for TrainStageConfig {
     // 5: the episodes table has each eq. 12 term's sum per episode.
     const VERSION: u32 = 5;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[
+        (
+            "",
+            &[
+                Key {
+                    path: "threshold",
+                    domain: Domain::FINITE,
+                },
+                Key {
+                    path: "restart_alpha",
+                    domain: Domain::POSITIVE,
+                },
+            ],
+        ),
+        ENV_DOMAINS[0],
+        ENV_DOMAINS[1],
+        ("sac.", SacConfig::DOMAINS),
+        ("schedule.", TrainConfig::DOMAINS),
+    ];
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
         let check = |span: std::ops::Range<usize>, problems: Vec<String>| {
@@ -249,7 +302,7 @@ impl Stage for TrainStageConfig {
             }
             None => TrainConfig::default(),
         };
-        let (env, mut inputs) = resolve_env(raw.env)?;
+        let (env, mut inputs) = resolve_env(raw.env, src)?;
         let trot = match &env {
             EnvConfig::Softq { options, .. } => options.action_space == ActionSpace::Trot4,
             EnvConfig::Surrogate { .. } => true,
@@ -267,18 +320,24 @@ impl Stage for TrainStageConfig {
                 return Err(src.error(Some(a.span()), "expected restart_alpha > 0"));
             }
         }
-        let starting = [&raw.keep_replay, &raw.fresh_critics]
-            .into_iter()
-            .flatten()
-            .filter(|b| *b.get_ref())
-            .map(|b| b.span())
-            .chain(raw.restart_alpha.as_ref().map(|a| a.span()))
-            .next();
+        let starting = [
+            &raw.keep_replay,
+            &raw.fresh_critics,
+            &raw.fresh_actor,
+            &raw.fresh_critic_optimiser,
+        ]
+        .into_iter()
+        .flatten()
+        .filter(|b| *b.get_ref())
+        .map(|b| b.span())
+        .chain(raw.restart_alpha.as_ref().map(|a| a.span()))
+        .next();
         if let (None, Some(span)) = (&raw.from, starting) {
             return Err(src.error(
                 Some(span),
-                "keep_replay, restart_alpha and fresh_critics change the agent a stage starts \
-                 from: expected `from = \"<train stage>\"` beside them",
+                "keep_replay, restart_alpha, fresh_critics, fresh_actor and \
+                 fresh_critic_optimiser change the agent a stage starts from: expected \
+                 `from = \"<train stage>\"` beside them",
             ));
         }
         inputs.extend(
@@ -294,6 +353,8 @@ impl Stage for TrainStageConfig {
                 keep_replay: raw.keep_replay.is_some_and(|b| b.into_inner()),
                 restart_alpha: raw.restart_alpha.map(|a| a.into_inner()),
                 fresh_critics: raw.fresh_critics.is_some_and(|b| b.into_inner()),
+                fresh_actor: raw.fresh_actor.is_some_and(|b| b.into_inner()),
+                fresh_critic_optimiser: raw.fresh_critic_optimiser.is_some_and(|b| b.into_inner()),
             },
             inputs,
         })
@@ -532,6 +593,12 @@ fn fresh_agent(
             }
             if config.fresh_critics {
                 agent.fresh_critics(ctx.seed);
+            }
+            if config.fresh_actor {
+                agent.fresh_actor(ctx.seed);
+            }
+            if config.fresh_critic_optimiser {
+                agent.fresh_critic_optimiser();
             }
             let replay = if config.keep_replay {
                 Replay::load(dir)?

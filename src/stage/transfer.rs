@@ -34,6 +34,7 @@ use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{Error, InputError, Result};
 use crate::gait::REST_TROT;
+use crate::input::domain::{Domain, Key, Keys};
 use crate::input::Source;
 use crate::rl::controller::{rollout, Controller};
 use crate::sim::SoftqEnv;
@@ -81,6 +82,13 @@ impl Stage for TransferConfig {
     const KIND: &'static str = "transfer";
     const VERSION: u32 = 1;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[(
+        "",
+        &[Key {
+            path: "steps",
+            domain: Domain::count(100_000),
+        }],
+    )];
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
         let steps = episode_steps(raw.steps, src)?;

@@ -13,7 +13,7 @@
 //!
 //! There is no wall collider: a negative final distance says the robot would have hit it.
 
-use std::path::PathBuf;
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
@@ -24,6 +24,7 @@ use super::{names, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{InputError, Result};
+use crate::input::domain::{Domain, Key, Keys};
 use crate::input::value::{NonNegative, Positive};
 use crate::input::Source;
 use crate::real::kalman::KalmanConfig;
@@ -36,7 +37,7 @@ use crate::sim::{observation, EnvOptions, SoftqEnv};
 #[serde(deny_unknown_fields)]
 pub struct Raw {
     /// Robot file, relative to the working directory.
-    robot: String,
+    robot: Spanned<String>,
     /// With a robot file that has a `base`: "all" (default), "none", or one deviation's name.
     deviations: Option<Spanned<String>>,
     /// What the controller sees: "true_state" (default) or "sensors".
@@ -158,6 +159,43 @@ impl Stage for TraverseConfig {
     const KIND: &'static str = "traverse";
     const VERSION: u32 = 3;
     type Raw = Raw;
+    const DOMAINS: &'static [Keys] = &[(
+        "",
+        &[
+            Key {
+                path: "expert_steps",
+                domain: Domain::whole(1_000_000),
+            },
+            Key {
+                path: "start_distance",
+                domain: Domain::POSITIVE,
+            },
+            Key {
+                path: "stop_distance",
+                domain: Domain::POSITIVE,
+            },
+            Key {
+                path: "max_duration",
+                domain: Domain::POSITIVE,
+            },
+            Key {
+                path: "hold",
+                domain: Domain::NON_NEGATIVE,
+            },
+            Key {
+                path: "kalman.q[]",
+                domain: Domain::NON_NEGATIVE,
+            },
+            Key {
+                path: "kalman.r",
+                domain: Domain::POSITIVE,
+            },
+            Key {
+                path: "kalman.unit_m",
+                domain: Domain::POSITIVE,
+            },
+        ],
+    )];
 
     fn resolve(raw: Raw, src: &Source) -> Result<Resolved<Self>, InputError> {
         let choice = match raw.deviations.as_ref().map(|d| d.get_ref().as_str()) {
@@ -166,9 +204,14 @@ impl Stage for TraverseConfig {
             Some(name) => Deviations::Only(name.to_string()),
         };
         let span = raw.deviations.as_ref().map(|d| d.span());
-        let robot = Robot::load_with(&PathBuf::from(&raw.robot), &choice, &|m| {
-            src.error(span.clone(), m)
-        })?;
+        let robot = super::named_file(
+            src,
+            Some(raw.robot.span()),
+            "robot",
+            Robot::load_with(Path::new(raw.robot.get_ref()), &choice, &|m| {
+                src.error(span.clone(), m)
+            }),
+        )?;
         let sensing_span = raw.sensing.as_ref().map(|s| s.span());
         let sensing = raw
             .sensing

@@ -9,6 +9,7 @@ use super::fit::FitSummary;
 use super::schema::{table, Table, Writes};
 use super::{CollectStageConfig, FitStageConfig, InputRef, Resolved, Stage, StageContext, Tables};
 use crate::error::{InputError, Result};
+use crate::input::domain::{Domain, Key, Keys, MANY};
 use crate::input::value::Count;
 use crate::input::Source;
 use crate::surrogate::metrics::{multi_step, ranges};
@@ -37,6 +38,19 @@ impl Stage for ValidateStageConfig {
     const KIND: &'static str = "validate";
     const VERSION: u32 = 4;
     type Raw = RawValidate;
+    const DOMAINS: &'static [Keys] = &[(
+        "",
+        &[
+            Key {
+                path: "horizons[]",
+                domain: Domain::count(MANY),
+            },
+            Key {
+                path: "stride",
+                domain: Domain::count(MANY),
+            },
+        ],
+    )];
 
     fn resolve(raw: RawValidate, src: &Source) -> Result<Resolved<Self>, InputError> {
         if raw.horizons.is_empty() {

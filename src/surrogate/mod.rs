@@ -13,6 +13,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
+use crate::input::domain::{Domain, Key};
 use crate::nn::adam::{Adam, AdamConfig};
 use crate::nn::{mse, safetensors, zero_grad, Mode, Module, Param};
 use crate::rng::{streams, Stream};
@@ -51,6 +52,28 @@ impl Scaling {
     fn is_z_score(&self) -> bool {
         *self == Scaling::ZScore
     }
+}
+
+impl FitConfig {
+    /// The domains of its spec keys (under `fit.`).
+    pub const DOMAINS: &'static [Key] = &[
+        Key {
+            path: "epochs",
+            domain: Domain::count(1_000_000),
+        },
+        Key {
+            path: "batch",
+            domain: Domain::count(1 << 20),
+        },
+        Key {
+            path: "lr",
+            domain: Domain::POSITIVE,
+        },
+        Key {
+            path: "holdout",
+            domain: Domain::real(0.0, false, 1.0, true),
+        },
+    ];
 }
 
 impl Default for FitConfig {
