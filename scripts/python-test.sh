@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The Gymnasium binding (python/softq-gym): builds its wheel with maturin, installs it in a
-# fresh virtual environment with Gymnasium and NumPy from PyPI, and runs its tests against the
-# Rust `evaluate` stage's quick expert trace. Usage: scripts/python-test.sh path/to/softq
-# Prints why and passes when this machine cannot (no python3 with venv, no access to PyPI);
-# once the packages are installed, any failure fails.
+# fresh virtual environment with Gymnasium and NumPy from PyPI, and runs its tests — from a
+# folder outside the repository, on the installed wheel alone — against the Rust `evaluate`
+# stage's quick expert trace. Usage: scripts/python-test.sh path/to/softq
+# Prints why and passes when this machine cannot (no python3 with venv, no access to PyPI),
+# fails instead under SOFTQ_STRICT=1; once the packages are installed, any failure fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 softq="$1"
@@ -17,7 +18,7 @@ skip() {
 command -v python3 >/dev/null || skip "no python3"
 python3 -m venv "$work/venv" >/dev/null 2>&1 || skip "python3 cannot make a virtual environment"
 py="$work/venv/bin/python"
-"$py" -m pip install --quiet --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1.0" "numpy>=1.24" \
+"$py" -m pip install --quiet --disable-pip-version-check "maturin>=1.5,<2" "gymnasium>=1.1" "numpy>=1.24" \
     || skip "cannot install maturin, gymnasium and numpy from PyPI"
 echo "python binding: building the wheel"
 (cd python/softq-gym && "$work/venv/bin/maturin" build --release --locked --interpreter "$py" -o "$work/wheels")
@@ -33,5 +34,12 @@ data="$work/results/cache/collect/$(sed -n 's/^from = "\([0-9a-f]*\)"/\1/p' "$fi
 # A quick trained agent, for the check of examples/load_agent.py's tensor names (no torch).
 "$softq" --results "$work/results" --figures "$work/figures" run experiments/sac_point_mass.toml --profile quick >/dev/null
 agent="$(ls -d "$work"/results/cache/train/*/ | head -n 1)"
-SOFTQ_ROBOT="$PWD/robots/softq.toml" SOFTQ_EXPERT_TRACE="$trace" SOFTQ_FIT="$fit" SOFTQ_FIT_DATA="$data" \
-    SOFTQ_AGENT="$agent" "$py" -m unittest discover -s python/softq-gym/tests -v
+# The tests and the example they read, copied out: they run where no checkout is, with the
+# robot packaged in the wheel (SOFTQ_REPO_ROBOT only to compare the two).
+mkdir -p "$work/outside/examples"
+cp python/softq-gym/tests/*.py "$work/outside/"
+cp python/softq-gym/examples/*.py "$work/outside/examples/"
+repo="$PWD"
+(cd "$work/outside" && env -u SOFTQ_ROBOT SOFTQ_REPO_ROBOT="$repo/robots/softq.toml" \
+    SOFTQ_EXPERT_TRACE="$trace" SOFTQ_FIT="$fit" SOFTQ_FIT_DATA="$data" SOFTQ_AGENT="$agent" \
+    SOFTQ_EXAMPLES="$work/outside/examples" "$py" -m unittest discover -s . -v)

@@ -607,7 +607,24 @@ impl Robot {
         choice: &Deviations,
         unknown: &dyn Fn(String) -> InputError,
     ) -> Result<Robot, InputError> {
-        let src = Source::read(path)?;
+        Robot::from_source(Source::read(path)?, choice, unknown)
+    }
+
+    /// A robot file's `text`, named `path` in errors (e.g. a file compiled into a program:
+    /// the Python package carries `robots/softq.toml` so). A `robot.base` is read relative
+    /// to `path`.
+    pub fn load_text(path: &Path, text: String) -> Result<Robot, InputError> {
+        Robot::from_source(Source::from_text(path, text), &Deviations::All, &|m| {
+            InputError::at_path(path, m)
+        })
+    }
+
+    fn from_source(
+        src: Source,
+        choice: &Deviations,
+        unknown: &dyn Fn(String) -> InputError,
+    ) -> Result<Robot, InputError> {
+        let path = &src.path.clone();
         let table: toml::Table = toml::from_str(src.file_text()).map_err(|e| src.toml_error(&e))?;
         let has_base = table
             .get("robot")

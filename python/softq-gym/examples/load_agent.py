@@ -17,7 +17,10 @@ in another order than softq, so they agree to float32 rounding, not bit for bit.
 import argparse
 import csv
 import os
-import tomllib
+try:
+    import tomllib  # Python >= 3.11
+except ImportError:  # pragma: no cover - Python 3.9 and 3.10
+    import tomli as tomllib
 
 import numpy as np
 import torch

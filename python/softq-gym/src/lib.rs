@@ -6,7 +6,7 @@
 //! and `evaluate` stage step them: the same seed and actions give the same bits. The Python
 //! side (`softq_gym/__init__.py`) adds the Gymnasium spaces, truncation and seeding.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -44,8 +44,24 @@ impl Backend {
     }
 }
 
-/// The simulator, eq. 12 and the training observation, one episode at a time.
-#[pyclass(unsendable)]
+/// `robots/softq.toml` of the softq source this package was built from, compiled in, so that
+/// an installed wheel needs no checkout.
+const PACKAGED_ROBOT: &str = include_str!("../../../robots/softq.toml");
+/// The name errors about the packaged robot give it.
+const PACKAGED_ROBOT_NAME: &str = "softq_gym:robots/softq.toml";
+
+/// The robot file at `path`, or the packaged one.
+fn load_robot(path: Option<PathBuf>) -> PyResult<Robot> {
+    match path {
+        Some(p) => Robot::load(&p),
+        None => Robot::load_text(Path::new(PACKAGED_ROBOT_NAME), PACKAGED_ROBOT.to_string()),
+    }
+    .map_err(|e| bad("robot", e))
+}
+
+/// The simulator, eq. 12 and the training observation, one episode at a time. `Send`, so that
+/// a step runs with the GIL released and a vector of cores steps on several threads.
+#[pyclass]
 struct SoftqCore {
     env: Backend,
     reward: GaitReward,
@@ -70,7 +86,7 @@ fn bad(option: &str, message: impl std::fmt::Display) -> PyErr {
 impl SoftqCore {
     #[new]
     #[pyo3(signature = (
-        robot,
+        robot = None,
         action_space = "trot4",
         noise = true,
         binary_contacts = false,
@@ -83,7 +99,7 @@ impl SoftqCore {
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
-        robot: PathBuf,
+        robot: Option<PathBuf>,
         action_space: &str,
         noise: bool,
         binary_contacts: bool,
@@ -94,7 +110,7 @@ impl SoftqCore {
         lateral_penalty: bool,
         gains: &str,
     ) -> PyResult<SoftqCore> {
-        let robot = Robot::load(&robot).map_err(|e| bad("robot", e))?;
+        let robot = load_robot(robot)?;
         let action_space = match action_space {
             "trot4" => ActionSpace::Trot4,
             "motors12" => ActionSpace::Motors12,
@@ -142,19 +158,19 @@ impl SoftqCore {
     /// was fitted on (a `collect` stage's folder), with the robot file that collection ran
     /// (its T_s and noise variances), as the MBRL `train` stage builds it.
     #[staticmethod]
-    #[pyo3(signature = (model, data, robot, noise = true, append_last_action = true, v_ref = 0.2, eps4 = 10.0, lateral_penalty = false))]
+    #[pyo3(signature = (model, data, robot = None, noise = true, append_last_action = true, v_ref = 0.2, eps4 = 10.0, lateral_penalty = false))]
     #[allow(clippy::too_many_arguments)]
     fn surrogate(
         model: PathBuf,
         data: PathBuf,
-        robot: PathBuf,
+        robot: Option<PathBuf>,
         noise: bool,
         append_last_action: bool,
         v_ref: f64,
         eps4: f64,
         lateral_penalty: bool,
     ) -> PyResult<SoftqCore> {
-        let robot = Robot::load(&robot).map_err(|e| bad("robot", e))?;
+        let robot = load_robot(robot)?;
         let reward = reward(&robot, v_ref, eps4, lateral_penalty)?;
         let surrogate = Surrogate::load(&model).map_err(|e| bad("model", e))?;
         let s0 = softq::stage::collection_s0(&data).map_err(|e| bad("data", e))?;
@@ -191,8 +207,10 @@ impl SoftqCore {
     }
 
     /// Starts an episode from the settled initial state; `seed` seeds the observation noise.
-    fn reset(&mut self, seed: u64) -> Vec<f64> {
-        let obs = self.env.env().reset(seed);
+    /// The simulator settles with the GIL released.
+    fn reset(&mut self, py: Python<'_>, seed: u64) -> Vec<f64> {
+        let env = &mut self.env;
+        let obs = py.allow_threads(|| env.env().reset(seed));
         self.reward.reset();
         self.last = self.env.env_ref().rest_action();
         self.k = 0;
@@ -203,6 +221,12 @@ impl SoftqCore {
 
     /// One step: (observation, reward, terminated, info). During the expert prefix the expert
     /// trot's action is applied instead of `action` (info["expert"] says so).
+    ///
+    /// The action rule: an action outside [0, 1] is clipped to the box before anything sees
+    /// it, so the robot, the reward's jerk term, the observation's previous action and
+    /// `info["action"]` all see what was executed (softq's agents act inside the box by
+    /// construction; a Python agent that overshoots gets the box's edge, as the servos would).
+    /// A non-finite action is an error. The simulator steps with the GIL released.
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -224,8 +248,10 @@ impl SoftqCore {
         let t = self.k as f64 * self.env.env_ref().ts();
         let prefix = expert_prefix(self.k, self.expert_steps, t);
         let expert = prefix.is_some();
-        let applied = prefix.unwrap_or(action);
-        let step = self.env.env().step(&applied);
+        let applied: Vec<f64> =
+            prefix.unwrap_or_else(|| action.iter().map(|a| a.clamp(0.0, 1.0)).collect());
+        let env = &mut self.env;
+        let step = py.allow_threads(|| env.env().step(&applied));
         let r = self.reward.reward(&step, &applied);
         self.k += 1;
         self.record(Some(&step));
@@ -344,5 +370,7 @@ fn _softq(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<SoftqCore>()?;
     m.add_function(wrap_pyfunction!(expert_action, m)?)?;
     m.add("GAIT_TERMS", GAIT_TERMS.to_vec())?;
+    m.add("PACKAGED_ROBOT", PACKAGED_ROBOT)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

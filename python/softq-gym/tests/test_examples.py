@@ -12,10 +12,16 @@ import ast
 import json
 import os
 import struct
-import tomllib
+try:
+    import tomllib  # Python >= 3.11
+except ImportError:  # pragma: no cover - Python 3.9 and 3.10
+    import tomli as tomllib
 import unittest
 
-EXAMPLE = os.path.join(os.path.dirname(__file__), "..", "examples", "load_agent.py")
+EXAMPLE = os.path.join(
+    os.environ.get("SOFTQ_EXAMPLES") or os.path.join(os.path.dirname(__file__), "..", "examples"),
+    "load_agent.py",
+)
 
 
 def header_shapes(path):

@@ -5,10 +5,18 @@
   stage (`softq run experiments/expert_walk.toml --profile quick`, whose trace is passed in
   SOFTQ_EXPERT_TRACE);
 - a seeded random-action rollout repeats bit for bit, and another seed gives other noise;
-- bad options raise a ValueError naming the option.
+- bad options raise a ValueError naming the option;
+- the registered ids (``softq_gym/SoftQ-v0``, ``softq_gym/SoftQSurrogate-v0``) carry the
+  paper's 100-step limit, truncate through ``TimeLimit`` alone and take every option;
+- the packaged robot loads from any folder (scripts/python-test.sh runs these tests from a
+  folder outside the repository, on the installed wheel);
+- the action rule: an action outside the box is clipped before the robot, the reward and the
+  observation see it;
+- the vector environment gives each environment the bits it gives alone, threads or not, and
+  autoresets as Gymnasium 1.x's NEXT_STEP mode says.
 
-Run: python -m unittest discover -s python/softq-gym/tests (SOFTQ_ROBOT and SOFTQ_EXPERT_TRACE
-set as .ci/run sets them).
+Run: python -m unittest discover -s python/softq-gym/tests (SOFTQ_EXPERT_TRACE, SOFTQ_FIT,
+SOFTQ_FIT_DATA and SOFTQ_AGENT set as scripts/python-test.sh sets them).
 """
 
 import csv
@@ -16,10 +24,18 @@ import os
 import unittest
 import warnings
 
+import gymnasium
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 import softq_gym
+
+
+def unbounded_only():
+    """Inside ``warnings.catch_warnings()``: every warning is an error but the checker's one
+    about an unbounded Box observation space."""
+    warnings.simplefilter("error")
+    warnings.filterwarnings("ignore", message=r".*Box observation space (minimum|maximum) value is -?infinity")
 
 
 def rollout(env, seed, actions):
@@ -36,10 +52,101 @@ def rollout(env, seed, actions):
 class SoftQTest(unittest.TestCase):
     def test_the_environment_checker_passes(self):
         with warnings.catch_warnings():
-            # The observation is unbounded (velocities, forces): the checker warns about it.
-            warnings.simplefilter("ignore", UserWarning)
+            # Only the checker's warning that the observation is unbounded (noisy velocities
+            # and forces are) is silenced; any other warning fails.
+            unbounded_only()
             check_env(softq_gym.SoftQ(), skip_render_check=True)
             check_env(softq_gym.SoftQ(action_space="motors12"), skip_render_check=True)
+
+    def test_the_registered_ids_carry_the_limit_and_every_option(self):
+        env = gymnasium.make("softq_gym/SoftQ-v0", v_ref=0.3, noise=False)
+        self.assertEqual(env.spec.max_episode_steps, 100)
+        self.assertEqual(env.unwrapped._core.ts, 0.05)
+        self.assertEqual(env.metadata["render_fps"], 20)
+        env.reset(seed=0)
+        steps, truncated = 0, False
+        while not truncated:
+            _, _, terminated, truncated, info = env.step(softq_gym.expert_action(steps * 0.05))
+            steps += 1
+            self.assertFalse(terminated)
+        self.assertEqual(steps, 100)
+        self.assertAlmostEqual(info["metrics"]["speed_m_s"], 0.091, places=3)
+        # The limit is TimeLimit's alone: a longer one is honoured, not lost to an inner cap.
+        env = gymnasium.make("softq_gym/SoftQ-v0", max_episode_steps=150, noise=False)
+        self.assertEqual(env.spec.max_episode_steps, 150)
+        env.reset(seed=0)
+        steps, truncated = 0, False
+        while not truncated:
+            _, _, _, truncated, _ = env.step(softq_gym.expert_action(steps * 0.05))
+            steps += 1
+        self.assertEqual(steps, 150)
+        with warnings.catch_warnings():
+            unbounded_only()
+            check_env(gymnasium.make("softq_gym/SoftQ-v0").unwrapped, skip_render_check=True)
+
+    def test_the_packaged_robot_is_the_repository_robot(self):
+        # The tests run from a folder outside the repository: no robots/softq.toml here.
+        self.assertFalse(os.path.exists("robots/softq.toml"))
+        self.assertIn("[servo]", softq_gym.PACKAGED_ROBOT)
+        self.assertIsNone(softq_gym.default_robot())
+        rng = np.random.default_rng(5)
+        actions = rng.uniform(0.0, 1.0, size=(10, 4))
+        a = rollout(softq_gym.SoftQ(max_steps=10), 3, actions)
+        repo_robot = os.environ.get("SOFTQ_REPO_ROBOT")
+        if repo_robot:
+            b = rollout(softq_gym.SoftQ(robot=repo_robot, max_steps=10), 3, actions)
+            self.assertEqual(a, b, "the packaged robot steps as the repository's file")
+
+    def test_an_action_outside_the_box_is_clipped_before_anything_sees_it(self):
+        rng = np.random.default_rng(9)
+        raw = rng.uniform(-0.5, 1.5, size=(12, 4))
+        clipped = np.clip(raw, 0.0, 1.0)
+        env = softq_gym.SoftQ(max_steps=12)
+        a = rollout(env, 4, raw)
+        b = rollout(softq_gym.SoftQ(max_steps=12), 4, clipped)
+        self.assertEqual(a, b, "reward, observation and robot see the clipped action")
+        env.reset(seed=0)
+        _, _, _, _, info = env.step(np.array([2.0, -1.0, 0.5, 1.0]))
+        self.assertEqual(info["action"], [1.0, 0.0, 0.5, 1.0])
+        with self.assertRaises(ValueError):
+            env.step(np.array([np.nan, 0.0, 0.0, 0.0]))
+
+    def test_the_vector_env_is_each_env_alone_bit_for_bit(self):
+        n, steps = 3, 25
+        rng = np.random.default_rng(2)
+        actions = rng.uniform(0.0, 1.0, size=(steps, n, 4))
+        singles = []
+        for i in range(n):
+            env = softq_gym.SoftQ(max_steps=10)
+            obs, _ = env.reset(seed=40 + i)
+            out = [obs.tobytes()]
+            ended = False
+            for t in range(steps):
+                if ended:
+                    obs, _ = env.reset()
+                    out.append((obs.tobytes(), 0.0, False, False))
+                    ended = False
+                    continue
+                obs, r, term, trunc, _ = env.step(actions[t, i])
+                out.append((obs.tobytes(), r, term, trunc))
+                ended = term or trunc
+            singles.append(out)
+        for threads in (1, 2):
+            vec = softq_gym.SoftQVector(num_envs=n, threads=threads, max_steps=10)
+            obs, _ = vec.reset(seed=40)
+            got = [[obs[i].tobytes()] for i in range(n)]
+            for t in range(steps):
+                obs, r, term, trunc, _ = vec.step(actions[t])
+                for i in range(n):
+                    got[i].append((obs[i].tobytes(), float(r[i]), bool(term[i]), bool(trunc[i])))
+            vec.close()
+            # Episodes after an autoreset draw their seed from each env's generator, which the
+            # vector seeds as reset(seed=40 + i) seeds it: the same bits throughout.
+            self.assertEqual(got, singles, f"threads={threads}")
+        vec = gymnasium.make_vec("softq_gym/SoftQ-v0", num_envs=2, vectorization_mode="vector_entry_point")
+        obs, _ = vec.reset(seed=0)
+        self.assertEqual(obs.shape, (2, 14))
+        vec.close()
 
     def test_the_expert_trot_walks_the_evaluate_stage_trace_bit_for_bit(self):
         path = os.environ.get("SOFTQ_EXPERT_TRACE")
@@ -138,7 +245,7 @@ class SoftQSurrogateTest(unittest.TestCase):
         self.assertEqual([v.hex() for v in obs[:10]], [v.hex() for v in s0])
         self.assertEqual(list(obs[10:]), [0.5, 0.0, 0.5, 0.0])
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
+            unbounded_only()
             check_env(softq_gym.SoftQSurrogate(self.model, self.data), skip_render_check=True)
 
     def test_a_seeded_rollout_repeats(self):
@@ -147,6 +254,17 @@ class SoftQSurrogateTest(unittest.TestCase):
         a = rollout(softq_gym.SoftQSurrogate(self.model, self.data, max_steps=30), 5, actions)
         b = rollout(softq_gym.SoftQSurrogate(self.model, self.data, max_steps=30), 5, actions)
         self.assertEqual(a, b)
+
+    def test_it_is_registered_with_the_limit(self):
+        env = gymnasium.make("softq_gym/SoftQSurrogate-v0", model=self.model, data=self.data)
+        self.assertEqual(env.spec.max_episode_steps, 100)
+        env.reset(seed=0)
+        steps, done = 0, False
+        while not done:
+            _, _, terminated, truncated, _ = env.step(np.full(4, 0.5))
+            steps += 1
+            done = terminated or truncated
+        self.assertLessEqual(steps, 100)
 
     def test_a_missing_model_names_the_option(self):
         with self.assertRaises(ValueError) as e:
