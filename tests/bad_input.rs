@@ -214,6 +214,63 @@ fn a_locked_results_folder_is_refused() {
     expert_run(&dir);
 }
 
+/// A cached artifact that lacks a column its kind declares now (a code change that added the
+/// column without bumping the kind's VERSION) is an input error naming the stage, the file and
+/// the column: exit code 2, nothing rendered, nothing changed (issue 36).
+#[test]
+fn a_reused_artifact_lacking_a_declared_column_is_refused() {
+    let dir = scratch("stale_artifact");
+    expert_run(&dir);
+    let cache = dir.join("results/cache/gait_table");
+    let stage = std::fs::read_dir(&cache)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    // The artifact as an older code would have written it: the table without its first
+    // column, the manifest consistent with it (so only the declaration can tell).
+    let pq = stage.join("table.parquet");
+    let mut frame = softq::artifact::Frame::read_parquet(&pq).unwrap();
+    let (dropped, _) = frame.columns.remove(0);
+    frame.write(&stage, "table").unwrap();
+    let manifest_path = stage.join("manifest.toml");
+    let mut manifest: softq::artifact::Manifest =
+        toml::from_str(&std::fs::read_to_string(&manifest_path).unwrap()).unwrap();
+    for name in ["table.parquet", "table.csv"] {
+        let sha = softq::artifact::file_sha256(&stage.join(name)).unwrap();
+        manifest.files.insert(name.to_string(), sha);
+    }
+    manifest.digest = softq::artifact::combined_digest(&manifest.files);
+    std::fs::write(&manifest_path, toml::to_string(&manifest).unwrap()).unwrap();
+    let before = (
+        snapshot_tree(&dir.join("results")),
+        snapshot_tree(&dir.join("figures")),
+    );
+    let out = softq(
+        &dir,
+        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("error: "))
+        .expect("an error line");
+    assert!(
+        line.contains("table.parquet")
+            && line.contains("stage gait_table ")
+            && line.contains(&format!("lacks the declared column `{dropped}`"))
+            && line.contains("bump `VERSION` of kind gait_table"),
+        "{line}"
+    );
+    let after = (
+        snapshot_tree(&dir.join("results")),
+        snapshot_tree(&dir.join("figures")),
+    );
+    assert!(before == after, "results changed after a refused run");
+}
+
 #[test]
 fn an_edited_or_truncated_artifact_is_refused_and_nothing_changes() {
     let dir = scratch("corrupt");

@@ -104,26 +104,71 @@ pub fn fault_points_passed() -> usize {
     FAULT_POINTS.load(std::sync::atomic::Ordering::SeqCst)
 }
 
-/// Writes a file atomically: into `<path>.tmp`, then renamed over `path`.
+/// Writes a file atomically and durably: see [`write_atomic_with`].
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    if let Some(parent) = path.parent() {
+    write_atomic_with(path, |tmp| {
+        use std::io::Write as _;
+        let mut file = File::create(tmp).ctx(|| format!("creating {}", tmp.display()))?;
+        file.write_all(bytes)
+            .ctx(|| format!("writing {}", tmp.display()))
+    })
+}
+
+/// The one way softq writes a file: `write` fills a temporary file in the same folder
+/// (`<stem>.tmp.<ext>`, so writers that pick a format by extension still can), its data is
+/// flushed to the disk (`sync_all`), it is renamed over `path`, and the folder is synced so
+/// the rename itself survives a power loss. A failed write leaves nothing behind.
+pub fn write_atomic_with(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let parent = path.parent().filter(|p| !p.as_os_str().is_empty());
+    if let Some(parent) = parent {
         fs::create_dir_all(parent).ctx(|| format!("creating {}", parent.display()))?;
     }
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension()
-            .map(|e| e.to_string_lossy().to_string())
-            .unwrap_or_default()
-    ));
-    if let Err(e) = fs::write(&tmp, bytes) {
+    let tmp = temporary(path);
+    let written = write(&tmp).and_then(|()| sync_file(&tmp));
+    if let Err(e) = written {
         let _ = fs::remove_file(&tmp);
-        return Err(crate::error::Error::io(
-            format!("writing {}", tmp.display()),
-            e,
-        ));
+        return Err(e);
     }
     fault_point();
-    fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
+    fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))?;
+    sync_dir(parent.unwrap_or(Path::new(".")))
+}
+
+/// The temporary file [`write_atomic_with`] writes before the rename.
+fn temporary(path: &Path) -> std::path::PathBuf {
+    match path.extension() {
+        Some(ext) => path.with_extension(format!("tmp.{}", ext.to_string_lossy())),
+        None => path.with_extension("tmp"),
+    }
+}
+
+/// Flushes a file's data and metadata to the disk.
+pub fn sync_file(path: &Path) -> Result<()> {
+    File::open(path)
+        .and_then(|f| f.sync_all())
+        .ctx(|| format!("syncing {}", path.display()))
+}
+
+/// Flushes a folder's entries (a rename into it, a file created in it) to the disk.
+pub fn sync_dir(dir: &Path) -> Result<()> {
+    File::open(dir)
+        .and_then(|f| f.sync_all())
+        .ctx(|| format!("syncing {}", dir.display()))
+}
+
+/// Syncs every file under `dir`, then every folder, deepest first (before `dir` is renamed
+/// into place: its contents are on the disk when its name is).
+pub fn sync_tree(dir: &Path) -> Result<()> {
+    let entries = fs::read_dir(dir).ctx(|| format!("reading {}", dir.display()))?;
+    for entry in entries {
+        let path = entry.ctx(|| format!("reading {}", dir.display()))?.path();
+        if path.is_dir() {
+            sync_tree(&path)?;
+        } else {
+            sync_file(&path)?;
+        }
+    }
+    sync_dir(dir)
 }
 
 /// The TOML file `path` as a `T`; an error naming the file when it cannot be read, or says
@@ -220,14 +265,16 @@ pub mod checkpoint {
         Ok(new)
     }
 
-    /// Makes the staged save the checkpoint.
+    /// Makes the staged save the checkpoint (its files on the disk before its name is).
     pub fn finish(dir: &Path) -> Result<()> {
         let new = staging(dir);
+        super::sync_tree(&new)?;
         if dir.exists() {
             fs::remove_dir_all(dir).ctx(|| format!("removing {}", dir.display()))?;
         }
         super::fault_point();
-        fs::rename(&new, dir).ctx(|| format!("renaming {}", new.display()))
+        fs::rename(&new, dir).ctx(|| format!("renaming {}", new.display()))?;
+        super::sync_dir(dir.parent().unwrap_or(Path::new(".")))
     }
 
     /// The newest complete save: `dir`, or the staged one when a kill fell between

@@ -366,6 +366,10 @@ fn run_and_render(
     opts.weights = Some(estimate.seconds.clone());
     let start = std::time::Instant::now();
     let summary = runner::run(&plan, &store, &opts);
+    // Bad input (a corrupt or stale cached artifact): exit code 2 and nothing rendered.
+    if matches!(summary.error, Some(Error::Input(_))) {
+        return Err(summary.error.expect("an input error"));
+    }
     let computed = summary.count(|o| matches!(o, Outcome::Computed { .. }));
     let cached = summary.count(|o| *o == Outcome::Cached);
     println!(

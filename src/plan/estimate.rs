@@ -4,8 +4,8 @@
 //!
 //! The prices are one-core upper bounds: no episode or sequence ends early, a stage that runs
 //! alone gets every core for its products but is priced on one, surrogate steps (microseconds)
-//! are not counted. The kinds that take milliseconds (`gait_table`, `tendon_inverse`,
-//! `validate`) are priced at 0.
+//! are not counted. The kinds that take milliseconds (`gait_table`, `tendon_inverse`) are
+//! priced at 0.
 
 use std::collections::BTreeMap;
 
@@ -14,8 +14,17 @@ use crate::bench::CostModel;
 use crate::robot::Robot;
 use crate::stage::{
     CollectStageConfig, EnvConfig, EvaluateConfig, FitStageConfig, ProbeConfig, Registered,
-    TrainStageConfig, TransferConfig, TraverseConfig,
+    TrainStageConfig, TransferConfig, TraverseConfig, ValidateStageConfig,
 };
+
+/// The input `role` of `node`, as kind `S`.
+fn input<'p, S: Registered>(node: &Node, plan: &'p Plan, role: &str) -> Option<&'p S> {
+    node.inputs
+        .iter()
+        .find(|(r, _)| r == role)
+        .and_then(|(_, h)| plan.node(h))
+        .and_then(|n| S::of(&n.config))
+}
 
 /// One-core seconds of `node`, at `costs` (measured on first use, then reused).
 pub fn stage_seconds(node: &Node, plan: &Plan, costs: &mut CostModel) -> f64 {
@@ -30,12 +39,7 @@ pub fn stage_seconds(node: &Node, plan: &Plan, costs: &mut CostModel) -> f64 {
         return s;
     }
     if let Some(fit) = FitStageConfig::of(c) {
-        let data = node
-            .inputs
-            .iter()
-            .find(|(role, _)| role == "from")
-            .and_then(|(_, h)| plan.node(h))
-            .and_then(|n| CollectStageConfig::of(&n.config));
+        let data = input::<CollectStageConfig>(node, plan, "from");
         return data.map_or(0.0, |d| fit_seconds(fit, d, costs));
     }
     if let Some(d) = CollectStageConfig::of(c) {
@@ -60,15 +64,28 @@ pub fn stage_seconds(node: &Node, plan: &Plan, costs: &mut CostModel) -> f64 {
         let steps = (t.max_duration_s + t.hold_s) / t.robot.ts + settle_steps(&t.robot);
         return steps * costs.sim_step_ms(&t.robot) / 1e3;
     }
+    if let Some(v) = ValidateStageConfig::of(c) {
+        // Open-loop rollouts of every horizon from every `stride`-th start of every sequence
+        // (batched: priced per predicted sample at a forward pass of 512).
+        let (Some(fit), Some(d)) = (
+            input::<FitStageConfig>(node, plan, "model"),
+            input::<CollectStageConfig>(node, plan, "data"),
+        ) else {
+            return 0.0;
+        };
+        let per_sample_ms = costs.fit_step_ms(fit.arch, 512).1 / 512.0;
+        let (steps, stride) = (d.collect.steps as u64, v.stride.max(1));
+        let samples: u64 = v
+            .horizons
+            .iter()
+            .filter(|&&h| h <= steps)
+            .map(|&h| ((steps - h) / stride + 1) * h)
+            .sum();
+        return (samples * d.collect.sequences as u64) as f64 * per_sample_ms / 1e3;
+    }
     if let Some(t) = TransferConfig::of(c) {
         // The closed loop and the open loop on the simulator, at the collection's robot.
-        let robot = node
-            .inputs
-            .iter()
-            .find(|(role, _)| role == "data")
-            .and_then(|(_, h)| plan.node(h))
-            .and_then(|n| CollectStageConfig::of(&n.config))
-            .map(|d| &d.collect.robot);
+        let robot = input::<CollectStageConfig>(node, plan, "data").map(|d| &d.collect.robot);
         return robot.map_or(0.0, |r| {
             2.0 * (t.steps as f64 + settle_steps(r)) * costs.sim_step_ms(r) / 1e3
         });

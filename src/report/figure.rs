@@ -121,18 +121,11 @@ pub fn render(spec: &FigureSpec, panels: &Panels, stem: &Path) -> Result<()> {
     crate::artifact::write_atomic(&svg_path, svg.as_bytes())?;
 
     let png_path = stem.with_extension("png");
-    let tmp = stem.with_extension("tmp.png");
-    let drawn = {
-        let root = BitMapBackend::new(&tmp, (WIDTH, height)).into_drawing_area();
+    // A full disk leaves half an image: nothing half-written stays behind.
+    crate::artifact::write_atomic_with(&png_path, |tmp| {
+        let root = BitMapBackend::new(tmp, (WIDTH, height)).into_drawing_area();
         draw(root, spec, panels).map_err(|e| plot_error(&png_path, e))
-    };
-    if let Err(e) = drawn {
-        // A full disk leaves half an image: nothing half-written stays behind.
-        let _ = std::fs::remove_file(&tmp);
-        return Err(e);
-    }
-    std::fs::rename(&tmp, &png_path)
-        .map_err(|e| Error::io(format!("renaming {}", tmp.display()), e))
+    })
 }
 
 fn draw<DB: DrawingBackend>(

@@ -33,12 +33,7 @@ pub const MEASURED_DIR: &str = "measured";
 
 /// Writes `frame` as CSV at `path` through a temporary file (nothing half-written stays).
 fn write_csv_atomic(frame: &Frame, path: &std::path::Path) -> Result<()> {
-    let name = path.file_name().expect("a file").to_string_lossy();
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
-    frame.write_csv(&tmp).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })?;
-    std::fs::rename(&tmp, path).ctx(|| format!("renaming {}", tmp.display()))
+    crate::artifact::write_atomic_with(path, |tmp| frame.write_csv(tmp))
 }
 
 /// Where reports go: `results/<experiment>/` and `figures/<experiment>/`.

@@ -15,7 +15,7 @@ use std::time::Instant;
 pub use store::{Lock, Store};
 
 use crate::artifact::{Frame, Manifest};
-use crate::error::{Error, Result};
+use crate::error::{Error, InputError, Result};
 use crate::plan::{Node, Plan};
 use crate::rng::stage_seed;
 use crate::stage::{Input, StageContext};
@@ -101,7 +101,9 @@ pub fn execute(
         if store.has(node) {
             // A kill between the commit and this cleanup leaves a spent checkpoint behind.
             spent();
-            return Ok((store.verify(node)?, true));
+            let manifest = store.verify(node)?;
+            reused_declared(node, &store.dir_of(node))?;
+            return Ok((manifest, true));
         }
         let tmp = store.temp_dir(node)?;
         let inputs = node
@@ -167,6 +169,39 @@ fn check_declared(node: &Node, dir: &Path) -> Result<()> {
             return Err(Error::failed(format!(
                 "table `{table}` has columns {written:?}, declared {columns:?}"
             )));
+        }
+    }
+    Ok(())
+}
+
+/// A reused artifact holds what its kind declares now: a declared table or column it lacks
+/// means the code changed its output without bumping the kind's `VERSION` (the hash still
+/// names the old result). An input error (exit code 2, the run stops, nothing is rendered)
+/// naming the stage, the file and the column, instead of a panic in the report later.
+fn reused_declared(node: &Node, dir: &Path) -> Result<()> {
+    let stage = format!("{} {} ({})", node.kind(), node.short(), node.users[0]);
+    let hint = format!(
+        "the code declares more than this cached artifact holds: bump `VERSION` of kind {} \
+         (or remove {} to recompute it)",
+        node.kind(),
+        dir.display()
+    );
+    for (table, columns) in node.config.files() {
+        let path = dir.join(format!("{table}.parquet"));
+        if !path.is_file() {
+            return Err(InputError::at_path(
+                &path,
+                format!("stage {stage}: lacks the declared table `{table}`; {hint}"),
+            )
+            .into());
+        }
+        let written = Frame::parquet_columns(&path)?;
+        if let Some(missing) = columns.iter().find(|c| !written.contains(c)) {
+            return Err(InputError::at_path(
+                &path,
+                format!("stage {stage}: lacks the declared column `{missing}`; {hint}"),
+            )
+            .into());
         }
     }
     Ok(())

@@ -212,7 +212,12 @@ impl Store {
         fs::write(&path, text).ctx(|| format!("writing {}", path.display()))?;
         crate::artifact::fault_point();
         let dest = self.dir_of(node);
+        // Durable: every file of the artifact on the disk before the folder's name is, and
+        // the rename itself after it (a power loss cannot leave an empty artifact that a
+        // later run trusts).
+        crate::artifact::sync_tree(tmp)?;
         fs::rename(tmp, &dest).ctx(|| format!("committing {}", dest.display()))?;
+        crate::artifact::sync_dir(dest.parent().unwrap_or(Path::new(".")))?;
         Ok(manifest)
     }
 }
