@@ -243,16 +243,16 @@ pub struct SacBench {
     pub rows: Vec<SacRow>,
 }
 
-/// Minor page faults of this process so far (`/proc/self/stat` field 10; 0 where unknown).
+/// Minor page faults of this process so far (`getrusage`'s `ru_minflt`; 0 where unknown).
 fn minor_faults() -> u64 {
-    std::fs::read_to_string("/proc/self/stat")
-        .ok()
-        .and_then(|s| {
-            // Fields after the parenthesised command name, which may contain spaces.
-            let rest = &s[s.rfind(')')? + 2..];
-            rest.split_whitespace().nth(7)?.parse().ok()
-        })
-        .unwrap_or(0)
+    // SAFETY: getrusage writes one `rusage` into the zeroed struct it is given, nothing else.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let ok = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0;
+    if ok {
+        u64::try_from(usage.ru_minflt).unwrap_or(0)
+    } else {
+        0
+    }
 }
 
 /// What [`update_times`] measured.

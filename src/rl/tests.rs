@@ -316,3 +316,34 @@ fn post_training_ablations_reset_what_they_name_and_nothing_else() {
     let moved = restarted.log_alpha.value.data[0].abs() as f64;
     assert!((moved - sac.lr_alpha).abs() < 1e-6, "ln α moved by {moved}");
 }
+
+/// P(0 < T < q) for Student's t with `df` degrees of freedom, by Simpson's rule on the density
+/// (Γ through libm's lgamma).
+fn t_mass(q: f64, df: f64) -> f64 {
+    let c = libm::exp(libm::lgamma((df + 1.0) / 2.0) - libm::lgamma(df / 2.0))
+        / libm::sqrt(df * std::f64::consts::PI);
+    let f = |x: f64| c * libm::pow(1.0 + x * x / df, -(df + 1.0) / 2.0);
+    let n = 20_000;
+    let h = q / n as f64;
+    let mut s = f(0.0) + f(q);
+    for i in 1..n {
+        s += f(i as f64 * h) * if i % 2 == 1 { 4.0 } else { 2.0 };
+    }
+    s * h / 3.0
+}
+
+#[test]
+fn the_plateau_quantile_is_students_t_for_its_window() {
+    // The integrator against printed tables: t(0.975) for 1, 10 and 48 degrees of freedom.
+    for (df, q) in [(1.0, 12.7062), (10.0, 2.2281), (48.0, 2.0106)] {
+        assert!(
+            (t_mass(q, df) - 0.475).abs() < 5e-5,
+            "df {df}: {}",
+            t_mass(q, df)
+        );
+    }
+    // The constant the plateau test uses: PLATEAU_WINDOW − 2 degrees of freedom, 97.5 %.
+    let df = (super::train::PLATEAU_WINDOW - 2) as f64;
+    let mass = t_mass(super::train::T_975_DF48, df);
+    assert!((mass - 0.475).abs() < 1e-10, "{mass}");
+}

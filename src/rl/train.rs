@@ -607,7 +607,13 @@ pub const PLATEAU_WINDOW: usize = 50;
 /// The 97.5 % quantile of Student's t with PLATEAU_WINDOW − 2 = 48 degrees of freedom (the
 /// two-sided 95 % interval of a least-squares slope over 50 points), by integrating the t
 /// density (tables give 2.0106).
-const T_975_DF48: f64 = 2.010_634_757_624;
+pub(crate) const T_975_DF48: f64 = 2.010_634_757_624;
+// The constant above is for this window only: a new window needs its quantile (and
+// `the_plateau_quantile_is_students_t_for_its_window`, in rl/tests.rs, checks it).
+const _: () = assert!(
+    PLATEAU_WINDOW == 50,
+    "T_975_DF48 is the quantile for 48 degrees of freedom"
+);
 
 /// The plateau test of a learning curve: the least-squares slope b of the return against the
 /// episode over the last [`PLATEAU_WINDOW`] episodes and its 95 % interval b ± h (Student's t,
