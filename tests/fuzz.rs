@@ -148,7 +148,10 @@ fn scratch() -> PathBuf {
 fn mutated_specs_and_robots_give_errors_never_panics() {
     let cases = env_or("SOFTQ_FUZZ_CASES", 400) as usize;
     let seed = env_or("SOFTQ_FUZZ_SEED", 0);
-    let dir = scratch();
+    // A folder of its own: the three tests run side by side and each removes its folder at
+    // its end (removing the shared root raced the rendering test's store).
+    let dir = scratch().join("specs");
+    std::fs::create_dir_all(&dir).unwrap();
     let specs: Vec<String> = files("experiments", "toml")
         .iter()
         .map(|p| std::fs::read_to_string(p).unwrap())

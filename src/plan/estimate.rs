@@ -162,17 +162,7 @@ impl Estimate {
     /// takes the first stage in the plan's dependency order whose inputs are done; each stage
     /// at its one-core price (a stage not to run is done as soon as its inputs are).
     pub fn wall(&self, plan: &Plan, jobs: usize) -> f64 {
-        let index: BTreeMap<&str, usize> = plan
-            .nodes
-            .iter()
-            .enumerate()
-            .map(|(i, n)| (n.hash.as_str(), i))
-            .collect();
-        let deps: Vec<Vec<usize>> = plan
-            .nodes
-            .iter()
-            .map(|n| n.inputs.iter().map(|(_, h)| index[h.as_str()]).collect())
-            .collect();
+        let deps = plan.deps();
         let mut finish: Vec<Option<f64>> = vec![None; plan.nodes.len()];
         let mut free = vec![0.0f64; jobs.max(1)];
         let mut pending: Vec<usize> = (0..plan.nodes.len()).collect();

@@ -75,6 +75,24 @@ pub struct Plan {
 }
 
 impl Plan {
+    /// Each node's position in `nodes`, by hash.
+    pub fn index(&self) -> BTreeMap<&str, usize> {
+        self.nodes
+            .iter()
+            .enumerate()
+            .map(|(i, n)| (n.hash.as_str(), i))
+            .collect()
+    }
+
+    /// Per node, the positions in `nodes` of its inputs.
+    pub fn deps(&self) -> Vec<Vec<usize>> {
+        let index = self.index();
+        self.nodes
+            .iter()
+            .map(|node| node.inputs.iter().map(|(_, h)| index[h.as_str()]).collect())
+            .collect()
+    }
+
     /// The nodes `pending` selects, grouped into dependency waves: a node's wave is one more
     /// than the latest wave among its pending inputs (0 when it has none), so every wave
     /// depends only on earlier ones (what a cluster submits as one job array per wave).

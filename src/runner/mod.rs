@@ -307,17 +307,7 @@ impl Progress {
 /// [`RunSummary::error`], so that the caller can still report what finished.
 pub fn run(plan: &Plan, store: &Store, opts: &RunOptions) -> RunSummary {
     let n = plan.nodes.len();
-    let index: BTreeMap<&str, usize> = plan
-        .nodes
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.hash.as_str(), i))
-        .collect();
-    let deps: Vec<Vec<usize>> = plan
-        .nodes
-        .iter()
-        .map(|node| node.inputs.iter().map(|(_, h)| index[h.as_str()]).collect())
-        .collect();
+    let deps = plan.deps();
     let shared = Mutex::new(Shared {
         state: vec![State::Pending; n],
         stop: false,

@@ -68,12 +68,7 @@ pub fn verify(
     scratch: &Path,
     opts: &RunOptions,
 ) -> Result<Verification> {
-    let index: BTreeMap<&str, usize> = plan
-        .nodes
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.hash.as_str(), i))
-        .collect();
+    let index = plan.index();
     let mut costs = CostModel::default();
     let seconds: Vec<f64> = plan
         .nodes
