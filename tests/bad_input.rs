@@ -214,6 +214,41 @@ fn a_locked_results_folder_is_refused() {
     expert_run(&dir);
 }
 
+/// The first cached stage folder of `kind` under `dir`'s results.
+fn cached_stage(dir: &Path, kind: &str) -> std::path::PathBuf {
+    std::fs::read_dir(dir.join("results/cache").join(kind))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path()
+}
+
+/// Reruns the quick expert gait on `dir`: it must be refused (exit code 2) with an error line
+/// that `ok` accepts, and leave the results and figures as they were.
+fn refused_and_unchanged(dir: &Path, ok: impl Fn(&str) -> bool) {
+    let before = (
+        snapshot_tree(&dir.join("results")),
+        snapshot_tree(&dir.join("figures")),
+    );
+    let out = softq(
+        dir,
+        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("error: "))
+        .expect("an error line");
+    assert!(ok(line), "{line}");
+    let after = (
+        snapshot_tree(&dir.join("results")),
+        snapshot_tree(&dir.join("figures")),
+    );
+    assert!(before == after, "results changed after a refused run");
+}
+
 /// A cached artifact that lacks a column its kind declares now (a code change that added the
 /// column without bumping the kind's VERSION) is an input error naming the stage, the file and
 /// the column: exit code 2, nothing rendered, nothing changed (issue 36).
@@ -221,13 +256,7 @@ fn a_locked_results_folder_is_refused() {
 fn a_reused_artifact_lacking_a_declared_column_is_refused() {
     let dir = scratch("stale_artifact");
     expert_run(&dir);
-    let cache = dir.join("results/cache/gait_table");
-    let stage = std::fs::read_dir(&cache)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let stage = cached_stage(&dir, "gait_table");
     // The artifact as an older code would have written it: the table without its first
     // column, the manifest consistent with it (so only the declaration can tell).
     let pq = stage.join("table.parquet");
@@ -243,73 +272,26 @@ fn a_reused_artifact_lacking_a_declared_column_is_refused() {
     }
     manifest.digest = softq::artifact::combined_digest(&manifest.files);
     std::fs::write(&manifest_path, toml::to_string(&manifest).unwrap()).unwrap();
-    let before = (
-        snapshot_tree(&dir.join("results")),
-        snapshot_tree(&dir.join("figures")),
-    );
-    let out = softq(
-        &dir,
-        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
-    );
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    let err = stderr(&out);
-    let line = err
-        .lines()
-        .find(|l| l.starts_with("error: "))
-        .expect("an error line");
-    assert!(
+    refused_and_unchanged(&dir, |line| {
         line.contains("table.parquet")
             && line.contains("stage gait_table ")
             && line.contains(&format!("lacks the declared column `{dropped}`"))
-            && line.contains("bump `VERSION` of kind gait_table"),
-        "{line}"
-    );
-    let after = (
-        snapshot_tree(&dir.join("results")),
-        snapshot_tree(&dir.join("figures")),
-    );
-    assert!(before == after, "results changed after a refused run");
+            && line.contains("bump `VERSION` of kind gait_table")
+    });
 }
 
 #[test]
 fn an_edited_or_truncated_artifact_is_refused_and_nothing_changes() {
     let dir = scratch("corrupt");
     expert_run(&dir);
-    let cache = dir.join("results/cache/gait_table");
-    let stage = std::fs::read_dir(&cache)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
-    let csv = stage.join("table.csv");
+    let csv = cached_stage(&dir, "gait_table").join("table.csv");
     let bytes = std::fs::read(&csv).unwrap();
     std::fs::write(&csv, &bytes[..bytes.len() / 2]).unwrap();
-    let before = (
-        snapshot_tree(&dir.join("results")),
-        snapshot_tree(&dir.join("figures")),
-    );
-    let out = softq(
-        &dir,
-        &["run", "experiments/expert_gait.toml", "--profile", "quick"],
-    );
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    let err = stderr(&out);
-    let line = err
-        .lines()
-        .find(|l| l.starts_with("error: "))
-        .expect("an error line");
-    assert!(
+    refused_and_unchanged(&dir, |line| {
         line.contains(
-            "table.csv: artifact does not match its manifest digest (edited or truncated)"
-        ),
-        "{line}"
-    );
-    let after = (
-        snapshot_tree(&dir.join("results")),
-        snapshot_tree(&dir.join("figures")),
-    );
-    assert!(before == after, "results changed after a refused run");
+            "table.csv: artifact does not match its manifest digest (edited or truncated)",
+        )
+    });
 }
 
 #[test]
