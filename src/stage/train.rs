@@ -44,6 +44,13 @@ use crate::sim::{ActionSpace, EnvOptions, SoftqEnv};
 use crate::surrogate::env::SurrogateEnv;
 use crate::surrogate::Surrogate;
 
+mod agent;
+mod env;
+
+pub(crate) use agent::StageCheckpoint;
+use agent::{fresh_agent, load_checkpoint};
+pub use env::*;
+
 table! {
     /// `table`: what the run came to, one row.
     pub struct TrainSummary in "table" {
@@ -117,124 +124,6 @@ pub struct Raw {
     /// With `from`: the critics and targets kept, their Adam state started over (an ablation
     /// of post-training).
     fresh_critic_optimiser: Option<Spanned<bool>>,
-}
-
-#[derive(Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub(crate) enum RawEnv {
-    /// The test task of [`crate::rl::point_mass`].
-    PointMass {
-        #[serde(default = "one")]
-        target: f64,
-    },
-    /// A `fit` stage's surrogate of SoftQ (MBRL [P] §4.2) with the gait reward, started from
-    /// the noise-free s0 of the `data` collection the model learned from.
-    Surrogate {
-        model: String,
-        data: String,
-        #[serde(default)]
-        noise: bool,
-        #[serde(default)]
-        reward: GaitRewardConfig,
-    },
-    /// The simulated SoftQ with the paper's gait reward (eq. 12).
-    Softq {
-        robot: String,
-        #[serde(default)]
-        action_space: ActionSpace,
-        #[serde(default)]
-        noise: bool,
-        #[serde(default)]
-        binary_contacts: bool,
-        #[serde(default)]
-        reward: GaitRewardConfig,
-    },
-}
-
-/// The environment of a spec's `env` table and the inputs it names (a surrogate's `model` and
-/// `data`).
-pub(crate) fn resolve_env(
-    raw: Spanned<RawEnv>,
-    src: &Source,
-) -> Result<(EnvConfig, Vec<InputRef>), InputError> {
-    let mut inputs = Vec::new();
-    let env_span = raw.span();
-    let env = match raw.into_inner() {
-        RawEnv::PointMass { target } => EnvConfig::PointMass { target },
-        RawEnv::Surrogate {
-            model,
-            data,
-            noise,
-            reward,
-        } => {
-            // Spans inside an internally tagged enum are lost: point at the env table.
-            let at = |name: String| Spanned::new(env_span.clone(), name);
-            inputs.push(InputRef::new("model", at(model), &[FitStageConfig::KIND]));
-            inputs.push(InputRef::new("data", at(data), &[CollectStageConfig::KIND]));
-            EnvConfig::Surrogate { noise, reward }
-        }
-        RawEnv::Softq {
-            robot,
-            action_space,
-            noise,
-            binary_contacts,
-            mut reward,
-        } => {
-            // Spans inside an internally tagged enum are lost: point at the env table.
-            let robot = super::named_file(
-                src,
-                Some(env_span.clone()),
-                "env.robot",
-                Robot::load(&PathBuf::from(&robot)),
-            )?;
-            let mut options = EnvOptions::training(&robot);
-            options.action_space = action_space;
-            options.noise = noise;
-            options.binary_contacts = binary_contacts;
-            reward.ts = robot.ts;
-            EnvConfig::Softq {
-                robot: Box::new(robot),
-                options,
-                reward,
-            }
-        }
-    };
-    Ok((env, inputs))
-}
-
-/// The numeric keys of an `env` table: the point mass's target, eq. 12's settings.
-pub(crate) const ENV_DOMAINS: [Keys; 2] = [
-    (
-        "env.",
-        &[Key {
-            path: "target",
-            domain: Domain::FINITE,
-        }],
-    ),
-    ("env.reward.", GaitRewardConfig::DOMAINS),
-];
-
-fn one() -> f64 {
-    1.0
-}
-
-/// The environment, resolved (robot values included, so they are hashed).
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum EnvConfig {
-    PointMass {
-        target: f64,
-    },
-    Softq {
-        robot: Box<Robot>,
-        options: EnvOptions,
-        reward: GaitRewardConfig,
-    },
-    /// Robot, gains and T_s come from the `data` collection (inputs `model` and `data`).
-    Surrogate {
-        noise: bool,
-        reward: GaitRewardConfig,
-    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -472,43 +361,6 @@ impl TrainStageConfig {
     }
 }
 
-/// The environment and its reward.
-pub(crate) fn build(
-    env: &EnvConfig,
-    ctx: &StageContext,
-) -> Result<(Box<dyn Env>, Box<dyn Reward>)> {
-    Ok(match env {
-        EnvConfig::PointMass { target } => {
-            (Box::new(PointMass::new(*target)), Box::new(DistanceReward))
-        }
-        EnvConfig::Softq {
-            robot,
-            options,
-            reward,
-        } => (
-            Box::new(SoftqEnv::new(robot, *options)),
-            Box::new(GaitReward::new(*reward)),
-        ),
-        EnvConfig::Surrogate { noise, reward } => {
-            let (model_dir, _) = ctx.input::<FitStageConfig>("model")?;
-            let (data_dir, data) = ctx.input::<CollectStageConfig>("data")?;
-            let robot = &data.collect.robot;
-            let s0 = collection_s0(data_dir)?;
-            let mut reward = *reward;
-            reward.ts = robot.ts;
-            (
-                Box::new(SurrogateEnv::new(
-                    Surrogate::load(model_dir)?,
-                    robot,
-                    s0,
-                    *noise,
-                )),
-                Box::new(GaitReward::new(reward)),
-            )
-        }
-    })
-}
-
 /// The mean entropy estimate of the last 10 episodes that updated the actor (NaN if none did).
 fn final_entropy(records: &[EpisodeRecord]) -> f64 {
     let last: Vec<f64> = records
@@ -523,17 +375,6 @@ fn final_entropy(records: &[EpisodeRecord]) -> f64 {
     } else {
         last.iter().sum::<f64>() / last.len() as f64
     }
-}
-
-/// The noise-free initial observation s0 of a `collect` stage's sequences (its `initial`
-/// table): where a surrogate environment starts.
-pub fn collection_s0(data_dir: &Path) -> Result<Vec<f64>> {
-    let initial = Frame::read_parquet(&data_dir.join("initial.parquet"))?;
-    initial_columns()
-        .iter()
-        .map(|c| initial.f64(c).map(|v| v[0]))
-        .collect::<Option<_>>()
-        .ok_or_else(|| Error::failed("the collection's `initial` table lacks s0"))
 }
 
 /// Environment steps of an agent's whole history, (simulator, surrogate): its `from` agent's
@@ -567,108 +408,6 @@ pub(crate) fn progress_line(
         (r.updates - updates0) as f64 / elapsed.max(1e-9),
         eta
     )
-}
-
-/// The agent and replay a training stage starts from: its `from` input's (post-training) or
-/// new ones.
-fn fresh_agent(
-    config: &TrainStageConfig,
-    ctx: &StageContext,
-    obs_dim: usize,
-    act_dim: usize,
-) -> Result<(Sac, Replay)> {
-    Ok(match ctx.inputs.get("from").map(|i| &i.dir) {
-        Some(dir) => {
-            let mut agent = Sac::load(dir, ctx.seed)?;
-            if (agent.obs_dim, agent.act_dim) != (obs_dim, act_dim) {
-                return Err(Error::failed(format!(
-                    "the starting agent has {}×{} inputs×actions, this environment {}×{}",
-                    agent.obs_dim, agent.act_dim, obs_dim, act_dim
-                )));
-            }
-            // The hyperparameters of this stage apply from here on, optimisers included.
-            agent.set_config(config.sac);
-            if let Some(alpha) = config.restart_alpha {
-                agent.restart_temperature(alpha);
-            }
-            if config.fresh_critics {
-                agent.fresh_critics(ctx.seed);
-            }
-            if config.fresh_actor {
-                agent.fresh_actor(ctx.seed);
-            }
-            if config.fresh_critic_optimiser {
-                agent.fresh_critic_optimiser();
-            }
-            let replay = if config.keep_replay {
-                Replay::load(dir)?
-            } else {
-                Replay::new(config.sac.replay_capacity, obs_dim, act_dim)
-            };
-            (agent, replay)
-        }
-        None => (
-            Sac::new(obs_dim, act_dim, config.sac, ctx.seed),
-            Replay::new(config.sac.replay_capacity, obs_dim, act_dim),
-        ),
-    })
-}
-
-/// A checkpoint of a training stage: the agent (as `Sac::save`), its stream positions, the
-/// replay buffer and the loop's state; `loop.toml` is written last, so a folder with it is
-/// complete. Each save goes to `<dir>.new`, which then replaces `<dir>`.
-pub(crate) struct StageCheckpoint {
-    dir: std::path::PathBuf,
-    every: usize,
-}
-
-impl StageCheckpoint {
-    /// Checkpoints into `dir` every `every` episodes.
-    pub(crate) fn new(dir: std::path::PathBuf, every: usize) -> StageCheckpoint {
-        StageCheckpoint { dir, every }
-    }
-}
-
-#[derive(Serialize, Deserialize)]
-struct LoopToml {
-    #[serde(with = "crate::artifact::checkpoint::positions")]
-    agent_streams: [u128; 2],
-    state: LoopState,
-}
-
-impl Checkpoint for StageCheckpoint {
-    fn every(&self) -> usize {
-        self.every
-    }
-
-    fn save(&mut self, agent: &mut Sac, replay: &Replay, state: &LoopState) -> Result<()> {
-        let marker = LoopToml {
-            agent_streams: agent.stream_positions(),
-            state: state.clone(),
-        };
-        crate::artifact::checkpoint::save(&self.dir, "loop.toml", &marker, |new| {
-            agent.save(new)?;
-            replay.save(new)
-        })
-    }
-}
-
-/// The newest complete checkpoint in `dir` (or in `<dir>.new`, when a kill fell between
-/// removing the old one and renaming the new one), restored.
-fn load_checkpoint(
-    dir: &Path,
-    seed: u64,
-    config: &TrainStageConfig,
-) -> Result<Option<(Sac, Replay, LoopState)>> {
-    let Some((dir, saved)) = crate::artifact::checkpoint::load::<LoopToml>(dir, "loop.toml")?
-    else {
-        return Ok(None);
-    };
-    let mut agent = Sac::load(&dir, seed)?;
-    agent.set_config(config.sac);
-    agent.seek_streams(saved.agent_streams);
-    let replay = Replay::load(&dir)?;
-    Ok(Some((agent, replay, saved.state)))
 }
 
 fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {

@@ -1,0 +1,78 @@
+//! `softq bench ...`: performance figures measured the same way on every machine, one module
+//! by what it measures — `sim` (the simulator's real-time factor and its physics-settings
+//! sweep), `sac` (one SAC update against the FMA peak), `surrogate` (surrogate environment
+//! steps against the simulator's), `train` (the real training loop) — and `cost`, the costs
+//! `plan` prices stages with.
+
+mod cost;
+mod sac;
+mod sim;
+mod surrogate;
+mod train;
+
+pub use cost::*;
+pub use sac::*;
+pub use sim::*;
+pub use surrogate::*;
+pub use train::*;
+
+use std::path::Path;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::env::Env;
+use crate::error::Result;
+use crate::gait::{expert_trot, EXPERT_PERIOD_S};
+use crate::rl::replay::Replay;
+use crate::rl::sac::{Sac, SacConfig};
+use crate::rng::Stream;
+use crate::robot::Robot;
+use crate::sim::{EnvOptions, SoftqEnv};
+use crate::surrogate::model::Arch;
+
+/// Prints a report as one JSON object.
+pub(crate) fn print_json(report: &impl Serialize) -> Result<()> {
+    println!(
+        "{}",
+        serde_json::to_string(report).expect("plain data serialises")
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{sac_update_ms, BENCH_SAC_DIMS};
+    use crate::nn::actor_critic::Widths;
+
+    /// The FLOPs of one SAC update (actor every update), counted by the products, are the minimum
+    /// the networks need, by hand from the layer widths: a Linear of `i` inputs and `o` outputs
+    /// costs i·o multiply-adds per sample forward, i·o for its weight gradient and i·o for its
+    /// input gradient, and no input gradient is formed where nothing reads it (a network's first
+    /// layers, the critics' observation branch in the actor step). One thread or two: the same
+    /// count. This count is the `bench sac` floor's numerator.
+    #[test]
+    fn one_update_runs_the_products_its_networks_need_and_no_more() {
+        let (obs, act) = BENCH_SAC_DIMS;
+        let w = Widths::PAPER;
+        let [c1, c2] = w.critic_obs;
+        let [a1, a2] = w.actor_body;
+        let (ca, ch, br) = (w.critic_act, w.critic_head, w.actor_branch);
+        // Forward multiply-adds per sample of one critic and of the actor.
+        let critic = obs * c1 + c1 * c2 + act * ca + (c2 + ca) * ch + ch;
+        let actor = obs * a1 + a1 * a2 + 2 * (a2 * br + br * act);
+        // Input gradients the critic step needs (head, then the observation branch's second
+        // layer) and the actor step needs (head, then the action branch, towards the action).
+        let critic_dx = ch + (c2 + ca) * ch + c1 * c2;
+        let action_dx = ch + (c2 + ca) * ch + act * ca;
+        let per_sample = (actor + 2 * critic) // targets: π(s'), two target critics
+            + 2 * (critic + critic + critic_dx) // critic step: forward, weights, inputs
+            + actor + 2 * critic + 2 * action_dx + actor + (actor - obs * a1); // actor step
+        let batch = 32;
+        let expected = (2 * batch * per_sample) as f64;
+        for threads in [1, 2] {
+            let (_, _, _, flops) = sac_update_ms(batch, 1, threads);
+            assert_eq!(flops, expected, "{threads} thread(s)");
+        }
+    }
+}

@@ -1,0 +1,215 @@
+//! `bench sac`: one SAC update's time, FLOPs and share of the FMA peak.
+
+use super::*;
+
+/// One measured configuration of `softq bench sac`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacRow {
+    pub batch: usize,
+    pub threads: usize,
+    /// Median over the timed updates.
+    pub ms_per_update: f64,
+    /// The fastest timed update: on a shared host, the least disturbed one.
+    pub best_ms: f64,
+    pub updates_per_s: f64,
+    /// Minor page faults per update (allocations the kernel had to map), mean.
+    pub page_faults_per_update: f64,
+    /// The products' arithmetic of one update (2·m·k·n summed over its products), MFLOP.
+    pub mflop_per_update: f64,
+    /// Those FLOPs over the median update time, GFLOP/s, and that as a share of the FMA
+    /// peak of `threads` threads.
+    pub gflops: f64,
+    pub share_of_peak: f64,
+    /// The products alone at the FMA peak, ms: no update with these networks can be faster
+    /// on this machine.
+    pub floor_ms: f64,
+}
+
+/// The report of `softq bench sac`.
+#[derive(Debug, Clone, Serialize)]
+pub struct SacBench {
+    pub kernel: &'static str,
+    /// GFLOP/s of fused multiply-adds on registers only, one thread and the rows' largest
+    /// thread count ([`crate::tensor::gemm::fma_peak_gflops`]).
+    pub fma_peak_gflops: f64,
+    pub fma_peak_gflops_threads: f64,
+    pub rows: Vec<SacRow>,
+}
+
+/// Minor page faults of this process so far (`getrusage`'s `ru_minflt`; 0 where unknown).
+pub(crate) fn minor_faults() -> u64 {
+    // SAFETY: getrusage writes one `rusage` into the zeroed struct it is given, nothing else.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    let ok = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0;
+    if ok {
+        u64::try_from(usage.ru_minflt).unwrap_or(0)
+    } else {
+        0
+    }
+}
+
+/// What [`update_times`] measured.
+pub(crate) struct UpdateTimes {
+    /// Each timed update's wall time, ms, in run order.
+    pub(crate) ms: Vec<f64>,
+    /// Minor page faults per update.
+    faults: f64,
+    /// The products' FLOPs per update.
+    flops: f64,
+}
+
+/// Observations and actions of the `bench sac` update: the gait task's 10 observations with
+/// the last action appended, and its 4 actions.
+pub const BENCH_SAC_DIMS: (usize, usize) = (14, 4);
+
+/// One SAC update (critics, actor, temperature and targets, the actor every update) with the
+/// paper's networks ([`SacConfig::default`]) at `batch` on `threads` threads: (median ms,
+/// fastest ms, minor page faults per update, the products' FLOPs per update).
+pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64, f64, f64) {
+    let config = SacConfig {
+        batch,
+        policy_every: 1,
+        ..SacConfig::default()
+    };
+    let (obs, act) = BENCH_SAC_DIMS;
+    let t = update_times(config, obs, act, updates, threads);
+    let mut sorted = t.ms.clone();
+    sorted.sort_by(f64::total_cmp);
+    (sorted[sorted.len() / 2], sorted[0], t.faults, t.flops)
+}
+
+/// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
+/// transitions, after one untimed update, the minor page faults and the products' FLOPs per
+/// update.
+pub(crate) fn update_times(
+    config: SacConfig,
+    obs_dim: usize,
+    act_dim: usize,
+    updates: usize,
+    threads: usize,
+) -> UpdateTimes {
+    let before = crate::tensor::pool::threads();
+    crate::tensor::pool::set_threads(threads);
+    let mut agent = Sac::new(obs_dim, act_dim, config, 0);
+    let mut replay = Replay::new(config.replay_capacity, obs_dim, act_dim);
+    let mut rng = Stream::new(0, "bench-replay");
+    for _ in 0..config.replay_capacity {
+        let mut v = |n: usize| {
+            (0..n)
+                .map(|_| rng.uniform_in(-1.0, 1.0))
+                .collect::<Vec<_>>()
+        };
+        let (o, a, n) = (
+            v(obs_dim),
+            v(act_dim).iter().map(|x| x.abs()).collect::<Vec<_>>(),
+            v(obs_dim),
+        );
+        replay.push(&o, &a, 0.5, &n, false);
+    }
+    agent.update(&replay);
+    let faults = minor_faults();
+    let flops = crate::tensor::gemm::flops_so_far();
+    let mut ms = Vec::with_capacity(updates);
+    for _ in 0..updates {
+        let start = Instant::now();
+        agent.update(&replay);
+        ms.push(start.elapsed().as_secs_f64() * 1e3);
+    }
+    let per = |n: u64| n as f64 / updates as f64;
+    let flops = per(crate::tensor::gemm::flops_so_far() - flops);
+    let faults = per(minor_faults() - faults);
+    crate::tensor::pool::set_threads(before);
+    UpdateTimes { ms, faults, flops }
+}
+
+/// `softq bench sac`: batch 256 and 4096, on one thread and on the `--threads` count (all
+/// cores by default), in this run. PyTorch's figures come from `benches/sac_torch.py`, which
+/// runs this command and times the same update in PyTorch beside it.
+pub fn bench_sac(json: bool) -> Result<()> {
+    let mut counts = vec![1, crate::tensor::pool::threads()];
+    counts.dedup();
+    let kernel = crate::tensor::gemm::Kernel::best();
+    let peaks: Vec<f64> = counts
+        .iter()
+        .map(|&t| crate::tensor::gemm::fma_peak_gflops(kernel, t))
+        .collect();
+    let mut rows = Vec::new();
+    for (&threads, &peak) in counts.iter().zip(&peaks) {
+        for (batch, updates) in [(256, 41), (4096, 9)] {
+            let (ms, best_ms, faults, flops) = sac_update_ms(batch, updates, threads);
+            rows.push(SacRow {
+                batch,
+                threads,
+                ms_per_update: ms,
+                best_ms,
+                updates_per_s: 1e3 / ms,
+                page_faults_per_update: faults,
+                mflop_per_update: flops / 1e6,
+                gflops: flops / ms / 1e6,
+                share_of_peak: flops / ms / 1e6 / peak,
+                floor_ms: flops / peak / 1e6,
+            });
+        }
+    }
+    let report = SacBench {
+        kernel: kernel.name(),
+        fma_peak_gflops: peaks[0],
+        fma_peak_gflops_threads: peaks[peaks.len() - 1],
+        rows,
+    };
+    if json {
+        return print_json(&report);
+    }
+    println!(
+        "softq bench sac: one SAC update (twin critics, actor and temperature every update, \
+         Polyak targets), the paper's networks, 14 observations, 4 actions, {} kernel, median\n",
+        report.kernel
+    );
+    println!(
+        "FMA peak (registers only): {:.1} GFLOP/s on one thread, {:.1} on {}\n",
+        report.fma_peak_gflops,
+        report.fma_peak_gflops_threads,
+        counts[counts.len() - 1]
+    );
+    println!("| batch | threads | ms/update | fastest ms | updates/s | page faults/update | MFLOP/update | GFLOP/s | of peak | ms at peak |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
+    for r in &report.rows {
+        println!(
+            "| {} | {} | {:.2} | {:.2} | {:.1} | {:.0} | {:.0} | {:.1} | {:.0} % | {:.2} |",
+            r.batch,
+            r.threads,
+            r.ms_per_update,
+            r.best_ms,
+            r.updates_per_s,
+            r.page_faults_per_update,
+            r.mflop_per_update,
+            r.gflops,
+            r.share_of_peak * 100.0,
+            r.floor_ms
+        );
+    }
+    let one = |batch| {
+        report
+            .rows
+            .iter()
+            .find(|r| r.batch == batch && r.threads == 1)
+            .map(|r| r.ms_per_update)
+    };
+    for r in report.rows.iter().filter(|r| r.threads > 1) {
+        if let Some(base) = one(r.batch) {
+            println!(
+                "batch {}: {} threads are {:.2}x one thread",
+                r.batch,
+                r.threads,
+                base / r.ms_per_update
+            );
+        }
+    }
+    println!(
+        "\nms at peak: the update's products alone at the FMA peak, the least time any \
+         implementation of this update needs here (elementwise work, Adam and sampling not \
+         counted)."
+    );
+    println!("PyTorch beside it: python3 benches/sac_torch.py --softq <path of this binary>");
+    Ok(())
+}
