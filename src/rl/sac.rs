@@ -143,47 +143,16 @@ impl SacConfig {
         },
     ];
 
-    /// What is out of range, as "expected ..." phrases (empty when valid).
+    /// What no single key's domain can say, as "expected ..." phrases (empty when valid): the
+    /// two critic paths of `join = "add"` must be equally wide. Each key's own range is its
+    /// domain in [`SacConfig::DOMAINS`], checked when the spec loads.
     pub fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
-        let mut want = |ok: bool, what: &str| {
-            if !ok {
-                p.push(format!("expected {what}"));
-            }
-        };
-        want((0.0..=1.0).contains(&self.gamma), "0 <= gamma <= 1");
-        want(self.tau > 0.0 && self.tau <= 1.0, "0 < tau <= 1");
-        want(
-            self.lr_critic > 0.0 && self.lr_actor > 0.0 && self.lr_alpha > 0.0,
-            "learning rates > 0",
-        );
-        // Upper bounds keep absurd sizes from becoming allocation failures at run time.
-        want((1..=1 << 20).contains(&self.batch), "1 <= batch <= 1048576");
-        want(
-            (1..=1 << 24).contains(&self.replay_capacity),
-            "1 <= replay_capacity <= 16777216",
-        );
-        want(self.policy_every >= 1, "policy_every >= 1");
-        want(self.initial_alpha > 0.0, "initial_alpha > 0");
-        want(
-            self.l2_critic >= 0.0 && self.l2_actor >= 0.0,
-            "L2 factors >= 0",
-        );
-        want(self.grad_clip.is_none_or(|c| c > 0.0), "grad_clip > 0");
         let w = &self.widths;
-        want(
-            w.critic_obs
-                .iter()
-                .chain(&w.actor_body)
-                .chain([&w.critic_act, &w.critic_head, &w.actor_branch])
-                .all(|v| (1..=1 << 14).contains(v)),
-            "every width from 1 to 16384",
-        );
-        want(
-            self.join == JoinKind::Concat || w.critic_obs[1] == w.critic_act,
-            "equal path widths for join = \"add\"",
-        );
-        p
+        if self.join == JoinKind::Concat || w.critic_obs[1] == w.critic_act {
+            Vec::new()
+        } else {
+            vec!["expected equal path widths for join = \"add\"".to_string()]
+        }
     }
 }
 

@@ -113,21 +113,6 @@ impl TrainConfig {
             domain: Domain::whole(1_000_000),
         },
     ];
-
-    /// What is out of range, as "expected ..." phrases (empty when valid).
-    pub fn problems(&self) -> Vec<String> {
-        let mut p = Vec::new();
-        if !(1..=10_000_000).contains(&self.episodes) {
-            p.push("expected 1 <= episodes <= 10000000".to_string());
-        }
-        if !(1..=1_000_000).contains(&self.max_steps) {
-            p.push("expected 1 <= max_steps <= 1000000".to_string());
-        }
-        if self.updates_per_step > 1000 || self.eval_episodes > 100_000 {
-            p.push("expected updates_per_step <= 1000 and eval_episodes <= 100000".to_string());
-        }
-        p
-    }
 }
 
 /// What one training episode recorded.

@@ -75,17 +75,8 @@ impl Stage for FitStageConfig {
         ("fit.", FitConfig::DOMAINS),
     ];
 
-    fn resolve(raw: RawFit, src: &Source) -> Result<Resolved<Self>, InputError> {
-        let f = &raw.fit;
-        if f.epochs == 0 || f.batch == 0 || f.lr <= 0.0 || !(0.0..1.0).contains(&f.holdout) {
-            return Err(src.error(
-                Some(raw.from.span()),
-                "fit: expected epochs >= 1, batch >= 1, lr > 0 and 0 <= holdout < 1",
-            ));
-        }
-        if raw.arch.window() == 0 {
-            return Err(src.error(Some(raw.from.span()), "fit: expected an LSTM window >= 1"));
-        }
+    fn resolve(raw: RawFit, _src: &Source) -> Result<Resolved<Self>, InputError> {
+        // Every `fit.` key and `arch.window` has its range in DOMAINS, checked already.
         Ok(Resolved {
             config: FitStageConfig {
                 arch: raw.arch,

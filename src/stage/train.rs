@@ -184,13 +184,10 @@ impl Stage for TrainStageConfig {
             None => SacConfig::default(),
         };
         let schedule_span = raw.schedule.as_ref().map(|s| s.span());
-        let schedule = match raw.schedule {
-            Some(s) => {
-                check(s.span(), s.get_ref().problems())?;
-                s.into_inner()
-            }
-            None => TrainConfig::default(),
-        };
+        // Each schedule key's range is its domain (TrainConfig::DOMAINS), checked already.
+        let schedule = raw
+            .schedule
+            .map_or_else(TrainConfig::default, |s| s.into_inner());
         let (env, mut inputs) = resolve_env(raw.env, src)?;
         let trot = match &env {
             EnvConfig::Softq { options, .. } => options.action_space == ActionSpace::Trot4,
