@@ -415,7 +415,10 @@ struct RawRobotFile {
 struct RawRobot {
     name: String,
     #[serde(default)]
-    #[allow(dead_code)]
+    #[expect(
+        dead_code,
+        reason = "for the reader of the file: checked to be text, not used"
+    )]
     description: String,
 }
 
@@ -435,7 +438,10 @@ struct RawBody {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawMass {
-    #[allow(dead_code)]
+    #[expect(
+        dead_code,
+        reason = "for the reader of the file: checked to be text, not used"
+    )]
     what: String,
     count: Count,
     grams: Positive,
@@ -575,7 +581,10 @@ struct RawOverlay {
 struct RawOverlayHead {
     name: String,
     #[serde(default)]
-    #[allow(dead_code)]
+    #[expect(
+        dead_code,
+        reason = "for the reader of the file: checked to be text, not used"
+    )]
     description: String,
     base: Spanned<String>,
 }
@@ -585,10 +594,16 @@ struct RawOverlayHead {
 struct RawDeviation {
     name: Spanned<String>,
     /// Which cause of the reality gap it stands for (the paper's words where it names one).
-    #[allow(dead_code)]
+    #[expect(
+        dead_code,
+        reason = "for the reader of the file: checked to be text, not used"
+    )]
     cause: String,
     /// Why these values.
-    #[allow(dead_code)]
+    #[expect(
+        dead_code,
+        reason = "for the reader of the file: checked to be text, not used"
+    )]
     why: String,
     /// Dotted keys of the base file and their values here.
     set: BTreeMap<Spanned<String>, Spanned<toml::Value>>,

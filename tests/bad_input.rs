@@ -102,7 +102,6 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
             "check",
             vec![],
         ),
-        ("unknown_profile", GOOD.to_string(), "check", vec!["--profile", "fast"]),
         ("unknown_profile_in_file", format!("{GOOD}\n[profile.fast]\nx = 1\n"), "check", vec![]),
         ("set_unknown_key", GOOD.to_string(), "run", vec!["--set", "stage.gait.nope=3"]),
         ("set_unknown_table", GOOD.to_string(), "run", vec!["--set", "stage.gaitt.periods=3"]),
@@ -138,6 +137,33 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         lines.push(format!("{name}: {}", fails(name, text, cmd, extra)));
     }
     insta::assert_snapshot!("bad_spec_messages", lines.join("\n"));
+}
+
+/// `--profile` and `--emit` take one of their values (clap's `ValueEnum`): an unknown one is a
+/// usage error, exit code 2, that lists the values.
+#[test]
+fn an_unknown_profile_or_scheduler_lists_the_values() {
+    let dir = scratch("unknown_value");
+    let spec = dir.join("spec.toml");
+    std::fs::write(&spec, GOOD).unwrap();
+    for (args, first, values) in [
+        (
+            vec!["check", spec.to_str().unwrap(), "--profile", "fast"],
+            "error: invalid value 'fast' for '--profile <PROFILE>'",
+            "[possible values: paper, standard, quick]",
+        ),
+        (
+            vec!["plan", spec.to_str().unwrap(), "--emit", "pbs"],
+            "error: invalid value 'pbs' for '--emit <SCHEDULER>'",
+            "[possible values: slurm]",
+        ),
+    ] {
+        let out = softq(&dir, &args);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert_eq!(err.lines().next(), Some(first), "{err}");
+        assert!(err.contains(values), "{err}");
+    }
 }
 
 #[test]
@@ -270,7 +296,7 @@ fn a_reused_artifact_lacking_a_declared_column_is_refused() {
         let sha = softq::artifact::file_sha256(&stage.join(name)).unwrap();
         manifest.files.insert(name.to_string(), sha);
     }
-    manifest.digest = softq::artifact::combined_digest(&manifest.files);
+    manifest.digest = softq::artifact::digest::data_digest(&stage, &manifest.files).unwrap();
     std::fs::write(&manifest_path, toml::to_string(&manifest).unwrap()).unwrap();
     refused_and_unchanged(&dir, |line| {
         line.contains("table.parquet")

@@ -115,3 +115,37 @@ fn a_changed_digest_under_a_known_hash_is_refused() {
     );
     assert_eq!(unknown, ["fit cccc 4444"]);
 }
+
+/// The one-off that moved the ledger from digests of file bytes to digests of data without
+/// trusting new code for the results: `SOFTQ_MIGRATE_LEDGER=<results folder>` names a quick
+/// run made by the binary that wrote the old ledger; each ledger line whose artifact is there
+/// with the same file bytes takes the artifact's data digest. Any other line refuses the
+/// migration. After it, `every_quick_artifact_matches_the_ledger` recomputes every stage with
+/// the new writers and must find the same data digests.
+#[test]
+#[ignore = "a one-off: needs SOFTQ_MIGRATE_LEDGER=<results of the old binary's quick run>"]
+fn migrate_the_ledger_to_data_digests() {
+    let old = PathBuf::from(std::env::var("SOFTQ_MIGRATE_LEDGER").expect("SOFTQ_MIGRATE_LEDGER"));
+    let text = std::fs::read_to_string(ledger_path()).unwrap();
+    let ledger = parse_ledger(&text);
+    let mut lines = Vec::new();
+    let mut refused = Vec::new();
+    for (hash, (kind, digest)) in &ledger {
+        let dir = old.join("cache").join(kind).join(hash);
+        match softq::runner::digests(&dir) {
+            Ok(d) if d.files.as_deref() == Some(digest.as_str()) => {
+                lines.push(format!("{kind} {hash} {}", d.data.unwrap()))
+            }
+            Ok(d) => refused.push(format!(
+                "{kind} {hash}: files {:?}, ledger {digest}",
+                d.files
+            )),
+            Err(e) => refused.push(format!("{kind} {hash}: {e}")),
+        }
+    }
+    assert!(refused.is_empty(), "{}", refused.join("\n"));
+    lines.sort();
+    let header = "# kind hash digest of every quick-profile stage (tests/cache_contract.rs)\n";
+    std::fs::write(ledger_path(), format!("{header}{}\n", lines.join("\n"))).unwrap();
+    eprintln!("{} ledger lines migrated", lines.len());
+}

@@ -62,8 +62,10 @@ fn verify_recomputes_a_sample_and_catches_a_tampered_digest() {
     std::fs::create_dir_all(tampered.join("expert_walk")).unwrap();
     let mut lines: Vec<String> = digests.lines().map(String::from).collect();
     let mut cells: Vec<String> = lines[1].split(',').map(String::from).collect();
-    let hash = cells[cells.len() - 2].clone();
-    *cells.last_mut().unwrap() = "0".repeat(64);
+    // Columns …, hash, digest (of the data), files_digest: the data digest is what counts.
+    let at = cells.len() - 2;
+    let hash = cells[at - 1].clone();
+    cells[at] = "0".repeat(64);
     lines[1] = cells.join(",");
     std::fs::write(
         tampered.join("expert_walk/digests.csv"),

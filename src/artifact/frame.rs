@@ -1,30 +1,31 @@
 //! A small column table and its Parquet / CSV files.
 //!
-//! The files are the ones polars 0.55 wrote for these tables, byte for byte (artifact digests
-//! hash them), written here with polars' own Parquet encoder (`polars-parquet`) and the same
-//! steps its `ParquetWriter` takes, without the polars data-frame crates, which were most of
-//! a clean build. Parquet: the Arrow schema of polars (`Float64`, `Utf8View`, nullable, no
-//! metadata), row groups of 512 · 512 rows as polars cuts them, default statistics,
-//! uncompressed, format version 1, the Arrow schema in the key-value metadata. CSV: polars'
-//! defaults — a header, `,`, `\n`, strings quoted only when they hold a comma, a quote or a
-//! line break (quotes doubled; the empty string as `""`), numbers in their shortest
-//! round-trip form (`zmij`, as polars: `NaN`, `inf`). `tests/frame_format.rs` checks both
-//! against files polars wrote.
+//! Parquet through the `parquet` crate (Apache Arrow's Rust implementation) with its own
+//! column API — no Arrow arrays are needed for two column types, so none of the `arrow-*`
+//! crates is built: `REQUIRED DOUBLE` for numbers, `REQUIRED BYTE_ARRAY (STRING)` for text,
+//! uncompressed, the crate's default encodings and statistics, row groups of at most 512 · 512
+//! rows. pandas, polars, DuckDB and pyarrow read these files; files written by polars (which
+//! softq wrote before, nullable columns with an Arrow schema in the footer) are read too.
+//! CSV through the `csv` crate: a header, `,`, `\n`, fields quoted only when they must be,
+//! numbers in their shortest round-trip form (`zmij`: `NaN`, `inf`, as polars writes them).
+//! Digests name a table's values, not these bytes ([`super::digest`]).
 
 use std::fs::File;
 use std::io::Write as _;
 use std::path::Path;
+use std::sync::Arc;
 
-use polars_arrow::array::{Array, PrimitiveArray, Utf8ViewArray};
-use polars_arrow::datatypes::{ArrowDataType, ArrowSchema, Field};
-use polars_parquet::write::{
-    CompressionOptions, Compressor, DynIter, DynStreamingIterator, FallibleStreamingIterator,
-    FileWriter, StatisticsOptions, Version, WriteOptions,
-};
+use parquet::basic::{LogicalType, Repetition, Type as PhysicalType};
+use parquet::column::reader::{get_typed_column_reader, ColumnReader};
+use parquet::data_type::{ByteArray, ByteArrayType, DoubleType};
+use parquet::file::properties::WriterProperties;
+use parquet::file::reader::{FileReader, SerializedFileReader};
+use parquet::file::writer::SerializedFileWriter;
+use parquet::schema::types::Type;
 
 use crate::error::{Error, InputError, IoContext, Result};
 
-/// Rows per Parquet row group, as polars' `ParquetWriter` (512 · 512).
+/// Rows per Parquet row group at most.
 const ROW_GROUP: usize = 512 * 512;
 
 /// One column's values.
@@ -106,97 +107,74 @@ impl Frame {
         }
     }
 
-    /// The columns as Arrow arrays with polars' field types.
-    fn arrow(&self) -> (ArrowSchema, Vec<Box<dyn Array>>) {
-        let mut fields = Vec::new();
-        let mut arrays: Vec<Box<dyn Array>> = Vec::new();
-        for (name, values) in &self.columns {
-            let (dtype, array): (ArrowDataType, Box<dyn Array>) = match values {
-                Values::F64(v) => (
-                    ArrowDataType::Float64,
-                    Box::new(PrimitiveArray::<f64>::from_slice(v)),
-                ),
-                Values::Str(v) => (
-                    ArrowDataType::Utf8View,
-                    Box::new(Utf8ViewArray::from_slice_values(v)),
-                ),
-            };
-            fields.push(Field::new(name.as_str().into(), dtype, true));
-            arrays.push(array);
-        }
-        let schema = fields.into_iter().map(|f| (f.name.clone(), f)).collect();
-        (schema, arrays)
-    }
-
-    /// Row ranges of the Parquet row groups, as polars' `chunk_df_for_writing` cuts one
-    /// contiguous table: one group below 512 · 512 rows, else ⌊n / 512²⌋ groups of ⌊n / that⌋
-    /// rows, the last taking the remainder; none for an empty table.
-    fn row_groups(n: usize) -> Vec<std::ops::Range<usize>> {
-        if n == 0 {
-            return Vec::new();
-        }
-        let groups = (n / ROW_GROUP).max(1);
-        let size = (n / groups).max(1);
-        (0..groups)
-            .map(|g| g * size..if g + 1 == groups { n } else { (g + 1) * size })
-            .collect()
-    }
-
     /// Writes `<stem>.parquet` and `<stem>.csv` into `dir`.
     pub fn write(&self, dir: &Path, stem: &str) -> Result<()> {
-        let pq = dir.join(format!("{stem}.parquet"));
-        let file = File::create(&pq).ctx(|| format!("creating {}", pq.display()))?;
-        self.write_parquet(std::io::BufWriter::new(file))
-            .map_err(|e| format_error(&pq, e))?;
+        self.write_parquet_file(&dir.join(format!("{stem}.parquet")), ROW_GROUP)?;
         super::fault_point();
         self.write_csv(&dir.join(format!("{stem}.csv")))?;
         super::fault_point();
         Ok(())
     }
 
-    fn write_parquet<W: std::io::Write>(&self, out: W) -> polars_error::PolarsResult<()> {
-        let (schema, arrays) = self.arrow();
-        let options = WriteOptions {
-            statistics: StatisticsOptions::default(),
-            compression: CompressionOptions::Uncompressed,
-            version: Version::V1,
-            data_page_size: None,
-        };
-        let parquet_schema = polars_parquet::write::to_parquet_schema(&schema)?;
-        let encodings: Vec<_> = schema
-            .iter_values()
-            .map(|f| polars_parquet::write::get_dtype_encoding(&f.dtype))
-            .collect();
-        let mut writer = FileWriter::try_new(out, schema, options)?;
-        for rows in Frame::row_groups(self.n_rows()) {
-            let mut columns = Vec::new();
-            for ((array, ty), encoding) in
-                arrays.iter().zip(parquet_schema.fields()).zip(&encodings)
-            {
-                let part = array.sliced(rows.start, rows.len());
-                for pages in
-                    polars_parquet::write::array_to_columns(part, ty.clone(), options, encoding)?
-                {
-                    let compressed = Compressor::new_from_vec(
-                        pages.map(|page| {
-                            page.map_err(|e| {
-                                polars_parquet::read::ParquetError::FeatureNotSupported(format!(
-                                    "reraised in polars: {e}"
-                                ))
-                            })
-                        }),
-                        options.compression,
-                        vec![],
-                    )
-                    .map_err(polars_error::PolarsError::from);
-                    columns.push(Ok(DynStreamingIterator::new(compressed)));
+    /// Writes only a Parquet file, in row groups of at most `row_group` rows (the digest of
+    /// a table does not depend on them).
+    pub fn write_parquet_file(&self, path: &Path, row_group: usize) -> Result<()> {
+        let file = File::create(path).ctx(|| format!("creating {}", path.display()))?;
+        self.write_parquet(std::io::BufWriter::new(file), row_group)
+            .map_err(|e| format_error(path, e))
+    }
+
+    /// Writes the table as Parquet to `out`, in row groups of at most `row_group` rows.
+    fn write_parquet<W: std::io::Write + Send>(
+        &self,
+        out: W,
+        row_group: usize,
+    ) -> parquet::errors::Result<()> {
+        let fields = self
+            .columns
+            .iter()
+            .map(|(name, values)| {
+                let ty = match values {
+                    Values::F64(_) => Type::primitive_type_builder(name, PhysicalType::DOUBLE),
+                    Values::Str(_) => Type::primitive_type_builder(name, PhysicalType::BYTE_ARRAY)
+                        .with_logical_type(Some(LogicalType::String)),
+                };
+                ty.with_repetition(Repetition::REQUIRED)
+                    .build()
+                    .map(Arc::new)
+            })
+            .collect::<parquet::errors::Result<Vec<_>>>()?;
+        let schema = Type::group_type_builder("schema")
+            .with_fields(fields)
+            .build()?;
+        let props = WriterProperties::builder().build();
+        let mut writer = SerializedFileWriter::new(out, Arc::new(schema), Arc::new(props))?;
+        let n = self.n_rows();
+        for start in (0..n).step_by(row_group.max(1)) {
+            let rows = start..n.min(start + row_group.max(1));
+            let mut group = writer.next_row_group()?;
+            for (_, values) in &self.columns {
+                let mut column = group.next_column()?.expect("one writer per column");
+                match values {
+                    Values::F64(v) => {
+                        column
+                            .typed::<DoubleType>()
+                            .write_batch(&v[rows.clone()], None, None)?;
+                    }
+                    Values::Str(v) => {
+                        let bytes: Vec<ByteArray> =
+                            v[rows.clone()].iter().map(|s| s.as_str().into()).collect();
+                        column
+                            .typed::<ByteArrayType>()
+                            .write_batch(&bytes, None, None)?;
+                    }
                 }
+                column.close()?;
             }
-            writer.write(rows.len() as u64, DynIter::new(columns.into_iter()))?;
+            group.close()?;
         }
-        writer.end(None)?;
         // Flushed here, not on drop, so that a full disk is an error.
-        writer.into_inner().flush()?;
+        writer.into_inner()?.flush()?;
         Ok(())
     }
 
@@ -207,106 +185,117 @@ impl Frame {
             .ctx(|| format!("writing {}", path.display()))
     }
 
-    /// The CSV text polars writes for this table with its default options.
+    /// The table as CSV text (see the module's description).
     pub fn csv_bytes(&self) -> Vec<u8> {
-        let mut buf = Vec::new();
-        let names: Vec<&str> = self.names();
-        for (i, name) in names.iter().enumerate() {
-            if i > 0 {
-                buf.push(b',');
-            }
-            csv_string(&mut buf, name);
-        }
-        buf.push(b'\n');
+        let mut w = csv::WriterBuilder::new()
+            .terminator(csv::Terminator::Any(b'\n'))
+            .from_writer(Vec::new());
+        let mut record = csv::ByteRecord::new();
         let mut number = zmij::Buffer::new();
+        w.write_record(self.names()).expect("writing to memory");
         for row in 0..self.n_rows() {
-            for (i, (_, values)) in self.columns.iter().enumerate() {
-                if i > 0 {
-                    buf.push(b',');
-                }
+            record.clear();
+            for (_, values) in &self.columns {
                 match values {
-                    Values::F64(v) => buf.extend_from_slice(number.format(v[row]).as_bytes()),
-                    Values::Str(v) => csv_string(&mut buf, &v[row]),
+                    Values::F64(v) => record.push_field(number.format(v[row]).as_bytes()),
+                    Values::Str(v) => record.push_field(v[row].as_bytes()),
                 }
             }
-            buf.push(b'\n');
+            w.write_byte_record(&record).expect("writing to memory");
         }
-        buf
+        w.into_inner().expect("writing to memory")
     }
 
     /// The column names of a Parquet file, in order, read from its footer only.
     pub fn parquet_columns(path: &Path) -> Result<Vec<String>> {
-        let mut file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
-        let metadata = polars_parquet::read::read_metadata(&mut file)
+        let file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
+        let reader = SerializedFileReader::new(file)
             .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")))?;
-        let schema = polars_parquet::read::infer_schema(&metadata)
-            .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")))?;
-        Ok(schema.iter_names().map(|n| n.to_string()).collect())
+        let schema = reader.metadata().file_metadata().schema_descr();
+        Ok(schema
+            .columns()
+            .iter()
+            .map(|c| c.name().to_string())
+            .collect())
     }
 
     /// Reads a Parquet file written by [`Frame::write`] (or by polars). A file that cannot be
     /// read is an input error (a corrupt artifact).
     pub fn read_parquet(path: &Path) -> Result<Frame> {
-        let bytes = std::fs::read(path).ctx(|| format!("reading {}", path.display()))?;
-        Frame::from_parquet(bytes)
+        let file = File::open(path).ctx(|| format!("opening {}", path.display()))?;
+        Frame::from_parquet(file)
             .map_err(|e| InputError::at_path(path, format!("cannot read table: {e}")).into())
     }
 
-    fn from_parquet(bytes: Vec<u8>) -> std::result::Result<Frame, String> {
-        use polars_parquet::read::{column_iter_to_arrays, BasicDecompressor, PageReader};
-        let file = polars_buffer::Buffer::from(bytes);
-        let metadata =
-            polars_parquet::read::read_metadata(&mut std::io::Cursor::new(file.as_ref()))
-                .map_err(|e| e.to_string())?;
-        let schema = polars_parquet::read::infer_schema(&metadata).map_err(|e| e.to_string())?;
+    fn from_parquet(file: File) -> std::result::Result<Frame, String> {
+        let reader = SerializedFileReader::new(file).map_err(|e| e.to_string())?;
+        let metadata = reader.metadata();
+        let schema = metadata.file_metadata().schema_descr();
         let mut frame = Frame::new();
-        for field in schema.iter_values() {
-            let mut values = match field.dtype {
-                ArrowDataType::Float64 => Values::F64(Vec::new()),
-                ArrowDataType::Utf8View => Values::Str(Vec::new()),
-                ref other => {
+        for (c, column) in schema.columns().iter().enumerate() {
+            let name = column.name();
+            let text = matches!(column.logical_type_ref(), Some(LogicalType::String))
+                || column.converted_type() == parquet::basic::ConvertedType::UTF8;
+            let mut values = match column.physical_type() {
+                PhysicalType::DOUBLE => Values::F64(Vec::new()),
+                PhysicalType::BYTE_ARRAY if text => Values::Str(Vec::new()),
+                other => {
                     return Err(format!(
-                        "column `{}` has type {other:?}, expected f64 or string",
-                        field.name
+                        "column `{name}` has type {other}, expected DOUBLE or a STRING BYTE_ARRAY"
                     ))
                 }
             };
-            for group in &metadata.row_groups {
-                let chunks: Vec<_> = group
-                    .columns_under_root_iter(&field.name)
-                    .ok_or_else(|| format!("column `{}` missing from a row group", field.name))?
-                    .collect();
-                // A damaged footer may point past the end of the file.
-                let outside =
-                    |r: std::ops::Range<u64>| r.start > r.end || r.end > file.len() as u64;
-                if chunks.iter().any(|m| outside(m.byte_range())) {
+            if column.max_rep_level() > 0 {
+                return Err(format!(
+                    "column `{name}` is repeated, expected a flat table"
+                ));
+            }
+            let max_def = column.max_def_level();
+            for g in 0..reader.num_row_groups() {
+                let rows = metadata.row_group(g).num_rows().max(0) as usize;
+                let chunk = reader
+                    .get_row_group(g)
+                    .and_then(|group| group.get_column_reader(c))
+                    .map_err(|e| e.to_string())?;
+                let mut defs = Vec::new();
+                let read = match (&mut values, chunk) {
+                    (Values::F64(v), chunk @ ColumnReader::DoubleColumnReader(_)) => {
+                        let mut r = get_typed_column_reader::<DoubleType>(chunk);
+                        let before = v.len();
+                        let (records, _, _) = r
+                            .read_records(rows, (max_def > 0).then_some(&mut defs), None, v)
+                            .map_err(|e| e.to_string())?;
+                        (records, v.len() - before)
+                    }
+                    (Values::Str(v), chunk @ ColumnReader::ByteArrayColumnReader(_)) => {
+                        let mut r = get_typed_column_reader::<ByteArrayType>(chunk);
+                        let mut bytes = Vec::new();
+                        let (records, _, _) = r
+                            .read_records(
+                                rows,
+                                (max_def > 0).then_some(&mut defs),
+                                None,
+                                &mut bytes,
+                            )
+                            .map_err(|e| e.to_string())?;
+                        for b in &bytes {
+                            let s = std::str::from_utf8(b.data()).map_err(|_| {
+                                format!("column `{name}` holds text that is not UTF-8")
+                            })?;
+                            v.push(s.to_string());
+                        }
+                        (records, bytes.len())
+                    }
+                    _ => return Err(format!("column `{name}` changes type between row groups")),
+                };
+                if read != (rows, rows) {
                     return Err(format!(
-                        "column `{}` lies beyond the file's end",
-                        field.name
+                        "column `{name}` has {} of {rows} values in row group {g}, expected every row with a value (no nulls)",
+                        read.1
                     ));
                 }
-                let (decompressors, types): (Vec<_>, Vec<_>) = chunks
-                    .into_iter()
-                    .map(|meta| {
-                        let range = meta.byte_range();
-                        let chunk = file
-                            .clone()
-                            .sliced(range.start as usize..range.end as usize);
-                        let pages =
-                            PageReader::new(std::io::Cursor::new(chunk), meta, vec![], usize::MAX);
-                        (
-                            BasicDecompressor::new(pages, vec![]),
-                            &meta.descriptor().descriptor.primitive_type,
-                        )
-                    })
-                    .unzip();
-                let (arrays, _) = column_iter_to_arrays(decompressors, types, field.clone(), None)
-                    .map_err(|e| e.to_string())?;
-                for array in arrays {
-                    append_array(&mut values, array.as_ref(), &field.name)?;
-                }
             }
-            frame.columns.push((field.name.to_string(), values));
+            frame.columns.push((name.to_string(), values));
         }
         Ok(frame)
     }
@@ -358,56 +347,7 @@ pub fn sig4(x: f64) -> String {
     }
 }
 
-/// Appends the values of one decoded Arrow array (no nulls: these tables have none).
-fn append_array(
-    values: &mut Values,
-    array: &dyn Array,
-    name: &str,
-) -> std::result::Result<(), String> {
-    if array.null_count() > 0 {
-        return Err(format!("column `{name}` has nulls, expected none"));
-    }
-    let any = array.as_any();
-    match values {
-        Values::F64(v) => {
-            let a = any
-                .downcast_ref::<PrimitiveArray<f64>>()
-                .ok_or_else(|| format!("column `{name}` is not f64"))?;
-            v.extend_from_slice(a.values());
-        }
-        Values::Str(v) => {
-            let a = any
-                .downcast_ref::<Utf8ViewArray>()
-                .ok_or_else(|| format!("column `{name}` is not a string column"))?;
-            v.extend(a.values_iter().map(str::to_string));
-        }
-    }
-    Ok(())
-}
-
-/// A CSV field as polars quotes it by default: only when it holds the separator, a line break
-/// or the quote (doubled inside); the empty string as `""` (empty means null).
-fn csv_string(buf: &mut Vec<u8>, s: &str) {
-    if s.is_empty() {
-        buf.extend_from_slice(b"\"\"");
-        return;
-    }
-    let quote = s.bytes().any(|b| matches!(b, b',' | b'\n' | b'\r' | b'"'));
-    if quote {
-        buf.push(b'"');
-    }
-    for b in s.bytes() {
-        if b == b'"' {
-            buf.push(b'"');
-        }
-        buf.push(b);
-    }
-    if quote {
-        buf.push(b'"');
-    }
-}
-
-fn format_error(path: &Path, e: polars_error::PolarsError) -> Error {
+fn format_error(path: &Path, e: parquet::errors::ParquetError) -> Error {
     Error::io(
         format!("table {}", path.display()),
         std::io::Error::other(e.to_string()),

@@ -1,9 +1,12 @@
-//! Leaf layer: the files a stage leaves behind. Column tables ([`Frame`], Parquet + CSV), atomic
-//! writes, SHA-256 of files, and the manifest every artifact folder carries. Domain code
+//! Leaf layer: the files a stage leaves behind. Column tables ([`Frame`], Parquet + CSV), tensor
+//! files ([`tensors`]), atomic writes, SHA-256 of files, the digest of what they hold
+//! ([`digest`]), and the manifest every artifact folder carries. Domain code
 //! (`nn`, `rl`, `surrogate`) saves through here; the runner's store builds on it. Imports
 //! nothing of softq but [`crate::error`].
 
+pub mod digest;
 mod frame;
+pub mod tensors;
 
 use std::collections::BTreeMap;
 use std::fs::{self, File};
@@ -29,15 +32,31 @@ pub struct Manifest {
     pub seed: Option<u64>,
     /// Wall time of the stage in seconds (not part of any digest).
     pub wall_time_s: f64,
-    /// SHA-256 over the sorted `name\0file-sha256\n` lines of every file in `files` except
-    /// measurements (`timing.*`, `timing_*`: wall times), which differ between runs of the
-    /// same result; they are still verified against their own SHA-256.
+    /// What `digest` names: the data ([`digest::data_digest`]), or, in a manifest written
+    /// before logical digests (which has no such key), the files' bytes
+    /// ([`digest::files_digest`]).
+    #[serde(default)]
+    pub digest_of: DigestOf,
+    /// The stage's result digest. Measurements (`timing.*`, `timing_*`: wall times), which
+    /// differ between runs of the same result, are left out; they are still verified against
+    /// their own SHA-256.
     pub digest: String,
     pub inputs: BTreeMap<String, String>,
     /// SHA-256 of every artifact file.
     pub files: BTreeMap<String, String>,
     /// The stage's resolved config.
     pub config: toml::Value,
+}
+
+/// What a manifest's `digest` is a digest of.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum DigestOf {
+    /// The bytes of every file (manifests written before logical digests).
+    #[default]
+    Files,
+    /// What the files hold: tables, tensors and descriptions by value, other files by bytes.
+    Data,
 }
 
 /// Lower-case hex of a byte string.
@@ -64,18 +83,6 @@ pub fn file_sha256(path: &Path) -> Result<String> {
 /// Whether an artifact file is a measurement rather than a result (left out of the digest).
 pub fn is_measurement(name: &str) -> bool {
     name.starts_with("timing.") || name.starts_with("timing_")
-}
-
-/// The artifact digest of a manifest's file list (see [`Manifest::digest`]).
-pub fn combined_digest(files: &BTreeMap<String, String>) -> String {
-    let mut h = Sha256::new();
-    for (name, sha) in files.iter().filter(|(n, _)| !is_measurement(n)) {
-        h.update(name.as_bytes());
-        h.update([0]);
-        h.update(sha.as_bytes());
-        h.update(b"\n");
-    }
-    hex(&h.finalize())
 }
 
 /// Testing aid for the fault-injection test (`tests/faults.rs`): with `SOFTQ_FAULT_AT=k` the

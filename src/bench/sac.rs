@@ -108,7 +108,7 @@ pub(crate) fn update_times(
     }
     agent.update(&replay);
     let faults = minor_faults();
-    let flops = crate::tensor::gemm::flops_so_far();
+    let flops = crate::tensor::flops::so_far();
     let mut ms = Vec::with_capacity(updates);
     for _ in 0..updates {
         let start = Instant::now();
@@ -116,7 +116,7 @@ pub(crate) fn update_times(
         ms.push(start.elapsed().as_secs_f64() * 1e3);
     }
     let per = |n: u64| n as f64 / updates as f64;
-    let flops = per(crate::tensor::gemm::flops_so_far() - flops);
+    let flops = per(crate::tensor::flops::so_far() - flops);
     let faults = per(minor_faults() - faults);
     crate::tensor::pool::set_threads(before);
     UpdateTimes { ms, faults, flops }

@@ -94,7 +94,7 @@ pub fn train_loop_times(
     checkpoints: &Path,
 ) -> Result<(crate::rl::train::LoopTimes, u64)> {
     use crate::rl::reward::{GaitReward, GaitRewardConfig};
-    use crate::rl::train::{train, Checkpoint, LoopTimes, TrainConfig};
+    use crate::rl::train::{train, Checkpoint, Learner, LoopTimes, TrainConfig};
     let mut options = EnvOptions::training(robot);
     options.noise = true;
     let mut sim = SoftqEnv::new(robot, options);
@@ -125,11 +125,14 @@ pub fn train_loop_times(
         episodes: 10,
         ..TrainConfig::default()
     };
+    let learner = Learner {
+        env: env.as_mut(),
+        reward: &mut reward,
+        agent: &mut agent,
+        replay: &mut replay,
+    };
     train(
-        env.as_mut(),
-        &mut reward,
-        &mut agent,
-        &mut replay,
+        learner,
         &warm,
         0,
         &mut |_| {},
@@ -144,19 +147,23 @@ pub fn train_loop_times(
         ..TrainConfig::default()
     };
     let mut times = LoopTimes::default();
-    let mut checkpoint = crate::stage::StageCheckpoint::new(checkpoints.to_path_buf(), 10);
+    let mut checkpoint =
+        crate::rl::checkpoint::FolderCheckpoint::new(checkpoints.to_path_buf(), 10);
     let start = Instant::now();
     let updates0 = agent.updates;
-    let flops = crate::tensor::gemm::flops_so_far();
+    let flops = crate::tensor::flops::so_far();
+    let learner = Learner {
+        env: env.as_mut(),
+        reward: &mut reward,
+        agent: &mut agent,
+        replay: &mut replay,
+    };
     train(
-        env.as_mut(),
-        &mut reward,
-        &mut agent,
-        &mut replay,
+        learner,
         &timed,
         1,
         &mut |r| {
-            let line = crate::stage::progress_line(r, episodes, 0, start, updates0);
+            let line = crate::rl::train::progress_line(r, episodes, 0, start, updates0);
             std::hint::black_box(line);
         },
         None,
@@ -164,7 +171,7 @@ pub fn train_loop_times(
         &mut times,
     )
     .map_err(|e| crate::error::Error::failed(format!("bench train: {e:?}")))?;
-    let flops = crate::tensor::gemm::flops_so_far() - flops;
+    let flops = crate::tensor::flops::so_far() - flops;
     let _ = std::fs::remove_dir_all(checkpoints);
     Ok((times, flops))
 }

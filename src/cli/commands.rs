@@ -4,7 +4,7 @@
 use super::*;
 
 pub(super) fn plan(cli: &Cli, file: &Path, spec: &SpecArgs, jobs: Option<usize>) -> Result<()> {
-    let experiments = load_all(&[file.to_path_buf()], &spec.profile, &spec.sets)?;
+    let experiments = load_all(&[file.to_path_buf()], spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let to_run = plan.nodes.iter().filter(|n| !store.has(n)).count();
@@ -105,7 +105,7 @@ pub(super) fn verify(
     budget_s: f64,
     seed: u64,
     reference: &str,
-    profile: &str,
+    profile: Profile,
     into: Option<&Path>,
     exec: &ExecArgs,
 ) -> Result<()> {
@@ -156,11 +156,17 @@ pub(super) fn verify(
         return Ok(());
     }
     for (hash, ours, theirs) in &differences {
+        let theirs = theirs.clone().unwrap_or_default();
+        // Shown as compared: by data where the reference has a data digest, else by bytes.
+        let ours = match theirs.data {
+            Some(_) => ours.shown(),
+            None => format!("files:{}", ours.files.clone().unwrap_or_default()),
+        };
         println!(
             "  differs: {} ours {} reference {}",
             &hash[..12],
-            &ours[..12.min(ours.len())],
-            theirs.as_deref().map_or("", |t| &t[..12.min(t.len())])
+            &ours[..18.min(ours.len())],
+            &theirs.shown()[..18.min(theirs.shown().len())]
         );
     }
     Err(Error::Failed(format!(
@@ -235,7 +241,7 @@ pub(super) fn run_one_stage(
 /// commands are POSIX sh (`sbatch --wrap` runs `/bin/sh`): the wave's hashes are the positional
 /// parameters, shifted by the array index.
 pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
-    let experiments = load_all(&[file.to_path_buf()], &spec.profile, &spec.sets)?;
+    let experiments = load_all(&[file.to_path_buf()], spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let waves = plan.waves(|n| !store.has(n));
@@ -248,7 +254,7 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
         "run".to_string(),
         quote(&file.display().to_string()),
         "--profile".to_string(),
-        spec.profile.clone(),
+        spec.profile.to_string(),
     ];
     for set in &spec.sets {
         args.push("--set".to_string());

@@ -1,4 +1,4 @@
-//! The command line: `softq list | check | plan | run | reproduce | report | diff | clean`.
+//! The command line: `softq list | check | plan | run | reproduce | verify | diff | migrate | report | clean | bench`.
 
 mod commands;
 use commands::*;
@@ -45,11 +45,17 @@ pub struct Cli {
     pub threads: Option<usize>,
 }
 
+/// A cluster scheduler `plan --emit` writes a submission script for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Scheduler {
+    Slurm,
+}
+
 #[derive(Args, Debug, Clone)]
 pub struct SpecArgs {
     /// Profile: paper, standard or quick.
-    #[arg(long, default_value = "standard")]
-    pub profile: String,
+    #[arg(long, value_enum, default_value_t = Profile::Standard)]
+    pub profile: Profile,
     /// Override a spec value, e.g. `--set stage.gait.periods=3` (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
@@ -91,8 +97,8 @@ pub enum Command {
         spec: SpecArgs,
         /// Instead, print a script that submits the stages to run to a cluster: `slurm` (one
         /// job array per dependency wave, `afterok` between waves, then a job that renders).
-        #[arg(long, value_name = "SCHEDULER")]
-        emit: Option<String>,
+        #[arg(long, value_enum, value_name = "SCHEDULER")]
+        emit: Option<Scheduler>,
         /// Price the run for this many jobs at once (default: the cores).
         #[arg(long, short, value_parser = whole_in(flags::JOBS))]
         jobs: Option<usize>,
@@ -114,8 +120,8 @@ pub enum Command {
     /// Run every experiment in the experiments folder, then write the report.
     Reproduce {
         /// Profile: paper, standard or quick.
-        #[arg(long, default_value = "standard")]
-        profile: String,
+        #[arg(long, value_enum, default_value_t = Profile::Standard)]
+        profile: Profile,
         #[command(flatten)]
         exec: ExecArgs,
         /// Afterwards compare with the reference run (`softq diff`) and exit 1 when a stage
@@ -150,8 +156,8 @@ pub enum Command {
         #[arg(long, default_value = "git:HEAD", value_name = "RUN")]
         reference: String,
         /// Profile the reference was run with.
-        #[arg(long, default_value = "standard")]
-        profile: String,
+        #[arg(long, value_enum, default_value_t = Profile::Standard)]
+        profile: Profile,
         /// Folder to recompute in (default: a new folder under the system's temporary one);
         /// it must not hold a cache already.
         #[arg(long, value_name = "DIR")]
@@ -167,11 +173,19 @@ pub enum Command {
         /// The run compared with it (default: the results folder).
         b: Option<String>,
     },
+    /// Rewrite the results folder's `digests.csv` files so that stage digests name data, not
+    /// file bytes, from the artifacts in a store (nothing is computed): a cached stage with
+    /// the recorded bytes takes its data digest, an uncached one keeps its digest of bytes.
+    Migrate {
+        /// Results folder whose cache holds the artifacts (default: --results).
+        #[arg(long, value_name = "DIR")]
+        store: Option<PathBuf>,
+    },
     /// Render tables, figures and REPORT.md from what is already computed.
     Report {
         /// Profile: paper, standard or quick.
-        #[arg(long, default_value = "standard")]
-        profile: String,
+        #[arg(long, value_enum, default_value_t = Profile::Standard)]
+        profile: Profile,
     },
     /// Delete the artifact cache (with --all also rendered tables, figures and REPORT.md).
     Clean {
@@ -241,8 +255,7 @@ pub enum BenchCommand {
     },
 }
 
-fn load_all(files: &[PathBuf], profile: &str, sets: &[String]) -> Result<Vec<Experiment>> {
-    let profile: Profile = profile.parse()?;
+fn load_all(files: &[PathBuf], profile: Profile, sets: &[String]) -> Result<Vec<Experiment>> {
     let mut experiments: Vec<Experiment> = Vec::new();
     for file in files {
         let exp = spec::load(file, profile, sets)?;
@@ -510,18 +523,29 @@ pub fn execute(cli: &Cli) -> Result<()> {
     match &cli.command {
         Command::List => list(cli),
         Command::Check { files, spec } => check(files, spec),
+        Command::Migrate { store } => {
+            let store = Store::new(store.as_deref().unwrap_or(&cli.results));
+            let _lock = Lock::acquire(&cli.results)?;
+            let m = report::migrate::migrate(&cli.results, &store)?;
+            println!(
+                "migrate: {} digests.csv file(s) in {}: {} stage row(s) named by data ({} cached manifest(s) upgraded), {} left with a digest of file bytes (not in {}); no stage computed",
+                m.files,
+                cli.results.display(),
+                m.by_data,
+                m.manifests_upgraded,
+                m.by_bytes,
+                store.cache().display()
+            );
+            Ok(())
+        }
         Command::Plan {
             file,
             spec,
             emit,
             jobs,
-        } => match emit.as_deref() {
+        } => match emit {
             None => plan(cli, file, spec, *jobs),
-            Some("slurm") => emit_slurm(cli, file, spec),
-            Some(other) => Err(InputError::bare(format!(
-                "--emit: unknown scheduler `{other}`, expected `slurm`"
-            ))
-            .into()),
+            Some(Scheduler::Slurm) => emit_slurm(cli, file, spec),
         },
         Command::Run {
             files,
@@ -529,7 +553,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
             exec,
             stage: Some(hash),
         } => {
-            let experiments = load_all(files, &spec.profile, &spec.sets)?;
+            let experiments = load_all(files, spec.profile, &spec.sets)?;
             run_one_stage(cli, &experiments, hash, exec.checkpoint_every)
         }
         Command::Run {
@@ -538,7 +562,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
             exec,
             stage: None,
         } => {
-            let experiments = load_all(files, &spec.profile, &spec.sets)?;
+            let experiments = load_all(files, spec.profile, &spec.sets)?;
             run_and_render(cli, experiments, exec, false)
         }
         Command::Reproduce {
@@ -549,12 +573,16 @@ pub fn execute(cli: &Cli) -> Result<()> {
             only,
             paper,
         } => {
-            let all = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+            let all = load_all(&spec_files(&cli.experiments)?, *profile, &[])?;
             let experiments = chosen(all, only, *paper)?;
+            // A run of some experiments is checked against those of the reference.
+            let subset: Option<Vec<String>> = (!only.is_empty() || *paper)
+                .then(|| experiments.iter().map(|e| e.name.clone()).collect());
             run_and_render(cli, experiments, exec, true)?;
             if *check {
                 let reference = Run::parse(reference, &cli.results);
-                let d = report::diff::diff(&reference, &Run::Dir(cli.results.clone()))?;
+                let results = Run::Dir(cli.results.clone());
+                let d = report::diff::diff(&reference, &results, subset.as_deref())?;
                 print!("{}", d.markdown);
                 if d.differs() {
                     return Err(Error::Failed(format!(
@@ -578,7 +606,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
             *budget,
             *seed,
             reference,
-            profile,
+            *profile,
             into.as_deref(),
             exec,
         ),
@@ -588,11 +616,11 @@ pub fn execute(cli: &Cli) -> Result<()> {
                 Some(b) => Run::parse(b, &cli.results),
                 None => Run::Dir(cli.results.clone()),
             };
-            print!("{}", report::diff::diff(&a, &b)?.markdown);
+            print!("{}", report::diff::diff(&a, &b, None)?.markdown);
             Ok(())
         }
         Command::Report { profile } => {
-            let experiments = load_all(&spec_files(&cli.experiments)?, profile, &[])?;
+            let experiments = load_all(&spec_files(&cli.experiments)?, *profile, &[])?;
             let plan = Plan::build(&experiments);
             let store = Store::new(&cli.results);
             let _lock = Lock::acquire(&cli.results)?;
@@ -620,10 +648,10 @@ fn list(cli: &Cli) -> Result<()> {
 /// Validates the chosen profile first (its errors are the ones the user asked about), then the
 /// others, so that a broken override in `paper` is caught before an hours-long run.
 fn check(files: &[PathBuf], spec: &SpecArgs) -> Result<()> {
-    let chosen: Profile = spec.profile.parse()?;
-    let experiments = load_all(files, chosen.as_str(), &spec.sets)?;
+    let chosen = spec.profile;
+    let experiments = load_all(files, chosen, &spec.sets)?;
     for other in Profile::ALL.into_iter().filter(|p| *p != chosen) {
-        load_all(files, other.as_str(), &spec.sets)?;
+        load_all(files, other, &spec.sets)?;
     }
     for exp in experiments {
         let stages: usize = exp.points.iter().map(|p| p.stages.len()).sum();

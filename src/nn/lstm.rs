@@ -32,7 +32,7 @@ pub struct Lstm {
 
 /// Per step and direction: what backpropagation needs.
 #[derive(Debug, Clone)]
-struct Step {
+pub(super) struct Step {
     x: Matrix,
     h_prev: Matrix,
     c_prev: Matrix,
@@ -45,7 +45,7 @@ struct Step {
 #[derive(Debug, Clone)]
 pub struct LstmCache {
     /// Per direction, the steps in processing order.
-    steps: Vec<Vec<Step>>,
+    pub(super) steps: Vec<Vec<Step>>,
 }
 
 impl Lstm {
@@ -84,28 +84,9 @@ impl Lstm {
         self.hidden * self.dirs.len()
     }
 
-    /// Runs the sequence `xs` (each batch × inputs); returns per step batch × outputs.
-    pub fn forward(&self, xs: &[Matrix]) -> (Vec<Matrix>, LstmCache) {
-        let (per_dir_out, steps): (Vec<Vec<Matrix>>, Vec<Vec<Step>>) = self
-            .dirs
-            .iter()
-            .enumerate()
-            .map(|(d, dir)| self.forward_direction(dir, d == 1, xs))
-            .unzip();
-        let outputs = (0..xs.len())
-            .map(|t| {
-                let mut out = per_dir_out[0][t].clone();
-                for dir_out in &per_dir_out[1..] {
-                    out = out.hcat(&dir_out[t]);
-                }
-                out
-            })
-            .collect();
-        (outputs, LstmCache { steps })
-    }
-
     /// The output at the last step only (batch × outputs), as a many-to-one network reads it
-    /// (the surrogate, [P] §3.3): the same numbers as the last of [`Lstm::forward`]'s. The
+    /// (the surrogate, [P] §3.3): the same numbers as the last of the whole sequence's outputs (the oracle
+    /// `Lstm::forward` of the tests). The
     /// reverse direction's output there is its first step, so it runs that one step only.
     pub fn forward_last(&self, xs: &[Matrix]) -> (Matrix, LstmCache) {
         let last = xs.len() - 1;
@@ -122,7 +103,7 @@ impl Lstm {
 
     /// One direction over the sequence (from its end if `reversed`): h per time step (in
     /// time order) and the steps' records (in processing order).
-    fn forward_direction(
+    pub(super) fn forward_direction(
         &self,
         dir: &Direction,
         reversed: bool,
@@ -180,25 +161,9 @@ impl Lstm {
         (hs, record)
     }
 
-    /// Backpropagation through time: `d_out` per step (batch × outputs); returns d_input per
-    /// step and adds the weight gradients.
-    pub fn backward(&mut self, d_out: &[Matrix], cache: &LstmCache) -> Vec<Matrix> {
-        let t_len = d_out.len();
-        let batch = d_out.first().map_or(0, |m| m.rows);
-        let (h, inputs) = (self.hidden, self.inputs);
-        let mut dxs: Vec<Matrix> = vec![Matrix::zeros(batch, inputs); t_len];
-        for (d, dir) in self.dirs.iter_mut().enumerate() {
-            let dir_dx = backward_direction(dir, h, d, d_out, &cache.steps[d]);
-            for (dx, part) in dxs.iter_mut().zip(&dir_dx) {
-                dx.add_assign(part);
-            }
-        }
-        dxs
-    }
-
-    /// [`Lstm::backward`] after [`Lstm::forward_last`], for `d_last` (batch × outputs) at the
+    /// Backpropagation through time after [`Lstm::forward_last`], for `d_last` (batch × outputs) at the
     /// last step and zero at the others; returns d_input per step. The same bits as
-    /// `backward` with those zeros: there, the reverse direction's steps before its first
+    /// the whole sequence's backward (the tests' `Lstm::backward`) with those zeros: there, the reverse direction's steps before its first
     /// add products of zeros, which the kernels sum from +0 to +0, and x + (+0) is x for
     /// every x a gradient sum can hold (the sums start from +0, so never hold −0).
     pub fn backward_last(&mut self, d_last: &Matrix, cache: &LstmCache) -> Vec<Matrix> {
@@ -221,7 +186,7 @@ impl Lstm {
 
 /// Direction `d`'s backward through time (`record` in its processing order): adds its
 /// weight gradients and returns its share of d_input per time step (in time order).
-fn backward_direction(
+pub(super) fn backward_direction(
     dir: &mut Direction,
     h: usize,
     d: usize,

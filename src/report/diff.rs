@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+use crate::artifact::digest::Digests;
 use crate::error::{InputError, Result};
 
 /// A run to compare.
@@ -104,25 +105,34 @@ impl Run {
     }
 }
 
-/// Every stage digest a run's `digests.csv` files record: hash → digest.
-pub fn stage_digests(run: &Run) -> Result<std::collections::BTreeMap<String, String>> {
-    let mut out = std::collections::BTreeMap::new();
+/// Every stage digest a run's `digests.csv` files record: hash → digests.
+pub fn stage_digests(run: &Run) -> Result<BTreeMap<String, Digests>> {
+    let mut out = BTreeMap::new();
     for file in run.files()?.iter().filter(|f| f.ends_with("/digests.csv")) {
-        let rows = parse_csv(&run.read(file)?);
-        let Some(header) = rows.first() else {
-            continue;
-        };
-        let col = |name: &str| header.iter().position(|h| h == name);
-        let (Some(h), Some(d)) = (col("hash"), col("digest")) else {
-            continue;
-        };
-        for row in rows.iter().skip(1) {
-            if let (Some(hash), Some(digest)) = (row.get(h), row.get(d)) {
-                out.insert(hash.clone(), digest.clone());
+        for row in keyed(&run.read(file)?, &["hash"]).into_values() {
+            if let Some(hash) = row.get("hash") {
+                out.insert(hash.clone(), recorded_digests(&row));
             }
         }
     }
     Ok(out)
+}
+
+/// A `digests.csv` row's digests. A file written before logical digests has no
+/// `files_digest` column: its `digest` is of the files' bytes.
+pub fn recorded_digests(row: &BTreeMap<String, String>) -> Digests {
+    let get = |c: &str| row.get(c).filter(|v| !v.is_empty()).cloned();
+    if row.contains_key("files_digest") {
+        Digests {
+            data: get("digest"),
+            files: get("files_digest"),
+        }
+    } else {
+        Digests {
+            data: None,
+            files: get("digest"),
+        }
+    }
 }
 
 /// Names of the CSV files directly in `dir` (not hidden temporaries); none if it is absent.
@@ -166,30 +176,17 @@ fn git(dir: &Path, args: &[&str]) -> Result<String> {
     Ok(String::from_utf8_lossy(&out.stdout).to_string())
 }
 
-/// Rows of a CSV file as [`crate::artifact::Frame::write_csv`] writes it (fields quoted when
-/// they contain a comma or quote).
+/// Rows of a CSV file (the header first), read with the `csv` crate: quoted fields may hold
+/// commas, quotes and line breaks. Rows of unequal length are kept as they are.
 pub fn parse_csv(text: &str) -> Vec<Vec<String>> {
-    let mut rows = Vec::new();
-    for line in text.lines().filter(|l| !l.is_empty()) {
-        let mut fields = Vec::new();
-        let mut field = String::new();
-        let mut quoted = false;
-        let mut chars = line.chars().peekable();
-        while let Some(c) = chars.next() {
-            match (c, quoted) {
-                ('"', true) if chars.peek() == Some(&'"') => {
-                    field.push('"');
-                    chars.next();
-                }
-                ('"', _) => quoted = !quoted,
-                (',', false) => fields.push(std::mem::take(&mut field)),
-                _ => field.push(c),
-            }
-        }
-        fields.push(field);
-        rows.push(fields);
-    }
-    rows
+    csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(text.as_bytes())
+        .records()
+        .map_while(|r| r.ok())
+        .map(|r| r.iter().map(str::to_string).collect())
+        .collect()
 }
 
 /// What two runs differ in.
@@ -232,13 +229,23 @@ fn keyed(text: &str, key: &[&str]) -> BTreeMap<Vec<String>, BTreeMap<String, Str
 }
 
 /// Compares run `a` (the reference) with run `b`: stage digests, claim verdicts, table cells,
-/// then the wall-clock measurements (reported, never a difference).
-pub fn diff(a: &Run, b: &Run) -> Result<Diff> {
+/// then the wall-clock measurements (reported, never a difference). With `only`, the
+/// experiments of that list alone (a run of some experiments checked against a whole
+/// reference).
+pub fn diff(a: &Run, b: &Run, only: Option<&[String]>) -> Result<Diff> {
+    let keep = |files: Vec<String>| -> Vec<String> {
+        files
+            .into_iter()
+            .filter(|f| {
+                only.is_none_or(|names| names.iter().any(|n| f.split('/').next() == Some(n)))
+            })
+            .collect()
+    };
     let runs = Pair {
         a,
         b,
-        fa: a.files()?,
-        fb: b.files()?,
+        fa: keep(a.files()?),
+        fb: keep(b.files()?),
     };
     let mut d = Diff::default();
     let mut md = String::new();
@@ -304,8 +311,12 @@ fn stage_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<u
                     .unwrap_or_else(|| "–".into())
             };
             let (ha, hb) = (get(&ka, "hash"), get(&kb, "hash"));
-            let (da, db) = (get(&ka, "digest"), get(&kb, "digest"));
-            if ha == hb && da == db {
+            let digests = |m: &BTreeMap<Vec<String>, BTreeMap<String, String>>| {
+                m.get(k).map(recorded_digests).unwrap_or_default()
+            };
+            let (ra, rb) = (digests(&ka), digests(&kb));
+            let same = ra.same(&rb);
+            if ha == hb && same == Some(true) {
                 equal += 1;
                 continue;
             }
@@ -313,11 +324,17 @@ fn stage_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<u
                 "only in b"
             } else if hb == "–" {
                 "only in a"
-            } else if ha == hb {
-                "same inputs, different result: not deterministic, or a code change"
-            } else {
+            } else if ha != hb {
                 "different config, input or code version"
+            } else if same.is_none() {
+                "no digest to compare"
+            } else if ra.data.is_none() || rb.data.is_none() {
+                "same inputs, different file bytes (a reference from before logical digests): \
+                 not deterministic, a code change, or an encoder"
+            } else {
+                "same inputs, different result: not deterministic, or a code change"
             };
+            let (da, db) = (ra.shown(), rb.shown());
             stage_rows.push(format!(
                 "| {exp} | {} | {} | `{}` | `{}` | `{}` | `{}` | {why} |",
                 k[0],
@@ -498,8 +515,10 @@ fn describe_table(
     Some(changes.len())
 }
 
-fn short(s: &str) -> &str {
-    &s[..s.len().min(12)]
+/// The first 12 characters of a hash or digest (after `files:` for a digest of bytes).
+fn short(s: &str) -> String {
+    let (mark, hex) = s.split_at(if s.starts_with("files:") { 6 } else { 0 });
+    format!("{mark}{}", &hex[..hex.len().min(12)])
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 pub mod claims;
 pub mod diff;
 mod figure;
+pub mod migrate;
 pub mod readme;
 mod series;
 mod summary;

@@ -40,24 +40,26 @@ pub(super) fn summary_text(exp: &Experiment, digests: &Frame, body: &str) -> Str
     s
 }
 
-/// Every stage of an experiment with its hash and result digest (what `softq diff` compares).
+/// Every stage of an experiment with its hash and result digests (what `softq diff` compares):
+/// `digest` names the data, `files_digest` the files' bytes (which an encoder may change).
 pub(super) fn digests_frame(
     exp: &Experiment,
     eplan: &ExperimentPlan,
     plan: &Plan,
     store: &Store,
 ) -> Result<Frame> {
-    let mut cols: [Vec<String>; 5] = Default::default();
+    let mut cols: [Vec<String>; 6] = Default::default();
     for (i, hashes) in eplan.points.iter().enumerate() {
         for (name, hash) in hashes {
             let node = plan.node(hash).expect("planned");
-            let manifest = store.manifest(node)?;
+            let digests = crate::runner::digests(&store.dir_of(node))?;
             let row = [
                 name.clone(),
                 point_suffix(exp, i).trim().to_string(),
                 node.kind().to_string(),
                 hash.clone(),
-                manifest.digest.clone(),
+                digests.data.unwrap_or_default(),
+                digests.files.unwrap_or_default(),
             ];
             for (c, v) in cols.iter_mut().zip(row) {
                 c.push(v);
@@ -65,14 +67,14 @@ pub(super) fn digests_frame(
         }
     }
     let mut f = Frame::new();
-    for (name, c) in ["stage", "point", "kind", "hash", "digest"]
-        .iter()
-        .zip(cols)
-    {
+    for (name, c) in DIGEST_COLUMNS.iter().zip(cols) {
         f.push(name, Values::Str(c));
     }
     Ok(f)
 }
+
+/// The columns of `digests.csv`.
+pub const DIGEST_COLUMNS: [&str; 6] = ["stage", "point", "kind", "hash", "digest", "files_digest"];
 
 /// Markdown-safe table cell.
 pub(super) fn cell(s: &str) -> String {

@@ -3,6 +3,7 @@
 //! outside training and their one loop ([`controller`]), the paper's gait reward (eq. 12, [`reward`]) and
 //! a small test task ([`point_mass`]).
 
+pub mod checkpoint;
 pub mod controller;
 pub mod point_mass;
 pub mod replay;

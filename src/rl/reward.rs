@@ -15,9 +15,26 @@ use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
-use super::train::Reward;
 use crate::env::Step;
 use crate::input::domain::{Domain, Key};
+
+/// Turns environment steps into rewards.
+pub trait Reward {
+    /// Called at the start of every episode.
+    fn reset(&mut self);
+    /// The reward for having applied `action` and reached `step`.
+    fn reward(&mut self, step: &Step, action: &[f64]) -> f64;
+    /// Names of the terms the reward is the sum of, in the order they are added (none for a
+    /// reward without parts).
+    fn term_names(&self) -> &'static [&'static str] {
+        &[]
+    }
+    /// The last reward's terms, in the order of [`Reward::term_names`], each as it was added
+    /// (penalties negative).
+    fn last_terms(&self) -> &[f64] {
+        &[]
+    }
+}
 
 /// Settings of eq. 12.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

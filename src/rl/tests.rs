@@ -75,11 +75,14 @@ fn train_point_mass(
     seed: u64,
 ) -> Vec<super::train::EpisodeRecord> {
     let mut env = PointMass::new(1.0);
-    train(
-        &mut env,
-        &mut DistanceReward,
+    let learner = super::train::Learner {
+        env: &mut env,
+        reward: &mut DistanceReward,
         agent,
         replay,
+    };
+    train(
+        learner,
         cfg,
         seed,
         &mut |_| {},

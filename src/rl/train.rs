@@ -23,27 +23,11 @@ use serde::{Deserialize, Serialize};
 use super::controller::{expert_prefix, observe, rollout, AgentRef, Controller};
 use super::replay::Replay;
 use super::sac::Sac;
-use crate::env::{Env, Step};
+use crate::env::Env;
 use crate::input::domain::{Domain, Key, MANY};
 use crate::rng::Stream;
 
-/// Turns environment steps into rewards.
-pub trait Reward {
-    /// Called at the start of every episode.
-    fn reset(&mut self);
-    /// The reward for having applied `action` and reached `step`.
-    fn reward(&mut self, step: &Step, action: &[f64]) -> f64;
-    /// Names of the terms the reward is the sum of, in the order they are added (none for a
-    /// reward without parts).
-    fn term_names(&self) -> &'static [&'static str] {
-        &[]
-    }
-    /// The last reward's terms, in the order of [`Reward::term_names`], each as it was added
-    /// (penalties negative).
-    fn last_terms(&self) -> &[f64] {
-        &[]
-    }
-}
+pub use super::reward::Reward;
 
 /// The loop's settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -289,18 +273,24 @@ fn lap(t: &mut Instant) -> f64 {
     s
 }
 
-/// Trains `agent` on `env`; `replay` may already hold transitions (post-training).
+/// What the training loop works on: the environment, the reward it is scored by, the agent
+/// and its replay buffer.
+pub struct Learner<'a> {
+    pub env: &'a mut dyn Env,
+    pub reward: &'a mut dyn Reward,
+    pub agent: &'a mut Sac,
+    pub replay: &'a mut Replay,
+}
+
+/// Trains the learner's agent on its environment; its replay may already hold transitions
+/// (post-training).
 /// `progress` sees every finished episode. Stops with a [`Divergence`] at the first
 /// non-finite action, observation, reward, loss or temperature: nothing after it means anything.
 /// With `resume` (and the agent and replay restored with it) the loop continues where that
 /// state was saved; `checkpoint` saves such states as it goes.
 /// Where its wall time went is added to `times`.
-#[allow(clippy::too_many_arguments)]
 pub fn train(
-    env: &mut dyn Env,
-    reward: &mut dyn Reward,
-    agent: &mut Sac,
-    replay: &mut Replay,
+    learner: Learner<'_>,
     cfg: &TrainConfig,
     seed: u64,
     progress: &mut dyn FnMut(&EpisodeRecord),
@@ -308,6 +298,7 @@ pub fn train(
     mut checkpoint: Option<&mut dyn Checkpoint>,
     times: &mut LoopTimes,
 ) -> Result<Vec<EpisodeRecord>, TrainError> {
+    let mut l = learner;
     let loop_start = Instant::now();
     let mut streams = Streams::new(seed);
     let mut records = Vec::with_capacity(cfg.episodes);
@@ -326,13 +317,13 @@ pub fn train(
             index: episode,
             env_steps_before: env_steps,
         };
-        let sums = run.train(env, reward, agent, replay, cfg, &mut streams, &mut t, times)?;
+        let sums = run.train(&mut l, cfg, &mut streams, &mut t, times)?;
         env_steps += sums.length;
         lap(&mut t);
         let (eval_return, eval_speed) = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0
         {
             let runs: Vec<(f64, f64)> = (0..cfg.eval_episodes.max(1))
-                .map(|_| evaluate(env, reward, agent, cfg, streams.eval.next_u64()))
+                .map(|_| evaluate(l.env, l.reward, l.agent, cfg, streams.eval.next_u64()))
                 .collect();
             let (r, v): (Vec<f64>, Vec<f64>) = runs.into_iter().unzip();
             (mean(&r), mean(&v))
@@ -345,11 +336,11 @@ pub fn train(
             episode_return: sums.ret,
             length: sums.length,
             entropy: mean(&sums.entropy),
-            alpha: agent.alpha(),
+            alpha: l.agent.alpha(),
             critic_loss: mean(&sums.critic),
             actor_loss: mean(&sums.actor),
             env_steps,
-            updates: agent.updates,
+            updates: l.agent.updates,
             eval_return,
             eval_speed,
             terms: sums.terms,
@@ -367,7 +358,7 @@ pub fn train(
                     streams: streams.positions(),
                     records: records.clone(),
                 };
-                c.save(agent, replay, &state)
+                c.save(l.agent, l.replay, &state)
                     .map_err(TrainError::Checkpoint)?;
             }
         }
@@ -375,6 +366,27 @@ pub fn train(
     }
     times.total += loop_start.elapsed().as_secs_f64();
     Ok(records)
+}
+
+/// Reports progress lines: episode k of n, last return, updates/s, ETA.
+/// `first`: the episode this run started at (after a resume, the checkpoint's), so that the
+/// rate and the ETA count only this run's episodes.
+pub fn progress_line(
+    r: &EpisodeRecord,
+    episodes: usize,
+    first: usize,
+    start: Instant,
+    updates0: u64,
+) -> String {
+    let elapsed = start.elapsed().as_secs_f64();
+    let done = r.episode + 1;
+    let eta = elapsed / (done - first).max(1) as f64 * (episodes - done) as f64;
+    format!(
+        "episode {done}/{episodes}, return {:.1}, {:.0} updates/s, ETA {:.0} s",
+        r.episode_return,
+        (r.updates - updates0) as f64 / elapsed.max(1e-9),
+        eta
+    )
 }
 
 /// The loop's random streams: the training episodes' resets, the evaluation episodes' resets
@@ -436,18 +448,20 @@ struct EpisodeSums {
 impl Episode {
     /// Acts (expert prefix, warm-up or the sampled policy), steps, rewards, stores the
     /// transition and updates the agent, step by step until the episode ends.
-    #[allow(clippy::too_many_arguments)]
     fn train(
         &self,
-        env: &mut dyn Env,
-        reward: &mut dyn Reward,
-        agent: &mut Sac,
-        replay: &mut Replay,
+        l: &mut Learner<'_>,
         cfg: &TrainConfig,
         streams: &mut Streams,
         t: &mut Instant,
         times: &mut LoopTimes,
     ) -> Result<EpisodeSums, TrainError> {
+        let Learner {
+            env,
+            reward,
+            agent,
+            replay,
+        } = l;
         let mut obs = env.reset(streams.episodes.next_u64());
         times.env += lap(t);
         reward.reset();

@@ -5,14 +5,23 @@ use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::path::{Path, PathBuf};
 
-use crate::artifact::combined_digest;
-use crate::artifact::{file_sha256, Manifest, MANIFEST};
+use crate::artifact::digest::{data_digest, files_digest, Digests};
+use crate::artifact::{file_sha256, DigestOf, Manifest, MANIFEST};
 use crate::error::{Error, InputError, IoContext, Result};
 use crate::plan::{Node, CODE_VERSION};
 
 pub struct Store {
     /// The results folder (default `results/`).
     pub results: PathBuf,
+}
+
+/// The manifest of the artifact folder `dir`.
+fn read_manifest(dir: &Path) -> Result<Manifest> {
+    let path = dir.join(MANIFEST);
+    let text = fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        InputError::at_path(&path, format!("corrupt manifest: {}", e.message().trim())).into()
+    })
 }
 
 /// Artifact files of a folder (everything but the manifest), sorted; artifacts are flat.
@@ -54,11 +63,7 @@ impl Store {
     }
 
     pub fn manifest(&self, node: &Node) -> Result<Manifest> {
-        let path = self.dir_of(node).join(MANIFEST);
-        let text = fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-        toml::from_str(&text).map_err(|e| {
-            InputError::at_path(&path, format!("corrupt manifest: {}", e.message().trim())).into()
-        })
+        read_manifest(&self.dir_of(node))
     }
 
     /// The manifests of every committed artifact of `kind` (unreadable ones skipped), sorted
@@ -138,41 +143,7 @@ impl Store {
     /// Checks every file of a committed artifact against its manifest. A mismatch (an edited,
     /// truncated, added or removed file) is an input error naming the file.
     pub fn verify(&self, node: &Node) -> Result<Manifest> {
-        let dir = self.dir_of(node);
-        let manifest = self.manifest(node)?;
-        let hint = format!(
-            "remove {} (or run `softq clean`) to recompute it",
-            dir.display()
-        );
-        let present = artifact_files(&dir)?;
-        let listed: Vec<String> = manifest.files.keys().cloned().collect();
-        if present != listed {
-            return Err(InputError::at_path(
-                &dir,
-                format!("artifact files {present:?} differ from the manifest's {listed:?}; {hint}"),
-            )
-            .into());
-        }
-        for (name, sha) in &manifest.files {
-            let path = dir.join(name);
-            if &file_sha256(&path)? != sha {
-                return Err(InputError::at_path(
-                    &path,
-                    format!(
-                        "artifact does not match its manifest digest (edited or truncated); {hint}"
-                    ),
-                )
-                .into());
-            }
-        }
-        if combined_digest(&manifest.files) != manifest.digest {
-            return Err(InputError::at_path(
-                &dir.join(MANIFEST),
-                format!("manifest digest is inconsistent; {hint}"),
-            )
-            .into());
-        }
-        Ok(manifest)
+        verify_dir(&self.dir_of(node))
     }
 
     /// A fresh temporary folder for `node`, next to where it will be committed. A leftover of an
@@ -201,7 +172,8 @@ impl Store {
             code_version: CODE_VERSION.to_string(),
             seed: node.seed,
             wall_time_s,
-            digest: combined_digest(&files),
+            digest_of: DigestOf::Data,
+            digest: data_digest(tmp, &files)?,
             inputs: node.inputs.iter().cloned().collect(),
             files,
             config: toml::Value::try_from(&node.config).expect("stage configs serialise to TOML"),
@@ -220,6 +192,79 @@ impl Store {
         crate::artifact::sync_dir(dest.parent().unwrap_or(Path::new(".")))?;
         Ok(manifest)
     }
+}
+
+/// [`Store::verify`] of the artifact folder `dir`: every file against its SHA-256, the
+/// recorded digest against the files; the manifest returned names the data.
+pub fn verify_dir(dir: &Path) -> Result<Manifest> {
+    let mut manifest = read_manifest(dir)?;
+    let hint = format!(
+        "remove {} (or run `softq clean`) to recompute it",
+        dir.display()
+    );
+    let present = artifact_files(dir)?;
+    let listed: Vec<String> = manifest.files.keys().cloned().collect();
+    if present != listed {
+        return Err(InputError::at_path(
+            dir,
+            format!("artifact files {present:?} differ from the manifest's {listed:?}; {hint}"),
+        )
+        .into());
+    }
+    for (name, sha) in &manifest.files {
+        let path = dir.join(name);
+        if &file_sha256(&path)? != sha {
+            return Err(InputError::at_path(
+                &path,
+                format!(
+                    "artifact does not match its manifest digest (edited or truncated); {hint}"
+                ),
+            )
+            .into());
+        }
+    }
+    let data = data_digest(dir, &manifest.files)?;
+    let recorded = match manifest.digest_of {
+        DigestOf::Data => &data,
+        DigestOf::Files => &files_digest(&manifest.files),
+    };
+    if *recorded != manifest.digest {
+        return Err(InputError::at_path(
+            &dir.join(MANIFEST),
+            format!("manifest digest is inconsistent; {hint}"),
+        )
+        .into());
+    }
+    // An artifact from before logical digests is named by its data from here on.
+    manifest.digest = data;
+    manifest.digest_of = DigestOf::Data;
+    Ok(manifest)
+}
+
+/// The result digests of the committed artifact in `dir`: its data digest (computed from its
+/// files when its manifest predates logical digests) and the digest of its file bytes.
+pub fn digests(dir: &Path) -> Result<Digests> {
+    let manifest = read_manifest(dir)?;
+    let data = match manifest.digest_of {
+        DigestOf::Data => manifest.digest.clone(),
+        DigestOf::Files => data_digest(dir, &manifest.files)?,
+    };
+    Ok(Digests {
+        data: Some(data),
+        files: Some(files_digest(&manifest.files)),
+    })
+}
+
+/// Rewrites the manifest in `dir` of an artifact from before logical digests, once its files
+/// are verified, with its data digest (atomically); `false` when it already had one.
+pub fn upgrade_manifest(dir: &Path) -> Result<bool> {
+    if read_manifest(dir)?.digest_of == DigestOf::Data {
+        return Ok(false);
+    }
+    let manifest = verify_dir(dir)?;
+    let text = toml::to_string(&manifest).expect("manifests serialise");
+    crate::artifact::write_atomic(&dir.join(MANIFEST), text.as_bytes())?;
+    Ok(true)
 }
 
 /// An exclusive lock on a results folder, held while a run writes into it.

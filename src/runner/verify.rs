@@ -6,6 +6,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
+use crate::artifact::digest::Digests;
 use crate::bench::CostModel;
 use crate::error::Result;
 use crate::plan::estimate::stage_seconds;
@@ -21,27 +22,27 @@ pub struct Verification {
     pub candidates: usize,
     /// The sampled stages (hash prefixes), in the order drawn.
     pub sampled: Vec<String>,
-    /// Every stage recomputed (the sampled ones and their inputs), with the reference's digest
-    /// where it has one: (hash, ours, reference).
-    pub recomputed: Vec<(String, String, Option<String>)>,
+    /// Every stage recomputed (the sampled ones and their inputs), with the reference's
+    /// digests where it has them: (hash, ours, reference).
+    pub recomputed: Vec<(String, Digests, Option<Digests>)>,
     /// The estimate of what was chosen, one-core seconds.
     pub estimate_s: f64,
 }
 
 impl Verification {
     /// The recomputed stages whose digest differs from the reference's.
-    pub fn differences(&self) -> Vec<&(String, String, Option<String>)> {
+    pub fn differences(&self) -> Vec<&(String, Digests, Option<Digests>)> {
         self.recomputed
             .iter()
-            .filter(|(_, ours, theirs)| theirs.as_ref().is_some_and(|t| t != ours))
+            .filter(|(_, ours, theirs)| theirs.as_ref().and_then(|t| t.same(ours)) == Some(false))
             .collect()
     }
 
-    /// How many recomputed stages the reference records (and so were compared).
+    /// How many recomputed stages the reference records a comparable digest of.
     pub fn compared(&self) -> usize {
         self.recomputed
             .iter()
-            .filter(|(_, _, t)| t.is_some())
+            .filter(|(_, ours, t)| t.as_ref().and_then(|t| t.same(ours)).is_some())
             .count()
     }
 }
@@ -62,7 +63,7 @@ fn closure(plan: &Plan, index: &BTreeMap<&str, usize>, hash: &str, out: &mut BTr
 /// and compares.
 pub fn verify(
     plan: &Plan,
-    reference: &BTreeMap<String, String>,
+    reference: &BTreeMap<String, Digests>,
     budget_s: f64,
     seed: u64,
     scratch: &Path,
@@ -112,10 +113,10 @@ pub fn verify(
         return Err(e);
     }
     for node in &sub.nodes {
-        if let Some(ours) = summary.digests.get(&node.hash) {
+        if summary.digests.contains_key(&node.hash) {
             v.recomputed.push((
                 node.hash.clone(),
-                ours.clone(),
+                super::digests(&store.dir_of(node))?,
                 reference.get(&node.hash).cloned(),
             ));
         }

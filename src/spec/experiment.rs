@@ -10,15 +10,16 @@ use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
 use super::claim::{ClaimSpec, RawClaim};
-use super::grid::{cartesian, grid_axes, is_named_axis, value_label, Axis, MAX_GRID_POINTS};
-use super::outputs::quoted;
+use super::grid::{
+    cartesian, flatten, grid_axes, value_label, Axis, GridPoint, StageInstance, Val,
+    MAX_GRID_POINTS,
+};
+use super::outputs::{quoted, FigureSpec, RawTable, TableSpec};
 use super::Profile;
 use crate::error::InputError;
 use crate::input::value::Name;
 use crate::input::{did_you_mean, Source, SET_TABLE};
-use crate::stage::{self, StageConfig};
-
-pub(super) type Val<'i> = Spanned<DeValue<'i>>;
+use crate::stage;
 
 /// A resolved, validated experiment: every grid point with its stage configs.
 #[derive(Debug, Clone)]
@@ -39,35 +40,6 @@ pub struct Experiment {
     pub claims: Vec<ClaimSpec>,
 }
 
-#[derive(Debug, Clone)]
-pub struct GridPoint {
-    /// `(axis, value)` for every grid axis, `seed` included.
-    pub label: Vec<(String, String)>,
-    /// The trial seed every rng stream of this point derives from (default 0).
-    pub seed: u64,
-    /// Stages in dependency order (ties broken by name).
-    pub stages: Vec<StageInstance>,
-}
-
-impl GridPoint {
-    /// The value at dotted `key` (e.g. `sac.batch`) of stage `stage`'s resolved config here;
-    /// `None` when the stage or the key is not there.
-    pub fn config_value(&self, stage: &str, key: &str) -> Option<toml::Value> {
-        let st = self.stages.iter().find(|s| s.name == stage)?;
-        let value = toml::Value::try_from(&st.config).expect("configs serialise");
-        key.split('.').try_fold(&value, |v, k| v.get(k)).cloned()
-    }
-}
-
-#[derive(Debug, Clone)]
-pub struct StageInstance {
-    /// Name in the spec (`[stage.<name>]`).
-    pub name: String,
-    pub config: StageConfig,
-    /// `(role, stage name)` for every input.
-    pub inputs: Vec<(String, String)>,
-}
-
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawExperiment {
@@ -82,7 +54,10 @@ struct RawExperiment {
 #[serde(deny_unknown_fields)]
 struct RawDoc {
     experiment: RawExperiment,
-    #[allow(dead_code)]
+    #[expect(
+        dead_code,
+        reason = "required here, read by the stage loader from the same file"
+    )]
     stage: IgnoredAny,
     #[serde(default)]
     figure: Vec<FigureSpec>,
@@ -90,196 +65,6 @@ struct RawDoc {
     table: Vec<RawTable>,
     #[serde(default)]
     claim: Vec<RawClaim>,
-}
-
-/// A line figure: panels stacked vertically sharing the x axis, each with a list of series.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct FigureSpec {
-    /// File name under `figures/<experiment>/` (`.svg` and `.png`).
-    pub name: Name,
-    /// Stage whose table is plotted.
-    pub stage: Spanned<String>,
-    /// Which of the stage's tables (default `table`; e.g. `trace` of an `evaluate` stage).
-    pub file: Option<Spanned<String>>,
-    pub title: String,
-    pub x: AxisSpec,
-    pub panel: Vec<PanelSpec>,
-    /// Pool the rows of every grid point and draw, per value of the `lines_by` axes, the mean
-    /// over the rest (e.g. seeds) at each x, with a band from the minimum to the maximum.
-    pub aggregate: Option<AggregateSpec>,
-    /// Only the grid points with these axis values (`{ v_ref = "0.2" }`; default: all).
-    #[serde(default)]
-    pub only: BTreeMap<String, String>,
-    /// Legend names of grid values, per axis: `{ "stage.fit.arch.kind" = { dnn = "DNN" } }`
-    /// (default `axis=value`).
-    #[serde(default)]
-    pub labels: BTreeMap<String, BTreeMap<String, String>>,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AggregateSpec {
-    /// Grid axes that make separate lines (default: none, one line per series).
-    #[serde(default)]
-    pub lines_by: Vec<Spanned<String>>,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AxisSpec {
-    pub column: Spanned<String>,
-    /// Axis label, with its unit.
-    pub label: String,
-    /// Logarithmic scale (e.g. dataset sizes from 25 to 2500).
-    #[serde(default)]
-    pub log: bool,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PanelSpec {
-    /// y-axis label, with its unit.
-    pub y_label: String,
-    /// Same scale on both axes (for pictures of the robot).
-    #[serde(default)]
-    pub equal_aspect: bool,
-    pub series: Vec<SeriesSpec>,
-    /// Horizontal reference lines, e.g. the paper's values: `{ y = 0.36, label = "paper" }`.
-    #[serde(default)]
-    pub marks: Vec<MarkSpec>,
-}
-
-/// A horizontal dashed line across the panel (a value the paper reports).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct MarkSpec {
-    pub y: f64,
-    pub label: String,
-    /// Index into the report palette (default 7, black).
-    pub color: Option<usize>,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SeriesSpec {
-    /// Stage of this series (default: the figure's); same table `file`.
-    pub stage: Option<Spanned<String>>,
-    /// Draw only the grid point whose `best` column of this stage's `table` is largest (e.g.
-    /// the fastest agent: `best = "speed_m_s"`).
-    pub best: Option<Spanned<String>>,
-    pub column: Spanned<String>,
-    /// x column of this series (default: the figure's).
-    pub x: Option<Spanned<String>>,
-    pub label: String,
-    #[serde(default)]
-    pub line: LineStyle,
-    /// Index into the report palette (default: the series' position in its panel).
-    pub color: Option<usize>,
-}
-
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LineStyle {
-    #[default]
-    Solid,
-    Dashed,
-}
-
-/// A table output, written as `results/<experiment>/<name>.csv` and `.md`, of one of three
-/// kinds (see [`TableKind`]).
-#[derive(Debug, Clone)]
-pub struct TableSpec {
-    pub name: Name,
-    pub kind: TableKind,
-}
-
-/// What a table shows. A spec's `[[table]]` is one of these by the key it gives — `stage`,
-/// `rows` or `config` — and a key of another kind beside it is an error at its position.
-#[derive(Debug, Clone)]
-pub enum TableKind {
-    /// A stage's table, one block of rows per grid point (grid columns added).
-    Stage {
-        stage: Spanned<String>,
-        /// Which of the stage's tables (default `table`).
-        file: Option<Spanned<String>>,
-        /// Columns to keep, in this order (default: all).
-        columns: Option<Vec<Spanned<String>>>,
-        /// The paper's values for some columns: written as a last row with `source = "paper"`
-        /// (computed rows say `softq`), so every table shows the paper's numbers beside ours.
-        paper: Option<Spanned<BTreeMap<String, f64>>>,
-    },
-    /// A summary over the grid points: per row and column "[min, max] / mean" and the mean
-    /// with its 95 % bootstrap interval.
-    Summary {
-        rows: Vec<SummaryRow>,
-        columns: Vec<Spanned<String>>,
-    },
-    /// Resolved stage configs (the paper's Table hyperpara or structure rendered from what
-    /// ran): these stages, one column each beside the paper's value, a row per key.
-    Config {
-        stages: Vec<Spanned<String>>,
-        hyperparameters: Vec<HyperRow>,
-    },
-}
-
-/// A `[[table]]` as written: the keys of every kind, sorted out into a [`TableSpec`] when the
-/// outputs are checked.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub(super) struct RawTable {
-    pub name: Name,
-    pub stage: Option<Spanned<String>>,
-    pub rows: Option<Spanned<Vec<SummaryRow>>>,
-    pub file: Option<Spanned<String>>,
-    pub columns: Option<Spanned<Vec<Spanned<String>>>>,
-    pub paper: Option<Spanned<BTreeMap<String, f64>>>,
-    pub config: Option<Spanned<Vec<Spanned<String>>>>,
-    pub hyperparameters: Option<Spanned<Vec<HyperRow>>>,
-}
-
-/// One row of a config table.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct HyperRow {
-    /// Dotted key in the stage's resolved config, e.g. `sac.batch`.
-    pub key: Spanned<String>,
-    /// The paper's name for it, e.g. `batch size`.
-    pub label: String,
-    /// The paper's value for each stage of `config`, as it prints it ("" where it gives none).
-    pub paper: Spanned<Vec<String>>,
-}
-
-/// One row of a summary table: the one-row tables of `from` (`"stage"` for its `table`,
-/// `"stage:file"` for another), side by side, over every grid point (stages that do not
-/// depend on a grid axis count once per distinct stage).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SummaryRow {
-    pub label: String,
-    pub from: Vec<Spanned<String>>,
-    /// The paper's figures for this row, as it prints them (a row `source = "paper"` below).
-    #[serde(default)]
-    pub paper: BTreeMap<String, String>,
-    /// For sources with several rows: the row whose columns have these values (e.g.
-    /// `{ horizon_s = 1.0 }`); default the first row.
-    pub rows: Option<BTreeMap<String, f64>>,
-}
-
-impl SummaryRow {
-    /// `(stage, file)` of every source.
-    pub fn sources(&self) -> Vec<(Spanned<String>, Option<Spanned<String>>)> {
-        self.from
-            .iter()
-            .map(|f| match f.get_ref().split_once(':') {
-                Some((stage, file)) => (
-                    Spanned::new(f.span(), stage.to_string()),
-                    Some(Spanned::new(f.span(), file.to_string())),
-                ),
-                None => (f.clone(), None),
-            })
-            .collect()
-    }
 }
 
 /// Reads, overrides, expands and validates one spec file (the phases of the module docs).
@@ -494,24 +279,6 @@ fn resolve_point<'i>(
         seed,
         stages: ordered,
     })
-}
-
-/// Leaf values of a nested override table as `(dotted.path, key span, value)`.
-pub(super) fn flatten<'i>(
-    prefix: &str,
-    table: &DeTable<'i>,
-    out: &mut Vec<(String, Range<usize>, Val<'i>)>,
-) {
-    for (key, value) in table.iter() {
-        let path = format!("{prefix}{}", key.get_ref());
-        match value.get_ref() {
-            // A named grid axis is one value (a profile may replace it whole).
-            DeValue::Table(inner) if !is_named_axis(inner) => {
-                flatten(&format!("{path}."), inner, out)
-            }
-            _ => out.push((path, key.span(), value.clone())),
-        }
-    }
 }
 
 /// Sets `path` (dotted) in `root`. Every table on the way must exist; the leaf may be new, in

@@ -4,10 +4,61 @@
 use std::ops::Range;
 
 use toml::de::{DeTable, DeValue};
+use toml::Spanned;
 
-use super::experiment::{flatten, Val};
 use crate::error::InputError;
 use crate::input::Source;
+use crate::stage::StageConfig;
+
+/// A TOML value with its position in the source.
+pub(super) type Val<'i> = Spanned<DeValue<'i>>;
+
+#[derive(Debug, Clone)]
+pub struct GridPoint {
+    /// `(axis, value)` for every grid axis, `seed` included.
+    pub label: Vec<(String, String)>,
+    /// The trial seed every rng stream of this point derives from (default 0).
+    pub seed: u64,
+    /// Stages in dependency order (ties broken by name).
+    pub stages: Vec<StageInstance>,
+}
+
+impl GridPoint {
+    /// The value at dotted `key` (e.g. `sac.batch`) of stage `stage`'s resolved config here;
+    /// `None` when the stage or the key is not there.
+    pub fn config_value(&self, stage: &str, key: &str) -> Option<toml::Value> {
+        let st = self.stages.iter().find(|s| s.name == stage)?;
+        let value = toml::Value::try_from(&st.config).expect("configs serialise");
+        key.split('.').try_fold(&value, |v, k| v.get(k)).cloned()
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct StageInstance {
+    /// Name in the spec (`[stage.<name>]`).
+    pub name: String,
+    pub config: StageConfig,
+    /// `(role, stage name)` for every input.
+    pub inputs: Vec<(String, String)>,
+}
+
+/// Leaf values of a nested override table as `(dotted.path, key span, value)`.
+pub(super) fn flatten<'i>(
+    prefix: &str,
+    table: &DeTable<'i>,
+    out: &mut Vec<(String, Range<usize>, Val<'i>)>,
+) {
+    for (key, value) in table.iter() {
+        let path = format!("{prefix}{}", key.get_ref());
+        match value.get_ref() {
+            // A named grid axis is one value (a profile may replace it whole).
+            DeValue::Table(inner) if !is_named_axis(inner) => {
+                flatten(&format!("{path}."), inner, out)
+            }
+            _ => out.push((path, key.span(), value.clone())),
+        }
+    }
+}
 
 /// A grid axis: its name (the label in tables and figures), its key's span, its values, and
 /// the stage keys each value is written to (the name itself for a plain `"stage.x.y" = [...]`

@@ -15,8 +15,10 @@ mod outputs;
 mod profile;
 
 pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Stat, Test, Tolerance};
-pub use experiment::{
-    load, AggregateSpec, AxisSpec, Experiment, FigureSpec, GridPoint, HyperRow, LineStyle,
-    MarkSpec, PanelSpec, SeriesSpec, StageInstance, SummaryRow, TableKind, TableSpec,
+pub use experiment::{load, Experiment};
+pub use grid::{GridPoint, StageInstance};
+pub use outputs::{
+    AggregateSpec, AxisSpec, FigureSpec, HyperRow, LineStyle, MarkSpec, PanelSpec, SeriesSpec,
+    SummaryRow, TableKind, TableSpec,
 };
 pub use profile::Profile;

@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 use crate::error::InputError;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Default, clap::ValueEnum)]
 pub enum Profile {
     Paper,
     #[default]

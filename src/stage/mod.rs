@@ -21,7 +21,6 @@ use toml::Spanned;
 pub use collect::read_sequences;
 pub use evaluate::evaluate;
 pub use train::{collection_s0, EnvConfig};
-pub(crate) use train::{progress_line, StageCheckpoint};
 
 use crate::error::{Error, InputError, Result};
 use crate::input::domain::Keys;
@@ -243,7 +242,7 @@ macro_rules! registry {
         )+
 
         /// Every stage kind, with its resolved config. Serialises as the kind's config alone
-        /// (the kind is hashed on its own line, see [`crate::plan`]).
+        /// (the kind is hashed on its own line, see the hash text in `src/plan/mod.rs`).
         #[derive(Debug, Clone, PartialEq, Serialize)]
         #[serde(untagged)]
         pub enum StageConfig {

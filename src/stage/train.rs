@@ -30,13 +30,14 @@ use crate::env::Env;
 use crate::error::{Error, InputError, Result};
 use crate::input::domain::{Domain, Key, Keys};
 use crate::input::Source;
+use crate::rl::checkpoint::FolderCheckpoint;
 use crate::rl::point_mass::{DistanceReward, PointMass};
 use crate::rl::replay::Replay;
 use crate::rl::reward::{GaitReward, GaitRewardConfig, GAIT_TERMS};
 use crate::rl::sac::{Sac, SacConfig};
 use crate::rl::train::{
-    episodes_to_convergence, plateau, steps_to_threshold, train, Checkpoint, EpisodeRecord,
-    LoopState, LoopTimes, Reward, TrainConfig, TrainError,
+    episodes_to_convergence, plateau, progress_line, steps_to_threshold, train, Checkpoint,
+    EpisodeRecord, Learner, LoopState, LoopTimes, Reward, TrainConfig, TrainError,
 };
 
 use crate::robot::Robot;
@@ -47,8 +48,7 @@ use crate::surrogate::Surrogate;
 mod agent;
 mod env;
 
-pub(crate) use agent::StageCheckpoint;
-use agent::{fresh_agent, load_checkpoint};
+use agent::fresh_agent;
 pub use env::*;
 
 table! {
@@ -386,27 +386,6 @@ fn history_steps(env: &EnvConfig, steps: usize, start: Option<&TrainSummary>) ->
     (sim, model)
 }
 
-/// Reports progress lines: episode k of n, last return, updates/s, ETA.
-/// `first`: the episode this run started at (after a resume, the checkpoint's), so that the
-/// rate and the ETA count only this run's episodes.
-pub(crate) fn progress_line(
-    r: &EpisodeRecord,
-    episodes: usize,
-    first: usize,
-    start: Instant,
-    updates0: u64,
-) -> String {
-    let elapsed = start.elapsed().as_secs_f64();
-    let done = r.episode + 1;
-    let eta = elapsed / (done - first).max(1) as f64 * (episodes - done) as f64;
-    format!(
-        "episode {done}/{episodes}, return {:.1}, {:.0} updates/s, ETA {:.0} s",
-        r.episode_return,
-        (r.updates - updates0) as f64 / elapsed.max(1e-9),
-        eta
-    )
-}
-
 fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let (mut env, mut reward) = build(&config.env, ctx)?;
     let (obs_dim, act_dim) = config.agent_dims();
@@ -423,13 +402,16 @@ fn run(config: &TrainStageConfig, ctx: &StageContext) -> Result<()> {
     let mut checkpointer = ctx
         .checkpoint
         .as_ref()
-        .map(|c| StageCheckpoint::new(c.dir.clone(), c.every));
+        .map(|c| FolderCheckpoint::new(c.dir.clone(), c.every));
     let mut times = LoopTimes::default();
+    let learner = Learner {
+        env: env.as_mut(),
+        reward: reward.as_mut(),
+        agent: &mut agent,
+        replay: &mut replay,
+    };
     let records = train(
-        env.as_mut(),
-        reward.as_mut(),
-        &mut agent,
-        &mut replay,
+        learner,
         &config.schedule,
         ctx.seed,
         &mut |r| (ctx.progress)(progress_line(r, episodes, first, start, updates0)),
@@ -488,7 +470,7 @@ fn starting_point(
     act_dim: usize,
 ) -> Result<(Sac, Replay, Option<LoopState>)> {
     let resumed = match &ctx.checkpoint {
-        Some(c) => load_checkpoint(&c.dir, ctx.seed, config)?,
+        Some(c) => crate::rl::checkpoint::load(&c.dir, ctx.seed, config.sac)?,
         None => None,
     };
     Ok(match resumed {

@@ -2,6 +2,7 @@
 //! ([`gemm`]) and the few reductions a network needs. Transcendental functions go through
 //! `libm`, so results do not depend on the platform's maths library.
 
+pub mod flops;
 pub mod gemm;
 pub mod pool;
 

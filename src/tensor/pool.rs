@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 
 use rayon::prelude::*;
 
-use super::gemm;
+use super::flops;
 
 static THREADS: AtomicUsize = AtomicUsize::new(0);
 
@@ -75,15 +75,15 @@ pub fn join<RA: Send, RB: Send>(
     }
     // Each side's product count moves to this thread, wherever the side ran.
     let ((ra, fa), (rb, fb)) = pool().install(|| rayon::join(|| counted(a), || counted(b)));
-    gemm::add_flops(fa + fb);
+    flops::add(fa + fb);
     (ra, rb)
 }
 
 /// Runs `f` serially and takes the FLOPs of its products out of this thread's count.
 fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
-    let before = gemm::flops_so_far();
+    let before = flops::so_far();
     let r = serially(f);
-    (r, gemm::take_flops_since(before))
+    (r, flops::take_since(before))
 }
 
 /// Runs `f` with this thread's products on one thread, then restores what was in effect.

@@ -1,5 +1,5 @@
 //! The agent a `train` stage starts from (a new one, or its `from` agent with the
-//! post-training ablations applied) and its checkpoints.
+//! post-training ablations applied); its checkpoints are [`crate::rl::checkpoint`]'s.
 
 use super::*;
 
@@ -46,61 +46,4 @@ pub(super) fn fresh_agent(
             Replay::new(config.sac.replay_capacity, obs_dim, act_dim),
         ),
     })
-}
-
-/// A checkpoint of a training stage: the agent (as `Sac::save`), its stream positions, the
-/// replay buffer and the loop's state; `loop.toml` is written last, so a folder with it is
-/// complete. Each save goes to `<dir>.new`, which then replaces `<dir>`.
-pub(crate) struct StageCheckpoint {
-    dir: std::path::PathBuf,
-    every: usize,
-}
-
-impl StageCheckpoint {
-    /// Checkpoints into `dir` every `every` episodes.
-    pub(crate) fn new(dir: std::path::PathBuf, every: usize) -> StageCheckpoint {
-        StageCheckpoint { dir, every }
-    }
-}
-
-#[derive(Serialize, Deserialize)]
-struct LoopToml {
-    #[serde(with = "crate::artifact::checkpoint::positions")]
-    agent_streams: [u128; 2],
-    state: LoopState,
-}
-
-impl Checkpoint for StageCheckpoint {
-    fn every(&self) -> usize {
-        self.every
-    }
-
-    fn save(&mut self, agent: &mut Sac, replay: &Replay, state: &LoopState) -> Result<()> {
-        let marker = LoopToml {
-            agent_streams: agent.stream_positions(),
-            state: state.clone(),
-        };
-        crate::artifact::checkpoint::save(&self.dir, "loop.toml", &marker, |new| {
-            agent.save(new)?;
-            replay.save(new)
-        })
-    }
-}
-
-/// The newest complete checkpoint in `dir` (or in `<dir>.new`, when a kill fell between
-/// removing the old one and renaming the new one), restored.
-pub(super) fn load_checkpoint(
-    dir: &Path,
-    seed: u64,
-    config: &TrainStageConfig,
-) -> Result<Option<(Sac, Replay, LoopState)>> {
-    let Some((dir, saved)) = crate::artifact::checkpoint::load::<LoopToml>(dir, "loop.toml")?
-    else {
-        return Ok(None);
-    };
-    let mut agent = Sac::load(&dir, seed)?;
-    agent.set_config(config.sac);
-    agent.seek_streams(saved.agent_streams);
-    let replay = Replay::load(&dir)?;
-    Ok(Some((agent, replay, saved.state)))
 }

@@ -28,7 +28,7 @@
 //! stored folds a layer's bias and ReLU (forward) or a ReLU's backward (the gate) into the
 //! product, with the bits of the separate passes.
 
-use std::cell::{Cell, RefCell};
+use std::cell::RefCell;
 use std::mem::MaybeUninit;
 use std::sync::OnceLock;
 use std::time::Instant;
@@ -284,7 +284,7 @@ impl Gemm {
         epi: Epilogue,
     ) {
         self.check(a, b, c.len());
-        add_flops(2 * (self.m * self.k * self.n) as u64);
+        super::flops::add(2 * (self.m * self.k * self.n) as u64);
         if let Some(bias) = epi.bias {
             assert_eq!(bias.len(), self.n, "bias length");
         }
@@ -420,29 +420,6 @@ const KC: usize = 256;
 thread_local! {
     /// Each thread's buffer for packed panels of B, reused across products.
     static PACKED: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
-}
-
-thread_local! {
-    /// Floating-point operations (2·m·k·n per product) of the products this thread started.
-    static FLOPS: Cell<u64> = const { Cell::new(0) };
-}
-
-/// The FLOPs of the products this thread has started so far, the work it handed to other
-/// threads included (row splits are counted where the product starts; [`super::pool::join`]
-/// brings its sides' counts back): the difference across a computation is its products'
-/// arithmetic, whatever the thread count and whatever other threads run meanwhile.
-pub fn flops_so_far() -> u64 {
-    FLOPS.with(Cell::get)
-}
-
-/// Adds `n` FLOPs to this thread's count.
-pub(crate) fn add_flops(n: u64) {
-    FLOPS.with(|f| f.set(f.get() + n));
-}
-
-/// Removes and returns the FLOPs this thread counted since `before` (a [`flops_so_far`]).
-pub(crate) fn take_flops_since(before: u64) -> u64 {
-    FLOPS.with(|f| f.replace(before) - before)
 }
 
 /// GFLOP/s of `kernel`'s fused multiply-adds on registers only (no memory traffic) on each
