@@ -34,6 +34,9 @@ stage = "inverse"
 "stage.gait.ts" = 0.1
 "#;
 
+/// A figure of the inverse stage's table, its panel to be completed by each case.
+const FIGURE: &str = "\n[[figure]]\nname = \"f\"\nstage = \"inverse\"\ntitle = \"t\"\nx = { column = \"t_s\", label = \"t\" }\n\n[[figure.panel]]\n";
+
 /// A claim with one check, to be completed by each case.
 const CLAIM: &str =
     "\n[[claim]]\nid = \"c\"\nsays = \"s\"\nat = \"§1\"\npaper = \"1\"\n\n[[claim.check]]\n";
@@ -130,6 +133,9 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("claim_threshold_on_an_order_test", format!("{GOOD}{CLAIM}test = \"greater\"\nthreshold = 1.0\na = {{ stage = \"inverse\", column = \"t_s\" }}\nb = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
         ("claim_both_tolerances", format!("{GOOD}{CLAIM}test = \"value\"\nexpected = 1.0\ntolerance = 0.1\nrel_tolerance = 0.1\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
         ("claim_flat_without_tolerance", format!("{GOOD}{CLAIM}test = \"flat\"\nx = \"t_s\"\na = {{ stage = \"inverse\", column = \"t_s\" }}\n"), "check", vec![]),
+        ("figure_x_scale_zero", format!("{GOOD}{FIGURE}y_label = \"y\"\nseries = [{{ column = \"t_s\", label = \"a\", x_scale = 0.0 }}]\n"), "check", vec![]),
+        ("figure_y_range_reversed", format!("{GOOD}{FIGURE}y_label = \"y\"\ny_min = 1.0\ny_max = 0.5\nseries = [{{ column = \"t_s\", label = \"a\" }}]\n"), "check", vec![]),
+        ("figure_x_offset_nan", format!("{GOOD}{FIGURE}y_label = \"y\"\nseries = [{{ column = \"t_s\", label = \"a\", x_offset = nan }}]\n"), "check", vec![]),
         ("config_table_with_columns", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\"] }}]\ncolumns = [\"t_s\"]\n"), "check", vec![]),
     ];
     let mut lines = Vec::new();

@@ -47,6 +47,8 @@ pub struct Line {
 pub struct Panel {
     pub y_label: String,
     pub equal_aspect: bool,
+    /// The y range the spec fixes (low, high), where it does; values beyond are cut.
+    pub y_range: (Option<f64>, Option<f64>),
     pub lines: Vec<Line>,
 }
 
@@ -134,7 +136,8 @@ fn draw<DB: DrawingBackend>(
     panels: &Panels,
 ) -> std::result::Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     root.fill(&WHITE)?;
-    let root = root.titled(&spec.title, ("sans-serif", 20))?;
+    let size = title_size(&root, &spec.title);
+    let root = root.titled(&spec.title, ("sans-serif", size))?;
     let areas = root.split_evenly((panels.panels.len(), 1));
     for (area, panel) in areas.iter().zip(&panels.panels) {
         let lines = &panel.lines;
@@ -160,6 +163,12 @@ fn draw<DB: DrawingBackend>(
         }
         let pad = ((y1 - y0) * 0.08).max(1e-9);
         let (mut y0, mut y1) = (y0 - pad, y1 + pad);
+        match panel.y_range {
+            (Some(lo), Some(hi)) => (y0, y1) = (lo, hi),
+            (Some(lo), None) => (y0, y1) = (lo, y1.max(lo + 1e-9)),
+            (None, Some(hi)) => (y0, y1) = (y0.min(hi - 1e-9), hi),
+            (None, None) => {}
+        }
         if panel.equal_aspect {
             // Widen the shorter range so that a metre is as long on both axes (the plotting
             // area is the panel minus the label areas and margins below).
@@ -188,6 +197,26 @@ fn draw<DB: DrawingBackend>(
     root.present()
 }
 
+/// The largest title font size, from 20 down to 11 points, at which `title` fits the figure's
+/// width with a margin on each side (a long title is made smaller, never cut at the edges).
+fn title_size<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, title: &str) -> u32 {
+    (11..=20)
+        .rev()
+        .find(|&size| {
+            root.estimate_text_size(title, &("sans-serif", size).into_text_style(root))
+                .is_ok_and(|(w, _)| w + 2 * TITLE_MARGIN <= WIDTH)
+        })
+        .unwrap_or(11)
+}
+
+/// Pixels kept free on each side of a title.
+const TITLE_MARGIN: u32 = 12;
+
+/// A tick label: at most 4 significant digits, no trailing zeros (`100`, not `100.0`).
+fn tick(v: f64) -> String {
+    crate::artifact::sig4(v)
+}
+
 /// Axes, bands, lines and legend of one panel, on a linear or logarithmic x axis.
 fn draw_panel<'a, DB, X>(
     mut chart: ChartContext<'a, DB, Cartesian2d<X, plotters::coord::types::RangedCoordf64>>,
@@ -202,6 +231,8 @@ where
         .configure_mesh()
         .x_desc(spec.x.label.as_str())
         .y_desc(panel.y_label.as_str())
+        .x_label_formatter(&|x| tick(*x))
+        .y_label_formatter(&|y| tick(*y))
         .label_style(("sans-serif", 13))
         .axis_desc_style(("sans-serif", 14))
         .light_line_style(WHITE.mix(0.0))
@@ -268,7 +299,28 @@ where
 
 #[cfg(test)]
 mod tests {
-    use super::split_at_sharp_turns;
+    use super::*;
+
+    #[test]
+    fn a_long_title_is_set_smaller_to_fit_and_ticks_read_as_numbers() {
+        register_font();
+        let mut svg = String::new();
+        let root = SVGBackend::with_string(&mut svg, (WIDTH, PANEL_HEIGHT)).into_drawing_area();
+        let short = "Fig. train (a)";
+        assert_eq!(title_size(&root, short), 20);
+        let long = "Fig. simu (a): forward speed of every agent on the simulator and on the \
+                    surrogate at each v_ref, per seed, beside the paper's";
+        let size = title_size(&root, long);
+        assert!(size < 20, "{size}");
+        let (w, _) = root
+            .estimate_text_size(long, &("sans-serif", size).into_text_style(&root))
+            .unwrap();
+        assert!(w + 2 * TITLE_MARGIN <= WIDTH, "{w} px at {size} pt");
+        assert_eq!(tick(100.0), "100");
+        assert_eq!(tick(0.25), "0.25");
+        assert_eq!(tick(-1600.0), "-1600");
+        assert_eq!(tick(12500.0), "12500");
+    }
 
     #[test]
     fn a_polyline_splits_where_it_turns_back() {

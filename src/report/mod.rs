@@ -326,6 +326,10 @@ fn figure_panels(from: &Sources, spec: &FigureSpec) -> Result<figure::Panels> {
         panels.panels.push(figure::Panel {
             y_label: panel.y_label.clone(),
             equal_aspect: panel.equal_aspect,
+            y_range: (
+                panel.y_min.as_ref().map(|v| *v.get_ref()),
+                panel.y_max.as_ref().map(|v| *v.get_ref()),
+            ),
             lines,
         });
     }

@@ -45,18 +45,26 @@ pub(super) struct SeriesContext<'a> {
 }
 
 impl SeriesContext<'_> {
-    fn xy(&self, i: usize) -> (&[f64], &[f64]) {
+    /// The series' points at grid point `i`: x (scaled and offset as the spec says), y.
+    fn xy(&self, i: usize) -> Vec<(f64, f64)> {
         let f = &self.frames[i];
         let x = match &self.series.x {
             Some(c) => f.f64(c.get_ref()),
             None => f.f64(self.spec.x.column.get_ref()),
         }
         .expect("validated column");
-        (
-            x,
-            f.f64(self.series.column.get_ref())
-                .expect("validated column"),
-        )
+        let y = f
+            .f64(self.series.column.get_ref())
+            .expect("validated column");
+        let points = x.iter().copied().zip(y.iter().copied());
+        match (&self.series.x_scale, &self.series.x_offset) {
+            (None, None) => points.collect(),
+            (scale, offset) => {
+                let scale = scale.as_ref().map_or(1.0, |s| *s.get_ref());
+                let offset = offset.as_ref().map_or(0.0, |s| *s.get_ref());
+                points.map(|(x, y)| (x * scale + offset, y)).collect()
+            }
+        }
     }
 }
 
@@ -83,7 +91,7 @@ pub(super) fn point_lines(c: &SeriesContext) -> Vec<figure::Line> {
         .iter()
         .enumerate()
         .map(|(j, &i)| {
-            let (x, y) = c.xy(i);
+            let points = c.xy(i);
             let suffix = if c.series.best.is_some() || c.members.len() > 1 {
                 legend_suffix(c.exp, c.spec, i)
             } else {
@@ -91,7 +99,7 @@ pub(super) fn point_lines(c: &SeriesContext) -> Vec<figure::Line> {
             };
             figure::Line {
                 label: format!("{}{suffix}", c.series.label),
-                points: x.iter().copied().zip(y.iter().copied()).collect(),
+                points,
                 style: c.series.line,
                 color: c.series.color.unwrap_or(c.index) + j * c.per_panel,
                 band: None,
@@ -130,13 +138,7 @@ pub(super) fn aggregate_lines(
     for (gi, (k, members)) in groups.iter().enumerate() {
         let mut pooled: Vec<(f64, f64)> = Vec::new();
         for &i in members {
-            let (x, y) = c.xy(i);
-            pooled.extend(
-                x.iter()
-                    .copied()
-                    .zip(y.iter().copied())
-                    .filter(|(_, v)| !v.is_nan()),
-            );
+            pooled.extend(c.xy(i).into_iter().filter(|(_, v)| !v.is_nan()));
         }
         pooled.sort_by(|a, b| a.0.total_cmp(&b.0));
         let mut points = Vec::new();

@@ -70,6 +70,10 @@ pub struct PanelSpec {
     /// Horizontal reference lines, e.g. the paper's values: `{ y = 0.36, label = "paper" }`.
     #[serde(default)]
     pub marks: Vec<MarkSpec>,
+    /// The y range drawn (default: every value's); values beyond it are cut at the frame,
+    /// e.g. the first episodes' returns far below the rest.
+    pub y_min: Option<Spanned<f64>>,
+    pub y_max: Option<Spanned<f64>>,
 }
 
 /// A horizontal dashed line across the panel (a value the paper reports).
@@ -93,6 +97,11 @@ pub struct SeriesSpec {
     pub column: Spanned<String>,
     /// x column of this series (default: the figure's).
     pub x: Option<Spanned<String>>,
+    /// Drawn at x · `x_scale` + `x_offset` (default 1 and 0): a column in other units, e.g.
+    /// environment steps as simulated seconds (`x_scale = 0.05`, T_s), after a cost paid
+    /// before the stage ran (`x_offset`: a collection's simulated seconds).
+    pub x_scale: Option<Spanned<f64>>,
+    pub x_offset: Option<Spanned<f64>>,
     pub label: String,
     #[serde(default)]
     pub line: LineStyle,
@@ -319,7 +328,42 @@ impl Names<'_> {
         }
         let columns = self.columns(&fig.stage, &fig.file)?;
         self.column(&columns, &fig.x.column)?;
+        let number =
+            |v: &Option<Spanned<f64>>, key: &str, ok: &dyn Fn(f64) -> bool, want: &str| match v {
+                Some(v) if !ok(*v.get_ref()) => Err(self.src.error(
+                    Some(v.span()),
+                    format!(
+                        "figure `{}`: {key}: expected {want}, found {}",
+                        fig.name.0,
+                        v.get_ref()
+                    ),
+                )),
+                _ => Ok(()),
+            };
+        for panel in &fig.panel {
+            let finite = |x: f64| x.is_finite();
+            number(&panel.y_min, "y_min", &finite, "a finite number")?;
+            number(&panel.y_max, "y_max", &finite, "a finite number")?;
+            if let Some(lo) = &panel.y_min {
+                let above = |x: f64| x > *lo.get_ref();
+                let want = format!("a number above y_min = {}", lo.get_ref());
+                number(&panel.y_max, "y_max", &above, &want)?;
+            }
+        }
         for series in fig.panel.iter().flat_map(|p| &p.series) {
+            let nonzero = |x: f64| x.is_finite() && x != 0.0;
+            number(
+                &series.x_scale,
+                "x_scale",
+                &nonzero,
+                "a finite number other than 0",
+            )?;
+            number(
+                &series.x_offset,
+                "x_offset",
+                &|x: f64| x.is_finite(),
+                "a finite number",
+            )?;
             let columns = match &series.stage {
                 Some(stage) => self.columns(stage, &fig.file)?,
                 None => columns.clone(),
