@@ -136,6 +136,8 @@ fn every_kind_of_bad_spec_is_one_line_with_exit_code_2() {
         ("figure_x_scale_zero", format!("{GOOD}{FIGURE}y_label = \"y\"\nseries = [{{ column = \"t_s\", label = \"a\", x_scale = 0.0 }}]\n"), "check", vec![]),
         ("figure_y_range_reversed", format!("{GOOD}{FIGURE}y_label = \"y\"\ny_min = 1.0\ny_max = 0.5\nseries = [{{ column = \"t_s\", label = \"a\" }}]\n"), "check", vec![]),
         ("figure_x_offset_nan", format!("{GOOD}{FIGURE}y_label = \"y\"\nseries = [{{ column = \"t_s\", label = \"a\", x_offset = nan }}]\n"), "check", vec![]),
+        ("summary_reach_with_rows", with("stage = \"inverse\"", "columns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"inverse\"], rows = { t_s = 1.0 }, reach = { column = \"t_s\", at_least = 1.0 } }]"), "check", vec![]),
+        ("summary_reach_unknown_column", with("stage = \"inverse\"", "columns = [\"t_s\"]\nrows = [{ label = \"a\", from = [\"inverse\"], reach = { column = \"nope\", at_least = 1.0 } }]"), "check", vec![]),
         ("config_table_with_columns", format!("{GOOD}\n[[table]]\nname = \"h\"\nconfig = [\"gait\"]\nhyperparameters = [{{ key = \"periods\", label = \"l\", paper = [\"1\"] }}]\ncolumns = [\"t_s\"]\n"), "check", vec![]),
     ];
     let mut lines = Vec::new();

@@ -114,7 +114,13 @@ pub(super) fn summary_table(
             computations.to_string(),
         ];
         for c in &columns {
-            cells.extend(summary_cells(&row.label, c, &samples[c]));
+            let mut pair = summary_cells(&row.label, c, &samples[c]);
+            if row.reach.is_some() {
+                // A computation that never reached the value has no sample: say how many.
+                let never = samples[c].iter().filter(|(_, x)| !x.is_finite()).count();
+                pair[0] = format!("{} (never: {never} of {computations})", pair[0]);
+            }
+            cells.extend(pair);
         }
         out.push(cells);
         if !row.paper.is_empty() {
@@ -186,11 +192,12 @@ fn summary_samples<'c>(
         }
         seen.push(key);
         let stratum = stratum_of(point);
-        let at = match &row.rows {
-            Some(want) => matching_row(&joined, want).map_err(|m| {
+        let at = match (&row.rows, &row.reach) {
+            (Some(want), _) => matching_row(&joined, want).map_err(|m| {
                 crate::error::Error::failed(format!("table `{name}`, row `{}`: {m}", row.label))
             })?,
-            None => Some(0),
+            (None, Some(reach)) => first_reaching(&joined, reach.get_ref()),
+            (None, None) => Some(0),
         };
         for c in columns {
             let v = joined
@@ -229,6 +236,15 @@ fn summary_cells(label: &str, c: &str, samples: &[(String, f64)]) -> [String; 2]
         Some(e) => [sig3(e.point), format!("{} (one run)", sig3(e.point))],
         None => ["–".to_string(), "–".to_string()],
     }
+}
+
+/// The first row of `frame` whose `reach.column` is at least `reach.at_least` (NaN never is);
+/// `None` when no row is (or the column is missing: validated before anything ran).
+fn first_reaching(frame: &Frame, reach: &crate::spec::Reach) -> Option<usize> {
+    frame
+        .f64(&reach.column)?
+        .iter()
+        .position(|&v| v >= reach.at_least)
 }
 
 /// The first row of `frame` whose columns `want` hold those values (to 1e-9); `None` when no
@@ -305,5 +321,27 @@ mod tests {
         assert_eq!(matching_row(&f, &want(2.0)), Ok(None));
         let typo = BTreeMap::from([("horizon".to_string(), 1.0)]);
         assert!(matching_row(&f, &typo).unwrap_err().contains("`horizon`"));
+    }
+
+    #[test]
+    fn a_summary_row_reaches_the_first_row_at_or_above_a_value() {
+        let mut f = Frame::new();
+        // Evaluations every few episodes: NaN between them never counts as reached.
+        f.push_f64(
+            "eval_speed",
+            vec![f64::NAN, 0.05, f64::NAN, 0.09, 0.2, 0.01],
+        );
+        let reach = |v: f64| crate::spec::Reach {
+            column: "eval_speed".into(),
+            at_least: v,
+        };
+        assert_eq!(
+            first_reaching(&f, &reach(0.09)),
+            Some(3),
+            "at least, not above"
+        );
+        assert_eq!(first_reaching(&f, &reach(0.1)), Some(4));
+        assert_eq!(first_reaching(&f, &reach(0.3)), None);
+        assert_eq!(first_reaching(&f, &reach(f64::NEG_INFINITY)), Some(1));
     }
 }

@@ -18,7 +18,7 @@ pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Stat, Test, Tolerance};
 pub use experiment::{load, Experiment};
 pub use grid::{GridPoint, StageInstance};
 pub use outputs::{
-    AggregateSpec, AxisSpec, FigureSpec, HyperRow, LineStyle, MarkSpec, PanelSpec, SeriesSpec,
-    SummaryRow, TableKind, TableSpec,
+    AggregateSpec, AxisSpec, FigureSpec, HyperRow, LineStyle, MarkSpec, PanelSpec, Reach,
+    SeriesSpec, SummaryRow, TableKind, TableSpec,
 };
 pub use profile::Profile;

@@ -195,6 +195,18 @@ pub struct SummaryRow {
     /// For sources with several rows: the row whose columns have these values (e.g.
     /// `{ horizon_s = 1.0 }`); default the first row.
     pub rows: Option<BTreeMap<String, f64>>,
+    /// For sources with several rows: the first row where `column` reaches `at_least` (e.g. the
+    /// first evaluation at 0.09 m/s or faster); a computation that never does counts as never
+    /// (its cells say how many of how many). Not with `rows`.
+    pub reach: Option<Spanned<Reach>>,
+}
+
+/// The first row of a source where a column reaches a value.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reach {
+    pub column: String,
+    pub at_least: f64,
 }
 
 impl SummaryRow {
@@ -540,6 +552,28 @@ impl Names<'_> {
         }
         for c in wanted {
             self.column(&have, c)?;
+        }
+        for row in rows {
+            let Some(reach) = &row.reach else { continue };
+            let at = Some(reach.span());
+            if row.rows.is_some() {
+                return Err(self.src.error(
+                    at,
+                    format!("row `{}`: `reach` does not go with `rows`", row.label),
+                ));
+            }
+            if !reach.get_ref().at_least.is_finite() {
+                return Err(self.src.error(
+                    at,
+                    format!(
+                        "row `{}`: reach.at_least: expected a finite number, found {}",
+                        row.label,
+                        reach.get_ref().at_least
+                    ),
+                ));
+            }
+            let column = Spanned::new(reach.span(), reach.get_ref().column.clone());
+            self.column(&have, &column)?;
         }
         Ok(())
     }
