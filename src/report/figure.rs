@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::spec::{FigureSpec, LineStyle};
 
 /// Colour-blind-friendly palette (Okabe–Ito).
-const PALETTE: [RGBColor; 8] = [
+pub(super) const PALETTE: [RGBColor; 8] = [
     RGBColor(0, 114, 178),
     RGBColor(213, 94, 0),
     RGBColor(0, 158, 115),
@@ -25,7 +25,7 @@ const PALETTE: [RGBColor; 8] = [
 const WIDTH: u32 = 900;
 const PANEL_HEIGHT: u32 = 260;
 
-fn register_font() {
+pub(super) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular())

@@ -5,6 +5,7 @@ pub mod claims;
 pub mod diff;
 mod figure;
 pub mod migrate;
+pub mod picture;
 pub mod readme;
 mod series;
 mod summary;

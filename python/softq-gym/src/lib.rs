@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 
 use softq::env::Env;
 use softq::metrics::Walk;
@@ -280,6 +280,29 @@ impl SoftqCore {
         let obs = observe(&step.obs, &applied, self.append_last_action);
         self.last = applied;
         Ok((obs, r, step.done, info))
+    }
+
+    /// The robot now, seen from its side as the report's skeleton figure draws it: `width` ×
+    /// `height` pixels, row-major RGB bytes (drawn with the GIL released). The surrogate has
+    /// no robot to draw: an error.
+    fn render_rgb<'py>(
+        &self,
+        py: Python<'py>,
+        width: u32,
+        height: u32,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        if !(16..=4096).contains(&width) || !(16..=4096).contains(&height) {
+            return Err(bad(
+                "render",
+                format!("expected a size from 16 to 4096 pixels, found {width}x{height}"),
+            ));
+        }
+        let Backend::Sim(env) = &self.env else {
+            return Err(bad("render", "the surrogate has no robot to draw"));
+        };
+        let skeleton = env.sim().skeleton();
+        let rgb = py.allow_threads(|| softq::report::picture::side_view(&skeleton, width, height));
+        Ok(PyBytes::new(py, &rgb))
     }
 
     /// The evaluation metrics of the episode so far (paper §5.2, as the `evaluate` stage

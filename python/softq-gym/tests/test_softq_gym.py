@@ -58,6 +58,27 @@ class SoftQTest(unittest.TestCase):
             check_env(softq_gym.SoftQ(), skip_render_check=True)
             check_env(softq_gym.SoftQ(action_space="motors12"), skip_render_check=True)
 
+    def test_rgb_array_frames_draw_the_robot_and_pass_the_checker(self):
+        with warnings.catch_warnings():
+            unbounded_only()
+            check_env(gymnasium.make("softq_gym/SoftQ-v0", render_mode="rgb_array").unwrapped)
+        env = gymnasium.make("softq_gym/SoftQ-v0", render_mode="rgb_array", render_size=(200, 120))
+        self.assertEqual(env.metadata["render_fps"], 20)
+        env.reset(seed=3)
+        first = env.render()
+        self.assertEqual(first.shape, (120, 200, 3))
+        self.assertEqual(first.dtype, np.uint8)
+        # Not a blank frame: the robot and the ground are drawn on white.
+        self.assertTrue((first != 255).any() and (first == 255).any())
+        for _ in range(20):
+            env.step(np.array([1.0, 0.0, 1.0, 0.0]))
+        self.assertFalse(np.array_equal(env.render(), first), "the legs moved")
+        self.assertIsNone(softq_gym.SoftQ().render())
+        with self.assertRaisesRegex(ValueError, "render_mode"):
+            softq_gym.SoftQ(render_mode="human")
+        with self.assertRaisesRegex(ValueError, "render_size"):
+            softq_gym.SoftQ(render_mode="rgb_array", render_size=(8, 8))
+
     def test_the_registered_ids_carry_the_limit_and_every_option(self):
         env = gymnasium.make("softq_gym/SoftQ-v0", v_ref=0.3, noise=False)
         self.assertEqual(env.spec.max_episode_steps, 100)

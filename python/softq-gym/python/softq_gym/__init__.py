@@ -105,6 +105,18 @@ class _Episodic(gym.Env):
         return np.asarray(obs, dtype=np.float64), float(reward), bool(terminated), truncated, info
 
 
+def _render_size(size: Any) -> Tuple[int, int]:
+    """(width, height) of rendered frames, each a whole number from 16 to 4096."""
+    try:
+        w, h = size
+    except (TypeError, ValueError):
+        raise ValueError(f"render_size: expected (width, height), found {size!r}") from None
+    for v in (w, h):
+        if not isinstance(v, int) or not 16 <= v <= 4096:
+            raise ValueError(f"render_size: expected whole numbers from 16 to 4096, found {size!r}")
+    return int(w), int(h)
+
+
 class SoftQ(_Episodic):
     """The simulated SoftQ, one control step every T_s = 0.05 s.
 
@@ -124,10 +136,15 @@ class SoftQ(_Episodic):
     paper's evaluation metrics of it (speed, stability, COT, swing period); without
     ``max_steps`` every step's info holds those of the episode so far.
 
+    ``render_mode="rgb_array"``: ``render()`` draws the robot from its side (see ``render``),
+    ``render_fps`` = 1 / T_s (20).
+
     ``reset(seed=s)`` seeds the observation noise as softq's ``Env::reset(s)`` does; without a
     seed, one is drawn from the environment's generator. With ``noise=False`` every episode of
     the same actions is the same.
     """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
         self,
@@ -142,6 +159,8 @@ class SoftQ(_Episodic):
         lateral_penalty: bool = False,
         max_steps: Optional[int] = 100,
         gains: str = "training",
+        render_mode: Optional[str] = None,
+        render_size: Tuple[int, int] = (480, 320),
     ):
         if not isinstance(expert_steps, int) or expert_steps < 0:
             raise ValueError(f"expert_steps: expected a whole number >= 0, found {expert_steps!r}")
@@ -158,10 +177,27 @@ class SoftQ(_Episodic):
             gains=gains,
         )
         self._setup(core, max_steps, bool(append_last_action))
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: expected one of {self.metadata['render_modes']} or None, found {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.render_size = _render_size(render_size)
 
     def metrics(self) -> dict:
         """The evaluation metrics of the episode so far (see the class doc)."""
         return _metrics(self._core)
+
+    def render(self) -> Optional[np.ndarray]:
+        """With ``render_mode="rgb_array"``: the robot now, seen from its side (forward x
+        against height, the body and the four legs, the ground; the view follows the body), as
+        the report's skeleton figure draws it: a ``(height, width, 3)`` ``uint8`` array of
+        ``render_size`` (default 480 x 320). Without a render mode: ``None``."""
+        if self.render_mode != "rgb_array":
+            return None
+        w, h = self.render_size
+        rgb = self._core.render_rgb(w, h)
+        return np.frombuffer(rgb, dtype=np.uint8).reshape(h, w, 3).copy()
 
 
 class SoftQSurrogate(_Episodic):
