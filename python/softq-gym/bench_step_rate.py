@@ -1,10 +1,13 @@
 """Environment steps per second from Python, to set beside the Rust loop's rate from
 `softq bench sim --json` run on the same machine at the same time: the single environment
 (`SoftQ.step` with the expert trot) and the vector environment (`SoftQVector`, N simulators
-stepped on 1 and on 2 threads; the Rust core releases the GIL while it steps).
+stepped on 1 and on 2 threads; the Rust core releases the GIL while it steps); with
+SOFTQ_FIT and SOFTQ_FIT_DATA (a `fit` stage's and its `collect` stage's folders), also the
+surrogate's (`SoftQSurrogateVector` at 1 and 64 environments: one network call a step).
 Usage: python bench_step_rate.py [steps] [num_envs]"""
 
 import json
+import os
 import sys
 import time
 
@@ -48,13 +51,29 @@ def vector(threads):
     return run
 
 
-print(
-    json.dumps(
-        {
-            "steps": steps,
-            "single_steps_per_s": best_of(3, single),
-            f"vector{num_envs}_threads1_steps_per_s": best_of(3, vector(1)),
-            f"vector{num_envs}_threads2_steps_per_s": best_of(3, vector(2)),
-        }
-    )
-)
+def surrogate(n):
+    def run(repeat):
+        vec = softq_gym.SoftQSurrogateVector(
+            os.environ["SOFTQ_FIT"], os.environ["SOFTQ_FIT_DATA"], num_envs=n, max_steps=10**9
+        )
+        vec.reset(seed=repeat)
+        per_env = max(steps // n, 50)
+        start = time.perf_counter()
+        for k in range(per_env):
+            a = np.asarray(softq_gym.expert_action(k * 0.05))
+            vec.step(np.tile(a, (n, 1)))
+        return per_env * n / (time.perf_counter() - start)
+
+    return run
+
+
+rates = {
+    "steps": steps,
+    "single_steps_per_s": best_of(3, single),
+    f"vector{num_envs}_threads1_steps_per_s": best_of(3, vector(1)),
+    f"vector{num_envs}_threads2_steps_per_s": best_of(3, vector(2)),
+}
+if "SOFTQ_FIT" in os.environ:
+    rates["surrogate_vector1_steps_per_s"] = best_of(3, surrogate(1))
+    rates["surrogate_vector64_steps_per_s"] = best_of(3, surrogate(64))
+print(json.dumps(rates))

@@ -19,7 +19,7 @@ use softq::rl::reward::{GaitReward, GaitRewardConfig, GAIT_TERMS};
 use softq::rl::train::Reward;
 use softq::robot::Robot;
 use softq::sim::{mounts, ActionSpace, EnvOptions, SoftqEnv};
-use softq::surrogate::env::SurrogateEnv;
+use softq::surrogate::env::{SurrogateBatch, SurrogateEnv};
 use softq::surrogate::Surrogate;
 
 /// What the core steps: the simulator, or a fitted surrogate started from its collection's s0.
@@ -382,6 +382,127 @@ impl SoftqCore {
     }
 }
 
+/// One step of every lane: observations, rewards, terminated.
+type BatchStep = (Vec<Vec<f64>>, Vec<f64>, Vec<bool>);
+
+/// `lanes` surrogates stepped with one network call (softq's `SurrogateBatch`), each with its
+/// own eq. 12 reward, previous action and noise stream: lane i gives the bits that
+/// `SoftqCore.surrogate` gives alone with the same seed and actions (a product's rows are
+/// summed independently of each other). `Send`: the batch steps with the GIL released.
+#[pyclass]
+struct SurrogateBatchCore {
+    batch: SurrogateBatch,
+    rewards: Vec<GaitReward>,
+    append_last_action: bool,
+}
+
+#[pymethods]
+impl SurrogateBatchCore {
+    #[new]
+    #[pyo3(signature = (model, data, lanes, robot = None, noise = true, append_last_action = true, v_ref = 0.2, eps4 = 10.0, lateral_penalty = false))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        model: PathBuf,
+        data: PathBuf,
+        lanes: usize,
+        robot: Option<PathBuf>,
+        noise: bool,
+        append_last_action: bool,
+        v_ref: f64,
+        eps4: f64,
+        lateral_penalty: bool,
+    ) -> PyResult<SurrogateBatchCore> {
+        if !(1..=1 << 20).contains(&lanes) {
+            return Err(bad(
+                "num_envs",
+                format!("expected 1 to 1048576, found {lanes}"),
+            ));
+        }
+        let robot = load_robot(robot)?;
+        let reward = reward(&robot, v_ref, eps4, lateral_penalty)?;
+        let surrogate = Surrogate::load(&model).map_err(|e| bad("model", e))?;
+        let s0 = softq::stage::collection_s0(&data).map_err(|e| bad("data", e))?;
+        let batch = SurrogateBatch::new(surrogate, &robot, s0, noise, lanes);
+        Ok(SurrogateBatchCore {
+            batch,
+            rewards: vec![reward; lanes],
+            append_last_action,
+        })
+    }
+
+    #[getter]
+    fn obs_dim(&self) -> usize {
+        softq::surrogate::model::STATE + if self.append_last_action { 4 } else { 0 }
+    }
+
+    #[getter]
+    fn action_dim(&self) -> usize {
+        4
+    }
+
+    #[getter]
+    fn lanes(&self) -> usize {
+        self.batch.lanes()
+    }
+
+    /// Starts lane `i`'s episode at the collection's s0; `seed` seeds its observation noise.
+    fn reset_lane(&mut self, i: usize, seed: u64) -> PyResult<Vec<f64>> {
+        if i >= self.batch.lanes() {
+            return Err(bad(
+                "lane",
+                format!("expected below {}, found {i}", self.batch.lanes()),
+            ));
+        }
+        let obs = self.batch.reset_lane(i, seed);
+        self.rewards[i].reset();
+        // After a reset the appended previous action is the rest action, as in SoftqCore.
+        let rest = softq::gait::REST_TROT;
+        Ok(observe(&obs, &rest, self.append_last_action))
+    }
+
+    /// One step of every lane: (observations, rewards, terminated). Actions are clipped to
+    /// the box before anything sees them, as `SoftqCore.step` does; a non-finite one is an
+    /// error. The network runs with the GIL released.
+    fn step_all(
+        &mut self,
+        py: Python<'_>,
+        actions: Vec<Vec<f64>>,
+    ) -> PyResult<BatchStep> {
+        if actions.len() != self.batch.lanes() {
+            return Err(bad(
+                "actions",
+                format!(
+                    "expected {} rows, found {}",
+                    self.batch.lanes(),
+                    actions.len()
+                ),
+            ));
+        }
+        let mut applied = Vec::with_capacity(actions.len());
+        for a in &actions {
+            if a.len() != 4 {
+                return Err(bad(
+                    "actions",
+                    format!("expected 4 values a row, found {}", a.len()),
+                ));
+            }
+            if let Some(v) = a.iter().find(|v| !v.is_finite()) {
+                return Err(bad("actions", format!("expected finite values, found {v}")));
+            }
+            applied.push(a.iter().map(|v| v.clamp(0.0, 1.0)).collect::<Vec<f64>>());
+        }
+        let batch = &mut self.batch;
+        let steps = py.allow_threads(|| batch.step_all(&applied));
+        let (mut obs, mut rewards, mut done) = (Vec::new(), Vec::new(), Vec::new());
+        for (i, (step, a)) in steps.iter().zip(&applied).enumerate() {
+            rewards.push(self.rewards[i].reward(step, a));
+            obs.push(observe(&step.obs, a, self.append_last_action));
+            done.push(step.done);
+        }
+        Ok((obs, rewards, done))
+    }
+}
+
 /// The expert trot's action at time `t` (s) [S]: period 0.8 s, four normalised actions.
 #[pyfunction]
 fn expert_action(t: f64) -> Vec<f64> {
@@ -391,6 +512,7 @@ fn expert_action(t: f64) -> Vec<f64> {
 #[pymodule]
 fn _softq(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<SoftqCore>()?;
+    m.add_class::<SurrogateBatchCore>()?;
     m.add_function(wrap_pyfunction!(expert_action, m)?)?;
     m.add("GAIT_TERMS", GAIT_TERMS.to_vec())?;
     m.add("PACKAGED_ROBOT", PACKAGED_ROBOT)?;

@@ -287,6 +287,43 @@ class SoftQSurrogateTest(unittest.TestCase):
             done = terminated or truncated
         self.assertLessEqual(steps, 100)
 
+    def test_the_batched_vector_is_each_surrogate_alone_bit_for_bit(self):
+        n, steps = 3, 12
+        vec = softq_gym.SoftQSurrogateVector(self.model, self.data, num_envs=n, max_steps=5)
+        singles = [softq_gym.SoftQSurrogate(self.model, self.data, max_steps=5) for _ in range(n)]
+        rng = np.random.default_rng(7)
+        actions = rng.uniform(-0.2, 1.2, size=(steps, n, 4))
+        obs, _ = vec.reset(seed=[11, 12, 13])
+        single_obs = [e.reset(seed=11 + i)[0] for i, e in enumerate(singles)]
+        np.testing.assert_array_equal(obs, np.stack(single_obs))
+        # Each environment's first episode is compared step by step with its single twin; the
+        # step after it ends is the autoreset (reward 0), from a seed of the vector's own.
+        state = ["same"] * n
+        for k in range(steps):
+            obs, rewards, terminated, truncated, _ = vec.step(actions[k])
+            for i, e in enumerate(singles):
+                if state[i] == "ended":
+                    self.assertEqual(rewards[i], 0.0)
+                    self.assertFalse(terminated[i] or truncated[i])
+                    state[i] = "restarted"
+                elif state[i] == "same":
+                    o, r, term, trunc, _ = e.step(actions[k][i])
+                    np.testing.assert_array_equal(obs[i], o)
+                    self.assertEqual(rewards[i], r)
+                    self.assertEqual((terminated[i], truncated[i]), (term, trunc))
+                    if term or trunc:
+                        state[i] = "ended"
+        self.assertEqual(state, ["restarted"] * n, "every first episode ended (max_steps 5)")
+        made = gymnasium.make_vec(
+            "softq_gym/SoftQSurrogate-v0",
+            num_envs=2,
+            vectorization_mode="vector_entry_point",
+            model=self.model,
+            data=self.data,
+        )
+        self.assertIsInstance(made, softq_gym.SoftQSurrogateVector)
+        self.assertEqual(made.max_steps, 100)
+
     def test_a_missing_model_names_the_option(self):
         with self.assertRaises(ValueError) as e:
             softq_gym.SoftQSurrogate("/nonexistent", self.data)

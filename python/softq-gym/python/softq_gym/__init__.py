@@ -30,12 +30,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from ._softq import GAIT_TERMS, PACKAGED_ROBOT, SoftqCore, __version__, expert_action
+from ._softq import GAIT_TERMS, PACKAGED_ROBOT, SoftqCore, SurrogateBatchCore, __version__, expert_action
 
 __all__ = [
     "SoftQ",
     "SoftQSurrogate",
     "SoftQVector",
+    "SoftQSurrogateVector",
     "expert_action",
     "GAIT_TERMS",
     "PACKAGED_ROBOT",
@@ -309,6 +310,101 @@ class SoftQVector(VectorEnv):
         self._pool.shutdown(wait=True)
 
 
+class SoftQSurrogateVector(VectorEnv):
+    """``num_envs`` surrogates (``SoftQSurrogate``'s) stepped by one network call per step
+    (softq's ``SurrogateBatch``: in Rust about 1700 times the simulator's steps per second),
+    each environment giving the bits it gives alone with the same seed and actions. Autoreset
+    ``NEXT_STEP``: the step after an episode ended resets that environment (its action is not
+    used) and returns its first observation with reward 0. ``reset(seed=s)`` seeds environment
+    i with s + i (or ``seed=[s0, s1, ...]``); the seeds of later autoresets are drawn from a
+    generator seeded by that reset. ``info`` is empty (a learned model has no body to
+    measure); ``max_steps`` (100) truncates each environment's episodes."""
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        model: str,
+        data: str,
+        num_envs: int = 1,
+        robot: Optional[str] = None,
+        noise: bool = True,
+        append_last_action: bool = True,
+        v_ref: float = 0.2,
+        eps4: float = 10.0,
+        lateral_penalty: bool = False,
+        max_steps: Optional[int] = 100,
+        max_episode_steps: Optional[int] = None,
+    ):
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs: expected a whole number >= 1, found {num_envs!r}")
+        if max_steps is None:
+            max_steps = 100 if max_episode_steps is None else max_episode_steps
+        if not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps: expected a whole number >= 1, found {max_steps!r}")
+        self._core = SurrogateBatchCore(
+            model,
+            data,
+            num_envs,
+            robot if robot is not None else default_robot(),
+            noise=bool(noise),
+            append_last_action=bool(append_last_action),
+            v_ref=float(v_ref),
+            eps4=float(eps4),
+            lateral_penalty=bool(lateral_penalty),
+        )
+        self.num_envs = num_envs
+        self.max_steps = max_steps
+        low = np.full(self._core.obs_dim, -np.inf)
+        high = np.full(self._core.obs_dim, np.inf)
+        if append_last_action:
+            low[-4:] = 0.0
+            high[-4:] = 1.0
+        self.single_observation_space = gym.spaces.Box(low, high, dtype=np.float64)
+        self.single_action_space = gym.spaces.Box(0.0, 1.0, shape=(4,), dtype=np.float64)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._steps = np.zeros(num_envs, dtype=np.int64)
+        self._ended = np.zeros(num_envs, dtype=bool)
+        self._seeds = np.random.default_rng()
+
+    def reset(self, *, seed: Optional[Union[int, Sequence[int]]] = None, options: Optional[dict] = None):
+        if seed is None:
+            seeds = [int(s) for s in self._seeds.integers(0, 2**63 - 1, size=self.num_envs)]
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(self.num_envs)]
+        else:
+            seeds = [int(s) for s in seed]
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed: expected {self.num_envs} seeds, found {len(seeds)}")
+        if any(s < 0 for s in seeds):
+            raise ValueError(f"seed: expected whole numbers >= 0, found {seeds}")
+        if seed is not None:
+            self._seeds = np.random.default_rng(seeds)
+        obs = np.stack([np.asarray(self._core.reset_lane(i, s)) for i, s in enumerate(seeds)])
+        self._steps[:] = 0
+        self._ended[:] = False
+        return obs, {}
+
+    def step(self, actions: Any):
+        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        obs, rewards, terminated = self._core.step_all(actions.tolist())
+        obs = np.asarray(obs, dtype=np.float64)
+        rewards = np.asarray(rewards, dtype=np.float64)
+        terminated = np.asarray(terminated, dtype=bool)
+        self._steps += 1
+        truncated = ~terminated & (self._steps >= self.max_steps)
+        # Environments whose episode ended at the last step start again instead.
+        for i in np.flatnonzero(self._ended):
+            obs[i] = self._core.reset_lane(int(i), int(self._seeds.integers(0, 2**63 - 1)))
+            rewards[i] = 0.0
+            terminated[i] = False
+            truncated[i] = False
+            self._steps[i] = 0
+        self._ended = terminated | truncated
+        return obs, rewards, terminated, truncated, {}
+
+
 # Episodes end at 100 steps (5 s at T_s = 0.05 s [P] Table 2) through TimeLimit alone.
 gym.register(
     id="softq_gym/SoftQ-v0",
@@ -320,6 +416,7 @@ gym.register(
 gym.register(
     id="softq_gym/SoftQSurrogate-v0",
     entry_point="softq_gym:SoftQSurrogate",
+    vector_entry_point="softq_gym:SoftQSurrogateVector",
     max_episode_steps=100,
     kwargs={"max_steps": None},
 )
