@@ -210,7 +210,7 @@ impl SoftqCore {
     /// The simulator settles with the GIL released.
     fn reset(&mut self, py: Python<'_>, seed: u64) -> Vec<f64> {
         let env = &mut self.env;
-        let obs = py.allow_threads(|| env.env().reset(seed));
+        let obs = py.detach(|| env.env().reset(seed));
         self.reward.reset();
         self.last = self.env.env_ref().rest_action();
         self.k = 0;
@@ -251,7 +251,7 @@ impl SoftqCore {
         let applied: Vec<f64> =
             prefix.unwrap_or_else(|| action.iter().map(|a| a.clamp(0.0, 1.0)).collect());
         let env = &mut self.env;
-        let step = py.allow_threads(|| env.env().step(&applied));
+        let step = py.detach(|| env.env().step(&applied));
         let r = self.reward.reward(&step, &applied);
         self.k += 1;
         self.record(Some(&step));
@@ -301,7 +301,7 @@ impl SoftqCore {
             return Err(bad("render", "the surrogate has no robot to draw"));
         };
         let skeleton = env.sim().skeleton();
-        let rgb = py.allow_threads(|| softq::report::picture::side_view(&skeleton, width, height));
+        let rgb = py.detach(|| softq::report::picture::side_view(&skeleton, width, height));
         Ok(PyBytes::new(py, &rgb))
     }
 
@@ -492,7 +492,7 @@ impl SurrogateBatchCore {
             applied.push(a.iter().map(|v| v.clamp(0.0, 1.0)).collect::<Vec<f64>>());
         }
         let batch = &mut self.batch;
-        let steps = py.allow_threads(|| batch.step_all(&applied));
+        let steps = py.detach(|| batch.step_all(&applied));
         let (mut obs, mut rewards, mut done) = (Vec::new(), Vec::new(), Vec::new());
         for (i, (step, a)) in steps.iter().zip(&applied).enumerate() {
             rewards.push(self.rewards[i].reward(step, a));
