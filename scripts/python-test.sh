@@ -2,7 +2,8 @@
 # The Gymnasium binding (python/softq-gym): builds its wheel with maturin, installs it in a
 # fresh virtual environment with Gymnasium and NumPy from PyPI, and runs its tests — from a
 # folder outside the repository, on the installed wheel alone — against the Rust `evaluate`
-# stage's quick expert trace. Usage: scripts/python-test.sh path/to/softq
+# stage's quick expert trace; then the same from the sdist, compiled by pip in a second fresh
+# environment. Usage: scripts/python-test.sh path/to/softq
 # Prints why and passes when this machine cannot (no python3 with venv, no access to PyPI),
 # fails instead under SOFTQ_STRICT=1; once the packages are installed, any failure fails.
 set -euo pipefail
@@ -43,3 +44,13 @@ repo="$PWD"
 (cd "$work/outside" && env -u SOFTQ_ROBOT SOFTQ_REPO_ROBOT="$repo/robots/softq.toml" \
     SOFTQ_EXPERT_TRACE="$trace" SOFTQ_FIT="$fit" SOFTQ_FIT_DATA="$data" SOFTQ_AGENT="$agent" \
     SOFTQ_EXAMPLES="$work/outside/examples" "$py" -m unittest discover -s . -v)
+# The sdist: built here, installed (compiled from source by pip) into a second fresh virtual
+# environment, and the same tests run on it from the folder outside the repository.
+echo "python binding: building and installing the sdist"
+(cd python/softq-gym && "$work/venv/bin/maturin" sdist -o "$work/sdist")
+python3 -m venv "$work/sdvenv"
+sdpy="$work/sdvenv/bin/python"
+"$sdpy" -m pip install --quiet --disable-pip-version-check "$work"/sdist/softq_gym-*.tar.gz
+(cd "$work/outside" && env -u SOFTQ_ROBOT SOFTQ_REPO_ROBOT="$repo/robots/softq.toml" \
+    SOFTQ_EXPERT_TRACE="$trace" SOFTQ_FIT="$fit" SOFTQ_FIT_DATA="$data" SOFTQ_AGENT="$agent" \
+    SOFTQ_EXAMPLES="$work/outside/examples" "$sdpy" -m unittest discover -s . -v)

@@ -133,6 +133,10 @@ pub struct Servo {
 /// (`SpringCoefficients::contact_static_defaults`).
 pub const RAPIER_CONTACT: [f64; 2] = [60.0, 10.0];
 
+/// `robots/softq.toml`, the robot every committed experiment uses, compiled in (the Python
+/// package's default robot: an installed wheel or a built sdist needs no checkout).
+pub const SOFTQ_ROBOT_TOML: &str = include_str!("../robots/softq.toml");
+
 fn is_rapier_contact(v: &[f64; 2]) -> bool {
     *v == RAPIER_CONTACT
 }

@@ -213,12 +213,13 @@ pub struct Digests {
 }
 
 impl Digests {
-    /// Whether two records name the same result: by data where both have a data digest, else
-    /// by file bytes; `None` when they share neither.
+    /// Whether two records name the same result: by data where both have a data digest; else
+    /// equal file bytes are the same result, but unequal ones prove nothing (another writer
+    /// may have written the same values): `None`, as when the records share neither digest.
     pub fn same(&self, other: &Digests) -> Option<bool> {
         match (&self.data, &other.data, &self.files, &other.files) {
             (Some(a), Some(b), _, _) => Some(a == b),
-            (_, _, Some(a), Some(b)) => Some(a == b),
+            (_, _, Some(a), Some(b)) if a == b => Some(true),
             _ => None,
         }
     }
@@ -291,7 +292,7 @@ mod tests {
     }
 
     #[test]
-    fn comparisons_prefer_data_and_fall_back_to_bytes() {
+    fn comparisons_prefer_data_and_fall_back_to_equal_bytes() {
         let d = |data: Option<&str>, files: Option<&str>| Digests {
             data: data.map(String::from),
             files: files.map(String::from),
@@ -305,15 +306,13 @@ mod tests {
             d(Some("a"), Some("x")).same(&d(Some("b"), Some("x"))),
             Some(false)
         );
-        // A reference from before logical digests: compared by bytes.
+        // A reference from before logical digests: the same bytes are the same result; other
+        // bytes may be another writer's, so they decide nothing.
         assert_eq!(
             d(None, Some("x")).same(&d(Some("a"), Some("x"))),
             Some(true)
         );
-        assert_eq!(
-            d(None, Some("x")).same(&d(Some("a"), Some("y"))),
-            Some(false)
-        );
+        assert_eq!(d(None, Some("x")).same(&d(Some("a"), Some("y"))), None);
         assert_eq!(d(Some("a"), None).same(&d(None, Some("x"))), None);
     }
 }

@@ -147,6 +147,12 @@ pub(super) fn verify(
         scratch.display()
     );
     let differences = v.differences();
+    let uncompared = v.recomputed.iter().filter(|(_, _, t)| t.is_some()).count() - v.compared();
+    if uncompared > 0 {
+        println!(
+            "{uncompared} recomputed stage(s) not compared: the reference names them by the bytes of files an older writer wrote (`softq migrate` with that run's cache names them by data)"
+        );
+    }
     if differences.is_empty() {
         println!(
             "{} of {} stages recomputed, all identical to {reference}",

@@ -501,4 +501,6 @@ pub fn mse(y: &Matrix, target: &Matrix) -> (f64, Matrix) {
 #[cfg(test)]
 pub(crate) mod check;
 #[cfg(test)]
+mod lstm_oracle;
+#[cfg(test)]
 mod tests;

@@ -298,6 +298,7 @@ impl Pair<'_> {
 fn stage_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<usize> {
     let mut stage_rows = Vec::new();
     let mut equal = 0;
+    let mut uncompared = 0;
     for exp in experiments {
         let (ta, tb) = runs.read(&format!("{exp}/digests.csv"))?;
         let ka = keyed(&ta, &["stage", "point"]);
@@ -320,17 +321,19 @@ fn stage_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<u
                 equal += 1;
                 continue;
             }
+            if ha == hb && same.is_none() && ha != "–" {
+                // Only digests of file bytes to compare, and they differ: another writer (the
+                // Parquet writer changed with data digests) or another result — bytes cannot
+                // tell; the table cells and verdicts below still compare the values.
+                uncompared += 1;
+                continue;
+            }
             let why = if ha == "–" {
                 "only in b"
             } else if hb == "–" {
                 "only in a"
             } else if ha != hb {
                 "different config, input or code version"
-            } else if same.is_none() {
-                "no digest to compare"
-            } else if ra.data.is_none() || rb.data.is_none() {
-                "same inputs, different file bytes (a reference from before logical digests): \
-                 not deterministic, a code change, or an encoder"
             } else {
                 "same inputs, different result: not deterministic, or a code change"
             };
@@ -353,6 +356,16 @@ fn stage_section(runs: &Pair, experiments: &[&str], md: &mut String) -> Result<u
         stage_rows.len()
     )
     .expect("string");
+    if uncompared > 0 {
+        writeln!(
+            md,
+            "{uncompared} stage instance(s) with the same hash not compared: one run names them \
+             by the bytes of their files only (written before data digests, by another Parquet \
+             writer), and the bytes differ. `softq migrate --store <that run's results>` names \
+             them by data; their tables' cells are compared below.\n"
+        )
+        .expect("string");
+    }
     if !stage_rows.is_empty() {
         md.push_str("| experiment | stage | grid point | hash a | hash b | digest a | digest b | why |\n|---|---|---|---|---|---|---|---|\n");
         for r in &stage_rows {

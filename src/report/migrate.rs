@@ -4,15 +4,16 @@
 //! change: a row whose stage is cached, with the file bytes the row records, takes the
 //! artifact's data digest (and the cached manifest is upgraded); a row whose stage is not
 //! cached keeps the digest of file bytes it has, which `softq diff` and `reproduce --check`
-//! still compare by. A cached artifact whose result differs from the row's refuses the whole
+//! still compare by where the bytes are equal (unequal bytes decide nothing: the writer changed
+//! with data digests). A cached artifact that is not the row's result refuses the whole
 //! migration (nothing is written).
 
 use std::path::{Path, PathBuf};
 
 use super::diff::{parse_csv, recorded_digests};
-use super::summary::DIGEST_COLUMNS;
+use super::summary::digest_table;
 use crate::artifact::digest::{files_digest, Digests};
-use crate::artifact::{read_toml, DigestOf, Frame, Manifest, Values, MANIFEST};
+use crate::artifact::{read_toml, DigestOf, Frame, Manifest, MANIFEST};
 use crate::error::{Error, IoContext, Result};
 use crate::runner::Store;
 
@@ -59,17 +60,25 @@ pub fn migrate(results: &Path, store: &Store) -> Result<Migration> {
                     data: Some(verified.digest.clone()),
                     files: Some(files_digest(&verified.files)),
                 };
-                // `None`: the row records no digest at all (the store's is taken).
-                match digests.same(&ours) {
-                    Some(true) | None => digests = ours,
-                    Some(false) => conflicts.push(format!(
-                        "{}: stage {} {} ({}): the cached artifact {} is not the result this file records",
+                // The row's record must be the cached artifact's: its data digest where it has
+                // one, else its file bytes exactly (the artifact the old writer wrote); a row
+                // that records nothing takes the store's.
+                let matches = match (&digests.data, &digests.files) {
+                    (Some(d), _) => ours.data.as_ref() == Some(d),
+                    (None, Some(f)) => ours.files.as_ref() == Some(f),
+                    (None, None) => true,
+                };
+                if matches {
+                    digests = ours;
+                } else {
+                    conflicts.push(format!(
+                        "{}: stage {} {} ({}): the cached artifact {} is not the result this file records (another result, or files of another writer: migrate with the cache of the run that wrote this file)",
                         path.display(),
                         field("stage"),
                         field("point"),
                         &field("hash")[..12.min(field("hash").len())],
                         dir.display()
-                    )),
+                    ));
                 }
             }
             if digests.data.is_some() {
@@ -89,11 +98,7 @@ pub fn migrate(results: &Path, store: &Store) -> Result<Migration> {
                 c.push(v);
             }
         }
-        let mut frame = Frame::new();
-        for (name, c) in DIGEST_COLUMNS.iter().zip(cols) {
-            frame.push(name, Values::Str(c));
-        }
-        rewritten.push((path, frame));
+        rewritten.push((path, digest_table(cols)));
     }
     if !conflicts.is_empty() {
         return Err(Error::Failed(format!(

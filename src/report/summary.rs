@@ -66,11 +66,16 @@ pub(super) fn digests_frame(
             }
         }
     }
+    Ok(digest_table(cols))
+}
+
+/// `digests.csv`'s table from its columns' cells, in the order of [`DIGEST_COLUMNS`].
+pub(super) fn digest_table(cols: [Vec<String>; 6]) -> Frame {
     let mut f = Frame::new();
     for (name, c) in DIGEST_COLUMNS.iter().zip(cols) {
         f.push(name, Values::Str(c));
     }
-    Ok(f)
+    f
 }
 
 /// The columns of `digests.csv`.

@@ -10,11 +10,12 @@ use toml::de::{DeTable, DeValue};
 use toml::Spanned;
 
 use super::claim::{ClaimSpec, RawClaim};
+use super::figure::FigureSpec;
 use super::grid::{
     cartesian, flatten, grid_axes, value_label, Axis, GridPoint, StageInstance, Val,
     MAX_GRID_POINTS,
 };
-use super::outputs::{quoted, FigureSpec, RawTable, TableSpec};
+use super::outputs::{quoted, RawTable, TableSpec};
 use super::Profile;
 use crate::error::InputError;
 use crate::input::value::Name;

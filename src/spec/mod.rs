@@ -10,15 +10,14 @@
 
 mod claim;
 mod experiment;
+mod figure;
 mod grid;
 mod outputs;
 mod profile;
 
 pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Stat, Test, Tolerance};
 pub use experiment::{load, Experiment};
+pub use figure::{AggregateSpec, AxisSpec, FigureSpec, LineStyle, MarkSpec, PanelSpec, SeriesSpec};
 pub use grid::{GridPoint, StageInstance};
-pub use outputs::{
-    AggregateSpec, AxisSpec, FigureSpec, HyperRow, LineStyle, MarkSpec, PanelSpec, Reach,
-    SeriesSpec, SummaryRow, TableKind, TableSpec,
-};
+pub use outputs::{HyperRow, Reach, SummaryRow, TableKind, TableSpec};
 pub use profile::Profile;

@@ -46,7 +46,7 @@ impl Backend {
 
 /// `robots/softq.toml` of the softq source this package was built from, compiled in, so that
 /// an installed wheel needs no checkout.
-const PACKAGED_ROBOT: &str = include_str!("../../../robots/softq.toml");
+const PACKAGED_ROBOT: &str = softq::robot::SOFTQ_ROBOT_TOML;
 /// The name errors about the packaged robot give it.
 const PACKAGED_ROBOT_NAME: &str = "softq_gym:robots/softq.toml";
 
@@ -170,10 +170,8 @@ impl SoftqCore {
         eps4: f64,
         lateral_penalty: bool,
     ) -> PyResult<SoftqCore> {
-        let robot = load_robot(robot)?;
-        let reward = reward(&robot, v_ref, eps4, lateral_penalty)?;
-        let surrogate = Surrogate::load(&model).map_err(|e| bad("model", e))?;
-        let s0 = softq::stage::collection_s0(&data).map_err(|e| bad("data", e))?;
+        let (robot, reward, surrogate, s0) =
+            load_surrogate(&model, &data, robot, v_ref, eps4, lateral_penalty)?;
         let env = SurrogateEnv::new(surrogate, &robot, s0, noise);
         Ok(SoftqCore::with(
             Backend::Model(Box::new(env)),
@@ -328,6 +326,23 @@ impl SoftqCore {
     }
 }
 
+/// What a surrogate environment is made of: the robot file (T_s, noise), eq. 12, the fitted
+/// model of a `fit` stage's folder and the s0 of the collection it was fitted on.
+fn load_surrogate(
+    model: &Path,
+    data: &Path,
+    robot: Option<PathBuf>,
+    v_ref: f64,
+    eps4: f64,
+    lateral_penalty: bool,
+) -> PyResult<(Robot, GaitReward, Surrogate, Vec<f64>)> {
+    let robot = load_robot(robot)?;
+    let reward = reward(&robot, v_ref, eps4, lateral_penalty)?;
+    let surrogate = Surrogate::load(model).map_err(|e| bad("model", e))?;
+    let s0 = softq::stage::collection_s0(data).map_err(|e| bad("data", e))?;
+    Ok((robot, reward, surrogate, s0))
+}
+
 /// Eq. 12 at the robot's T_s with the given settings.
 fn reward(robot: &Robot, v_ref: f64, eps4: f64, lateral_penalty: bool) -> PyResult<GaitReward> {
     if !(v_ref.is_finite() && v_ref > 0.0) {
@@ -418,10 +433,8 @@ impl SurrogateBatchCore {
                 format!("expected 1 to 1048576, found {lanes}"),
             ));
         }
-        let robot = load_robot(robot)?;
-        let reward = reward(&robot, v_ref, eps4, lateral_penalty)?;
-        let surrogate = Surrogate::load(&model).map_err(|e| bad("model", e))?;
-        let s0 = softq::stage::collection_s0(&data).map_err(|e| bad("data", e))?;
+        let (robot, reward, surrogate, s0) =
+            load_surrogate(&model, &data, robot, v_ref, eps4, lateral_penalty)?;
         let batch = SurrogateBatch::new(surrogate, &robot, s0, noise, lanes);
         Ok(SurrogateBatchCore {
             batch,
@@ -463,11 +476,7 @@ impl SurrogateBatchCore {
     /// One step of every lane: (observations, rewards, terminated). Actions are clipped to
     /// the box before anything sees them, as `SoftqCore.step` does; a non-finite one is an
     /// error. The network runs with the GIL released.
-    fn step_all(
-        &mut self,
-        py: Python<'_>,
-        actions: Vec<Vec<f64>>,
-    ) -> PyResult<BatchStep> {
+    fn step_all(&mut self, py: Python<'_>, actions: Vec<Vec<f64>>) -> PyResult<BatchStep> {
         if actions.len() != self.batch.lanes() {
             return Err(bad(
                 "actions",

@@ -234,6 +234,31 @@ class SoftQSurrogate(_Episodic):
         self._setup(core, max_steps, bool(append_last_action))
 
 
+def _vector_limits(num_envs: Any, max_steps: Optional[int], max_episode_steps: Optional[int]) -> int:
+    """Checks a vector's size and returns the episode limit of each of its environments.
+    `make_vec` passes the registered kwargs and limit (max_steps None, max_episode_steps 100 or
+    the caller's): each environment truncates itself at that limit."""
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs: expected a whole number >= 1, found {num_envs!r}")
+    if max_steps is None:
+        max_steps = 100 if max_episode_steps is None else max_episode_steps
+    if not isinstance(max_steps, int) or max_steps < 1:
+        raise ValueError(f"max_steps: expected a whole number >= 1, found {max_steps!r}")
+    return max_steps
+
+
+def _vector_seeds(seed: Optional[Union[int, Sequence[int]]], num_envs: int) -> List[Optional[int]]:
+    """One seed an environment: s + i for ``seed=s``, the list as given, or ``None`` each."""
+    if seed is None:
+        return [None] * num_envs
+    if isinstance(seed, int):
+        return [seed + i for i in range(num_envs)]
+    seeds = [int(s) for s in seed]
+    if len(seeds) != num_envs:
+        raise ValueError(f"seed: expected {num_envs} seeds, found {len(seeds)}")
+    return seeds
+
+
 class SoftQVector(VectorEnv):
     """``num_envs`` simulated SoftQs stepped as one batch (Gymnasium 1.x's ``VectorEnv``),
     each on a thread of its own (``threads``, default the cores): the Rust cores step with
@@ -255,14 +280,7 @@ class SoftQVector(VectorEnv):
         max_episode_steps: Optional[int] = None,
         **options,
     ):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs: expected a whole number >= 1, found {num_envs!r}")
-        # `make_vec` passes the registered kwargs and limit (max_steps None, max_episode_steps
-        # 100 or the caller's): each environment truncates itself at that limit.
-        if max_steps is None:
-            max_steps = 100 if max_episode_steps is None else max_episode_steps
-        if not isinstance(max_steps, int) or max_steps < 1:
-            raise ValueError(f"max_steps: expected a whole number >= 1, found {max_steps!r}")
+        max_steps = _vector_limits(num_envs, max_steps, max_episode_steps)
         self.envs = [SoftQ(max_steps=max_steps, **options) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
@@ -273,14 +291,7 @@ class SoftQVector(VectorEnv):
         self._ended = np.zeros(num_envs, dtype=bool)
 
     def reset(self, *, seed: Optional[Union[int, Sequence[int]]] = None, options: Optional[dict] = None):
-        if seed is None:
-            seeds: List[Optional[int]] = [None] * self.num_envs
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
-        else:
-            seeds = list(seed)
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"seed: expected {self.num_envs} seeds, found {len(seeds)}")
+        seeds = _vector_seeds(seed, self.num_envs)
         results = list(self._pool.map(lambda e_s: e_s[0].reset(seed=e_s[1]), zip(self.envs, seeds)))
         self._ended[:] = False
         obs = np.stack([r[0] for r in results])
@@ -336,12 +347,7 @@ class SoftQSurrogateVector(VectorEnv):
         max_steps: Optional[int] = 100,
         max_episode_steps: Optional[int] = None,
     ):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs: expected a whole number >= 1, found {num_envs!r}")
-        if max_steps is None:
-            max_steps = 100 if max_episode_steps is None else max_episode_steps
-        if not isinstance(max_steps, int) or max_steps < 1:
-            raise ValueError(f"max_steps: expected a whole number >= 1, found {max_steps!r}")
+        max_steps = _vector_limits(num_envs, max_steps, max_episode_steps)
         self._core = SurrogateBatchCore(
             model,
             data,
@@ -369,14 +375,9 @@ class SoftQSurrogateVector(VectorEnv):
         self._seeds = np.random.default_rng()
 
     def reset(self, *, seed: Optional[Union[int, Sequence[int]]] = None, options: Optional[dict] = None):
-        if seed is None:
-            seeds = [int(s) for s in self._seeds.integers(0, 2**63 - 1, size=self.num_envs)]
-        elif isinstance(seed, int):
-            seeds = [seed + i for i in range(self.num_envs)]
-        else:
-            seeds = [int(s) for s in seed]
-            if len(seeds) != self.num_envs:
-                raise ValueError(f"seed: expected {self.num_envs} seeds, found {len(seeds)}")
+        given = _vector_seeds(seed, self.num_envs)
+        drawn = self._seeds.integers(0, 2**63 - 1, size=self.num_envs)
+        seeds = [int(d) if s is None else s for s, d in zip(given, drawn)]
         if any(s < 0 for s in seeds):
             raise ValueError(f"seed: expected whole numbers >= 0, found {seeds}")
         if seed is not None:
