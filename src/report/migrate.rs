@@ -8,12 +8,13 @@
 //! with data digests). A cached artifact that is not the row's result refuses the whole
 //! migration (nothing is written).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use super::diff::{parse_csv, recorded_digests};
 use super::summary::digest_table;
 use crate::artifact::digest::{files_digest, Digests};
-use crate::artifact::{read_toml, DigestOf, Frame, Manifest, MANIFEST};
+use crate::artifact::{DigestOf, Frame, Manifest, MANIFEST};
 use crate::error::{Error, IoContext, Result};
 use crate::runner::Store;
 
@@ -35,7 +36,8 @@ pub fn migrate(results: &Path, store: &Store) -> Result<Migration> {
     let mut m = Migration::default();
     let mut rewritten: Vec<(PathBuf, Frame)> = Vec::new();
     let mut conflicts = Vec::new();
-    let mut upgrades: Vec<PathBuf> = Vec::new();
+    let mut verified: BTreeMap<PathBuf, Manifest> = BTreeMap::new();
+    let mut upgrades: Vec<(PathBuf, Manifest)> = Vec::new();
     for path in digest_files(results)? {
         let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
         let rows = parse_csv(&text);
@@ -44,21 +46,26 @@ pub fn migrate(results: &Path, store: &Store) -> Result<Migration> {
         };
         let mut cols: [Vec<String>; 6] = Default::default();
         for row in body {
-            let map: std::collections::BTreeMap<String, String> =
+            let map: BTreeMap<String, String> =
                 header.iter().cloned().zip(row.iter().cloned()).collect();
             let field = |c: &str| map.get(c).cloned().unwrap_or_default();
             let mut digests = recorded_digests(&map);
             let dir = store.dir(&field("kind"), &field("hash"));
             if dir.join(MANIFEST).is_file() {
-                let recorded: Manifest = read_toml(&dir.join(MANIFEST), "a manifest")?;
-                if recorded.digest_of == DigestOf::Files && !upgrades.contains(&dir) {
-                    upgrades.push(dir.clone());
+                // Each cached stage is verified once, however many rows name it.
+                if !verified.contains_key(&dir) {
+                    let recorded = crate::runner::read_manifest(&dir)?;
+                    // Every file checked against its SHA-256; the manifest returned names data.
+                    let manifest = crate::runner::verify_dir(&dir)?;
+                    if recorded.digest_of == DigestOf::Files {
+                        upgrades.push((dir.clone(), manifest.clone()));
+                    }
+                    verified.insert(dir.clone(), manifest);
                 }
-                // Every file checked against its SHA-256; the manifest returned names data.
-                let verified = crate::runner::verify_dir(&dir)?;
+                let manifest = &verified[&dir];
                 let ours = Digests {
-                    data: Some(verified.digest.clone()),
-                    files: Some(files_digest(&verified.files)),
+                    data: Some(manifest.digest.clone()),
+                    files: Some(files_digest(&manifest.files)),
                 };
                 // The row's record must be the cached artifact's: its data digest where it has
                 // one, else its file bytes exactly (the artifact the old writer wrote); a row
@@ -107,11 +114,10 @@ pub fn migrate(results: &Path, store: &Store) -> Result<Migration> {
             conflicts.join("\n  ")
         )));
     }
-    for dir in &upgrades {
-        if crate::runner::upgrade_manifest(dir)? {
-            m.manifests_upgraded += 1;
-        }
+    for (dir, manifest) in &upgrades {
+        crate::runner::write_manifest(dir, manifest)?;
     }
+    m.manifests_upgraded = upgrades.len();
     for (path, frame) in &rewritten {
         super::write_csv_atomic(frame, path)?;
     }

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
-pub use store::{digests, upgrade_manifest, verify_dir, Lock, Store};
+pub use store::{digests, read_manifest, verify_dir, write_manifest, Lock, Store};
 
 use crate::artifact::{Frame, Manifest};
 use crate::error::{Error, InputError, Result};

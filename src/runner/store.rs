@@ -16,7 +16,7 @@ pub struct Store {
 }
 
 /// The manifest of the artifact folder `dir`.
-fn read_manifest(dir: &Path) -> Result<Manifest> {
+pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let path = dir.join(MANIFEST);
     let text = fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
     toml::from_str(&text).map_err(|e| {
@@ -255,16 +255,11 @@ pub fn digests(dir: &Path) -> Result<Digests> {
     })
 }
 
-/// Rewrites the manifest in `dir` of an artifact from before logical digests, once its files
-/// are verified, with its data digest (atomically); `false` when it already had one.
-pub fn upgrade_manifest(dir: &Path) -> Result<bool> {
-    if read_manifest(dir)?.digest_of == DigestOf::Data {
-        return Ok(false);
-    }
-    let manifest = verify_dir(dir)?;
-    let text = toml::to_string(&manifest).expect("manifests serialise");
-    crate::artifact::write_atomic(&dir.join(MANIFEST), text.as_bytes())?;
-    Ok(true)
+/// Writes `manifest` as the manifest of the artifact folder `dir` (atomically and durably):
+/// what `softq migrate` does with a verified manifest from before logical digests.
+pub fn write_manifest(dir: &Path, manifest: &Manifest) -> Result<()> {
+    let text = toml::to_string(manifest).expect("manifests serialise");
+    crate::artifact::write_atomic(&dir.join(MANIFEST), text.as_bytes())
 }
 
 /// An exclusive lock on a results folder, held while a run writes into it.

@@ -57,6 +57,20 @@ def _metrics(core: SoftqCore) -> dict:
     return {k: (None if isinstance(v, float) and v != v else v) for k, v in core.metrics().items()}
 
 
+def _spaces(core: Any, appended: bool) -> Tuple[gym.spaces.Box, gym.spaces.Box]:
+    """The observation and action boxes of a core: the sensed state (attitude, velocities,
+    forces, with Gaussian noise) is unbounded; the appended previous action is in the action
+    box [0, 1]^action_dim."""
+    low = np.full(core.obs_dim, -np.inf)
+    high = np.full(core.obs_dim, np.inf)
+    if appended:
+        low[-core.action_dim :] = 0.0
+        high[-core.action_dim :] = 1.0
+    observation = gym.spaces.Box(low, high, dtype=np.float64)
+    action = gym.spaces.Box(0.0, 1.0, shape=(core.action_dim,), dtype=np.float64)
+    return observation, action
+
+
 class _Episodic(gym.Env):
     """Gymnasium's side of a core: spaces, seeding, the episode's metrics at its end."""
 
@@ -67,15 +81,7 @@ class _Episodic(gym.Env):
             raise ValueError(f"max_steps: expected a whole number >= 1 or None, found {max_steps!r}")
         self._core = core
         self.max_steps = max_steps
-        # The sensed state (attitude, velocities, forces, with Gaussian noise) is unbounded;
-        # the appended previous action is in the action box.
-        low = np.full(core.obs_dim, -np.inf)
-        high = np.full(core.obs_dim, np.inf)
-        if appended:
-            low[-core.action_dim :] = 0.0
-            high[-core.action_dim :] = 1.0
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float64)
-        self.action_space = gym.spaces.Box(0.0, 1.0, shape=(core.action_dim,), dtype=np.float64)
+        self.observation_space, self.action_space = _spaces(core, appended)
         self.ts = core.ts
         # One control step every T_s: real time is 1 / T_s frames per second.
         self.metadata = dict(self.metadata, render_fps=round(1.0 / core.ts))
@@ -361,13 +367,9 @@ class SoftQSurrogateVector(VectorEnv):
         )
         self.num_envs = num_envs
         self.max_steps = max_steps
-        low = np.full(self._core.obs_dim, -np.inf)
-        high = np.full(self._core.obs_dim, np.inf)
-        if append_last_action:
-            low[-4:] = 0.0
-            high[-4:] = 1.0
-        self.single_observation_space = gym.spaces.Box(low, high, dtype=np.float64)
-        self.single_action_space = gym.spaces.Box(0.0, 1.0, shape=(4,), dtype=np.float64)
+        self.single_observation_space, self.single_action_space = _spaces(
+            self._core, bool(append_last_action)
+        )
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._steps = np.zeros(num_envs, dtype=np.int64)
@@ -375,12 +377,12 @@ class SoftQSurrogateVector(VectorEnv):
         self._seeds = np.random.default_rng()
 
     def reset(self, *, seed: Optional[Union[int, Sequence[int]]] = None, options: Optional[dict] = None):
-        given = _vector_seeds(seed, self.num_envs)
-        drawn = self._seeds.integers(0, 2**63 - 1, size=self.num_envs)
-        seeds = [int(d) if s is None else s for s, d in zip(given, drawn)]
-        if any(s < 0 for s in seeds):
-            raise ValueError(f"seed: expected whole numbers >= 0, found {seeds}")
-        if seed is not None:
+        if seed is None:
+            seeds = [int(d) for d in self._seeds.integers(0, 2**63 - 1, size=self.num_envs)]
+        else:
+            seeds = [int(s) for s in _vector_seeds(seed, self.num_envs)]
+            if any(s < 0 for s in seeds):
+                raise ValueError(f"seed: expected whole numbers >= 0, found {seeds}")
             self._seeds = np.random.default_rng(seeds)
         obs = np.stack([np.asarray(self._core.reset_lane(i, s)) for i, s in enumerate(seeds)])
         self._steps[:] = 0
