@@ -58,6 +58,7 @@ fn config() -> (SacConfig, TrainConfig) {
         eval_episodes: 1,
         append_last_action: false,
         expert_steps: 0,
+        eval_speed_from: 0,
     };
     (sac, train)
 }
@@ -349,4 +350,44 @@ fn the_plateau_quantile_is_students_t_for_its_window() {
     let df = (super::train::PLATEAU_WINDOW - 2) as f64;
     let mass = t_mass(super::train::T_975_DF48, df);
     assert!((mass - 0.475).abs() < 1e-10, "{mass}");
+}
+
+/// The speed after step k is the mean of the steps from k on: with the first k steps' mean
+/// (an evaluation cut at k steps, the same deterministic run), k·v_head + (n − k)·v_after is
+/// n·v over the whole run; asking for it leaves the whole run's numbers as they were; a k at
+/// or past the run's end has none.
+#[test]
+fn the_speed_after_a_step_is_the_mean_of_the_steps_from_it() {
+    let (sac_cfg, mut cfg) = config();
+    let mut agent = Sac::new(2, 1, sac_cfg, 7);
+    let mut records = Replay::new(sac_cfg.replay_capacity, 2, 1);
+    cfg.episodes = 4;
+    train_point_mass(&mut agent, &mut records, &cfg, 7);
+    let mut eval = |max_steps: usize, from: usize| {
+        let c = TrainConfig {
+            max_steps,
+            eval_speed_from: from,
+            ..cfg
+        };
+        let mut env = PointMass::new(1.0);
+        super::train::evaluate(&mut env, &mut DistanceReward, &mut agent, &c, 3)
+    };
+    let (n, k) = (30, 12);
+    let whole = eval(n, 0);
+    let split = eval(n, k);
+    let head = eval(k, 0);
+    assert!(whole.speed_after.is_nan());
+    assert_eq!(split.speed.to_bits(), whole.speed.to_bits());
+    assert_eq!(split.ret.to_bits(), whole.ret.to_bits());
+    let recombined = (k as f64 * head.speed + (n - k) as f64 * split.speed_after) / n as f64;
+    assert!(
+        (recombined - whole.speed).abs() < 1e-12 * whole.speed.abs().max(1.0),
+        "{recombined} vs {}",
+        whole.speed
+    );
+    assert!(
+        split.speed_after != head.speed,
+        "the point mass accelerates"
+    );
+    assert!(eval(n, n).speed_after.is_nan());
 }

@@ -48,6 +48,15 @@ pub struct TrainConfig {
     /// Steps at the start of every episode driven by the expert trot (32 = 1.6 s in
     /// post-training [P, S]; 0 otherwise). Needs the 4-action trot space.
     pub expert_steps: usize,
+    /// Also record each evaluation's mean forward speed from this step on (`eval_speed_after`;
+    /// 32 = after post-training's hand-over at 1.6 s [P, S]); 0: not recorded. Left out of the
+    /// stage hash when 0, so stages that do not ask for it keep theirs.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub eval_speed_from: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 impl Default for TrainConfig {
@@ -61,6 +70,7 @@ impl Default for TrainConfig {
             eval_episodes: 1,
             append_last_action: true,
             expert_steps: 0,
+            eval_speed_from: 0,
         }
     }
 }
@@ -96,6 +106,10 @@ impl TrainConfig {
             path: "expert_steps",
             domain: Domain::whole(1_000_000),
         },
+        Key {
+            path: "eval_speed_from",
+            domain: Domain::whole_or_zero(1_000_000, "no speed after a step recorded"),
+        },
     ];
 }
 
@@ -119,6 +133,10 @@ pub struct EpisodeRecord {
     pub eval_return: f64,
     /// Mean forward speed v_x over that evaluation run's steps, m/s (NaN when none ran).
     pub eval_speed: f64,
+    /// The same from step `eval_speed_from` on (NaN when none ran, when not asked for, or
+    /// when the run ended before that step).
+    #[serde(default = "nan")]
+    pub eval_speed_after: f64,
     /// The episode's sum of each reward term ([`Reward::term_names`]), step by step in order.
     #[serde(default)]
     pub terms: Vec<f64>,
@@ -132,15 +150,28 @@ fn choose(cfg: &TrainConfig, ts: f64, step: usize, policy: impl FnOnce() -> Vec<
     expert_prefix(step, cfg.expert_steps, step as f64 * ts).unwrap_or_else(policy)
 }
 
-/// Runs one episode with the deterministic policy (after the schedule's expert prefix):
-/// (return, mean forward speed).
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// What one evaluation run measured.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Evaluation {
+    pub ret: f64,
+    /// Mean forward speed v_x over the run's steps, m/s.
+    pub speed: f64,
+    /// The same over steps `eval_speed_from` onwards (NaN when not asked for or not reached).
+    pub speed_after: f64,
+}
+
+/// Runs one episode with the deterministic policy (after the schedule's expert prefix).
 pub fn evaluate(
     env: &mut dyn Env,
     reward: &mut dyn Reward,
     agent: &mut Sac,
     cfg: &TrainConfig,
     seed: u64,
-) -> (f64, f64) {
+) -> Evaluation {
     let obs = env.reset(seed);
     reward.reset();
     let mut controller = Controller::Agent {
@@ -149,7 +180,7 @@ pub fn evaluate(
         expert_steps: cfg.expert_steps,
         deterministic: true,
     };
-    let (mut ret, mut speed) = (0.0, 0.0);
+    let (mut ret, mut speed, mut after, mut k) = (0.0, 0.0, 0.0, 0usize);
     let n = rollout(
         env,
         &mut controller,
@@ -157,11 +188,25 @@ pub fn evaluate(
         cfg.max_steps,
         |_, _, action, step| {
             ret += reward.reward(step, action);
-            speed += step.info.velocity[0];
+            let v = step.info.velocity[0];
+            speed += v;
+            if cfg.eval_speed_from > 0 && k >= cfg.eval_speed_from {
+                after += v;
+            }
+            k += 1;
             ControlFlow::Continue(())
         },
     );
-    (ret, speed / n as f64)
+    let counted = n.saturating_sub(cfg.eval_speed_from);
+    Evaluation {
+        ret,
+        speed: speed / n as f64,
+        speed_after: if cfg.eval_speed_from > 0 && counted > 0 {
+            after / counted as f64
+        } else {
+            f64::NAN
+        },
+    }
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -320,16 +365,16 @@ pub fn train(
         let sums = run.train(&mut l, cfg, &mut streams, &mut t, times)?;
         env_steps += sums.length;
         lap(&mut t);
-        let (eval_return, eval_speed) = if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0
-        {
-            let runs: Vec<(f64, f64)> = (0..cfg.eval_episodes.max(1))
-                .map(|_| evaluate(l.env, l.reward, l.agent, cfg, streams.eval.next_u64()))
-                .collect();
-            let (r, v): (Vec<f64>, Vec<f64>) = runs.into_iter().unzip();
-            (mean(&r), mean(&v))
-        } else {
-            (f64::NAN, f64::NAN)
-        };
+        let (eval_return, eval_speed, eval_speed_after) =
+            if cfg.eval_every > 0 && (episode + 1) % cfg.eval_every == 0 {
+                let runs: Vec<Evaluation> = (0..cfg.eval_episodes.max(1))
+                    .map(|_| evaluate(l.env, l.reward, l.agent, cfg, streams.eval.next_u64()))
+                    .collect();
+                let of = |f: fn(&Evaluation) -> f64| mean(&runs.iter().map(f).collect::<Vec<_>>());
+                (of(|e| e.ret), of(|e| e.speed), of(|e| e.speed_after))
+            } else {
+                (f64::NAN, f64::NAN, f64::NAN)
+            };
         times.eval += lap(&mut t);
         records.push(EpisodeRecord {
             episode,
@@ -343,6 +388,7 @@ pub fn train(
             updates: l.agent.updates,
             eval_return,
             eval_speed,
+            eval_speed_after,
             terms: sums.terms,
             wall_s: start.elapsed().as_secs_f64(),
         });

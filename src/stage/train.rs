@@ -2,7 +2,8 @@
 //! a `fit` stage's surrogate of it (MBRL) — optionally starting from another `train` stage's
 //! agent (`from`, for post-training), writing
 //! - `episodes`: one row per episode (return, length, entropy estimate, temperature, losses,
-//!   environment steps, updates, evaluation return and speed or NaN; on the robot and its
+//!   environment steps, updates, evaluation return and speed or NaN, the evaluation's speed
+//!   from step `schedule.eval_speed_from` on when that is set; on the robot and its
 //!   surrogate each eq. 12 term's sum over the episode, `term_alive` … `term_lateral`);
 //! - `evals`: the evaluated episodes only (for learning curves);
 //! - `timing`: wall time per episode, `timing_total` the stage's and the agent's whole wall
@@ -279,6 +280,9 @@ const EPISODE_COLUMNS: [&str; 11] = [
     "eval_speed",
 ];
 
+/// The evaluation's speed from `schedule.eval_speed_from` on (only when that is set).
+const EVAL_SPEED_AFTER: &str = "eval_speed_after";
+
 /// Convergence: the first episode whose 10-episode mean return covers 90 % of the way from
 /// the first 10 episodes' mean to the last 10's (see [`episodes_to_convergence`]), reported
 /// only for a run that passed the plateau test ([`plateau`]): a run still rising at its end
@@ -307,9 +311,13 @@ impl TrainStageConfig {
         }
     }
 
-    /// `episodes`: [`EPISODE_COLUMNS`], then `term_<name>` per reward term.
+    /// `episodes`: [`EPISODE_COLUMNS`], `eval_speed_after` when the schedule asks for it,
+    /// then `term_<name>` per reward term.
     fn episode_columns(&self) -> Vec<String> {
         let mut c = names(&EPISODE_COLUMNS);
+        if self.schedule.eval_speed_from > 0 {
+            c.push(EVAL_SPEED_AFTER.to_string());
+        }
         c.extend(
             self.reward_terms()
                 .iter()
@@ -513,6 +521,9 @@ fn write_records(config: &TrainStageConfig, records: &[EpisodeRecord], dir: &Pat
     ];
     for (name, v) in EPISODE_COLUMNS.iter().zip(values) {
         episodes.push_f64(name, v);
+    }
+    if config.schedule.eval_speed_from > 0 {
+        episodes.push_f64(EVAL_SPEED_AFTER, col(&|r| r.eval_speed_after));
     }
     for (i, name) in config.reward_terms().iter().enumerate() {
         episodes.push_f64(&format!("{TERM_PREFIX}{name}"), col(&|r| r.terms[i]));
