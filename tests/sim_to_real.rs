@@ -47,7 +47,7 @@ fn quick_sim_to_real_tables_digests_and_task_rules() {
             with_tof += 1;
         }
     }
-    // real_pt, real_pt_sampled, real_mfrl, real_m12, real_expert, gap_sensors_only,
-    // expert_gap_sensors_only.
-    assert_eq!(with_tof, 7);
+    // real_pt, real_pt_sampled, real_pt_fresh_keep, real_mfrl, real_m12, real_expert,
+    // gap_sensors_only, expert_gap_sensors_only.
+    assert_eq!(with_tof, 8);
 }

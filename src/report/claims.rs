@@ -10,7 +10,10 @@
 //! per-x means (no interval). A check without finite values never makes a claim "partly"
 //! reproduced: when nothing else holds, even in direction, the claim is not reproduced.
 
+mod read;
 mod render;
+use read::{metric_values, strata, Read, Value};
+pub use read::{rose, Excluded};
 pub use render::{detail_markdown, frame};
 
 use std::collections::BTreeMap;
@@ -20,93 +23,8 @@ use crate::artifact::{Frame, Values};
 use crate::error::Result;
 use crate::plan::{ExperimentPlan, Plan};
 use crate::runner::Store;
-use crate::spec::{Check, CheckSpec, ClaimSpec, Experiment, MetricSpec, Stat, Test};
+use crate::spec::{Check, CheckSpec, ClaimSpec, Experiment, Stat, Test};
 use crate::stats::{self, Estimate};
-
-/// One value of a metric: its stratum (grid point without the seed), x (trend tests) and value.
-struct Value {
-    stratum: String,
-    x: f64,
-    v: f64,
-}
-
-/// The values of `metric` over the selected grid points, one per distinct stage computation
-/// and matching row; non-finite values are dropped and counted.
-fn metric_values(
-    exp: &Experiment,
-    eplan: &ExperimentPlan,
-    plan: &Plan,
-    store: &Store,
-    metric: &MetricSpec,
-    x: Option<&str>,
-) -> Result<(Vec<Value>, usize, bool)> {
-    let stage = metric.stage.get_ref();
-    let mut seeded = false;
-    let file = metric
-        .file
-        .as_ref()
-        .map_or("table", |f| f.get_ref().as_str());
-    let mut seen: Vec<&str> = Vec::new();
-    let mut out = Vec::new();
-    let mut dropped = 0;
-    for (point, hashes) in exp.points.iter().zip(&eplan.points) {
-        let wanted = metric.only.as_ref().is_none_or(|only| {
-            only.get_ref()
-                .iter()
-                .all(|(axis, value)| point.label.iter().any(|(a, v)| a == axis && v == value))
-        });
-        let hash = hashes[stage].as_str();
-        if !wanted || seen.contains(&hash) {
-            continue;
-        }
-        seen.push(hash);
-        let node = plan.node(hash).expect("planned");
-        seeded |= node.seeded(plan);
-        let frame = Frame::read_parquet(&store.dir_of(node).join(format!("{file}.parquet")))?;
-        let column = frame
-            .f64(metric.column.get_ref())
-            .expect("validated numeric column");
-        let xs = x.map(|c| frame.f64(c).expect("validated numeric column"));
-        let stratum = super::stratum_of(point);
-        for (row, &v) in column.iter().enumerate() {
-            let matches = metric.rows.as_ref().is_none_or(|rows| {
-                rows.get_ref().iter().all(|(c, want)| {
-                    let have = frame.f64(c).expect("validated")[row];
-                    (have - want).abs() <= 1e-9 * want.abs().max(1.0)
-                })
-            });
-            if !matches {
-                continue;
-            }
-            if !v.is_finite() {
-                dropped += 1;
-                continue;
-            }
-            out.push(Value {
-                stratum: stratum.clone(),
-                x: xs.map_or(f64::NAN, |xs| xs[row]),
-                v,
-            });
-        }
-    }
-    Ok((out, dropped, seeded))
-}
-
-/// Values grouped by stratum, strata in order of first appearance.
-fn strata(values: &[Value]) -> Vec<Vec<f64>> {
-    let mut names: Vec<&str> = Vec::new();
-    let mut groups: Vec<Vec<f64>> = Vec::new();
-    for v in values {
-        match names.iter().position(|n| *n == v.stratum) {
-            Some(i) => groups[i].push(v.v),
-            None => {
-                names.push(&v.stratum);
-                groups.push(vec![v.v]);
-            }
-        }
-    }
-    groups
-}
 
 /// A check's outcome.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -119,6 +37,9 @@ pub enum CheckOutcome {
     OneRun,
     /// No finite value to decide on.
     NoData,
+    /// The agents compared do not move (slower than the check's `moving` speed on both
+    /// sides): a difference between them says nothing about the methods.
+    Stands,
 }
 
 impl CheckOutcome {
@@ -129,6 +50,7 @@ impl CheckOutcome {
             CheckOutcome::Inconclusive => "inconclusive",
             CheckOutcome::OneRun => "holds on one run (no interval)",
             CheckOutcome::NoData => "no data",
+            CheckOutcome::Stands => "not comparable (the agents stand)",
         }
     }
 }
@@ -145,6 +67,8 @@ pub struct Group {
     pub dropped: usize,
     /// One value of a seeded stage per stratum: the interval is a point, not a certainty.
     pub single_run: bool,
+    /// Computations a guard left out (`learned`, `reach`).
+    pub excluded: Excluded,
 }
 
 #[derive(Debug, Clone)]
@@ -164,6 +88,9 @@ pub struct CheckResult {
     pub trend: Vec<(f64, f64)>,
     /// Short form for the claims table.
     pub ours: String,
+    /// What the outcome rests on, when it is not every agent's mean: "best of 9",
+    /// "4 of 9 agents (5 never learned)".
+    pub basis: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -205,6 +132,33 @@ pub struct ClaimResult {
 }
 
 impl ClaimResult {
+    /// The verdict with what it rests on when that is not every agent's mean (the deciding
+    /// checks' maxima and guards): "**reproduced** (on the best of 9)".
+    pub fn verdict_line(&self) -> String {
+        match self.rests_on() {
+            basis if basis.is_empty() => self.verdict.text(),
+            basis => format!("{} (on {basis})", self.verdict.text()),
+        }
+    }
+
+    /// What the verdict rests on when it is not every agent's mean ("the best of 9; 4 of 9
+    /// agents (5 never learned)"), empty otherwise and for a claim not comparable. No commas:
+    /// `claims.csv` carries it as a cell.
+    pub fn rests_on(&self) -> String {
+        if matches!(self.verdict, Verdict::NotComparable(_)) {
+            return String::new();
+        }
+        let mut basis: Vec<&str> = Vec::new();
+        for c in self.checks.iter().filter(|c| c.decides) {
+            for b in &c.basis {
+                if !basis.contains(&b.as_str()) {
+                    basis.push(b);
+                }
+            }
+        }
+        basis.join("; ")
+    }
+
     /// Our numbers, one clause per check.
     pub fn ours(&self) -> String {
         let parts: Vec<String> = self
@@ -280,15 +234,27 @@ fn verdict_of(all: &[CheckResult]) -> Verdict {
             .map(|c| c.part.as_str())
             .collect()
     };
-    let (holds, fails, open, one, none) = (
+    let (holds, fails, open, one, none, stands) = (
         with(CheckOutcome::Holds),
         with(CheckOutcome::Fails),
         with(CheckOutcome::Inconclusive),
         with(CheckOutcome::OneRun),
         with(CheckOutcome::NoData),
+        with(CheckOutcome::Stands),
     );
     if holds.len() == checks.len() {
         return Verdict::Reproduced;
+    }
+    if !stands.is_empty() && stands.len() + none.len() == checks.len() {
+        let why: Vec<String> = checks
+            .iter()
+            .filter(|c| c.outcome == CheckOutcome::Stands)
+            .map(|c| format!("{}: {}", c.part, c.ours))
+            .collect();
+        return Verdict::NotComparable(format!(
+            "the agents compared do not walk, on either side ({})",
+            why.join("; ")
+        ));
     }
     if none.len() == checks.len() {
         return Verdict::NotComparable(
@@ -308,6 +274,7 @@ fn verdict_of(all: &[CheckResult]) -> Verdict {
         (&one, "holds on one run only (no interval)"),
         (&fails, "fails"),
         (&none, "no data"),
+        (&stands, "not comparable (the agents stand)"),
     ] {
         if !list.is_empty() {
             why.push(format!("{} {what}", list.join(", ")));
@@ -316,14 +283,8 @@ fn verdict_of(all: &[CheckResult]) -> Verdict {
     Verdict::Partly(why.join("; "))
 }
 
-fn group(
-    values: &[Value],
-    dropped: usize,
-    seeded: bool,
-    stat: Stat,
-    rng: &mut crate::rng::Stream,
-) -> Option<Group> {
-    let strata = strata(values);
+fn group(read: &Read, stat: Stat, rng: &mut crate::rng::Stream) -> Option<Group> {
+    let strata = strata(&read.values);
     let all = stats::pooled(&strata);
     if all.is_empty() {
         return None;
@@ -350,9 +311,48 @@ fn group(
         max,
         iqm: stats::iqm(&all),
         distinct: stats::distinct_resamples(&strata),
-        dropped,
-        single_run: seeded && strata.iter().all(|s| s.len() == 1),
+        dropped: read.dropped,
+        single_run: read.seeded && strata.iter().all(|s| s.len() == 1),
+        excluded: read.excluded,
     })
+}
+
+/// Which group of a check a metric is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    A,
+    B,
+}
+
+/// What a group's number rests on when it is not every agent's mean: a maximum where the
+/// claim favours large values (`a` above, within a band, or `b` as the bar `a` must stay
+/// under) is one agent, the best of n; a maximum `a` must stay below speaks for all of them
+/// and needs no word (likewise minima, mirrored).
+fn basis_of(g: &Group, stat: Stat, test: Test, side: Side) -> Vec<String> {
+    use Test::*;
+    let mut out = Vec::new();
+    let one_agent = match (stat, side) {
+        (Stat::Max, Side::A) => matches!(test, Greater | Above | Value | Close),
+        (Stat::Max, Side::B) => matches!(test, Less | Close),
+        (Stat::Min, Side::A) => matches!(test, Less | Below | Value | Close),
+        (Stat::Min, Side::B) => matches!(test, Greater | Close),
+        (Stat::Mean, _) => false,
+    };
+    if one_agent {
+        let what = if stat == Stat::Max { "best" } else { "lowest" };
+        out.push(format!("the {what} of {}", g.n));
+    }
+    let e = g.excluded;
+    if e.count > 0 {
+        out.push(format!(
+            "{} of {} ({} {})",
+            e.of - e.count,
+            agents(e.of),
+            e.count,
+            e.why
+        ));
+    }
+    out
 }
 
 /// `point [lo, hi]`, or the point alone when the interval is a point.
@@ -375,7 +375,13 @@ fn group_text(g: &Group, stat: Stat) -> String {
         Stat::Max => "max ",
         Stat::Min => "min ",
     };
-    format!("{what}{} (n = {})", estimate_text(&g.est), g.n)
+    let e = g.excluded;
+    let left = if e.count > 0 {
+        format!("; {} {}", e.count, e.why)
+    } else {
+        String::new()
+    };
+    format!("{what}{} (n = {}{left})", estimate_text(&g.est), g.n)
 }
 
 /// One check decided: the values of `a` (and `b`), their groups with bootstrap intervals, the
@@ -390,14 +396,14 @@ fn evaluate_check(
 ) -> Result<CheckResult> {
     let test = check.test.kind();
     let x = check.x().map(|x| x.get_ref().as_str());
-    let (a_values, a_dropped, a_seeded) = metric_values(exp, eplan, plan, store, &check.a, x)?;
-    let b_values = match check.b() {
+    let a_read = metric_values(exp, eplan, plan, store, &check.a, x)?;
+    let b_read = match check.b() {
         Some(b) => Some(metric_values(exp, eplan, plan, store, b, x)?),
         None => None,
     };
-    let a = group(&a_values, a_dropped, a_seeded, check.a.stat, rng);
-    let b = match (&b_values, check.b()) {
-        (Some((v, d, seeded)), Some(spec)) => group(v, *d, *seeded, spec.stat, rng),
+    let a = group(&a_read, check.a.stat, rng);
+    let b = match (&b_read, check.b()) {
+        (Some(read), Some(spec)) => group(read, spec.stat, rng),
         _ => None,
     };
     let mut result = CheckResult {
@@ -414,7 +420,16 @@ fn evaluate_check(
         poi: None,
         trend: Vec::new(),
         ours: "no finite value".to_string(),
+        basis: Vec::new(),
     };
+    if let Some(g) = &a {
+        result
+            .basis
+            .extend(basis_of(g, check.a.stat, test, Side::A));
+    }
+    if let (Some(g), Some(spec)) = (&b, check.b()) {
+        result.basis.extend(basis_of(g, spec.stat, test, Side::B));
+    }
     match &check.test {
         Check::Value { .. } | Check::Above { .. } | Check::Below { .. } => {
             if let Some(a) = &a {
@@ -422,8 +437,14 @@ fn evaluate_check(
             }
         }
         Check::Close { .. } | Check::Greater { .. } | Check::Less { .. } => {
-            if let (Some(ga), Some(gb), Some((bv, _, _))) = (&a, &b, &b_values) {
-                decide_between_groups(check, (ga, &a_values), (gb, bv), rng, &mut result);
+            if let (Some(ga), Some(gb), Some(br)) = (&a, &b, &b_read) {
+                decide_between_groups(
+                    check,
+                    (ga, &a_read.values),
+                    (gb, &br.values),
+                    rng,
+                    &mut result,
+                );
             }
         }
         Check::Trend {
@@ -431,7 +452,12 @@ fn evaluate_check(
             tolerance,
             x_range,
             ..
-        } => decide_trend((*test, *tolerance, *x_range), &a_values, &mut result),
+        } => decide_trend((*test, *tolerance, *x_range), &a_read.values, &mut result),
+    }
+    let b_excluded = b_read.as_ref().map(|r| r.excluded);
+    guarded_out(check, a_read.excluded, b_excluded, &mut result);
+    if let Some(speed) = check.moving {
+        stands(check, speed, &mut result);
     }
     // An interval from one run of a seeded stage is a point: nothing to be sure of.
     let one_run = [&result.a, &result.b]
@@ -441,6 +467,57 @@ fn evaluate_check(
         result.outcome = CheckOutcome::OneRun;
     }
     Ok(result)
+}
+
+/// A side whose every computation a guard left out: `a` never learned (or never reached
+/// the value) fails; `b` never did while `a` did: `a` comes first (`less` holds, as for the
+/// time to a speed or the episodes to convergence), is not above it (`greater` fails), is not
+/// close to it.
+fn guarded_out(check: &CheckSpec, a: Excluded, b: Option<Excluded>, result: &mut CheckResult) {
+    let all_out = |e: Excluded| e.count > 0 && e.count == e.of;
+    if all_out(a) {
+        result.outcome = CheckOutcome::Fails;
+        result.ours = format!("none of {}: {}", agents(a.of), a.why);
+        result.basis.clear();
+        return;
+    }
+    let (Some(b), Some(ga)) = (b, &result.a) else {
+        return;
+    };
+    if !all_out(b) {
+        return;
+    }
+    result.outcome = match check.test {
+        Check::Less { .. } => CheckOutcome::Holds,
+        _ => CheckOutcome::Fails,
+    };
+    result.ours = format!(
+        "{} vs none of {} ({})",
+        group_text(ga, check.a.stat),
+        agents(b.of),
+        b.why
+    );
+}
+
+/// "1 agent", "9 agents".
+fn agents(n: usize) -> String {
+    format!("{n} agent{}", if n == 1 { "" } else { "s" })
+}
+
+/// The `moving` rule: a check between agents that stand (both groups' values below the
+/// speed; for a test on one group, `a`'s) is not comparable, whatever it found.
+fn stands(check: &CheckSpec, speed: f64, result: &mut CheckResult) {
+    let slow = |g: &Option<Group>| g.as_ref().is_some_and(|g| g.est.point.abs() < speed);
+    let both = match check.test {
+        Check::Close { .. } | Check::Greater { .. } | Check::Less { .. } => {
+            slow(&result.a) && slow(&result.b)
+        }
+        _ => slow(&result.a),
+    };
+    if both {
+        result.outcome = CheckOutcome::Stands;
+        result.ours = format!("{}, all below {} m/s", result.ours, super::sig3(speed));
+    }
 }
 
 /// What a check tests, when its spec gives no `part`.
@@ -611,92 +688,4 @@ fn order_key(x: f64) -> u64 {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn check(part: &str, outcome: CheckOutcome) -> CheckResult {
-        CheckResult {
-            part: part.into(),
-            decides: true,
-            test: Test::Greater,
-            outcome,
-            a: None,
-            b: None,
-            diff: None,
-            poi: None,
-            trend: Vec::new(),
-            ours: String::new(),
-        }
-    }
-
-    #[test]
-    fn value_and_close_tests_decide_on_the_interval() {
-        let e = Estimate {
-            point: 0.5,
-            lo: 0.3,
-            hi: 0.7,
-        };
-        // The point in the band but not the interval: inconclusive (it was "holds").
-        assert_eq!(band_outcome(&e, 0.4, 0.6), CheckOutcome::Inconclusive);
-        assert_eq!(band_outcome(&e, 0.2, 0.8), CheckOutcome::Holds);
-        // The interval overlaps the band, the point does not: fails (it was "inconclusive").
-        assert_eq!(band_outcome(&e, 0.6, 0.9), CheckOutcome::Fails);
-        assert_eq!(band_outcome(&e, 0.8, 0.9), CheckOutcome::Fails);
-    }
-
-    #[test]
-    fn verdicts_follow_the_checks() {
-        use CheckOutcome::*;
-        assert_eq!(
-            verdict_of(&[check("x", Holds), check("y", Holds)]),
-            Verdict::Reproduced
-        );
-        assert_eq!(verdict_of(&[check("x", Fails)]), Verdict::NotReproduced);
-        assert_eq!(
-            verdict_of(&[check("x", Holds), check("y", Fails)]),
-            Verdict::Partly("x holds; y fails".into())
-        );
-        assert_eq!(
-            verdict_of(&[check("x", Inconclusive)]),
-            Verdict::Partly("x direction only, not significant at 95 %".into())
-        );
-        assert!(matches!(
-            verdict_of(&[check("x", NoData)]),
-            Verdict::NotComparable(_)
-        ));
-        assert_eq!(
-            verdict_of(&[check("x", OneRun), check("y", Fails)]).label(),
-            "partly"
-        );
-        // One check fails and the other has no data: nothing holds.
-        assert_eq!(
-            verdict_of(&[check("x", Fails), check("y", NoData)]),
-            Verdict::NotReproduced
-        );
-        // A check shown beside (another reading) does not move the verdict either way.
-        let beside = |outcome| CheckResult {
-            decides: false,
-            ..check("other reading", outcome)
-        };
-        assert_eq!(
-            verdict_of(&[check("x", Holds), beside(Fails)]),
-            Verdict::Reproduced
-        );
-        assert_eq!(
-            verdict_of(&[check("x", Fails), beside(Holds)]),
-            Verdict::NotReproduced
-        );
-        assert!(matches!(
-            verdict_of(&[beside(Holds)]),
-            Verdict::NotComparable(_)
-        ));
-    }
-
-    #[test]
-    fn order_keys_sort_like_the_numbers() {
-        let xs = [-2.5, -0.0, 0.0, 1e-300, 0.05, 1.0, 2500.0];
-        for w in xs.windows(2) {
-            assert!(order_key(w[0]) <= order_key(w[1]), "{w:?}");
-        }
-    }
-}
+mod tests;

@@ -229,7 +229,10 @@ fn render_table(
     };
     let csv = results_dir.join(format!("{}.csv", spec.name.0));
     write_csv_atomic(&all, &csv)?;
-    let table_md = all.to_markdown();
+    let mut table_md = all.to_markdown();
+    if let Some(note) = &spec.note {
+        write!(table_md, "\n{note}\n").expect("string");
+    }
     write_atomic(
         &results_dir.join(format!("{}.md", spec.name.0)),
         table_md.as_bytes(),

@@ -13,22 +13,29 @@ use crate::spec::Experiment;
 pub const BEGIN: &str = "<!-- verdicts:begin (written by `softq report`) -->";
 pub const END: &str = "<!-- verdicts:end -->";
 
-/// The verdict of each claim in an experiment's `claims.csv` (`id,verdict,...`; ids and
-/// verdicts hold no commas or quotes), in file order.
-fn verdicts(results: &Path, experiment: &str) -> Result<Vec<(String, String)>> {
+/// The verdict of each claim in an experiment's `claims.csv` (`id,verdict,rests_on,...`; ids,
+/// verdicts and what they rest on hold no commas or quotes; files written before `rests_on`
+/// have none), in file order: (id, verdict, rests on).
+fn verdicts(results: &Path, experiment: &str) -> Result<Vec<(String, String, String)>> {
     let path = results.join(experiment).join("claims.csv");
     if !path.is_file() {
         return Ok(Vec::new());
     }
     let text = std::fs::read_to_string(&path).ctx(|| format!("reading {}", path.display()))?;
-    let mut out: Vec<(String, String)> = Vec::new();
-    for line in text.lines().skip(1) {
-        let mut cells = line.splitn(3, ',');
+    let mut lines = text.lines();
+    let with_basis = lines
+        .next()
+        .is_some_and(|h| h.split(',').nth(2) == Some("rests_on"));
+    let mut out: Vec<(String, String, String)> = Vec::new();
+    for line in lines {
+        let mut cells = line.splitn(4, ',');
         let (Some(id), Some(verdict)) = (cells.next(), cells.next()) else {
             continue;
         };
-        if out.last().is_none_or(|(last, _)| last != id) && !id.is_empty() {
-            out.push((id.to_string(), verdict.to_string()));
+        let basis = if with_basis { cells.next() } else { None };
+        if out.last().is_none_or(|(last, _, _)| last != id) && !id.is_empty() {
+            let basis = basis.unwrap_or_default().to_string();
+            out.push((id.to_string(), verdict.to_string(), basis));
         }
     }
     Ok(out)
@@ -40,12 +47,12 @@ pub fn summary(experiments: &[Experiment], results: &Path) -> Result<String> {
     for e in experiments {
         let decided = verdicts(results, &e.name)?;
         for claim in &e.claims {
-            if let Some((_, verdict)) = decided.iter().find(|(id, _)| *id == claim.id.0) {
-                rows.push((e.name.clone(), claim, verdict.clone()));
+            if let Some((_, verdict, basis)) = decided.iter().find(|(id, ..)| *id == claim.id.0) {
+                rows.push((e.name.clone(), claim, verdict.clone(), basis.clone()));
             }
         }
     }
-    let count = |v: &str| rows.iter().filter(|(_, _, x)| x == v).count();
+    let count = |v: &str| rows.iter().filter(|(_, _, x, _)| x == v).count();
     let mut s = String::new();
     writeln!(
         s,
@@ -60,11 +67,14 @@ pub fn summary(experiments: &[Experiment], results: &Path) -> Result<String> {
     )
     .expect("string");
     s.push_str("| experiment | claim | where | verdict |\n|---|---|---|---|\n");
-    for (experiment, claim, verdict) in &rows {
-        let shown = match verdict.as_str() {
+    for (experiment, claim, verdict, basis) in &rows {
+        let mut shown = match verdict.as_str() {
             "reproduced" => "**reproduced**".to_string(),
             v => v.to_string(),
         };
+        if !basis.is_empty() {
+            write!(shown, " (on {basis})").expect("string");
+        }
         writeln!(
             s,
             "| {experiment} | `{}` | {} | {shown} |",

@@ -110,7 +110,7 @@ pub(super) fn claims_table(results: &[&claims::ClaimResult], linked: bool) -> St
             cell(&r.spec.at),
             cell(&r.spec.paper),
             cell(&r.ours()),
-            cell(&r.verdict.text())
+            cell(&r.verdict_line())
         )
         .expect("string");
     }

@@ -240,7 +240,7 @@ fn summary_cells(label: &str, c: &str, samples: &[(String, f64)]) -> [String; 2]
 
 /// The first row of `frame` whose `reach.column` is at least `reach.at_least` (NaN never is);
 /// `None` when no row is (or the column is missing: validated before anything ran).
-fn first_reaching(frame: &Frame, reach: &crate::spec::Reach) -> Option<usize> {
+pub(crate) fn first_reaching(frame: &Frame, reach: &crate::spec::Reach) -> Option<usize> {
     frame
         .f64(&reach.column)?
         .iter()

@@ -109,6 +109,10 @@ pub struct CheckSpec {
     pub decides: bool,
     pub a: MetricSpec,
     pub test: Check,
+    /// For speeds: below this (m/s) an agent stands. When both groups stand (order and close
+    /// tests) or `a` does (value and threshold tests), the check cannot tell methods apart and
+    /// is not comparable (e.g. a reality gap between two agents that do not walk).
+    pub moving: Option<f64>,
 }
 
 impl CheckSpec {
@@ -203,6 +207,7 @@ pub(super) struct RawCheck {
     pub threshold: Option<Spanned<f64>>,
     pub x: Option<Spanned<String>>,
     pub x_range: Option<Spanned<[f64; 2]>>,
+    pub moving: Option<Spanned<f64>>,
 }
 
 fn deciding() -> bool {
@@ -211,7 +216,14 @@ fn deciding() -> bool {
 
 /// A set of numbers from the run: column `column` of stage `stage`'s table `file` (default
 /// `table`), over the grid points matching `only`, the rows matching `rows` (column = value),
-/// one value per distinct computation and row; `stat` of them is what a test compares.
+/// one value per distinct computation and row, times `scale` plus `offset`; `stat` of them is
+/// what a test compares.
+///
+/// Two guards leave computations out, counted and named in the verdict (what it rests on):
+/// `learned` keeps only the `train` agents whose returns rose (a plateau reached from a flat
+/// start is "never learned", see `report::claims::rose`); `reach` takes, per computation, the
+/// first row where a column reaches a value (the time to a speed), a computation that never
+/// does counting as "never reached".
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MetricSpec {
@@ -222,6 +234,33 @@ pub struct MetricSpec {
     pub rows: Option<Spanned<BTreeMap<String, f64>>>,
     #[serde(default)]
     pub stat: Stat,
+    pub learned: Option<Spanned<bool>>,
+    pub reach: Option<Spanned<Reach>>,
+    pub scale: Option<Spanned<f64>>,
+    pub offset: Option<Spanned<f64>>,
+}
+
+impl MetricSpec {
+    /// Whether only agents that learned count.
+    pub fn learned(&self) -> bool {
+        self.learned.as_ref().is_some_and(|l| *l.get_ref())
+    }
+
+    /// `v · scale + offset`.
+    pub fn transform(&self, v: f64) -> f64 {
+        let scale = self.scale.as_ref().map_or(1.0, |s| *s.get_ref());
+        let offset = self.offset.as_ref().map_or(0.0, |o| *o.get_ref());
+        v.mul_add(scale, offset)
+    }
+}
+
+/// The first row of a table where a column reaches a value (a summary row's `reach`, a
+/// metric's).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Reach {
+    pub column: String,
+    pub at_least: f64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]

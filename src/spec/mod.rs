@@ -15,9 +15,9 @@ mod grid;
 mod outputs;
 mod profile;
 
-pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Stat, Test, Tolerance};
+pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Reach, Stat, Test, Tolerance};
 pub use experiment::{load, Experiment};
 pub use figure::{AggregateSpec, AxisSpec, FigureSpec, LineStyle, MarkSpec, PanelSpec, SeriesSpec};
 pub use grid::{GridPoint, StageInstance};
-pub use outputs::{HyperRow, Reach, SummaryRow, TableKind, TableSpec};
+pub use outputs::{HyperRow, SummaryRow, TableKind, TableSpec};
 pub use profile::Profile;

@@ -4,7 +4,9 @@
 
 use toml::Spanned;
 
-use super::claim::{Check, CheckSpec, ClaimSpec, MetricSpec, RawCheck, RawClaim, Test, Tolerance};
+use super::claim::{
+    Check, CheckSpec, ClaimSpec, MetricSpec, RawCheck, RawClaim, Reach, Test, Tolerance,
+};
 use std::collections::BTreeMap;
 
 use serde::Deserialize;
@@ -21,6 +23,8 @@ use crate::input::{did_you_mean, Source};
 pub struct TableSpec {
     pub name: Name,
     pub kind: TableKind,
+    /// Markdown written under the table (e.g. why a paper value cannot be what it says).
+    pub note: Option<String>,
 }
 
 /// What a table shows. A spec's `[[table]]` is one of these by the key it gives — `stage`,
@@ -65,6 +69,7 @@ pub(super) struct RawTable {
     pub paper: Option<Spanned<BTreeMap<String, f64>>>,
     pub config: Option<Spanned<Vec<Spanned<String>>>>,
     pub hyperparameters: Option<Spanned<Vec<HyperRow>>>,
+    pub note: Option<String>,
 }
 
 /// One row of a config table.
@@ -97,14 +102,6 @@ pub struct SummaryRow {
     /// first evaluation at 0.09 m/s or faster); a computation that never does counts as never
     /// (its cells say how many of how many). Not with `rows`.
     pub reach: Option<Spanned<Reach>>,
-}
-
-/// The first row of a source where a column reaches a value.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Reach {
-    pub column: String,
-    pub at_least: f64,
 }
 
 impl SummaryRow {
@@ -356,6 +353,7 @@ impl Names<'_> {
         Ok(TableSpec {
             name: raw.name,
             kind,
+            note: raw.note.map(|n| n.trim().to_string()),
         })
     }
 
@@ -549,11 +547,32 @@ impl Names<'_> {
     fn check(&self, claim: &str, raw: RawCheck) -> Result<CheckSpec, InputError> {
         self.unused_fields(claim, &raw)?;
         let test = self.test(claim, &raw)?;
+        if let Some(m) = &raw.moving {
+            if !(m.get_ref().is_finite() && *m.get_ref() > 0.0) {
+                return Err(self.src.error(
+                    Some(m.span()),
+                    format!(
+                        "claim `{claim}`: moving: expected a speed > 0 (m/s), found {}",
+                        m.get_ref()
+                    ),
+                ));
+            }
+            if test.kind().is_trend() {
+                return Err(self.src.error(
+                    Some(m.span()),
+                    format!(
+                        "claim `{claim}`: test `{}` does not use `moving`",
+                        test.kind().as_str()
+                    ),
+                ));
+            }
+        }
         let check = CheckSpec {
             part: raw.part,
             decides: raw.decides,
             a: raw.a,
             test,
+            moving: raw.moving.map(|m| *m.get_ref()),
         };
         for metric in std::iter::once(&check.a).chain(check.b()) {
             self.metric(metric)?;
@@ -661,13 +680,56 @@ impl Names<'_> {
     }
 
     /// A claim's metric names an existing stage, table, column, grid axis values and row
-    /// columns.
+    /// columns; `learned` a `train` stage, `reach` a column of the same table (not with
+    /// `rows`); `scale` and `offset` are finite.
     fn metric(&self, metric: &MetricSpec) -> Result<(), InputError> {
         let columns = self.columns(&metric.stage, &metric.file)?;
         self.column(&columns, &metric.column)?;
         if let Some(rows) = &metric.rows {
             for key in rows.get_ref().keys() {
                 self.column(&columns, &Spanned::new(rows.span(), key.clone()))?;
+            }
+        }
+        if let Some(learned) = metric.learned.as_ref().filter(|l| *l.get_ref()) {
+            let stage = &metric.stage;
+            let episodes = Some(Spanned::new(learned.span(), "episodes".to_string()));
+            let has_returns = self
+                .columns(stage, &episodes)
+                .is_ok_and(|c| c.iter().any(|c| c == "return"));
+            if !has_returns {
+                return Err(self.src.error(
+                    Some(learned.span()),
+                    format!(
+                        "`learned` reads a train stage's episode returns; stage `{}` has none",
+                        stage.get_ref()
+                    ),
+                ));
+            }
+        }
+        if let Some(reach) = &metric.reach {
+            if metric.rows.is_some() {
+                return Err(self
+                    .src
+                    .error(Some(reach.span()), "`reach` does not go with `rows`"));
+            }
+            if !reach.get_ref().at_least.is_finite() {
+                return Err(self.src.error(
+                    Some(reach.span()),
+                    format!(
+                        "reach.at_least: expected a finite number, found {}",
+                        reach.get_ref().at_least
+                    ),
+                ));
+            }
+            let column = Spanned::new(reach.span(), reach.get_ref().column.clone());
+            self.column(&columns, &column)?;
+        }
+        for (key, v) in [("scale", &metric.scale), ("offset", &metric.offset)] {
+            if let Some(v) = v.as_ref().filter(|v| !v.get_ref().is_finite()) {
+                return Err(self.src.error(
+                    Some(v.span()),
+                    format!("{key}: expected a finite number, found {}", v.get_ref()),
+                ));
             }
         }
         let Some(only) = &metric.only else {

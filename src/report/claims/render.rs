@@ -11,7 +11,7 @@ pub fn detail_markdown(results: &[ClaimResult]) -> String {
             s,
             "\n#### `{}`: {}\n\n> “{}” ({}; paper: {})\n",
             r.spec.id.0,
-            r.verdict.text(),
+            r.verdict_line(),
             r.spec.says,
             r.spec.at,
             r.spec.paper
@@ -55,8 +55,16 @@ pub fn detail_markdown(results: &[ClaimResult]) -> String {
                         write!(line, "; {} non-finite value(s) left out", g.dropped)
                             .expect("string");
                     }
+                    let e = g.excluded;
+                    if e.count > 0 {
+                        write!(line, "; {} of {} agents left out: {}", e.count, e.of, e.why)
+                            .expect("string");
+                    }
                     writeln!(s, "{line}").expect("string");
                 }
+            }
+            if c.a.is_none() || (c.b.is_none() && c.test.needs_b()) {
+                writeln!(s, "  - {}", c.ours).expect("string");
             }
             if let Some(d) = &c.diff {
                 writeln!(s, "  - a − b: {}", estimate_text(d)).expect("string");
@@ -87,11 +95,12 @@ pub fn detail_markdown(results: &[ClaimResult]) -> String {
 /// `claims.csv`: one row per check, every number of its decision (NaN where a test has none).
 pub fn frame(results: &[ClaimResult]) -> Frame {
     let mut cols: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
-    let mut text: Vec<(&str, Vec<String>)> =
-        ["id", "verdict", "part", "test", "outcome", "decides"]
-            .iter()
-            .map(|n| (*n, Vec::new()))
-            .collect();
+    let mut text: Vec<(&str, Vec<String>)> = [
+        "id", "verdict", "rests_on", "part", "test", "outcome", "decides",
+    ]
+    .iter()
+    .map(|n| (*n, Vec::new()))
+    .collect();
     let names = [
         "a", "a_lo", "a_hi", "a_n", "b", "b_lo", "b_hi", "b_n", "diff", "diff_lo", "diff_hi",
         "poi", "poi_lo", "poi_hi",
@@ -102,10 +111,12 @@ pub fn frame(results: &[ClaimResult]) -> Frame {
         } else {
             r.checks.iter().map(Some).collect()
         };
+        let rests_on = r.rests_on();
         for c in rows {
             let strings = [
                 r.spec.id.0.clone(),
                 r.verdict.label().to_string(),
+                rests_on.clone(),
                 c.map_or(String::new(), |c| c.part.clone()),
                 c.map_or(String::new(), |c| c.test.as_str().to_string()),
                 c.map_or(String::new(), |c| c.outcome.as_str().to_string()),
