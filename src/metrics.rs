@@ -119,16 +119,7 @@ impl Walk {
                 f64::NAN
             }
         };
-        let periods: Vec<f64> = self
-            .feet_x
-            .iter()
-            .filter_map(|x| swing_period(&self.t, x))
-            .collect();
-        let swing = if periods.is_empty() {
-            f64::NAN
-        } else {
-            periods.iter().sum::<f64>() / periods.len() as f64
-        };
+        let swing = self.swing_period_after(f64::NEG_INFINITY);
         Metrics {
             time_s: time,
             failed: self.failed_at.is_some(),
@@ -176,6 +167,31 @@ impl Walk {
         let [w_t, w_r, w_v] = STABILITY_WEIGHTS;
         let v_y_end = self.v_y.last().map_or(0.0, |v| v.abs());
         w_t * span - w_r * max_abs(&self.yaw_rate) - w_v * v_y_end
+    }
+
+    /// The feet's mean swing period ([`swing_period`] of each foot that has one) over the
+    /// samples at or after `t0`, s (the agent's own gait after an expert prefix); NaN when no
+    /// foot has one. With t0 = −∞ it is [`Metrics::swing_period_s`].
+    pub fn swing_period_after(&self, t0: f64) -> f64 {
+        let first = self
+            .t
+            .iter()
+            .position(|&t| t + 1e-9 >= t0)
+            .unwrap_or(self.t.len());
+        let t = &self.t[first..];
+        if t.len() < 2 {
+            return f64::NAN;
+        }
+        let periods: Vec<f64> = self
+            .feet_x
+            .iter()
+            .filter_map(|x| swing_period(t, &x[first..]))
+            .collect();
+        if periods.is_empty() {
+            f64::NAN
+        } else {
+            periods.iter().sum::<f64>() / periods.len() as f64
+        }
     }
 
     /// Mean forward speed from the first sample at or after `t0` to the end of the walk
@@ -326,5 +342,33 @@ mod tests {
         let p = swing_period(&t, &x).expect("periodic");
         assert!((p - 0.5).abs() < 0.011, "{p}");
         assert_eq!(swing_period(&t, &vec![1.0; 200]), None);
+    }
+
+    /// The expert trots at 0.8 s until the hand-over at 1.6 s, the agent at 0.3 s after it
+    /// (the case that changed: the period over the whole run mixed the two): from 1.6 s on
+    /// the feet's period is the agent's; from −∞ it is the whole run's `swing_period_s`.
+    #[test]
+    fn the_swing_period_after_the_hand_over_is_the_agents() {
+        let t: Vec<f64> = (0..=100).map(|k| k as f64 * 0.05).collect();
+        let foot = |phase: f64| -> Vec<f64> {
+            t.iter()
+                .map(|&t| {
+                    let (period, t0) = if t < 1.6 { (0.8, 0.0) } else { (0.3, 1.6) };
+                    libm::sin(2.0 * std::f64::consts::PI * (t - t0) / period + phase)
+                })
+                .collect()
+        };
+        let w = Walk {
+            x: t.iter().map(|t| 0.1 * t).collect(),
+            feet_x: [foot(0.0), foot(3.0), foot(0.0), foot(3.0)],
+            t: t.clone(),
+            mass: 2.0,
+            ..Walk::default()
+        };
+        let after = w.swing_period_after(1.6);
+        assert!((after - 0.3).abs() < 0.02, "{after}");
+        let whole = w.swing_period_after(f64::NEG_INFINITY);
+        assert!(whole > after + 0.05, "{whole} mixes the expert's 0.8 s");
+        assert!(w.swing_period_after(5.0).is_nan());
     }
 }

@@ -50,6 +50,7 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
     let mut tables = String::new();
     for t in [
         "comp_benchmark",
+        "comp_benchmark_ranges",
         "convergence",
         "speed_and_swing",
         "mbrl_surrogate_vs_simulator",
@@ -63,7 +64,8 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
     insta::assert_snapshot!("gait_training_quick_tables", tables);
     // They go to `measured/`, one row per method as in the results table, with the paper's.
     let measured =
-        std::fs::read_to_string(results.join("gait_training/measured/comp_benchmark.md")).unwrap();
+        std::fs::read_to_string(results.join("gait_training/measured/comp_benchmark_ranges.md"))
+            .unwrap();
     let header = measured.lines().next().unwrap();
     assert_eq!(
         header,
@@ -75,7 +77,7 @@ fn quick_gait_training_tables_digests_and_post_training_rules() {
     );
     let summary = std::fs::read_to_string(results.join("gait_training/summary.md")).unwrap();
     assert!(
-        summary.contains("`measured/comp_benchmark.md`"),
+        summary.contains("`measured/comp_benchmark_ranges.md`"),
         "{summary}"
     );
     insta::assert_snapshot!("gait_training_quick_digests", digest_lines(&results));

@@ -114,7 +114,7 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
         )
         .unwrap();
     }
-    let csv = timed.join("gait_training/measured/comp_benchmark.csv");
+    let csv = timed.join("gait_training/measured/comp_benchmark_ranges.csv");
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines: Vec<String> = text.lines().map(String::from).collect();
     lines[1] = lines[1].replacen("MBRL+PT,softq,", "MBRL+PT,softq,x", 1);
@@ -124,7 +124,7 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
     let text = stdout(&out);
     let section = &text[text.find("## Measurements").expect("section")..];
     assert!(
-        section.contains("`gait_training/measured/comp_benchmark.csv`: 1 cell(s) changed"),
+        section.contains("`gait_training/measured/comp_benchmark_ranges.csv`: 1 cell(s) changed"),
         "{text}"
     );
     assert!(

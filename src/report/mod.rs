@@ -209,7 +209,11 @@ fn render_table(
     rendered: &mut Rendered,
 ) -> Result<()> {
     let (all, measured) = match &spec.kind {
-        TableKind::Summary { rows, columns } => summary_table(from, &spec.name.0, rows, columns)?,
+        TableKind::Summary {
+            rows,
+            columns,
+            layout,
+        } => summary_table(from, &spec.name.0, rows, columns, *layout)?,
         TableKind::Config {
             stages,
             hyperparameters,

@@ -95,35 +95,72 @@ pub(crate) fn stratum_of(point: &crate::spec::GridPoint) -> String {
 }
 
 /// A summary table: per row, every distinct computation of its sources over the grid points,
-/// and per column "[min, max] / mean" and "mean [95 % CI]"; the paper's row below each.
+/// and per column "[min, max] / mean" and "mean [95 % CI]", the paper's row below each
+/// (`Layout::Full`); or per column "mean [95 % CI]" and the paper's value beside it
+/// (`Layout::Paper`). Columns of measurement files (wall clock) go to a second frame.
 pub(super) fn summary_table(
     from: &Sources,
     name: &str,
     rows: &[crate::spec::SummaryRow],
     columns: &[toml::Spanned<String>],
+    layout: crate::spec::Layout,
 ) -> Result<(Frame, Option<Frame>)> {
+    use crate::spec::Layout;
     let columns: Vec<&str> = columns.iter().map(|c| c.get_ref().as_str()).collect();
+    let paper_beside =
+        |c: &str| layout == Layout::Paper && rows.iter().any(|r| r.paper.contains_key(c));
+    // Every output column: its name and the value column it shows (None: row, source, n).
+    let mut names: Vec<(String, Option<&str>)> = vec![("row".to_string(), None)];
+    if layout == Layout::Full {
+        names.push(("source".to_string(), None));
+    }
+    names.push(("n".to_string(), None));
+    let heads = names.len();
+    for c in &columns {
+        match layout {
+            Layout::Full => {
+                names.push((format!("{c} [min, max] / mean"), Some(*c)));
+                names.push((format!("{c} mean [95 % CI]"), Some(*c)));
+            }
+            Layout::Paper => {
+                names.push((format!("{c} mean [95 % CI]"), Some(*c)));
+                if paper_beside(c) {
+                    names.push((format!("{c}, paper"), Some(*c)));
+                }
+            }
+        }
+    }
     let mut out: Vec<Vec<String>> = Vec::new();
     // Columns read from a measurement file (`timing_*`: wall clock), split off below.
     let mut measured: Vec<&str> = Vec::new();
     for row in rows {
         let (computations, samples) = summary_samples(from, name, row, &columns, &mut measured)?;
-        let mut cells = vec![
-            row.label.clone(),
-            "softq".to_string(),
-            computations.to_string(),
-        ];
+        let mut cells = vec![row.label.clone()];
+        if layout == Layout::Full {
+            cells.push("softq".to_string());
+        }
+        cells.push(computations.to_string());
         for c in &columns {
             let mut pair = summary_cells(&row.label, c, &samples[c]);
             if row.reach.is_some() {
                 // A computation that never reached the value has no sample: say how many.
                 let never = samples[c].iter().filter(|(_, x)| !x.is_finite()).count();
-                pair[0] = format!("{} (never: {never} of {computations})", pair[0]);
+                let shown = usize::from(layout == Layout::Paper);
+                write!(pair[shown], " (never: {never} of {computations})").expect("string");
             }
-            cells.extend(pair);
+            match layout {
+                Layout::Full => cells.extend(pair),
+                Layout::Paper => {
+                    let [_, mean_ci] = pair;
+                    cells.push(mean_ci);
+                    if paper_beside(c) {
+                        cells.push(row.paper.get(*c).cloned().unwrap_or_default());
+                    }
+                }
+            }
         }
         out.push(cells);
-        if !row.paper.is_empty() {
+        if layout == Layout::Full && !row.paper.is_empty() {
             let mut cells = vec![row.label.clone(), "paper".to_string(), String::new()];
             for c in &columns {
                 cells.push(row.paper.get(*c).cloned().unwrap_or_default());
@@ -132,26 +169,19 @@ pub(super) fn summary_table(
             out.push(cells);
         }
     }
-    let mut names = vec!["row".to_string(), "source".to_string(), "n".to_string()];
-    for c in &columns {
-        names.push(format!("{c} [min, max] / mean"));
-        names.push(format!("{c} mean [95 % CI]"));
-    }
-    // Columns 0..3 (row, source, n) head both tables; each value column is two columns.
-    let is_measured = |i: usize| i >= 3 && measured.contains(&columns[(i - 3) / 2]);
     let (mut results, mut timing) = (Frame::new(), Frame::new());
-    for (i, name) in names.iter().enumerate() {
+    for (i, (name, shows)) in names.iter().enumerate() {
         let values = Values::Str(out.iter().map(|r| r[i].clone()).collect());
-        if i < 3 {
+        if i < heads {
             timing.push(name, values.clone());
         }
-        if is_measured(i) {
+        if shows.is_some_and(|c| measured.contains(&c)) {
             timing.push(name, values);
         } else {
             results.push(name, values);
         }
     }
-    Ok((results, (timing.columns.len() > 3).then_some(timing)))
+    Ok((results, (timing.columns.len() > heads).then_some(timing)))
 }
 
 /// Per column, the (grid stratum, value) samples of a summary row.

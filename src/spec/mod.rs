@@ -19,5 +19,5 @@ pub use claim::{Check, CheckSpec, ClaimSpec, MetricSpec, Reach, Stat, Test, Tole
 pub use experiment::{load, Experiment};
 pub use figure::{AggregateSpec, AxisSpec, FigureSpec, LineStyle, MarkSpec, PanelSpec, SeriesSpec};
 pub use grid::{GridPoint, StageInstance};
-pub use outputs::{HyperRow, SummaryRow, TableKind, TableSpec};
+pub use outputs::{HyperRow, Layout, SummaryRow, TableKind, TableSpec};
 pub use profile::Profile;

@@ -47,6 +47,7 @@ pub enum TableKind {
     Summary {
         rows: Vec<SummaryRow>,
         columns: Vec<Spanned<String>>,
+        layout: Layout,
     },
     /// Resolved stage configs (the paper's Table hyperpara or structure rendered from what
     /// ran): these stages, one column each beside the paper's value, a row per key.
@@ -54,6 +55,18 @@ pub enum TableKind {
         stages: Vec<Spanned<String>>,
         hyperparameters: Vec<HyperRow>,
     },
+}
+
+/// How a summary table sets its cells.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// Per column "[min, max] / mean" and "mean [95 % CI]"; the paper's values a row below.
+    #[default]
+    Full,
+    /// As the paper prints a table: one row per method, per column "mean [95 % CI]" and the
+    /// paper's value beside it (a second table with `layout = "full"` keeps the ranges).
+    Paper,
 }
 
 /// A `[[table]]` as written: the keys of every kind, sorted out into a [`TableSpec`] when the
@@ -70,6 +83,7 @@ pub(super) struct RawTable {
     pub config: Option<Spanned<Vec<Spanned<String>>>>,
     pub hyperparameters: Option<Spanned<Vec<HyperRow>>>,
     pub note: Option<String>,
+    pub layout: Option<Spanned<Layout>>,
 }
 
 /// One row of a config table.
@@ -303,6 +317,9 @@ impl Names<'_> {
             }
         };
         let hyper_at = raw.hyperparameters.as_ref().map(|h| h.span());
+        if kind != "rows" {
+            stray("layout", raw.layout.as_ref().map(|l| l.span()))?;
+        }
         let kind = match kind {
             "config" => {
                 stray("file", raw.file.as_ref().map(|f| f.span()))?;
@@ -335,7 +352,12 @@ impl Names<'_> {
                 };
                 let (rows, columns) = (rows.into_inner(), columns.into_inner());
                 self.summary_table(&rows, &columns)?;
-                TableKind::Summary { rows, columns }
+                let layout = raw.layout.map(Spanned::into_inner).unwrap_or_default();
+                TableKind::Summary {
+                    rows,
+                    columns,
+                    layout,
+                }
             }
             _ => {
                 stray("hyperparameters", hyper_at)?;

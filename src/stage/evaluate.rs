@@ -80,7 +80,8 @@ impl Stage for EvaluateConfig {
     const KIND: &'static str = "evaluate";
     // 4: the speed after the expert's hand-over and the action's spread after 2 s.
     // 5: the authors' script's COT and stability [S], the terminal power in the trace.
-    const VERSION: u32 = 5;
+    // 6: the swing period after the hand-over.
+    const VERSION: u32 = 6;
     type Raw = Raw;
     const DOMAINS: &'static [Keys] = &[(
         "",
@@ -235,6 +236,9 @@ table! {
         /// When the agent takes over from the expert's prefix (0 without one), s.
         handover_s,
         speed_after_handover_m_s,
+        /// The feet's swing period from the hand-over on (the agent's own gait; the whole
+        /// run's without an expert prefix), s.
+        swing_period_after_handover_s,
         /// The freeze measure: mean per-component standard deviation of the actions applied
         /// from 2 s on.
         action_std_after_2s,
@@ -465,6 +469,7 @@ pub fn evaluate(
         mean_power_w: walk.energy / (walk.t[walk.t.len() - 1] - walk.t[0]),
         handover_s,
         speed_after_handover_m_s: walk.speed_after(handover_s),
+        swing_period_after_handover_s: walk.swing_period_after(handover_s),
         action_std_after_2s: action_spread(&late_actions),
     };
     (trace, table, skeleton_frame(&snapshots))
