@@ -125,7 +125,8 @@ pub fn render(spec: &FigureSpec, panels: &Panels, stem: &Path) -> Result<()> {
     let png_path = stem.with_extension("png");
     // A full disk leaves half an image: nothing half-written stays behind.
     crate::artifact::write_atomic_with(&png_path, |tmp| {
-        let root = BitMapBackend::new(tmp, (WIDTH, height)).into_drawing_area();
+        let root =
+            super::text::Glyphs::new(BitMapBackend::new(tmp, (WIDTH, height))).into_drawing_area();
         draw(root, spec, panels).map_err(|e| plot_error(&png_path, e))
     })
 }
@@ -212,8 +213,13 @@ fn title_size<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, title: &str) ->
 /// Pixels kept free on each side of a title.
 const TITLE_MARGIN: u32 = 12;
 
-/// A tick label: at most 4 significant digits, no trailing zeros (`100`, not `100.0`).
-fn tick(v: f64) -> String {
+/// A tick label: at most 4 significant digits, no trailing zeros (`100`, not `100.0`); a tick
+/// within a billionth of the axis' `span` of zero is 0 (plotters steps ticks in floating
+/// point, so the tick at zero can come out as -6.9e-17).
+fn tick(v: f64, span: f64) -> String {
+    if v.abs() <= 1e-9 * span.abs() {
+        return "0".to_string();
+    }
     crate::artifact::sig4(v)
 }
 
@@ -227,12 +233,14 @@ where
     DB: DrawingBackend + 'a,
     X: Ranged<ValueType = f64> + plotters::coord::ranged1d::ValueFormatter<f64>,
 {
+    let (x, y) = (chart.x_range(), chart.y_range());
+    let (x_span, y_span) = (x.end - x.start, y.end - y.start);
     chart
         .configure_mesh()
         .x_desc(spec.x.label.as_str())
         .y_desc(panel.y_label.as_str())
-        .x_label_formatter(&|x| tick(*x))
-        .y_label_formatter(&|y| tick(*y))
+        .x_label_formatter(&|x| tick(*x, x_span))
+        .y_label_formatter(&|y| tick(*y, y_span))
         .label_style(("sans-serif", 13))
         .axis_desc_style(("sans-serif", 14))
         .light_line_style(WHITE.mix(0.0))
@@ -316,10 +324,14 @@ mod tests {
             .estimate_text_size(long, &("sans-serif", size).into_text_style(&root))
             .unwrap();
         assert!(w + 2 * TITLE_MARGIN <= WIDTH, "{w} px at {size} pt");
-        assert_eq!(tick(100.0), "100");
-        assert_eq!(tick(0.25), "0.25");
-        assert_eq!(tick(-1600.0), "-1600");
-        assert_eq!(tick(12500.0), "12500");
+        assert_eq!(tick(100.0, 600.0), "100");
+        assert_eq!(tick(0.25, 1.0), "0.25");
+        assert_eq!(tick(-1600.0, 1700.0), "-1600");
+        assert_eq!(tick(12500.0, 15000.0), "12500");
+        // The tick at zero as plotters steps it (Fig. simu, quick profile), and a small tick
+        // on a small axis kept.
+        assert_eq!(tick(-6.88e-17, 0.3), "0");
+        assert_eq!(tick(0.0005, 0.01), "0.0005");
     }
 
     #[test]

@@ -10,6 +10,7 @@ pub mod readme;
 mod series;
 mod summary;
 mod tables;
+mod text;
 
 use series::*;
 use summary::*;

@@ -18,7 +18,8 @@ pub fn side_view(skeleton: &Skeleton, width: u32, height: u32) -> Vec<u8> {
     super::figure::register_font();
     let mut buf = vec![0u8; width as usize * height as usize * 3];
     {
-        let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
+        let root = super::text::Glyphs::new(BitMapBackend::with_buffer(&mut buf, (width, height)))
+            .into_drawing_area();
         root.fill(&WHITE).expect("drawing into memory");
         let outline = &skeleton.outline;
         let centre = outline[..4].iter().map(|p| p[0]).sum::<f64>() / 4.0;
