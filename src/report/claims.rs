@@ -9,6 +9,12 @@
 //! the claimed band or side; inconclusive: only the point estimate does); trend tests on the
 //! per-x means (no interval). A check without finite values never makes a claim "partly"
 //! reproduced: when nothing else holds, even in direction, the claim is not reproduced.
+//!
+//! What a verdict rests on is said with it: a metric's guards (`learned`, `reach`, see
+//! [`read`]) leave agents out and are counted ("on 4 of 9 agents (5 never learned)"), a side
+//! they empty decides the check ([`guarded_out`]); a maximum that favours the claim is "the
+//! best of n" ([`basis_of`]); agents that stand on both sides of a check with `moving` are
+//! not comparable ([`stands`]).
 
 mod read;
 mod render;
