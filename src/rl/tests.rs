@@ -360,9 +360,9 @@ fn the_plateau_quantile_is_students_t_for_its_window() {
 fn the_speed_after_a_step_is_the_mean_of_the_steps_from_it() {
     let (sac_cfg, mut cfg) = config();
     let mut agent = Sac::new(2, 1, sac_cfg, 7);
-    let mut records = Replay::new(sac_cfg.replay_capacity, 2, 1);
+    let mut replay = Replay::new(sac_cfg.replay_capacity, 2, 1);
     cfg.episodes = 4;
-    train_point_mass(&mut agent, &mut records, &cfg, 7);
+    train_point_mass(&mut agent, &mut replay, &cfg, 7);
     let mut eval = |max_steps: usize, from: usize| {
         let c = TrainConfig {
             max_steps,
