@@ -1,6 +1,7 @@
 //! `bench sac`: one SAC update's time, FLOPs and share of the FMA peak.
 
 use super::*;
+use crate::tensor::flops::Shape;
 
 /// One measured configuration of `softq bench sac`.
 #[derive(Debug, Clone, Serialize)]
@@ -34,6 +35,59 @@ pub struct SacBench {
     pub fma_peak_gflops: f64,
     pub fma_peak_gflops_threads: f64,
     pub rows: Vec<SacRow>,
+    /// With `--shapes`: each product shape's share of a one-thread update, per batch.
+    pub shapes: Vec<ShapeRow>,
+}
+
+/// One product shape's time in a one-thread SAC update (`bench sac --shapes`).
+#[derive(Debug, Clone, Serialize)]
+pub struct ShapeRow {
+    pub batch: usize,
+    pub shape: Shape,
+    pub calls_per_update: f64,
+    pub ms_per_update: f64,
+    /// The shape's GFLOP/s and that as a share of the one-thread FMA peak.
+    pub gflops: f64,
+    pub share_of_peak: f64,
+    /// Its time as a share of the profiled updates' wall time.
+    pub share_of_update: f64,
+}
+
+/// Each product shape's time over `updates` one-thread SAC updates at `batch` (after one
+/// untimed update), largest first, against the one-thread FMA `peak`.
+pub fn shape_profile(batch: usize, updates: usize, peak: f64) -> Vec<ShapeRow> {
+    let config = SacConfig {
+        batch,
+        policy_every: 1,
+        ..SacConfig::default()
+    };
+    let (obs, act) = BENCH_SAC_DIMS;
+    crate::tensor::flops::profile_products(true);
+    let t = update_times(config, obs, act, updates + 1, 1);
+    crate::tensor::flops::profile_products(false);
+    // The profile also holds the untimed update and the replay's warm-up: count the calls
+    // of the timed ones only, in proportion.
+    let profiled = crate::tensor::flops::product_profile();
+    let total_ms: f64 = t.ms.iter().sum();
+    let per = 1.0 / (updates + 2) as f64;
+    let mut rows: Vec<ShapeRow> = profiled
+        .into_iter()
+        .map(|(shape, time)| {
+            let ms = time.seconds * 1e3 * per;
+            let flops = 2.0 * (shape.m * shape.k * shape.n) as f64 * time.calls as f64 * per;
+            ShapeRow {
+                batch,
+                shape,
+                calls_per_update: time.calls as f64 * per,
+                ms_per_update: ms,
+                gflops: flops / ms / 1e6,
+                share_of_peak: flops / ms / 1e6 / peak,
+                share_of_update: ms / (total_ms / t.ms.len() as f64),
+            }
+        })
+        .collect();
+    rows.sort_by(|a, b| b.ms_per_update.total_cmp(&a.ms_per_update));
+    rows
 }
 
 /// Minor page faults of this process so far (`getrusage`'s `ru_minflt`; 0 where unknown).
@@ -125,7 +179,7 @@ pub(crate) fn update_times(
 /// `softq bench sac`: batch 256 and 4096, on one thread and on the `--threads` count (all
 /// cores by default), in this run. PyTorch's figures come from `benches/sac_torch.py`, which
 /// runs this command and times the same update in PyTorch beside it.
-pub fn bench_sac(json: bool) -> Result<()> {
+pub fn bench_sac(json: bool, shapes: bool) -> Result<()> {
     let mut counts = vec![1, crate::tensor::pool::threads()];
     counts.dedup();
     let kernel = crate::tensor::gemm::Kernel::best();
@@ -151,11 +205,20 @@ pub fn bench_sac(json: bool) -> Result<()> {
             });
         }
     }
+    let shapes = if shapes {
+        [(256, 41), (4096, 9)]
+            .into_iter()
+            .flat_map(|(batch, updates)| shape_profile(batch, updates, peaks[0]))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let report = SacBench {
         kernel: kernel.name(),
         fma_peak_gflops: peaks[0],
         fma_peak_gflops_threads: peaks[peaks.len() - 1],
         rows,
+        shapes,
     };
     if json {
         return print_json(&report);
@@ -211,5 +274,28 @@ pub fn bench_sac(json: bool) -> Result<()> {
          counted)."
     );
     println!("PyTorch beside it: python3 benches/sac_torch.py --softq <path of this binary>");
+    if !report.shapes.is_empty() {
+        println!(
+            "\nThe products by shape, one thread (C m×n = A m×k · B k×n; nn A·B, tn Aᵀ·B, \
+             nt A·Bᵀ), largest first:\n"
+        );
+        println!("| batch | layout | m | k | n | calls/update | ms/update | GFLOP/s | of peak | of update |");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
+        for r in &report.shapes {
+            println!(
+                "| {} | {} | {} | {} | {} | {:.1} | {:.3} | {:.1} | {:.0} % | {:.1} % |",
+                r.batch,
+                r.shape.layout,
+                r.shape.m,
+                r.shape.k,
+                r.shape.n,
+                r.calls_per_update,
+                r.ms_per_update,
+                r.gflops,
+                r.share_of_peak * 100.0,
+                r.share_of_update * 100.0
+            );
+        }
+    }
     Ok(())
 }

@@ -252,6 +252,10 @@ pub enum BenchCommand {
         /// One JSON object on stdout instead of the table.
         #[arg(long)]
         json: bool,
+        /// Also time each product shape of a one-thread update (where the update's time
+        /// goes, against the peak).
+        #[arg(long)]
+        shapes: bool,
     },
 }
 
@@ -682,7 +686,7 @@ fn bench(what: &BenchCommand) -> Result<()> {
             }
             crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
         }
-        BenchCommand::Sac { json } => crate::bench::bench_sac(*json),
+        BenchCommand::Sac { json, shapes } => crate::bench::bench_sac(*json, *shapes),
         BenchCommand::Surrogate { robot, json } => crate::bench::bench_surrogate(robot, *json),
         BenchCommand::Train {
             robot,

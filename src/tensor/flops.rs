@@ -25,3 +25,59 @@ pub(crate) fn add(n: u64) {
 pub(crate) fn take_since(before: u64) -> u64 {
     FLOPS.with(|f| f.replace(before) - before)
 }
+
+// ---- the products' time by shape (benchmarks only) ----------------------------------------
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Mutex;
+
+/// One product shape: how its operands are laid out (`nn`: A·B, `tn`: Aᵀ·B, `nt`: A·Bᵀ)
+/// and C (m×n) = A (m×k) · B (k×n).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+pub struct Shape {
+    pub layout: &'static str,
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+}
+
+/// What the products of one shape cost while the profile was on.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct ShapeTime {
+    pub calls: u64,
+    /// Wall time from the product's start to its end on the thread that started it (a
+    /// product split over threads counts once, its wall time).
+    pub seconds: f64,
+}
+
+static PROFILING: AtomicBool = AtomicBool::new(false);
+static PROFILE: Mutex<BTreeMap<Shape, ShapeTime>> = Mutex::new(BTreeMap::new());
+
+/// Starts timing every product by shape (cleared first), or stops it. Off by default: a
+/// product then costs one relaxed load more.
+pub fn profile_products(on: bool) {
+    if on {
+        PROFILE.lock().expect("product profile").clear();
+    }
+    PROFILING.store(on, Ordering::Relaxed);
+}
+
+/// Whether products are being timed.
+pub(crate) fn profiling() -> bool {
+    PROFILING.load(Ordering::Relaxed)
+}
+
+/// Adds one product's wall time to its shape's.
+pub(crate) fn record(shape: Shape, seconds: f64) {
+    let mut profile = PROFILE.lock().expect("product profile");
+    let t = profile.entry(shape).or_default();
+    t.calls += 1;
+    t.seconds += seconds;
+}
+
+/// The time by shape since [`profile_products`]`(true)`, in shape order.
+pub fn product_profile() -> Vec<(Shape, ShapeTime)> {
+    let profile = PROFILE.lock().expect("product profile");
+    profile.iter().map(|(s, t)| (*s, *t)).collect()
+}

@@ -6,7 +6,8 @@
 //! IEEE 754 defines fma exactly, so the hardware instruction (AVX2+FMA, AVX-512) and
 //! `libm::fmaf` in software give identical bits. The SIMD kernels vectorise across output
 //! columns j (each lane runs its own element's sum in that order) and tile rows and columns in
-//! registers; tiling changes speed, not bits. So the software reference and every hardware
+//! registers; a product of at most 4 columns (AVX2) vectorises down the rows instead, each
+//! lane again one element's sum; tiling changes speed, not bits. So the software reference and every hardware
 //! kernel agree bit for bit (tested), and run-time dispatch among them is safe. A CPU without
 //! FMA runs the software kernel: slow, identical.
 //!
@@ -275,6 +276,41 @@ impl Gemm {
     /// one of its m·n elements is written (the same bits as [`Gemm::run_threads_with`]). A
     /// new matrix is filled this way without first being zeroed.
     pub fn run_into(
+        &self,
+        kernel: Kernel,
+        threads: usize,
+        a: &[f32],
+        b: &[f32],
+        c: &mut [MaybeUninit<f32>],
+        epi: Epilogue,
+    ) {
+        if !super::flops::profiling() {
+            return self.run_split(kernel, threads, a, b, c, epi);
+        }
+        let start = Instant::now();
+        self.run_split(kernel, threads, a, b, c, epi);
+        super::flops::record(self.shape(), start.elapsed().as_secs_f64());
+    }
+
+    /// This product's shape for the profile: its layout named by its strides.
+    fn shape(&self) -> super::flops::Shape {
+        let layout = if self.rs_a == 1 && self.m > 1 {
+            "tn"
+        } else if self.cs_b != 1 && self.n > 1 {
+            "nt"
+        } else {
+            "nn"
+        };
+        super::flops::Shape {
+            layout,
+            m: self.m,
+            k: self.k,
+            n: self.n,
+        }
+    }
+
+    /// [`Gemm::run_into`] without the profile: split over threads by rows of C.
+    fn run_split(
         &self,
         kernel: Kernel,
         threads: usize,

@@ -46,6 +46,13 @@ fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products(
         // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
         // remainder of the four-step loop.
         (520, 262, 256),
+        // One to four columns (vectors down the rows): a partial row tile, k blocks and
+        // their remainder, fewer rows than a tile.
+        (70, 33, 1),
+        (100, 130, 2),
+        (16, 5, 3),
+        (40, 300, 4),
+        (300, 64, 4),
     ] {
         let a = random(m * k, &mut rng);
         let b = random(k * n, &mut rng);
@@ -69,6 +76,8 @@ fn the_fused_bias_and_relu_give_the_bits_of_separate_passes() {
         // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
         // remainder of the four-step loop.
         (520, 262, 256),
+        (70, 33, 1),
+        (40, 300, 4),
     ] {
         let a = random(m * k, &mut rng);
         let b = random(k * n, &mut rng);
@@ -120,6 +129,8 @@ fn the_gated_product_gives_the_bits_of_a_relu_backward_after_it() {
         (100, 300, 70),
         (257, 64, 129),
         (520, 262, 256),
+        (70, 33, 1),
+        (40, 300, 4),
     ] {
         let a = random(m * k, &mut rng);
         let b = random(k * n, &mut rng);
@@ -186,6 +197,13 @@ fn every_step_is_one_fused_multiply_add_in_k_order() {
         let mut c = [9.0f32];
         Gemm::nn(1, 3, 1).run_with(kernel, &a, &b, &mut c);
         assert_eq!(c[0], 0.0, "{}", kernel.name());
+    }
+    // The same sum in each of 20 rows, where the vectors run down the rows (n ≤ 4).
+    let rows: Vec<f32> = a.iter().copied().cycle().take(60).collect();
+    for kernel in Kernel::available() {
+        let mut c = [9.0f32; 20];
+        Gemm::nn(20, 3, 1).run_with(kernel, &rows, &b, &mut c);
+        assert_eq!(c, [0.0; 20], "{}", kernel.name());
     }
     // A product only a fused step keeps exact: x = 1 + 2⁻¹², x² = 1 + 2⁻¹¹ + 2⁻²⁴, which
     // rounds to 1 + 2⁻¹¹ in f32. The first step rounds x·x; the second,

@@ -373,14 +373,176 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
     PACKED.set(packed);
 }
 
-/// The product with AVX2 vectors and FMA3: 6 × 16 tiles.
+/// Columns of C at most that [`narrow`] takes, and the rows a product needs for it.
+const NARROW_N: usize = 4;
+const NARROW_MIN_M: usize = 16;
+
+/// Rows `i..i + 8` of A at columns `kk..kk + 8`, transposed: vector t holds column kk + t
+/// of the 8 rows. A's rows are contiguous in k (`cs_a == 1`), and all 64 elements exist.
+/// Moves values only (unpack, shuffle, lane permute), so no bit changes.
+///
+/// # Safety
+/// AVX2; the 64 elements are inside `a` (rows i..i + 8 < m, kk + 8 ≤ k).
+#[inline(always)]
+unsafe fn transposed8(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [__m256; 8] {
+    // SAFETY: the caller vouches for the rows and columns, and for AVX2.
+    unsafe {
+        let mut r = [_mm256_setzero_ps(); 8];
+        for (q, row) in r.iter_mut().enumerate() {
+            *row = _mm256_loadu_ps(a.add((i + q) * g.rs_a + kk));
+        }
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        // Lanes 0-3 of each half: rows 0-3 (s0..s3) or 4-7 (s4..s7) of columns 0-3 (low
+        // half) and 4-7 (high half).
+        let s0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+        let s1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+        let s2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+        let s3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+        let s4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+        let s5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+        let s6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+        let s7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+        [
+            _mm256_permute2f128_ps::<0x20>(s0, s4),
+            _mm256_permute2f128_ps::<0x20>(s1, s5),
+            _mm256_permute2f128_ps::<0x20>(s2, s6),
+            _mm256_permute2f128_ps::<0x20>(s3, s7),
+            _mm256_permute2f128_ps::<0x31>(s0, s4),
+            _mm256_permute2f128_ps::<0x31>(s1, s5),
+            _mm256_permute2f128_ps::<0x31>(s2, s6),
+            _mm256_permute2f128_ps::<0x31>(s3, s7),
+        ]
+    }
+}
+
+/// A product with `N` ≤ 4 output columns (the critics' Q, the actor's heads, their weight
+/// gradients) on AVX2: vectors run down the rows of C, `RV` vectors of 8 rows a tile, so no
+/// lane idles as it would across 1 to 4 columns. Each lane still sums its own element from
+/// +0 in k order, one fused multiply-add a step: the bits of every other kernel.
+///
+/// A step's 8 rows of A come from one load where A's rows sit side by side (`rs_a == 1`,
+/// Aᵀ·B), from an 8 × 8 transpose in registers where they are contiguous in k, and element
+/// by element (zero past m) at the edges; B's N values of a step are broadcast. The
+/// epilogue is the scalar one, applied once C is written.
+///
+/// # Safety
+/// AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.n == N`, `g.k ≥ 1`, and `c` points
+/// to m·n writable f32 (they need not be initialised).
+#[inline(always)]
+// Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
+#[allow(clippy::needless_range_loop)]
+unsafe fn narrow<const N: usize, const RV: usize>(
+    g: &Gemm,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    epi: Epilogue,
+) {
+    debug_assert!(g.n == N && N <= NARROW_N && g.k >= 1);
+    let ap = a.as_ptr();
+    let mut out = [0.0f32; 32 * NARROW_N];
+    debug_assert!(8 * RV <= 32);
+    let mut i0 = 0;
+    while i0 < g.m {
+        // SAFETY (the vector operations below): AVX2 and FMA by the caller.
+        let mut acc = [[V8(unsafe { _mm256_setzero_ps() }); N]; RV];
+        // Columns kk0..kk0 + kb of each row vector's 8 rows: filled a block of 8 steps at
+        // a time, then read back from L1 by the steps, whose loops over the RV vectors and
+        // N columns unroll and keep the accumulators in registers.
+        // SAFETY: AVX by the caller.
+        let mut blk = [[unsafe { _mm256_setzero_ps() }; 8]; RV];
+        let mut kk0 = 0;
+        while kk0 < g.k {
+            let kb = 8.min(g.k - kk0);
+            for (v, cols) in blk.iter_mut().enumerate() {
+                let i = i0 + 8 * v;
+                let full = i + 8 <= g.m;
+                // No closures here: they would not inherit this function's instruction set.
+                // SAFETY (the loads): rows i..i + 8 < m where `full`, columns < k; the
+                // transpose also needs kk0 + 8 ≤ k (kb == 8). Inside A by `check`.
+                if full && g.rs_a == 1 {
+                    for (t, col) in cols.iter_mut().enumerate().take(kb) {
+                        *col = unsafe { _mm256_loadu_ps(ap.add(i + (kk0 + t) * g.cs_a)) };
+                    }
+                } else if full && g.cs_a == 1 && kb == 8 {
+                    *cols = unsafe { transposed8(g, ap, i, kk0) };
+                } else {
+                    for (t, col) in cols.iter_mut().enumerate().take(kb) {
+                        let mut lanes = [0.0f32; 8];
+                        for (r, x) in lanes.iter_mut().enumerate() {
+                            if i + r < g.m {
+                                *x = a[(i + r) * g.rs_a + (kk0 + t) * g.cs_a];
+                            }
+                        }
+                        *col = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
+                    }
+                }
+            }
+            for t in 0..kb {
+                let row = (kk0 + t) * g.rs_b;
+                let mut bv = [unsafe { _mm256_setzero_ps() }; N];
+                for (j, x) in bv.iter_mut().enumerate() {
+                    // SAFETY: B's (kk, j), kk < k and j < N = n, is inside B by `check`.
+                    *x = unsafe { _mm256_set1_ps(*b.as_ptr().add(row + j * g.cs_b)) };
+                }
+                for v in 0..RV {
+                    let col = blk[v][t];
+                    for j in 0..N {
+                        // SAFETY: AVX2 and FMA by the caller.
+                        acc[v][j] = V8(unsafe { _mm256_fmadd_ps(col, bv[j], acc[v][j].0) });
+                    }
+                }
+            }
+            kk0 += kb;
+        }
+        for (v, acc) in acc.iter().enumerate() {
+            for (j, x) in acc.iter().enumerate() {
+                // SAFETY: (j·RV + v)·8 + 8 ≤ N·RV·8 ≤ out's length.
+                unsafe { _mm256_storeu_ps(out.as_mut_ptr().add((j * RV + v) * 8), x.0) };
+            }
+        }
+        for r in 0..(8 * RV).min(g.m - i0) {
+            for j in 0..N {
+                // SAFETY: (i0 + r)·n + j < m·n, inside C.
+                unsafe { c.add((i0 + r) * g.n + j).write(out[j * RV * 8 + r]) };
+            }
+        }
+        i0 += 8 * RV;
+    }
+    // SAFETY: every one of C's m·n elements was written above.
+    let c = unsafe { std::slice::from_raw_parts_mut(c, g.m * g.n) };
+    epi.apply(c, g.n);
+}
+
+/// The product with AVX2 vectors and FMA3: 6 × 16 tiles, B packed when its rows alias in L1;
+/// products of 1 to 4 columns with the vectors down the rows ([`narrow`]).
 ///
 /// # Safety
 /// The CPU supports AVX2 and FMA, and (a, b, c) are as [`run`] requires.
 #[target_feature(enable = "avx2,fma")]
 pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
-    // SAFETY: forwarded from this function's contract.
-    unsafe { run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, false)) }
+    // Rows of B a multiple of 256 bytes apart fall into at most 16 of the 64 L1 sets, so
+    // a panel read in place is evicted before the next row tile reuses it; packed, it stays
+    // (`bench sac`: 1.08x the whole update at batch 256 and 4096 on one thread). Packing
+    // copies values: the bits are the same.
+    let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 64;
+    // SAFETY: forwarded from this function's contract (n is the const N in each arm).
+    unsafe {
+        match g.n {
+            1 if g.m >= NARROW_MIN_M => narrow::<1, 4>(g, a, b, c, epi),
+            2 if g.m >= NARROW_MIN_M => narrow::<2, 2>(g, a, b, c, epi),
+            3 if g.m >= NARROW_MIN_M => narrow::<3, 2>(g, a, b, c, epi),
+            4 if g.m >= NARROW_MIN_M => narrow::<4, 2>(g, a, b, c, epi),
+            _ => run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases)),
+        }
+    }
 }
 
 /// The product with AVX-512F vectors. The tile shape depends on the product (measured
