@@ -7,15 +7,17 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 use toml::Spanned;
 
-use super::{Resolved, Stage, StageContext, Tables};
+use super::{InputRef, Resolved, Stage, StageContext, Tables, TrainStageConfig};
 use crate::artifact::Frame;
 use crate::env::Env;
 use crate::error::{InputError, Result};
 use crate::input::domain::{Domain, Key, Keys, MANY};
 use crate::input::value::Count;
 use crate::input::Source;
+use crate::rl::controller::observe;
+use crate::rl::sac::Sac;
 use crate::sim::{EnvOptions, SoftqEnv};
-use crate::surrogate::data::{collect, collect_range, CollectConfig, Sequence};
+use crate::surrogate::data::{collect_range, Chooser, CollectConfig, MakeChooser, Sequence};
 use crate::surrogate::model::{ACTION, STATE};
 
 /// Names of the 10 state and 4 action components.
@@ -52,6 +54,10 @@ pub struct RawCollect {
     /// A fixed data seed: it replaces the trial seed in the stage hash (and so in the stage's
     /// streams), so every grid seed shares one collection (default: the trial seed).
     data_seed: Option<u64>,
+    /// A `train` stage whose agent drives the non-expert sequences (actions sampled from its
+    /// policy, as in training) instead of the random holds: the policy's own data for
+    /// iterated MBRL.
+    agent: Option<Spanned<String>>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -106,18 +112,25 @@ impl Stage for CollectStageConfig {
         let mut options = EnvOptions::training(&robot);
         options.gains = robot.collect_actions;
         options.noise = raw.noise.unwrap_or(true);
-        Ok(Resolved::alone(CollectStageConfig {
-            collect: CollectConfig {
-                robot,
-                sequences: raw.sequences.0 as usize,
-                steps: raw.steps.0 as usize,
-                expert_fraction: fraction,
-                hold_min: lo,
-                hold_max: hi,
-                options,
+        Ok(Resolved {
+            config: CollectStageConfig {
+                collect: CollectConfig {
+                    robot,
+                    sequences: raw.sequences.0 as usize,
+                    steps: raw.steps.0 as usize,
+                    expert_fraction: fraction,
+                    hold_min: lo,
+                    hold_max: hi,
+                    options,
+                },
+                data_seed: raw.data_seed,
             },
-            data_seed: raw.data_seed,
-        }))
+            inputs: raw
+                .agent
+                .map(|a| InputRef::new("agent", a, &[TrainStageConfig::KIND]))
+                .into_iter()
+                .collect(),
+        })
     }
 
     /// A fixed `data_seed` makes the data the same at every trial seed (e.g. one D_val).
@@ -155,9 +168,11 @@ fn collect_checkpointed(
     ctx: &StageContext,
     seed: u64,
     threads: usize,
+    chooser: Option<MakeChooser>,
 ) -> Result<Vec<Sequence>> {
     let Some(ckpt) = &ctx.checkpoint else {
-        return Ok(collect(&config.collect, seed, threads));
+        let all = 0..config.collect.sequences;
+        return Ok(collect_range(&config.collect, seed, threads, all, chooser));
     };
     let n = config.collect.sequences;
     let mut data = Vec::with_capacity(n);
@@ -176,7 +191,8 @@ fn collect_checkpointed(
             }
             _ => {}
         }
-        let sequences = collect_range(&config.collect, seed, threads, block.start..block.end);
+        let range = block.start..block.end;
+        let sequences = collect_range(&config.collect, seed, threads, range, chooser);
         crate::artifact::checkpoint::save(&dir, "block.toml", &block, |new| {
             sequences_frame(&sequences).write(new, "table")
         })?;
@@ -190,6 +206,24 @@ fn collect_checkpointed(
         );
     }
     Ok(data)
+}
+
+/// A trained agent choosing a collection's actions: sampled from its policy (its `policy`
+/// stream started from each sequence's own seed), on the observation with the previous
+/// action appended when it was trained so.
+struct AgentChooser {
+    agent: Sac,
+    append: bool,
+}
+
+impl Chooser for AgentChooser {
+    fn start(&mut self, seed: u64) {
+        self.agent.reseed(seed);
+    }
+
+    fn act(&mut self, obs: &[f64], last: &[f64]) -> Vec<f64> {
+        self.agent.act(&observe(obs, last, self.append), false).0
+    }
 }
 
 /// The marker of a saved block of a collection: its sequences `start..end`.
@@ -225,7 +259,19 @@ fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
     // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
     let seed = ctx.seed;
     let threads = crate::tensor::pool::threads();
-    let data = collect_checkpointed(config, ctx, seed, threads)?;
+    let data = if ctx.inputs.contains_key("agent") {
+        let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
+        // Loaded once here so that a bad artifact is an error, not a panic in a thread.
+        Sac::load(dir, 0)?;
+        let append = train.schedule.append_last_action;
+        let make = || -> Box<dyn Chooser> {
+            let agent = Sac::load(dir, 0).expect("loaded above");
+            Box::new(AgentChooser { agent, append })
+        };
+        collect_checkpointed(config, ctx, seed, threads, Some(&make))?
+    } else {
+        collect_checkpointed(config, ctx, seed, threads, None)?
+    };
     sequences_frame(&data).write(ctx.out_dir, "table")?;
     let mut seqs = Frame::new();
     seqs.push_f64("seq", (0..data.len()).map(|i| i as f64).collect());

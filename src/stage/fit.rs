@@ -16,6 +16,7 @@ use crate::input::value::Count;
 use crate::input::Source;
 use crate::nn::safetensors;
 use crate::surrogate::model::Arch;
+use crate::surrogate::split::split_for;
 use crate::surrogate::{fit_resumable, Epoch, FitConfig, FitState, Surrogate};
 
 table! {
@@ -31,6 +32,37 @@ table! {
 
 impl Writes<FitSummary> for FitStageConfig {}
 
+table! {
+    /// `held_out`: the transitions a fit held out (sequence index, step), written when the
+    /// split is not ours (by sample, or after outlier removal): the authors' D_val [S], which
+    /// a `validate` stage with `held_out = true` rolls out from.
+    pub struct HeldOut in "held_out" {
+        sequence,
+        step,
+    }
+}
+
+impl Writes<HeldOut> for FitStageConfig {}
+
+table! {
+    /// `split`: how many transitions were trained on, held out and removed as outliers
+    /// (written with `held_out`).
+    pub struct SplitSummary in "split" {
+        trained,
+        held_out,
+        outliers,
+    }
+}
+
+impl Writes<SplitSummary> for FitStageConfig {}
+
+impl FitStageConfig {
+    /// Whether the split is other than whole sequences held out with nothing removed.
+    pub(crate) fn records_split(&self) -> bool {
+        !self.fit.holdout_by.is_sequence() || self.fit.outliers.is_some()
+    }
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawFit {
@@ -39,9 +71,18 @@ pub struct RawFit {
     arch: Arch,
     /// Train on the first N sequences of the input (default: all).
     sequences: Option<Count>,
+    /// More `collect` stages whose sequences are all appended after those (iterated MBRL:
+    /// each round's own sequences), in the order given.
+    #[serde(default)]
+    also: Vec<Spanned<String>>,
     #[serde(default)]
     fit: FitConfig,
 }
+
+/// The input roles of `also`'s stages, in order.
+const ALSO: [&str; 8] = [
+    "also.0", "also.1", "also.2", "also.3", "also.4", "also.5", "also.6", "also.7",
+];
 
 fn dnn() -> Arch {
     Arch::Dnn
@@ -75,15 +116,25 @@ impl Stage for FitStageConfig {
         ("fit.", FitConfig::DOMAINS),
     ];
 
-    fn resolve(raw: RawFit, _src: &Source) -> Result<Resolved<Self>, InputError> {
+    fn resolve(raw: RawFit, src: &Source) -> Result<Resolved<Self>, InputError> {
         // Every `fit.` key and `arch.window` has its range in DOMAINS, checked already.
+        if raw.also.len() > ALSO.len() {
+            return Err(src.error(
+                Some(raw.also[ALSO.len()].span()),
+                format!("fit: expected at most {} stages in `also`", ALSO.len()),
+            ));
+        }
+        let mut inputs = vec![InputRef::new("from", raw.from, &[CollectStageConfig::KIND])];
+        for (role, stage) in ALSO.iter().zip(raw.also) {
+            inputs.push(InputRef::new(role, stage, &[CollectStageConfig::KIND]));
+        }
         Ok(Resolved {
             config: FitStageConfig {
                 arch: raw.arch,
                 sequences: raw.sequences.map(|c| c.0),
                 fit: raw.fit,
             },
-            inputs: vec![InputRef::new("from", raw.from, &[CollectStageConfig::KIND])],
+            inputs,
         })
     }
 
@@ -92,11 +143,15 @@ impl Stage for FitStageConfig {
     }
 
     fn tables(&self) -> Tables {
-        vec![
+        let mut tables = vec![
             ("table", names(&["epoch", "train_loss", "val_loss"])),
             FitSummary::declared(),
             ("initial", initial_columns()),
-        ]
+        ];
+        if self.records_split() {
+            tables.extend([HeldOut::declared(), SplitSummary::declared()]);
+        }
+        tables
     }
 
     fn run(&self, ctx: &StageContext) -> Result<()> {
@@ -188,6 +243,10 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
         }
         data.truncate(n as usize);
     }
+    for role in ALSO.iter().filter(|r| ctx.inputs.contains_key(**r)) {
+        let (more, _) = ctx.input::<CollectStageConfig>(role)?;
+        data.extend(read_sequences(more)?);
+    }
     let resume = match &ctx.checkpoint {
         Some(c) => load_checkpoint(&c.dir)?,
         None => None,
@@ -224,6 +283,24 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
         final_val_loss: last.map_or(f64::NAN, |e| e.val_loss),
     };
     FitSummary::write(&[summary], ctx.out_dir)?;
+    if config.records_split() {
+        let split = split_for(&data, &config.fit, ctx.seed);
+        let rows: Vec<HeldOut> = split
+            .held_out
+            .iter()
+            .map(|&(s, t)| HeldOut {
+                sequence: s as f64,
+                step: t as f64,
+            })
+            .collect();
+        HeldOut::write(&rows, ctx.out_dir)?;
+        let summary = SplitSummary {
+            trained: split.train.len() as f64,
+            held_out: split.held_out.len() as f64,
+            outliers: split.outliers as f64,
+        };
+        SplitSummary::write(&[summary], ctx.out_dir)?;
+    }
     let initial = Frame::read_parquet(&dir.join("initial.parquet"))?;
     initial.write(ctx.out_dir, "initial")
 }

@@ -55,11 +55,33 @@ impl CollectConfig {
     }
 }
 
-/// Collects sequence `i` on `env`.
-fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> Sequence {
+/// What chooses the actions of a collection's non-expert sequences instead of the random
+/// holds: a trained agent (iterated MBRL: the policy's own sequences on the simulator).
+pub trait Chooser {
+    /// Starts a sequence: the chooser's randomness from `seed` (the sequence's own).
+    fn start(&mut self, seed: u64);
+    /// The action on observation `obs` after action `last` (the rest action first).
+    fn act(&mut self, obs: &[f64], last: &[f64]) -> Vec<f64>;
+}
+
+/// Makes one [`Chooser`] per collecting thread.
+pub type MakeChooser<'a> = &'a (dyn Fn() -> Box<dyn Chooser> + Sync);
+
+/// Collects sequence `i` on `env`: the expert, `chooser`'s actions, or random holds.
+fn sequence(
+    env: &mut SoftqEnv,
+    config: &CollectConfig,
+    seed: u64,
+    i: usize,
+    chooser: &mut Option<Box<dyn Chooser>>,
+) -> Sequence {
     let mut rng = Stream::indexed(seed, streams::COLLECT, i as u64);
     let expert = config.is_expert(i);
     let mut obs = vec![env.reset(rng.next_u64())];
+    if let Some(c) = chooser {
+        c.start(rng.next_u64());
+    }
+    let mut last = env.rest_action();
     let mut act = Vec::new();
     let channels = env.action_dim();
     let mut value: Vec<f64> = vec![0.0; channels];
@@ -68,6 +90,8 @@ fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> 
     for k in 0..config.steps {
         let a = if expert {
             expert_trot(k as f64 * env.ts(), EXPERT_PERIOD_S).0.to_vec()
+        } else if let Some(c) = chooser {
+            c.act(obs.last().expect("s_0 first"), &last)
         } else {
             for c in 0..channels {
                 if left[c] == 0 {
@@ -79,6 +103,7 @@ fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> 
             value.clone()
         };
         let step = env.step(&a);
+        last.clone_from(&a);
         act.push(a);
         obs.push(step.obs);
         if step.done {
@@ -91,16 +116,19 @@ fn sequence(env: &mut SoftqEnv, config: &CollectConfig, seed: u64, i: usize) -> 
 /// Collects every sequence, splitting them over `threads` threads (results do not depend on
 /// the number of threads).
 pub fn collect(config: &CollectConfig, seed: u64, threads: usize) -> Vec<Sequence> {
-    collect_range(config, seed, threads, 0..config.sequences)
+    collect_range(config, seed, threads, 0..config.sequences, None)
 }
 
 /// Sequences `range` of [`collect`] (each depends only on its index: a collection can be
-/// done in blocks, e.g. between checkpoints, with the same result).
+/// done in blocks, e.g. between checkpoints, with the same result), the non-expert ones
+/// driven by a chooser from `chooser` when given (one per thread, started afresh for every
+/// sequence from the sequence's own stream).
 pub fn collect_range(
     config: &CollectConfig,
     seed: u64,
     threads: usize,
     range: std::ops::Range<usize>,
+    chooser: Option<MakeChooser>,
 ) -> Vec<Sequence> {
     let n = range.len();
     let threads = threads.clamp(1, n.max(1));
@@ -111,8 +139,9 @@ pub fn collect_range(
             let first = range.start + c * per;
             scope.spawn(move || {
                 let mut env = SoftqEnv::new(&config.robot, config.options);
+                let mut own = chooser.map(|make| make());
                 for (j, slot) in chunk.iter_mut().enumerate() {
-                    *slot = Some(sequence(&mut env, config, seed, first + j));
+                    *slot = Some(sequence(&mut env, config, seed, first + j, &mut own));
                 }
             });
         }

@@ -6,6 +6,7 @@ pub mod data;
 pub mod env;
 pub mod metrics;
 pub mod model;
+pub mod split;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -20,6 +21,7 @@ use crate::rng::{streams, Stream};
 use crate::tensor::Matrix;
 use data::Sequence;
 use model::{Arch, Net, Normaliser, INPUT, STATE};
+use split::{HoldoutBy, Outliers};
 
 /// Training settings ([S]: Adam lr 1e-3, minibatch 512, 30 epochs, 15 % of sequences held out).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -28,8 +30,17 @@ pub struct FitConfig {
     pub epochs: usize,
     pub batch: usize,
     pub lr: f64,
-    /// Fraction of sequences held out for the validation loss.
+    /// Fraction of sequences (or, by sample, of transitions) held out for the validation
+    /// loss.
     pub holdout: f64,
+    /// Whole sequences held out (ours) or single transitions (the authors' code [S]); left
+    /// out of the serialised config, and so of stage hashes, by sequence.
+    #[serde(skip_serializing_if = "HoldoutBy::is_sequence")]
+    pub holdout_by: HoldoutBy,
+    /// The authors' outlier removal before the split [S] (none by default, left out of the
+    /// hash then).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outliers: Option<Outliers>,
     /// How inputs and outputs are scaled (left out of the serialised config, and so of stage
     /// hashes, at the default z-score).
     #[serde(skip_serializing_if = "Scaling::is_z_score")]
@@ -73,6 +84,10 @@ impl FitConfig {
             path: "holdout",
             domain: Domain::real(0.0, false, 1.0, true),
         },
+        Key {
+            path: "outliers.window",
+            domain: Domain::count(100_000),
+        },
     ];
 }
 
@@ -83,10 +98,16 @@ impl Default for FitConfig {
             batch: 512,
             lr: 1e-3,
             holdout: 0.15,
+            holdout_by: HoldoutBy::Sequence,
+            outliers: None,
             scaling: Scaling::ZScore,
         }
     }
 }
+
+/// Open-loop rollouts: (true states, predicted states), each a list per start of the states
+/// after each step.
+pub type Rollouts = (Vec<Vec<Vec<f64>>>, Vec<Vec<Vec<f64>>>);
 
 /// A surrogate: network, normalisation, and what an environment built on it needs.
 #[derive(Debug, Clone, PartialEq)]
@@ -135,14 +156,7 @@ impl Surrogate {
     /// Open-loop rollouts of `horizon` steps from starts (sequence, t) with t + horizon within
     /// the sequence: ŝ_t = s_t, ŝ_{t+i} = f̂(ŝ_{t+i−1}, a_{t+i−1}) with the true actions and,
     /// for windows, true states before the start. Returns (truth, prediction), start-major.
-    #[allow(clippy::type_complexity)]
-    pub fn rollouts(
-        &self,
-        data: &[Sequence],
-        horizon: usize,
-        stride: usize,
-    ) -> (Vec<Vec<Vec<f64>>>, Vec<Vec<Vec<f64>>>) {
-        let w = self.arch.window();
+    pub fn rollouts(&self, data: &[Sequence], horizon: usize, stride: usize) -> Rollouts {
         let mut starts = Vec::new();
         for (s, seq) in data.iter().enumerate() {
             let n = seq.act.len();
@@ -152,6 +166,18 @@ impl Surrogate {
                 t += stride.max(1);
             }
         }
+        self.rollouts_from(data, &starts, horizon)
+    }
+
+    /// [`Surrogate::rollouts`] from the given starts (sequence, step), each with `horizon`
+    /// steps of its sequence after it.
+    pub fn rollouts_from(
+        &self,
+        data: &[Sequence],
+        starts: &[(usize, usize)],
+        horizon: usize,
+    ) -> Rollouts {
+        let w = self.arch.window();
         let mut histories: Vec<Vec<Vec<f64>>> = starts
             .iter()
             .map(|&(s, t)| window(&data[s], t, w))
@@ -253,7 +279,7 @@ pub fn fit_resumable(
     on_epoch: &mut dyn FnMut(&mut FitState) -> Result<()>,
 ) -> Result<(Surrogate, Vec<Epoch>)> {
     let w = arch.window();
-    let samples = Samples::split(data, w, cfg.holdout, seed);
+    let samples = Samples::new(data, w, &split::split_for(data, cfg, seed));
     // The normaliser sees each sample's last window step.
     let flat: Vec<Vec<f64>> = samples
         .train_x
@@ -334,33 +360,18 @@ struct Samples {
 }
 
 impl Samples {
-    /// Holds out whole sequences (the fraction `holdout`, at least one left to train on),
-    /// chosen by a shuffle of the `split` stream; every step of a sequence is a sample of
-    /// windows of `w` steps.
-    fn split(data: &[Sequence], w: usize, holdout: f64, seed: u64) -> Samples {
-        let mut order: Vec<usize> = (0..data.len()).collect();
-        let mut split = Stream::new(seed, "split");
-        for i in (1..order.len()).rev() {
-            let j = split.below(i as u64 + 1) as usize;
-            order.swap(i, j);
-        }
-        let held =
-            ((holdout * data.len() as f64).round() as usize).min(data.len().saturating_sub(1));
-        let (val_idx, train_idx) = order.split_at(held);
-        let samples = |idx: &[usize]| -> (Vec<Vec<Vec<f64>>>, Vec<Vec<f64>>) {
-            let mut xs = Vec::new();
-            let mut ys = Vec::new();
-            for &s in idx {
-                let seq = &data[s];
-                for t in 0..seq.act.len() {
-                    xs.push(window(seq, t, w));
-                    ys.push(seq.obs[t + 1].clone());
-                }
-            }
+    /// The input windows (of `w` steps) and next states of `split`'s transitions.
+    fn new(data: &[Sequence], w: usize, split: &split::Split) -> Samples {
+        let samples = |steps: &[split::Step]| -> (Vec<Vec<Vec<f64>>>, Vec<Vec<f64>>) {
+            let xs = steps.iter().map(|&(s, t)| window(&data[s], t, w)).collect();
+            let ys = steps
+                .iter()
+                .map(|&(s, t)| data[s].obs[t + 1].clone())
+                .collect();
             (xs, ys)
         };
-        let (train_x, train_y) = samples(train_idx);
-        let (val_x, val_y) = samples(val_idx);
+        let (train_x, train_y) = samples(&split.train);
+        let (val_x, val_y) = samples(&split.held_out);
         Samples {
             train_x,
             train_y,
