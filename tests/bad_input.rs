@@ -477,6 +477,10 @@ name = "s"
 stage = "sac"
 "#;
 
+/// A small collection for the cases that need one.
+const COLLECT: &str =
+    "\n[stage.d]\nkind = \"collect\"\nrobot = \"robots/softq.toml\"\nsequences = 2\nsteps = 5\n";
+
 #[test]
 fn bad_training_specs_are_one_line_with_exit_code_2() {
     let with = |from: &str, to: &str| {
@@ -599,6 +603,27 @@ fn bad_training_specs_are_one_line_with_exit_code_2() {
             "transfer_model_not_a_fit",
             TRAIN.to_string()
                 + "\n[stage.t]\nkind = \"transfer\"\nagent = \"sac\"\nmodel = \"sac\"\ndata = \"sac\"\n",
+        ),
+        // Issue 39 part 4: the policy's own collections and the authors' split.
+        (
+            "collect_agent_not_a_train",
+            TRAIN.to_string() + COLLECT + "\n[stage.e]\nkind = \"collect\"\nrobot = \"robots/softq.toml\"\nsequences = 2\nsteps = 5\nagent = \"d\"\n",
+        ),
+        (
+            "fit_also_not_a_collect",
+            TRAIN.to_string() + COLLECT + "\n[stage.f]\nkind = \"fit\"\nfrom = \"d\"\nalso = [\"sac\"]\n",
+        ),
+        (
+            "fit_also_more_than_eight",
+            TRAIN.to_string() + COLLECT + "\n[stage.f]\nkind = \"fit\"\nfrom = \"d\"\nalso = [\"d\", \"d\", \"d\", \"d\", \"d\", \"d\", \"d\", \"d\", \"d\"]\n",
+        ),
+        (
+            "fit_holdout_by_unknown",
+            TRAIN.to_string() + COLLECT + "\n[stage.f]\nkind = \"fit\"\nfrom = \"d\"\nfit = { holdout_by = \"samples\" }\n",
+        ),
+        (
+            "fit_outliers_window_zero",
+            TRAIN.to_string() + COLLECT + "\n[stage.f]\nkind = \"fit\"\nfrom = \"d\"\nfit = { outliers = { window = 0 } }\n",
         ),
         (
             "probe_without_amplitudes",
