@@ -157,23 +157,19 @@ impl Stage for CollectStageConfig {
 /// Sequences per checkpoint block of a collection.
 const CHECKPOINT_BLOCK: usize = 100;
 
-/// The collection, in blocks of [`CHECKPOINT_BLOCK`] sequences when checkpoints are on: each
-/// finished block is saved once, through the checkpoint protocol of
-/// [`crate::artifact::checkpoint`], as `block-<k>/table.parquet` with `block.toml` (its
-/// sequences) in the checkpoint folder, and a restarted stage reads the blocks it finds instead
-/// of collecting them again. Sequences depend only on their index, so the result is the same
-/// bits either way.
-fn collect_checkpointed(
+/// The collection, in blocks of [`CHECKPOINT_BLOCK`] sequences. The thread count is read
+/// again for every block, so a collection started beside another stage takes the cores that
+/// stage leaves when it ends. With checkpoints on, each finished block is saved once, through
+/// the checkpoint protocol of [`crate::artifact::checkpoint`], as `block-<k>/table.parquet`
+/// with `block.toml` (its sequences) in the checkpoint folder, and a restarted stage reads the
+/// blocks it finds instead of collecting them again. Sequences depend only on their index, so
+/// the result is the same bits whatever the blocks, threads and restarts.
+fn collect_blocks(
     config: &CollectStageConfig,
     ctx: &StageContext,
     seed: u64,
-    threads: usize,
     chooser: Option<MakeChooser>,
 ) -> Result<Vec<Sequence>> {
-    let Some(ckpt) = &ctx.checkpoint else {
-        let all = 0..config.collect.sequences;
-        return Ok(collect_range(&config.collect, seed, threads, all, chooser));
-    };
     let n = config.collect.sequences;
     let mut data = Vec::with_capacity(n);
     let mut resumed = 0;
@@ -182,27 +178,36 @@ fn collect_checkpointed(
             start,
             end: (start + CHECKPOINT_BLOCK).min(n),
         };
-        let dir = ckpt.dir.join(format!("block-{k:05}"));
-        match crate::artifact::checkpoint::load::<BlockToml>(&dir, "block.toml")? {
-            Some((saved_dir, saved)) if saved == block => {
-                data.extend(read_sequences(&saved_dir)?);
-                resumed += block.end - block.start;
-                continue;
+        let saved_at = ctx
+            .checkpoint
+            .as_ref()
+            .map(|c| c.dir.join(format!("block-{k:05}")));
+        if let Some(dir) = &saved_at {
+            if let Some((saved_dir, saved)) =
+                crate::artifact::checkpoint::load::<BlockToml>(dir, "block.toml")?
+            {
+                if saved == block {
+                    data.extend(read_sequences(&saved_dir)?);
+                    resumed += block.end - block.start;
+                    continue;
+                }
             }
-            _ => {}
         }
+        let threads = crate::tensor::pool::threads();
         let range = block.start..block.end;
         let sequences = collect_range(&config.collect, seed, threads, range, chooser);
-        crate::artifact::checkpoint::save(&dir, "block.toml", &block, |new| {
-            sequences_frame(&sequences).write(new, "table")
-        })?;
+        if let Some(dir) = &saved_at {
+            crate::artifact::checkpoint::save(dir, "block.toml", &block, |new| {
+                sequences_frame(&sequences).write(new, "table")
+            })?;
+        }
         data.extend(sequences);
         (ctx.progress)(format!("sequence {}/{n}", block.end));
     }
-    if resumed > 0 {
+    if let (true, Some(c)) = (resumed > 0, &ctx.checkpoint) {
         eprintln!(
             "         resumed {resumed} of {n} sequences from {}",
-            ckpt.dir.display()
+            c.dir.display()
         );
     }
     Ok(data)
@@ -258,7 +263,6 @@ fn sequences_frame(data: &[Sequence]) -> Frame {
 fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
     // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
     let seed = ctx.seed;
-    let threads = crate::tensor::pool::threads();
     let data = if ctx.inputs.contains_key("agent") {
         let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
         // Loaded once here so that a bad artifact is an error, not a panic in a thread.
@@ -268,9 +272,9 @@ fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
             let agent = Sac::load(dir, 0).expect("loaded above");
             Box::new(AgentChooser { agent, append })
         };
-        collect_checkpointed(config, ctx, seed, threads, Some(&make))?
+        collect_blocks(config, ctx, seed, Some(&make))?
     } else {
-        collect_checkpointed(config, ctx, seed, threads, None)?
+        collect_blocks(config, ctx, seed, None)?
     };
     sequences_frame(&data).write(ctx.out_dir, "table")?;
     let mut seqs = Frame::new();
