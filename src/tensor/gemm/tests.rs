@@ -53,6 +53,8 @@ fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products(
         (16, 5, 3),
         (40, 300, 4),
         (300, 64, 4),
+        // Large enough to be split over threads (2·m·k·n above PARALLEL_MIN_FLOPS).
+        (2100, 300, 4),
     ] {
         let a = random(m * k, &mut rng);
         let b = random(k * n, &mut rng);
@@ -78,6 +80,7 @@ fn the_fused_bias_and_relu_give_the_bits_of_separate_passes() {
         (520, 262, 256),
         (70, 33, 1),
         (40, 300, 4),
+        (2100, 300, 4),
     ] {
         let a = random(m * k, &mut rng);
         let b = random(k * n, &mut rng);
@@ -131,6 +134,7 @@ fn the_gated_product_gives_the_bits_of_a_relu_backward_after_it() {
         (520, 262, 256),
         (70, 33, 1),
         (40, 300, 4),
+        (2100, 300, 4),
     ] {
         let a = random(m * k, &mut rng);
         let b = random(k * n, &mut rng);
