@@ -259,6 +259,7 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
             config.fit.epochs
         );
     }
+    let split = split_for(&data, &config.fit, ctx.seed);
     let mut save = |state: &mut FitState| -> Result<()> {
         match &ctx.checkpoint {
             Some(c) if c.every > 0 && state.epochs.is_multiple_of(c.every) => {
@@ -267,8 +268,15 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
             _ => Ok(()),
         }
     };
-    let (mut model, curve) =
-        fit_resumable(&data, config.arch, &config.fit, ctx.seed, resume, &mut save)?;
+    let (mut model, curve) = fit_resumable(
+        &data,
+        &split,
+        config.arch,
+        &config.fit,
+        ctx.seed,
+        resume,
+        &mut save,
+    )?;
     model.save(ctx.out_dir)?;
     let mut t = Frame::new();
     t.push_f64("epoch", curve.iter().map(|e| e.epoch as f64).collect());
@@ -284,7 +292,6 @@ fn run(config: &FitStageConfig, ctx: &StageContext) -> Result<()> {
     };
     FitSummary::write(&[summary], ctx.out_dir)?;
     if config.records_split() {
-        let split = split_for(&data, &config.fit, ctx.seed);
         let rows: Vec<HeldOut> = split
             .held_out
             .iter()

@@ -250,7 +250,8 @@ pub struct Epoch {
 
 /// Fits a surrogate on `data` (paper eq. 5: mean squared error on normalised states).
 pub fn fit(data: &[Sequence], arch: Arch, cfg: &FitConfig, seed: u64) -> (Surrogate, Vec<Epoch>) {
-    fit_resumable(data, arch, cfg, seed, None, &mut |_| Ok(()))
+    let split = split::split_for(data, cfg, seed);
+    fit_resumable(data, &split, arch, cfg, seed, None, &mut |_| Ok(()))
         .expect("no checkpoint callback to fail")
 }
 
@@ -268,10 +269,12 @@ pub struct FitState {
     pub curve: Vec<Epoch>,
 }
 
-/// [`fit`], continuing from `resume` when given, calling `on_epoch` after every epoch but the
-/// last with the state to save (a checkpoint).
+/// [`fit`] on the transitions `split` ([`split::split_for`] of `data`, `cfg` and `seed`) draws,
+/// continuing from `resume` when given, calling `on_epoch` after every epoch but the last with
+/// the state to save (a checkpoint).
 pub fn fit_resumable(
     data: &[Sequence],
+    split: &split::Split,
     arch: Arch,
     cfg: &FitConfig,
     seed: u64,
@@ -279,7 +282,7 @@ pub fn fit_resumable(
     on_epoch: &mut dyn FnMut(&mut FitState) -> Result<()>,
 ) -> Result<(Surrogate, Vec<Epoch>)> {
     let w = arch.window();
-    let samples = Samples::new(data, w, &split::split_for(data, cfg, seed));
+    let samples = Samples::new(data, w, split);
     // The normaliser sees each sample's last window step.
     let flat: Vec<Vec<f64>> = samples
         .train_x

@@ -172,12 +172,20 @@ mod tests {
         let flags = outlier_rows(&seq(&v), 21);
         assert!(flags[20]);
         assert_eq!(flags.iter().filter(|&&f| f).count(), 1, "{flags:?}");
-        // By hand at window 21 (steps 10..=30): values ten 1s, ten 0s and the 100; mean
-        // 110/21 = 5.238, deviations² 10·4.238² + 10·5.238² + 94.762² = 9433.8, std
-        // √(9433.8/20) = 21.72; |100 − 5.238| = 94.76 > 65.16 = 3 std.
-        let d = 94.762f64;
-        let std = ((10.0 * 4.238f64.powi(2) + 10.0 * 5.238f64.powi(2) + d * d) / 20.0).sqrt();
-        assert!((std - 21.72).abs() < 0.01 && d > 3.0 * std);
+        // The deviations are normalised by N − 1, as MATLAB's: a spike of 100 in a 0/10
+        // signal at window 11 (steps 10..=20: six 0s, four 10s, the 100) has mean 12.73 and
+        // standard deviation 29.36, so |100 − 12.73| = 87.27 < 88.07 = 3 std: no outlier
+        // (normalised by N, 3 std would be 83.97 and it would be one).
+        let loud: Vec<f64> = (0..30)
+            .map(|t| {
+                if t == 15 {
+                    100.0
+                } else {
+                    10.0 * (t % 2) as f64
+                }
+            })
+            .collect();
+        assert!(!outlier_rows(&seq(&loud), 11).iter().any(|&f| f));
         // A window of 10 cannot flag a lone spike: (10 − 1)/√10 = 2.85 deviations at most.
         assert!(!outlier_rows(&seq(&v), 10).iter().any(|&f| f));
         // Nor a window of one value, which has no spread.
