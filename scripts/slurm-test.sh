@@ -91,25 +91,37 @@ digests() {
     '$1 == "hash" || $1 == "digest" { gsub(/"/, "", $2); printf "%s ", $2 } END { print "" }' {} \; | sort
 }
 
-start=$(date +%s)
-for spec in experiments/*.toml; do
-  name=$(basename "$spec" .toml)
-  "$SOFTQ" --results "$work/results" --figures "$work/figures" plan "$spec" --profile quick --emit slurm >"$work/$name.sh"
-  mkdir -p "$work/logs/$name"
-  SOFTQ="$SOFTQ" CPUS=1 LOGS="$work/logs/$name" bash "$work/$name.sh" >"$work/$name.jobs"
-  # Waves chain with afterok; wait for this experiment's jobs before the next one reads them.
+# Submits $work/$1.sh (logs in $work/logs/$1) and waits for its jobs: waves chain with afterok,
+# and the next experiment reads what this one computed.
+submit_and_wait() {
+  mkdir -p "$work/logs/$1"
+  SOFTQ="$SOFTQ" CPUS=1 LOGS="$work/logs/$1" bash "$work/$1.sh" >"$work/$1.jobs"
   for _ in $(seq 1800); do
     [ -z "$(squeue -h -o %i 2>/dev/null)" ] && break
     if squeue -h -o %r 2>/dev/null | grep -q DependencyNeverSatisfied; then
-      echo "slurm-test: FAILED: a job of $name failed, its dependants cannot run"
-      tail -n 3 "$work/logs/$name"/*.log
+      echo "slurm-test: FAILED: a job of $1 failed, its dependants cannot run"
+      tail -n 3 "$work/logs/$1"/*.log
       scancel --user=root || true
       exit 1
     fi
     sleep 1
   done
-  echo "slurm-test: $name: $(grep -c '^# wave' "$work/$name.sh") wave(s) and a render job"
+  echo "slurm-test: $1: $(grep -c '^# wave' "$work/$1.sh") job array(s) and a render job"
+}
+
+start=$(date +%s)
+for spec in experiments/*.toml; do
+  name=$(basename "$spec" .toml)
+  "$SOFTQ" --results "$work/results" --figures "$work/figures" plan "$spec" --profile quick --emit slurm >"$work/$name.sh"
+  submit_and_wait "$name"
 done
+
+# A collection of 3 parts (blocks of 100 sequences), run as a job array of its own before the
+# collection's wave, gives the bits of one process.
+sets=(--set stage.data.sequences=201 --set stage.data.steps=10)
+"$SOFTQ" --results "$work/parts" --figures "$work/parts-figures" plan experiments/gait_training.toml --profile quick "${sets[@]}" --emit slurm >"$work/parts.sh"
+grep -q "parts first: 3 part(s)" "$work/parts.sh" || { echo "slurm-test: FAILED: the script has no array of the collection's parts"; exit 1; }
+submit_and_wait parts
 echo "slurm-test: every job ended after $(( $(date +%s) - start )) s"
 if grep -l "^error" "$work"/logs/*/*.log 2>/dev/null; then
   echo "slurm-test: FAILED: a job reported an error"
@@ -124,5 +136,10 @@ if [ "$a" != "$b" ]; then
   diff <(echo "$a" | tr ' ' '\n') <(echo "$b" | tr ' ' '\n') | head -20
   exit 1
 fi
-echo "slurm-test: passed: $(echo "$a" | wc -l) stage digests through Slurm equal the local run's"
+"$SOFTQ" --results "$work/parts-local" --figures "$work/parts-local-figures" run experiments/gait_training.toml --profile quick "${sets[@]}" --jobs 2 >"$work/parts-local.log" 2>&1
+if [ "$(digests "$work/parts")" != "$(digests "$work/parts-local")" ]; then
+  echo "slurm-test: FAILED: a collection run in parts through Slurm differs from the local run"
+  exit 1
+fi
+echo "slurm-test: passed: $(echo "$a" | wc -l) stage digests through Slurm equal the local run's, and a collection in 3 parts"
 rm -rf "$work"

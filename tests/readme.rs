@@ -52,7 +52,7 @@ fn expand(line: &str) -> String {
         let w = match w {
             "FILE" => "experiments/expert_gait.toml",
             "HASH" => "0123456789ab",
-            "N" | "J" | "S" => "2",
+            "N" | "J" | "S" | "K" => "2",
             "P" => "quick",
             "K=V" | "KEY=VALUE" => "stage.gait.periods=1",
             "DIR" => "results",

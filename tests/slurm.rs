@@ -32,20 +32,40 @@ fi
 echo "$n"
 "#;
 
+/// The quick profile with a collection of 201 sequences: 3 parts (blocks of 100), run as a job
+/// array of their own before the collection's wave.
+const SETS: [&str; 4] = [
+    "--set",
+    "stage.data.sequences=201",
+    "--set",
+    "stage.data.steps=10",
+];
+
+fn with_sets<'a>(args: &[&'a str]) -> Vec<&'a str> {
+    [args, &SETS[..]].concat()
+}
+
 #[test]
 fn the_emitted_slurm_script_runs_every_stage_in_waves() {
     let dir = scratch("slurm");
     let spec = "experiments/gait_training.toml";
     let out = softq(
         &dir,
-        &["plan", spec, "--profile", "quick", "--emit", "slurm"],
+        &with_sets(&["plan", spec, "--profile", "quick", "--emit", "slurm"]),
     );
     assert!(out.status.success(), "{}", stderr(&out));
     let script = stdout(&out);
-    let waves = script.matches("# wave ").count();
+    let waves = script.matches("# wave ").count() - script.matches("parts first").count();
     assert!(
         waves >= 4,
         "data → fit → mbrl → pt → eval_pt is 5 waves:\n{script}"
+    );
+    assert_eq!(
+        script
+            .matches("its stages' parts first: 3 part(s) of collect")
+            .count(),
+        1,
+        "the collection's 3 blocks are one array before its wave:\n{script}"
     );
 
     let bin = dir.join("bin");
@@ -72,8 +92,16 @@ fn the_emitted_slurm_script_runs_every_stage_in_waves() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The collection's job found its three parts saved and only assembled them.
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("resumed 201 of 201 sequences"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let submissions = std::fs::read_to_string(&log).unwrap();
-    assert_eq!(submissions.lines().count(), waves + 1, "{submissions}");
+    // Every wave, the collection's parts, the render.
+    assert_eq!(submissions.lines().count(), waves + 2, "{submissions}");
+    assert!(submissions.contains("array=0-2 "), "{submissions}");
     // Each wave after the first waits for the one before.
     for (i, line) in submissions.lines().enumerate().skip(1) {
         assert!(
@@ -87,7 +115,10 @@ fn the_emitted_slurm_script_runs_every_stage_in_waves() {
 
     // The same stages run locally give the same digests.
     let local = scratch("slurm-local");
-    let out = softq(&local, &["run", spec, "--profile", "quick", "--jobs", "2"]);
+    let out = softq(
+        &local,
+        &with_sets(&["run", spec, "--profile", "quick", "--jobs", "2"]),
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(
         digests(&dir.join("results")),
@@ -108,10 +139,35 @@ fn the_emitted_slurm_script_runs_every_stage_in_waves() {
         .to_string();
     let out = softq(
         &fresh,
-        &["run", spec, "--profile", "quick", "--stage", &last],
+        &with_sets(&["run", spec, "--profile", "quick", "--stage", &last]),
     );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("is not in"), "{}", stderr(&out));
+
+    // A part the stage does not have is refused, naming the range.
+    let data = script
+        .lines()
+        .find_map(|l| l.strip_prefix("  --wrap=\"set -- "))
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .to_string();
+    let out = softq(
+        &fresh,
+        &with_sets(&[
+            "run",
+            spec,
+            "--profile",
+            "quick",
+            "--stage",
+            &data,
+            "--part",
+            "3",
+        ]),
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("expected 0 to 2"), "{}", stderr(&out));
     for d in [dir, local, fresh] {
         let _ = std::fs::remove_dir_all(d);
     }

@@ -188,6 +188,7 @@ pub(super) fn run_one_stage(
     cli: &Cli,
     experiments: &[Experiment],
     hash: &str,
+    part: Option<usize>,
     checkpoint_every: usize,
 ) -> Result<()> {
     let plan = Plan::build(experiments);
@@ -226,8 +227,34 @@ pub(super) fn run_one_stage(
             .into());
         }
     }
-    let _lock = Lock::acquire_stage(&store, node)?;
     let progress = |line: String| eprintln!("{line}");
+    if let Some(part) = part {
+        let parts = node.config.parts();
+        if part >= parts {
+            return Err(InputError::bare(format!(
+                "--part {part}: {} {} has {parts} part(s), expected 0 to {}",
+                node.kind(),
+                node.short(),
+                parts - 1
+            ))
+            .into());
+        }
+        let _lock = Lock::acquire_part(&store, node, part)?;
+        let ran = runner::execute_part(&store, &plan, node, part, &progress)?;
+        println!(
+            "{} {} {}: part {part} of {parts} {}",
+            node.kind(),
+            node.short(),
+            node.users[0],
+            if ran {
+                "done"
+            } else {
+                "not needed (stage cached)"
+            }
+        );
+        return Ok(());
+    }
+    let _lock = Lock::acquire_stage(&store, node)?;
     let (manifest, cached) = runner::execute(&store, &plan, node, &progress, checkpoint_every)?;
     println!(
         "{} {} {}: {} (digest {})",
@@ -245,7 +272,10 @@ pub(super) fn run_one_stage(
 /// `afterok` on the one before, then one job that renders the experiment. Paths are the ones
 /// of this invocation, so run the script from the same folder on a shared file system. Job
 /// commands are POSIX sh (`sbatch --wrap` runs `/bin/sh`): the wave's hashes are the positional
-/// parameters, shifted by the array index.
+/// parameters, shifted by the array index. A stage of several parts ([`Stage::parts`], a
+/// collection's blocks) runs them as a job array of their own before its wave.
+///
+/// [`Stage::parts`]: crate::stage::Stage::parts
 pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
     let experiments = load_all(&[file.to_path_buf()], spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
@@ -283,6 +313,37 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
     )
     .expect("string");
     for (w, nodes) in waves.iter().enumerate() {
+        // Stages of several parts (a collection's blocks) run them first, one job each; the
+        // stage's own job then finds them in its checkpoint folder and only assembles.
+        let parts: Vec<String> = nodes
+            .iter()
+            .filter(|n| n.config.parts() > 1)
+            .flat_map(|n| (0..n.config.parts()).map(move |k| format!("{} {k}", &n.hash[..16])))
+            .collect();
+        if !parts.is_empty() {
+            writeln!(
+                s,
+                "\n# wave {}, its stages' parts first: {} part(s) of {}",
+                w + 1,
+                parts.len(),
+                nodes
+                    .iter()
+                    .filter(|n| n.config.parts() > 1)
+                    .map(|n| format!("{} {}", n.kind(), n.short()))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+            .expect("string");
+            writeln!(
+                s,
+                "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-wave{}-parts \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=\"$LOGS/softq-wave{}-part-%a.log\" \\\n  --wrap=\"set -- {}; shift \\$((2 * \\$SLURM_ARRAY_TASK_ID)); exec $SOFTQ --threads $CPUS {args} --stage \\$1 --part \\$2\")",
+                w + 1,
+                parts.len() - 1,
+                w + 1,
+                parts.join(" ")
+            )
+            .expect("string");
+        }
         let hashes: Vec<&str> = nodes.iter().map(|n| &n.hash[..16]).collect();
         writeln!(
             s,

@@ -116,6 +116,11 @@ pub enum Command {
         /// on the results folder, one lock per stage, so jobs on a shared folder run side by side.
         #[arg(long, value_name = "HASH")]
         stage: Option<String>,
+        /// With `--stage`: run only this part of it (a collection's block of 100 sequences,
+        /// counted from 0), saved in its checkpoint folder for the stage to find; what a job of
+        /// `plan --emit slurm`'s part arrays runs. Nothing is committed.
+        #[arg(long, value_name = "K", requires = "stage", value_parser = whole_in(flags::PART))]
+        part: Option<usize>,
     },
     /// Run every experiment in the experiments folder, then write the report.
     Reproduce {
@@ -467,6 +472,7 @@ pub mod flags {
     pub const SECONDS: Domain = Domain::POSITIVE;
     pub const REPEATS: Domain = Domain::count(10_000);
     pub const EPISODES: Domain = Domain::count(MANY);
+    pub const PART: Domain = Domain::whole(MANY);
 
     /// Every flag's domain, by name (for the test that walks them).
     pub const ALL: &[(&str, Domain)] = &[
@@ -477,6 +483,7 @@ pub mod flags {
         ("bench sim --seconds", SECONDS),
         ("bench sim --repeats", REPEATS),
         ("bench train --episodes", EPISODES),
+        ("run --part", PART),
     ];
 }
 
@@ -556,15 +563,17 @@ pub fn execute(cli: &Cli) -> Result<()> {
             spec,
             exec,
             stage: Some(hash),
+            part,
         } => {
             let experiments = load_all(files, spec.profile, &spec.sets)?;
-            run_one_stage(cli, &experiments, hash, exec.checkpoint_every)
+            run_one_stage(cli, &experiments, hash, *part, exec.checkpoint_every)
         }
         Command::Run {
             files,
             spec,
             exec,
             stage: None,
+            ..
         } => {
             let experiments = load_all(files, spec.profile, &spec.sets)?;
             run_and_render(cli, experiments, exec, false)

@@ -15,7 +15,7 @@ use std::time::Instant;
 pub use store::{digests, read_manifest, verify_dir, write_manifest, Lock, Store};
 
 use crate::artifact::{Frame, Manifest};
-use crate::error::{Error, InputError, Result};
+use crate::error::{Error, InputError, IoContext, Result};
 use crate::plan::{Node, Plan};
 use crate::rng::stage_seed;
 use crate::stage::{Input, StageContext};
@@ -93,10 +93,7 @@ pub fn execute(
     checkpoint_every: usize,
 ) -> Result<(Manifest, bool)> {
     let attempt = || -> Result<(Manifest, bool)> {
-        let ckpt_dir = store
-            .cache()
-            .join(node.kind())
-            .join(format!(".ckpt-{}", node.hash));
+        let ckpt_dir = checkpoint_dir(store, node);
         let spent = || crate::artifact::checkpoint::remove(&ckpt_dir);
         if store.has(node) {
             // A kill between the commit and this cleanup leaves a spent checkpoint behind.
@@ -106,24 +103,10 @@ pub fn execute(
             return Ok((manifest, true));
         }
         let tmp = store.temp_dir(node)?;
-        let inputs = node
-            .inputs
-            .iter()
-            .map(|(role, hash)| {
-                let input = plan.node(hash).expect("inputs are in the plan");
-                (
-                    role.clone(),
-                    Input {
-                        dir: store.dir_of(input),
-                        config: &input.config,
-                    },
-                )
-            })
-            .collect();
         let ctx = StageContext {
             out_dir: &tmp,
             seed: stage_seed(&node.hash),
-            inputs,
+            inputs: inputs_of(store, plan, node),
             progress,
             checkpoint: (checkpoint_every > 0).then(|| crate::stage::Checkpointing {
                 dir: ckpt_dir.clone(),
@@ -144,14 +127,80 @@ pub fn execute(
         spent();
         Ok((manifest, false))
     };
-    attempt().map_err(|e| match e {
+    attempt().map_err(|e| naming(node, e))
+}
+
+/// Errors other than bad input name the stage: kind, hash and the experiment, stage and grid
+/// point that reach it.
+fn naming(node: &Node, e: Error) -> Error {
+    match e {
         Error::Input(_) => e,
         other => Error::Stage {
-            // Kind, hash and the experiment, stage and grid point that reach it.
             stage: format!("{} {} ({})", node.kind(), node.short(), node.users[0]),
             source: Box::new(other),
         },
-    })
+    }
+}
+
+/// A stage's checkpoint folder, `cache/<kind>/.ckpt-<hash>` (see [`crate::artifact::checkpoint`]).
+fn checkpoint_dir(store: &Store, node: &Node) -> std::path::PathBuf {
+    store
+        .cache()
+        .join(node.kind())
+        .join(format!(".ckpt-{}", node.hash))
+}
+
+/// A stage's inputs by role, from the store.
+fn inputs_of<'a>(store: &Store, plan: &'a Plan, node: &Node) -> BTreeMap<String, Input<'a>> {
+    node.inputs
+        .iter()
+        .map(|(role, hash)| {
+            let input = plan.node(hash).expect("inputs are in the plan");
+            (
+                role.clone(),
+                Input {
+                    dir: store.dir_of(input),
+                    config: &input.config,
+                },
+            )
+        })
+        .collect()
+}
+
+/// Runs part `part` of a stage ([`crate::stage::Stage::parts`]) into its checkpoint folder,
+/// where the stage itself finds it; nothing is committed. Inputs must be committed. `false`
+/// when there was nothing to do: the stage is already in the store.
+pub fn execute_part(
+    store: &Store,
+    plan: &Plan,
+    node: &Node,
+    part: usize,
+    progress: &(dyn Fn(String) + Sync),
+) -> Result<bool> {
+    if store.has(node) {
+        return Ok(false);
+    }
+    let ckpt_dir = checkpoint_dir(store, node);
+    // A part writes no artifact: its output folder (one per part, as parts run side by side)
+    // stays empty and is removed.
+    let tmp = ckpt_dir.with_file_name(format!(".tmp-{}-part{part}", node.hash));
+    std::fs::create_dir_all(&tmp)
+        .ctx(|| format!("creating {}", tmp.display()))
+        .map_err(|e| naming(node, e))?;
+    let ctx = StageContext {
+        out_dir: &tmp,
+        seed: stage_seed(&node.hash),
+        inputs: inputs_of(store, plan, node),
+        progress,
+        checkpoint: Some(crate::stage::Checkpointing {
+            dir: ckpt_dir,
+            every: DEFAULT_CHECKPOINT_EVERY,
+        }),
+    };
+    let _running = crate::tensor::pool::Running::start();
+    let ran = node.config.run_part(&ctx, part);
+    let _ = std::fs::remove_dir_all(&tmp);
+    ran.map(|()| true).map_err(|e| naming(node, e))
 }
 
 /// A stage writes what it declares: every declared table, with exactly its declared columns

@@ -271,9 +271,19 @@ impl Lock {
     /// The lock of one stage (`cache/<kind>/.lock-<hash>`), waited for: two cluster jobs that
     /// race to the same stage compute it once; the folder-wide lock is not taken.
     pub fn acquire_stage(store: &Store, node: &Node) -> Result<Lock> {
+        Self::acquire_file(store, node, &format!(".lock-{}", node.hash))
+    }
+
+    /// The lock of one part of a stage (`cache/<kind>/.lock-<hash>-part<k>`), waited for like
+    /// [`Lock::acquire_stage`]; parts of one stage run side by side.
+    pub fn acquire_part(store: &Store, node: &Node, part: usize) -> Result<Lock> {
+        Self::acquire_file(store, node, &format!(".lock-{}-part{part}", node.hash))
+    }
+
+    fn acquire_file(store: &Store, node: &Node, name: &str) -> Result<Lock> {
         let dir = store.cache().join(node.kind());
         fs::create_dir_all(&dir).ctx(|| format!("creating {}", dir.display()))?;
-        let path = dir.join(format!(".lock-{}", node.hash));
+        let path = dir.join(name);
         let file = File::create(&path).ctx(|| format!("creating {}", path.display()))?;
         file.lock()
             .map_err(|e| Error::io(format!("locking {}", path.display()), e))?;

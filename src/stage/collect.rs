@@ -152,57 +152,89 @@ impl Stage for CollectStageConfig {
     fn run(&self, ctx: &StageContext) -> Result<()> {
         run(self, ctx)
     }
+
+    /// One part per checkpoint block of sequences.
+    fn parts(&self) -> usize {
+        self.collect.sequences.div_ceil(CHECKPOINT_BLOCK).max(1)
+    }
+
+    fn run_part(&self, ctx: &StageContext, part: usize) -> Result<()> {
+        with_chooser(ctx, |chooser| collect_block(self, ctx, chooser, part)).map(drop)
+    }
 }
 
-/// Sequences per checkpoint block of a collection.
+/// Sequences per checkpoint block of a collection (and per part under a cluster).
 const CHECKPOINT_BLOCK: usize = 100;
 
-/// The collection, in blocks of [`CHECKPOINT_BLOCK`] sequences. The thread count is read
-/// again for every block, so a collection started beside another stage takes the cores that
-/// stage leaves when it ends. With checkpoints on, each finished block is saved once, through
-/// the checkpoint protocol of [`crate::artifact::checkpoint`], as `block-<k>/table.parquet`
-/// with `block.toml` (its sequences) in the checkpoint folder, and a restarted stage reads the
-/// blocks it finds instead of collecting them again. Sequences depend only on their index, so
-/// the result is the same bits whatever the blocks, threads and restarts.
+/// Block `k` of a collection of `n` sequences.
+fn block(n: usize, k: usize) -> BlockToml {
+    let start = k * CHECKPOINT_BLOCK;
+    BlockToml {
+        start,
+        end: (start + CHECKPOINT_BLOCK).min(n),
+    }
+}
+
+/// The sequences of block `k`: read from its save in the checkpoint folder when there is one
+/// (then `true`), collected (and saved, with checkpoints on) when not. Each finished block is
+/// saved once, through the checkpoint protocol of [`crate::artifact::checkpoint`], as
+/// `block-<k>/table.parquet` with `block.toml` (its sequences). The thread count is read for
+/// every block, so a collection started beside another stage takes the cores that stage
+/// leaves when it ends.
+fn collect_block(
+    config: &CollectStageConfig,
+    ctx: &StageContext,
+    chooser: Option<MakeChooser>,
+    k: usize,
+) -> Result<(Vec<Sequence>, bool)> {
+    let block = block(config.collect.sequences, k);
+    let saved_at = ctx
+        .checkpoint
+        .as_ref()
+        .map(|c| c.dir.join(format!("block-{k:05}")));
+    if let Some(dir) = &saved_at {
+        if let Some((saved_dir, saved)) =
+            crate::artifact::checkpoint::load::<BlockToml>(dir, "block.toml")?
+        {
+            if saved == block {
+                return Ok((read_sequences(&saved_dir)?, true));
+            }
+        }
+    }
+    let threads = crate::tensor::pool::threads();
+    let sequences = collect_range(
+        &config.collect,
+        ctx.seed,
+        threads,
+        block.start..block.end,
+        chooser,
+    );
+    if let Some(dir) = &saved_at {
+        crate::artifact::checkpoint::save(dir, "block.toml", &block, |new| {
+            sequences_frame(&sequences).write(new, "table")
+        })?;
+    }
+    Ok((sequences, false))
+}
+
+/// The collection, block by block ([`collect_block`]). Sequences depend only on their index
+/// (each its own streams from the stage seed), so the result is the same bits whatever the
+/// blocks, threads, restarts, and whether parts ran as separate tasks first.
 fn collect_blocks(
     config: &CollectStageConfig,
     ctx: &StageContext,
-    seed: u64,
     chooser: Option<MakeChooser>,
 ) -> Result<Vec<Sequence>> {
     let n = config.collect.sequences;
     let mut data = Vec::with_capacity(n);
     let mut resumed = 0;
-    for (k, start) in (0..n).step_by(CHECKPOINT_BLOCK).enumerate() {
-        let block = BlockToml {
-            start,
-            end: (start + CHECKPOINT_BLOCK).min(n),
-        };
-        let saved_at = ctx
-            .checkpoint
-            .as_ref()
-            .map(|c| c.dir.join(format!("block-{k:05}")));
-        if let Some(dir) = &saved_at {
-            if let Some((saved_dir, saved)) =
-                crate::artifact::checkpoint::load::<BlockToml>(dir, "block.toml")?
-            {
-                if saved == block {
-                    data.extend(read_sequences(&saved_dir)?);
-                    resumed += block.end - block.start;
-                    continue;
-                }
-            }
-        }
-        let threads = crate::tensor::pool::threads();
-        let range = block.start..block.end;
-        let sequences = collect_range(&config.collect, seed, threads, range, chooser);
-        if let Some(dir) = &saved_at {
-            crate::artifact::checkpoint::save(dir, "block.toml", &block, |new| {
-                sequences_frame(&sequences).write(new, "table")
-            })?;
+    for k in 0..config.parts() {
+        let (sequences, saved) = collect_block(config, ctx, chooser, k)?;
+        if saved {
+            resumed += sequences.len();
         }
         data.extend(sequences);
-        (ctx.progress)(format!("sequence {}/{n}", block.end));
+        (ctx.progress)(format!("sequence {}/{n}", data.len()));
     }
     if let (true, Some(c)) = (resumed > 0, &ctx.checkpoint) {
         eprintln!(
@@ -211,6 +243,26 @@ fn collect_blocks(
         );
     }
     Ok(data)
+}
+
+/// Runs `f` with the chooser of the collection's actions: the input agent's sampled policy
+/// (one loaded per thread) when the stage names one, the random holds when not.
+fn with_chooser<R>(
+    ctx: &StageContext,
+    f: impl FnOnce(Option<MakeChooser>) -> Result<R>,
+) -> Result<R> {
+    if !ctx.inputs.contains_key("agent") {
+        return f(None);
+    }
+    let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
+    // Loaded once here so that a bad artifact is an error, not a panic in a thread.
+    Sac::load(dir, 0)?;
+    let append = train.schedule.append_last_action;
+    let make = || -> Box<dyn Chooser> {
+        let agent = Sac::load(dir, 0).expect("loaded above");
+        Box::new(AgentChooser { agent, append })
+    };
+    f(Some(&make))
 }
 
 /// A trained agent choosing a collection's actions: sampled from its policy (its `policy`
@@ -261,21 +313,9 @@ fn sequences_frame(data: &[Sequence]) -> Frame {
 }
 
 fn run(config: &CollectStageConfig, ctx: &StageContext) -> Result<()> {
-    // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when not.
-    let seed = ctx.seed;
-    let data = if ctx.inputs.contains_key("agent") {
-        let (dir, train) = ctx.input::<TrainStageConfig>("agent")?;
-        // Loaded once here so that a bad artifact is an error, not a panic in a thread.
-        Sac::load(dir, 0)?;
-        let append = train.schedule.append_last_action;
-        let make = || -> Box<dyn Chooser> {
-            let agent = Sac::load(dir, 0).expect("loaded above");
-            Box::new(AgentChooser { agent, append })
-        };
-        collect_blocks(config, ctx, seed, Some(&make))?
-    } else {
-        collect_blocks(config, ctx, seed, None)?
-    };
+    // The stage seed covers `data_seed` when it is set (through the hash), the trial seed when
+    // not.
+    let data = with_chooser(ctx, |chooser| collect_blocks(config, ctx, chooser))?;
     sequences_frame(&data).write(ctx.out_dir, "table")?;
     let mut seqs = Frame::new();
     seqs.push_f64("seq", (0..data.len()).map(|i| i as f64).collect());

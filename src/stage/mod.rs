@@ -120,6 +120,19 @@ pub trait Stage: Debug + Clone + PartialEq + Serialize + Sized {
     fn tables(&self) -> Tables;
 
     fn run(&self, ctx: &StageContext) -> Result<()>;
+
+    /// Parts of the stage that can run as separate tasks before it (`run --stage HASH --part
+    /// K`, one job of a cluster's array each): a part saves its result in the stage's
+    /// checkpoint folder, where [`Stage::run`] finds it instead of computing it again. The
+    /// stage's bits do not depend on how its parts ran. 1: the stage runs whole.
+    fn parts(&self) -> usize {
+        1
+    }
+
+    /// Runs part `part` (`< parts()`) into `ctx.checkpoint` (always set for a part).
+    fn run_part(&self, _ctx: &StageContext, _part: usize) -> Result<()> {
+        unreachable!("a stage of one part runs whole")
+    }
 }
 
 /// A kind's config with the inputs its spec table names.
@@ -298,6 +311,14 @@ macro_rules! registry {
             }
             pub fn run(&self, ctx: &StageContext) -> Result<()> {
                 match self { $(StageConfig::$variant(c) => c.run(ctx),)+ }
+            }
+            /// See [`Stage::parts`].
+            pub fn parts(&self) -> usize {
+                match self { $(StageConfig::$variant(c) => c.parts(),)+ }
+            }
+            /// See [`Stage::run_part`].
+            pub fn run_part(&self, ctx: &StageContext, part: usize) -> Result<()> {
+                match self { $(StageConfig::$variant(c) => c.run_part(ctx, part),)+ }
             }
         }
 
