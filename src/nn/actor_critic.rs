@@ -298,11 +298,12 @@ impl Module for Actor {
 }
 
 /// Copies `source`'s parameters into `target` scaled as Polyak averaging:
-/// θ_target ← τ·θ + (1 − τ)·θ_target (SAC's target critics).
+/// θ_target ← τ·θ + (1 − τ)·θ_target (SAC's target critics), each new target weight then
+/// flushed as [`super::flush_tiny`] does, in the same pass.
 pub fn polyak(target: &mut dyn Module, source: &mut dyn Module, tau: f32) {
     for ((_, t), (_, s)) in target.params().into_iter().zip(source.params()) {
         for (a, b) in t.value.data.iter_mut().zip(&s.value.data) {
-            *a = tau * b + (1.0 - tau) * *a;
+            *a = super::flushed(tau * b + (1.0 - tau) * *a);
         }
     }
 }

@@ -64,24 +64,20 @@ impl Adam {
         (self.m, self.v) = moments.into_iter().unzip();
     }
 
-    /// Zeroes the moments of parameters whose gradient has stayed zero (see
-    /// [`super::flush_tiny`]): first moments below 2⁻⁶⁴ (their step, at most
-    /// lr·2⁻⁶⁴/eps ≈ 5e-12·lr, is negligible) and subnormal second moments.
-    pub fn flush_tiny_moments(&mut self) {
-        for x in self.m.iter_mut().flatten() {
-            if x.abs() < super::TINY {
-                *x = 0.0_f32.copysign(*x);
-            }
-        }
-        for x in self.v.iter_mut().flatten() {
-            if x.is_subnormal() {
-                *x = 0.0;
-            }
-        }
-    }
-
     /// One update of every parameter from its `d` buffer.
     pub fn step(&mut self, params: &mut [&mut Param]) {
+        self.step_with(params, false);
+    }
+
+    /// [`Adam::step`], then, in the same pass, every weight below 2⁻⁶⁴ set to zero (as
+    /// [`super::flush_tiny`]) and so are the moments of parameters whose gradient has stayed
+    /// zero: first moments below 2⁻⁶⁴ (their step, at most lr·2⁻⁶⁴/eps ≈ 5e-12·lr, is
+    /// negligible) and subnormal second moments.
+    pub fn step_flushed(&mut self, params: &mut [&mut Param]) {
+        self.step_with(params, true);
+    }
+
+    fn step_with(&mut self, params: &mut [&mut Param], flush: bool) {
         if self.m.is_empty() {
             self.m = params
                 .iter()
@@ -107,9 +103,6 @@ impl Adam {
             eps: c.eps as f32,
         };
         let wd = c.weight_decay as f32;
-        // One pass per parameter, without bounds checks and with the weight-decay branch
-        // outside the loop, so that it vectorises. The operations and their order are the
-        // scalar formula's (IEEE square root and division are exact in every lane): same bits.
         for ((p, m), v) in params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
             let p = &mut **p;
             assert_eq!(
@@ -117,23 +110,84 @@ impl Adam {
                 p.value.data.len(),
                 "same parameter sizes every step"
             );
-            let lanes = p
-                .value
-                .data
-                .iter_mut()
-                .zip(&p.d.data)
-                .zip(m.iter_mut().zip(v.iter_mut()));
-            if wd != 0.0 {
+            k.update(&mut p.value.data, &p.d.data, m, v, wd, flush);
+        }
+    }
+}
+
+impl Scalars {
+    /// One parameter's pass, with AVX where the CPU has it (the same IEEE operations in
+    /// wider lanes: the same bits).
+    fn update(&self, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], wd: f32, flush: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU has AVX, checked just above.
+            return unsafe { self.update_avx(w, g, m, v, wd, flush) };
+        }
+        self.update_lanes(w, g, m, v, wd, flush);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn update_avx(
+        &self,
+        w: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        wd: f32,
+        flush: bool,
+    ) {
+        self.update_lanes(w, g, m, v, wd, flush);
+    }
+
+    /// Without bounds checks and with the weight-decay and flush branches outside the loop,
+    /// so that it vectorises. The operations and their order are the scalar formula's (IEEE
+    /// square root and division are exact in every lane; nothing is fused): same bits.
+    #[inline(always)]
+    fn update_lanes(
+        &self,
+        w: &mut [f32],
+        g: &[f32],
+        m: &mut [f32],
+        v: &mut [f32],
+        wd: f32,
+        flush: bool,
+    ) {
+        let lanes = w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut()));
+        match (wd != 0.0, flush) {
+            (true, true) => {
                 for ((w, &g), (m, v)) in lanes {
-                    k.apply(w, g + wd * *w, m, v);
+                    self.apply(w, g + wd * *w, m, v);
+                    flush_all(w, m, v);
                 }
-            } else {
+            }
+            (true, false) => {
                 for ((w, &g), (m, v)) in lanes {
-                    k.apply(w, g, m, v);
+                    self.apply(w, g + wd * *w, m, v);
+                }
+            }
+            (false, true) => {
+                for ((w, &g), (m, v)) in lanes {
+                    self.apply(w, g, m, v);
+                    flush_all(w, m, v);
+                }
+            }
+            (false, false) => {
+                for ((w, &g), (m, v)) in lanes {
+                    self.apply(w, g, m, v);
                 }
             }
         }
     }
+}
+
+/// The flushes of [`Adam::step_flushed`] on one element: selects, so that the loop vectorises.
+#[inline(always)]
+fn flush_all(w: &mut f32, m: &mut f32, v: &mut f32) {
+    *w = super::flushed(*w);
+    *m = super::flushed(*m);
+    *v = if v.is_subnormal() { 0.0 } else { *v };
 }
 
 /// The per-step constants of one Adam update, as f32 (PyTorch's Python floats, rounded).
@@ -163,9 +217,9 @@ impl Scalars {
 /// `clip_grad_norm_` (norm of the per-tensor norms; coefficient max_norm/(norm + 1e-6),
 /// applied when below 1). Returns the norm before clipping. Sums run in f32, in order.
 pub fn clip_grad_norm(params: &mut [&mut Param], max_norm: f32) -> f32 {
+    let grads: Vec<&[f32]> = params.iter().map(|p| p.d.data.as_slice()).collect();
     let mut total = 0.0f32;
-    for p in params.iter() {
-        let sq = p.d.data.iter().fold(0.0f32, |s, g| s + g * g);
+    for sq in sums_of_squares(&grads) {
         let norm = libm::sqrtf(sq);
         total += norm * norm;
     }
@@ -178,3 +232,51 @@ pub fn clip_grad_norm(params: &mut [&mut Param], max_norm: f32) -> f32 {
     }
     total
 }
+
+/// Σ x² of each slice, summed in order from 0 (`fold(0.0, |s, x| s + x * x)`: each sum one
+/// chain of dependent additions, bound by the adder's latency). Up to [`CHAINS`] slices run
+/// their chains side by side, longest first, so the adder takes one addition of each per
+/// cycle: the same bits as one slice after the other, several times faster.
+pub fn sums_of_squares(xs: &[&[f32]]) -> Vec<f32> {
+    let mut sums = vec![0.0f32; xs.len()];
+    let mut at = vec![0usize; xs.len()];
+    loop {
+        let mut open: Vec<usize> = (0..xs.len()).filter(|&i| at[i] < xs[i].len()).collect();
+        if open.is_empty() {
+            return sums;
+        }
+        open.sort_by_key(|&i| std::cmp::Reverse(xs[i].len() - at[i]));
+        for group in open.chunks(CHAINS) {
+            // The group's common stretch; the slices it leaves unfinished go on next round.
+            let n = group.iter().map(|&i| xs[i].len() - at[i]).min().unwrap();
+            // A group of fewer than CHAINS slices repeats its first in the spare chains
+            // (computed and dropped).
+            let lane = |j: usize| group[if j < group.len() { j } else { 0 }];
+            let new = chains::<CHAINS>(
+                std::array::from_fn(|j| &xs[lane(j)][at[lane(j)]..at[lane(j)] + n]),
+                std::array::from_fn(|j| sums[lane(j)]),
+            );
+            for (j, &i) in group.iter().enumerate() {
+                sums[i] = new[j];
+                at[i] += n;
+            }
+        }
+    }
+}
+
+/// `K` chains s_j ← s_j + x_j[t]² over t in order, on slices of one length, side by side (the
+/// sums stay in registers, the additions of one step are independent).
+#[inline(always)]
+fn chains<const K: usize>(x: [&[f32]; K], mut s: [f32; K]) -> [f32; K] {
+    let n = x[0].len();
+    let x: [&[f32]; K] = std::array::from_fn(|j| &x[j][..n]);
+    for t in 0..n {
+        for (s, x) in s.iter_mut().zip(&x) {
+            *s += x[t] * x[t];
+        }
+    }
+    s
+}
+
+/// Chains of [`sums_of_squares`] run side by side.
+const CHAINS: usize = 8;

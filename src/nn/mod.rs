@@ -55,10 +55,19 @@ pub const TINY: f32 = 5.421_011e-20;
 pub fn flush_tiny(params: &mut [(String, &mut Param)]) {
     for (_, p) in params.iter_mut() {
         for v in p.value.data.iter_mut() {
-            if v.abs() < TINY {
-                *v = 0.0_f32.copysign(*v);
-            }
+            *v = flushed(*v);
         }
+    }
+}
+
+/// `v`, or a zero of its sign when |v| < [`TINY`] (see [`flush_tiny`]). A select, not a
+/// conditional store, so that loops over it vectorise.
+#[inline(always)]
+pub fn flushed(v: f32) -> f32 {
+    if v.abs() < TINY {
+        0.0_f32.copysign(v)
+    } else {
+        v
     }
 }
 

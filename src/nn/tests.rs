@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 
 use super::actor_critic::{Actor, Critic, Join};
-use super::adam::{clip_grad_norm, Adam, AdamConfig};
+use super::adam::{clip_grad_norm, sums_of_squares, Adam, AdamConfig};
 use super::check::{check_input, check_params, weighted, weighted_grad, weights};
 use super::gaussian::{self, StdParam};
 use super::lstm::Lstm;
@@ -765,4 +765,78 @@ fn tiny_weights_and_moments_are_zeroed_with_their_sign() {
     assert_eq!(bits, want);
     // 2⁻⁶⁴: biased exponent 127 − 64, no mantissa.
     assert_eq!(TINY.to_bits(), 63 << 23);
+}
+
+#[test]
+fn sums_of_squares_have_the_bits_of_one_slice_after_the_other() {
+    // Slices of many lengths (empty, shorter and longer than the others, more slices than
+    // chains): each sum must be the plain in-order fold, bit for bit.
+    let mut rng = Stream::new(3, "sums");
+    let lengths = [
+        0, 1, 7, 300, 299, 4096, 4096, 33, 1000, 2, 5000, 64, 65, 0, 17,
+    ];
+    let data: Vec<Vec<f32>> = lengths
+        .iter()
+        .map(|&n| (0..n).map(|_| rng.normal() as f32 * 1e3).collect())
+        .collect();
+    let slices: Vec<&[f32]> = data.iter().map(Vec::as_slice).collect();
+    let got = sums_of_squares(&slices);
+    for (x, g) in data.iter().zip(&got) {
+        let want = x.iter().fold(0.0f32, |s, v| s + v * v);
+        assert_eq!(g.to_bits(), want.to_bits(), "length {}", x.len());
+    }
+    assert!(sums_of_squares(&[]).is_empty());
+}
+
+#[test]
+fn a_flushed_adam_step_is_a_step_then_the_flushes() {
+    // Weights, gradients and moments near 2⁻⁶⁴ and the subnormal range, with and without
+    // weight decay: step_flushed equals step followed by flush_tiny and the moments' flush.
+    for wd in [0.0, 2e-4] {
+        let config = AdamConfig {
+            weight_decay: wd,
+            ..AdamConfig::default()
+        };
+        let values = [
+            1e-3, -1e-19, 3e-20, -5e-21, 1e-40, -1e-40, 0.0, 2.0, 6e-20, -7e-20,
+        ];
+        let grads = [0.0, 1e-30, -1e-21, 0.0, 1e-25, 0.0, 1e-38, -0.5, 0.0, 1e-22];
+        let param = || {
+            let mut p = Param::new(
+                Matrix::from_vec(1, 10, values.to_vec()),
+                TorchLayout::Vector,
+            );
+            p.d = Matrix::from_vec(1, 10, grads.to_vec());
+            p
+        };
+        let (mut a, mut b) = (param(), param());
+        let (mut fused, mut plain) = (Adam::new(config), Adam::new(config));
+        for _ in 0..40 {
+            fused.step_flushed(&mut [&mut a]);
+            plain.step(&mut [&mut b]);
+            flush_tiny(&mut [("w".to_string(), &mut b)]);
+            let (m, v) = plain.moments().next().unwrap();
+            let m: Vec<f32> = m.iter().map(|&x| flushed(x)).collect();
+            let v: Vec<f32> = v
+                .iter()
+                .map(|&x| if x.is_subnormal() { 0.0 } else { x })
+                .collect();
+            plain.set_state(plain.steps, vec![(m, v)]);
+            let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&a.value.data),
+                bits(&b.value.data),
+                "weight decay {wd}"
+            );
+            let (fm, fv) = fused.moments().next().unwrap();
+            let (pm, pv) = plain.moments().next().unwrap();
+            assert_eq!(
+                (bits(fm), bits(fv)),
+                (bits(pm), bits(pv)),
+                "weight decay {wd}"
+            );
+        }
+        // The flushes did something: some moment and weight were zeroed.
+        assert!(a.value.data.iter().filter(|v| **v == 0.0).count() >= 2);
+    }
 }

@@ -27,7 +27,7 @@ use crate::error::Result;
 use crate::input::domain::{Domain, Key, MANY};
 use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
-use crate::nn::{flush_tiny, safetensors, zero_grad, Module, Param, TorchLayout};
+use crate::nn::{safetensors, zero_grad, Module, Param, TorchLayout};
 use crate::rng::{streams, Stream};
 use crate::tensor::{pool, Matrix};
 
@@ -395,7 +395,6 @@ impl Sac {
         // 4. Polyak averaging of the target critics.
         for (target, critic) in self.targets.iter_mut().zip(self.critics.iter_mut()) {
             polyak(target, critic, c.tau as f32);
-            flush_tiny(&mut target.params());
         }
         stats
     }
@@ -439,10 +438,8 @@ impl Sac {
             if let Some(clip) = c.grad_clip {
                 clip_grad_norm(&mut params, clip as f32);
             }
-            self.opt_critic.step(&mut params);
+            self.opt_critic.step_flushed(&mut params);
         }
-        flush_tiny(&mut Pair(&mut self.critics).params());
-        self.opt_critic.flush_tiny_moments();
         critic_loss
     }
 
@@ -481,9 +478,7 @@ impl Sac {
         if let Some(clip) = c.grad_clip {
             clip_grad_norm(&mut params, clip as f32);
         }
-        self.opt_actor.step(&mut params);
-        flush_tiny(&mut self.actor.params());
-        self.opt_actor.flush_tiny_moments();
+        self.opt_actor.step_flushed(&mut params);
 
         // J(α) = −mean(ln α·(ln π + H')): dJ/d ln α = −mean(ln π + H').
         let h = self.target_entropy();

@@ -428,19 +428,37 @@ fn soft_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [MaybeUninit<f32>]) {
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn pack_b(g: &Gemm, b: &[f32], nr: usize, k0: usize, kc: usize, first: usize, out: &mut Vec<f32>) {
     let panels = g.n.div_ceil(nr);
-    out.clear();
-    out.resize((panels - first) * kc * nr, 0.0);
+    // Every element of the first `len` is written below (the columns beyond n as zeros), so
+    // the buffer is only grown, never cleared.
+    let len = (panels - first) * kc * nr;
+    if out.len() < len {
+        out.resize(len, 0.0);
+    }
     for p in first..panels {
-        let base = (p - first) * kc * nr;
+        let panel = &mut out[(p - first) * kc * nr..(p - first + 1) * kc * nr];
         let cols = nr.min(g.n - p * nr);
-        for kk in 0..kc {
-            let row = &mut out[base + kk * nr..base + kk * nr + cols];
-            let at = (k0 + kk) * g.rs_b + p * nr * g.cs_b;
-            if g.cs_b == 1 {
-                row.copy_from_slice(&b[at..at + cols]);
-            } else {
+        let at = |kk: usize, jj: usize| (k0 + kk) * g.rs_b + (p * nr + jj) * g.cs_b;
+        if g.cs_b == 1 {
+            for (kk, row) in panel.chunks_exact_mut(nr).enumerate() {
+                row[..cols].copy_from_slice(&b[at(kk, 0)..at(kk, 0) + cols]);
+                row[cols..].fill(0.0);
+            }
+        } else if g.rs_b == 1 {
+            // Bᵀ of a row-major matrix: each of the panel's columns is a contiguous run of B,
+            // read in order and written down the panel (kc·nr floats, in L1).
+            for jj in 0..cols {
+                let column = &b[at(0, jj)..at(0, jj) + kc];
+                for (kk, &v) in column.iter().enumerate() {
+                    panel[kk * nr + jj] = v;
+                }
+            }
+            for row in panel.chunks_exact_mut(nr) {
+                row[cols..].fill(0.0);
+            }
+        } else {
+            for (kk, row) in panel.chunks_exact_mut(nr).enumerate() {
                 for (jj, v) in row.iter_mut().enumerate() {
-                    *v = b[at + jj * g.cs_b];
+                    *v = if jj < cols { b[at(kk, jj)] } else { 0.0 };
                 }
             }
         }
