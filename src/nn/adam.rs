@@ -103,16 +103,51 @@ impl Adam {
             eps: c.eps as f32,
         };
         let wd = c.weight_decay as f32;
-        for ((p, m), v) in params.iter_mut().zip(&mut self.m).zip(&mut self.v) {
-            let p = &mut **p;
-            assert_eq!(
-                m.len(),
-                p.value.data.len(),
-                "same parameter sizes every step"
-            );
-            k.update(&mut p.value.data, &p.d.data, m, v, wd, flush);
+        let mut work: Vec<(&mut Param, &mut Vec<f32>, &mut Vec<f32>)> = params
+            .iter_mut()
+            .zip(&mut self.m)
+            .zip(&mut self.v)
+            .map(|((p, m), v)| {
+                assert_eq!(
+                    m.len(),
+                    p.value.data.len(),
+                    "same parameter sizes every step"
+                );
+                (&mut **p, m, v)
+            })
+            .collect();
+        let run = |part: &mut [(&mut Param, &mut Vec<f32>, &mut Vec<f32>)]| {
+            for (p, m, v) in part {
+                k.update(&mut p.value.data, &p.d.data, m, v, wd, flush);
+            }
+        };
+        // Two halves of about equal size, on two threads when there are two (every element's
+        // update is its own: the same bits either way).
+        let sizes: Vec<usize> = work.iter().map(|(p, ..)| p.value.data.len()).collect();
+        let (a, b) = work.split_at_mut(halfway(&sizes));
+        if sizes.iter().sum::<usize>() >= PARALLEL_ELEMENTS {
+            crate::tensor::pool::join(|| run(a), || run(b));
+        } else {
+            run(a);
+            run(b);
         }
     }
+}
+
+/// Parameters below which an Adam step or a gradient norm runs on one thread (a wake-up
+/// costs more).
+const PARALLEL_ELEMENTS: usize = 1 << 15;
+
+/// Where to split a list of pieces of these sizes into two halves of about equal total: the
+/// most pieces whose sizes sum to at most half, at least one (when there is one).
+fn halfway(sizes: &[usize]) -> usize {
+    let total: usize = sizes.iter().sum();
+    let (mut mid, mut before) = (0, 0);
+    while mid < sizes.len() && 2 * (before + sizes[mid]) <= total {
+        before += sizes[mid];
+        mid += 1;
+    }
+    mid.max(1).min(sizes.len())
 }
 
 impl Scalars {
@@ -219,7 +254,7 @@ impl Scalars {
 pub fn clip_grad_norm(params: &mut [&mut Param], max_norm: f32) -> f32 {
     let grads: Vec<&[f32]> = params.iter().map(|p| p.d.data.as_slice()).collect();
     let mut total = 0.0f32;
-    for sq in sums_of_squares(&grads) {
+    for sq in sums_of_squares_split(&grads) {
         let norm = libm::sqrtf(sq);
         total += norm * norm;
     }
@@ -276,6 +311,19 @@ fn chains<const K: usize>(x: [&[f32]; K], mut s: [f32; K]) -> [f32; K] {
         }
     }
     s
+}
+
+/// [`sums_of_squares`] of the two halves of `xs` (about equal in elements) on two threads
+/// when there are two: each sum is still its slice's own chain, the same bits.
+fn sums_of_squares_split(xs: &[&[f32]]) -> Vec<f32> {
+    let sizes: Vec<usize> = xs.iter().map(|x| x.len()).collect();
+    if sizes.iter().sum::<usize>() < PARALLEL_ELEMENTS {
+        return sums_of_squares(xs);
+    }
+    let (a, b) = xs.split_at(halfway(&sizes));
+    let (mut sa, sb) = crate::tensor::pool::join(|| sums_of_squares(a), || sums_of_squares(b));
+    sa.extend(sb);
+    sa
 }
 
 /// Chains of [`sums_of_squares`] run side by side.

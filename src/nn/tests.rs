@@ -840,3 +840,54 @@ fn a_flushed_adam_step_is_a_step_then_the_flushes() {
         assert!(a.value.data.iter().filter(|v| **v == 0.0).count() >= 2);
     }
 }
+
+#[test]
+fn adam_and_the_gradient_norm_have_the_same_bits_on_one_and_two_threads() {
+    // Sizes of the paper's critic pair, above the two-thread threshold.
+    let mut rng = Stream::new(5, "threads");
+    let shapes = [
+        (14, 128),
+        (1, 128),
+        (128, 128),
+        (1, 128),
+        (4, 128),
+        (256, 32),
+        (1, 32),
+    ];
+    let make = |rng: &mut Stream| -> Vec<Param> {
+        shapes
+            .iter()
+            .cycle()
+            .take(2 * shapes.len())
+            .map(|&(r, c)| {
+                let mut p = Param::new(uniform(r, c, 0.1, rng), TorchLayout::Transposed);
+                p.d = uniform(r, c, 10.0, rng);
+                p
+            })
+            .collect()
+    };
+    let start = make(&mut rng);
+    let config = AdamConfig {
+        weight_decay: 2e-4,
+        ..AdamConfig::default()
+    };
+    let run = |threads: usize| {
+        crate::tensor::pool::set_threads(threads);
+        let mut params = start.clone();
+        let mut adam = Adam::new(config);
+        let mut norms = Vec::new();
+        for _ in 0..3 {
+            let mut refs: Vec<&mut Param> = params.iter_mut().collect();
+            norms.push(clip_grad_norm(&mut refs, 1.0).to_bits());
+            adam.step_flushed(&mut refs);
+        }
+        crate::tensor::pool::set_threads(0);
+        let bits: Vec<u32> = params
+            .iter()
+            .flat_map(|p| p.value.data.iter().chain(&p.d.data))
+            .map(|v| v.to_bits())
+            .collect();
+        (norms, bits)
+    };
+    assert_eq!(run(1), run(2));
+}
