@@ -3,8 +3,8 @@
 //! training steps), then the stages to run laid on `jobs` workers in dependency order.
 //!
 //! The prices are one-core upper bounds: no episode or sequence ends early, a stage that runs
-//! alone gets every core for its products but is priced on one, surrogate steps (microseconds)
-//! are not counted. The kinds that take milliseconds (`gait_table`, `tendon_inverse`) are
+//! alone gets every core for its products but is priced on one (except a collection, whose
+//! sequences split over the cores it gets), surrogate steps (microseconds) are not counted. The kinds that take milliseconds (`gait_table`, `tendon_inverse`) are
 //! priced at 0.
 
 use std::collections::BTreeMap;
@@ -133,6 +133,10 @@ pub struct Estimate {
     pub seconds: Vec<f64>,
     /// Per kind: stages to run and their one-core seconds.
     pub by_kind: BTreeMap<&'static str, (usize, f64)>,
+    /// Per node: whether the stage takes the cores the other running stages leave (a
+    /// collection reads its thread count every block of sequences, and its sequences split
+    /// over threads nearly perfectly: 500 sequences 151.7 s on one thread, 79.5 s on two).
+    pub elastic: Vec<bool>,
 }
 
 impl Estimate {
@@ -149,6 +153,8 @@ impl Estimate {
                 0.0
             };
             e.seconds.push(s);
+            e.elastic
+                .push(CollectStageConfig::of(&node.config).is_some());
         }
         e
     }
@@ -158,49 +164,70 @@ impl Estimate {
         self.seconds.iter().sum()
     }
 
-    /// Wall seconds on `jobs` workers, as the runner schedules: whenever a worker is free it
-    /// takes the first stage in the plan's dependency order whose inputs are done; each stage
-    /// at its one-core price (a stage not to run is done as soon as its inputs are).
+    /// Wall seconds on `jobs` workers on this machine's cores (see [`Estimate::wall_on`]).
     pub fn wall(&self, plan: &Plan, jobs: usize) -> f64 {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        self.wall_on(plan, jobs, cores)
+    }
+
+    /// Wall seconds on `jobs` workers and `cores` cores, as the runner schedules: whenever a
+    /// worker is free it takes the first stage in the plan's dependency order whose inputs are
+    /// done (a stage not to run is done as soon as its inputs are). Each stage runs at its
+    /// one-core price, except that an elastic one (a collection) runs as many times faster as
+    /// it has threads: the cores divided among the stages running, as the runner gives them
+    /// ([`crate::tensor::pool::threads`]), read again whenever a stage starts or ends.
+    pub fn wall_on(&self, plan: &Plan, jobs: usize, cores: usize) -> f64 {
         let deps = plan.deps();
-        let mut finish: Vec<Option<f64>> = vec![None; plan.nodes.len()];
-        let mut free = vec![0.0f64; jobs.max(1)];
-        let mut pending: Vec<usize> = (0..plan.nodes.len()).collect();
-        while !pending.is_empty() {
-            let (w, t) = free
+        let n = plan.nodes.len();
+        let mut finish: Vec<Option<f64>> = vec![None; n];
+        let mut left = self.seconds.clone();
+        let mut pending: Vec<usize> = (0..n).collect();
+        let mut running: Vec<usize> = Vec::new();
+        let mut t = 0.0f64;
+        loop {
+            // Start what is ready, in the plan's order, while a worker is free; a stage of
+            // no cost ends where it starts, which may make the next one ready.
+            while let Some(k) = pending
                 .iter()
-                .copied()
-                .enumerate()
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .expect("at least one worker");
-            let done = |i: usize| finish[i].is_some_and(|f| f <= t);
-            match pending
-                .iter()
-                .position(|&i| deps[i].iter().all(|&d| done(d)))
+                .position(|&i| deps[i].iter().all(|&d| finish[d].is_some()))
+                .filter(|_| running.len() < jobs.max(1))
             {
-                Some(k) => {
-                    let i = pending.remove(k);
-                    finish[i] = Some(t + self.seconds[i]);
-                    if self.seconds[i] > 0.0 {
-                        free[w] = t + self.seconds[i];
-                    }
-                }
-                // Nothing ready at t: this worker waits for the next stage to finish.
-                None => {
-                    free[w] = finish
-                        .iter()
-                        .flatten()
-                        .copied()
-                        .filter(|&f| f > t)
-                        .fold(f64::INFINITY, f64::min);
-                    assert!(
-                        free[w].is_finite(),
-                        "a pending stage waits on nothing running"
-                    );
+                let i = pending.remove(k);
+                if left[i] > 0.0 {
+                    running.push(i);
+                } else {
+                    finish[i] = Some(t);
                 }
             }
+            if running.is_empty() {
+                assert!(
+                    pending.is_empty(),
+                    "a pending stage waits on nothing running"
+                );
+                return finish.into_iter().flatten().fold(0.0, f64::max);
+            }
+            let threads = (cores / running.len()).max(1) as f64;
+            let speed = |i: usize| {
+                if self.elastic.get(i) == Some(&true) {
+                    threads
+                } else {
+                    1.0
+                }
+            };
+            let dt = running
+                .iter()
+                .map(|&i| left[i] / speed(i))
+                .fold(f64::INFINITY, f64::min);
+            t += dt;
+            running.retain(|&i| {
+                left[i] -= dt * speed(i);
+                let done = left[i] <= 1e-9 * self.seconds[i].max(1.0);
+                if done {
+                    finish[i] = Some(t);
+                }
+                !done
+            });
         }
-        finish.into_iter().flatten().fold(0.0, f64::max)
     }
 
     /// One-core seconds of the stages whose first user is each experiment.
@@ -234,7 +261,8 @@ impl Estimate {
         }
         out.push(format!(
             "estimate: {} on one core, about {} of wall time with {jobs} job(s) (costs measured \
-             now; upper bounds: no episode ends early, a stage alone is priced on one core)",
+             now; upper bounds: no episode ends early, a stage alone is priced on one core, a \
+             collection on the cores it gets)",
             h(self.total()),
             h(self.wall(plan, jobs))
         ));
@@ -276,18 +304,41 @@ mod tests {
         let e = Estimate {
             seconds: vec![10.0, 4.0, 3.0, 5.0],
             by_kind: BTreeMap::new(),
+            elastic: vec![false; 4],
         };
         assert_eq!(e.total(), 22.0);
         // One worker: everything in a row.
-        assert_eq!(e.wall(&plan, 1), 22.0);
+        assert_eq!(e.wall_on(&plan, 1, 2), 22.0);
         // Two: a on one (0–10, then c 10–13); b on the other (0–4, then d 4–9): the runner
         // takes d when b ends, not after a.
-        assert_eq!(e.wall(&plan, 2), 13.0);
+        assert_eq!(e.wall_on(&plan, 2, 2), 13.0);
         // A cached input (0 s) is ready at once.
         let cached = Estimate {
             seconds: vec![0.0, 4.0, 3.0, 5.0],
             by_kind: BTreeMap::new(),
+            elastic: vec![false; 4],
         };
-        assert_eq!(cached.wall(&plan, 2), 9.0);
+        assert_eq!(cached.wall_on(&plan, 2, 2), 9.0);
+    }
+
+    #[test]
+    fn a_collection_takes_the_cores_the_other_stages_leave() {
+        // A collection a (12 one-core s) beside b (4 s), c (3 s) after a, on 2 workers and
+        // 2 cores: a has one thread while b runs (0–4: 4 s of its work), two after (8 s left
+        // in 4 s): a ends at 8, c at 11. Alone on 2 cores it would take 6 s.
+        let plan = Plan {
+            nodes: vec![node("a", &[]), node("b", &[]), node("c", &["a"])],
+            experiments: Vec::new(),
+        };
+        let e = Estimate {
+            seconds: vec![12.0, 4.0, 3.0],
+            by_kind: BTreeMap::new(),
+            elastic: vec![true, false, false],
+        };
+        assert_eq!(e.wall_on(&plan, 2, 2), 11.0);
+        // On one worker: a alone with both cores (0–6), then b, then c: 13.
+        assert_eq!(e.wall_on(&plan, 1, 2), 13.0);
+        // On one core it is priced as before: 12 + 3 beside 4 on the other worker.
+        assert_eq!(e.wall_on(&plan, 2, 1), 15.0);
     }
 }
