@@ -127,16 +127,13 @@ fn the_emitted_slurm_script_runs_every_stage_in_waves() {
 
     // A stage whose inputs are missing is refused, naming the input.
     let fresh = scratch("slurm-fresh");
-    let last = script
+    let wraps: Vec<&str> = script
         .lines()
-        .rev()
-        .find_map(|l| l.strip_prefix("  --wrap=\"set -- "))
-        .and_then(|l| l.split(';').next())
-        .unwrap()
-        .split(' ')
-        .next()
-        .unwrap()
-        .to_string();
+        .filter_map(|l| l.strip_prefix("  --wrap=\"set -- "))
+        .collect();
+    // The first hash a job array lists.
+    let first_hash = |wrap: &str| wrap.split([' ', ';']).next().unwrap().to_string();
+    let last = first_hash(wraps.last().unwrap());
     let out = softq(
         &fresh,
         &with_sets(&["run", spec, "--profile", "quick", "--stage", &last]),
@@ -145,14 +142,7 @@ fn the_emitted_slurm_script_runs_every_stage_in_waves() {
     assert!(stderr(&out).contains("is not in"), "{}", stderr(&out));
 
     // A part the stage does not have is refused, naming the range.
-    let data = script
-        .lines()
-        .find_map(|l| l.strip_prefix("  --wrap=\"set -- "))
-        .unwrap()
-        .split(' ')
-        .next()
-        .unwrap()
-        .to_string();
+    let data = first_hash(wraps[0]);
     let out = softq(
         &fresh,
         &with_sets(&[

@@ -299,6 +299,32 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
     let args = args.join(" ");
     let mut s = String::new();
     use std::fmt::Write as _;
+    // One job array after the previous one: task i takes its `per_task` words of the listed
+    // tasks (POSIX sh: `set --`, then `shift`) into `stage_args`.
+    let job_array = |s: &mut String,
+                     name: &str,
+                     tasks: &[String],
+                     per_task: usize,
+                     stage_args: &str| {
+        let shift = match per_task {
+            1 => "\\$SLURM_ARRAY_TASK_ID".to_string(),
+            k => format!("\\$(({k} * \\$SLURM_ARRAY_TASK_ID))"),
+        };
+        writeln!(
+            s,
+            "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-{name} \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=\"$LOGS/softq-{name}-%a.log\" \\\n  --wrap=\"set -- {}; shift {shift}; exec $SOFTQ --threads $CPUS {args} {stage_args}\")",
+            tasks.len() - 1,
+            tasks.join(" ")
+        )
+        .expect("string");
+    };
+    let names = |nodes: &[&crate::plan::Node]| {
+        nodes
+            .iter()
+            .map(|n| format!("{} {}", n.kind(), n.short()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     writeln!(
         s,
         "#!/usr/bin/env bash\n# softq plan {} --profile {} --emit slurm: {} stage(s) to run in {} wave(s).\n\
@@ -315,9 +341,13 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
     for (w, nodes) in waves.iter().enumerate() {
         // Stages of several parts (a collection's blocks) run them first, one job each; the
         // stage's own job then finds them in its checkpoint folder and only assembles.
-        let parts: Vec<String> = nodes
+        let parted: Vec<_> = nodes
             .iter()
+            .copied()
             .filter(|n| n.config.parts() > 1)
+            .collect();
+        let parts: Vec<String> = parted
+            .iter()
             .flat_map(|n| (0..n.config.parts()).map(move |k| format!("{} {k}", &n.hash[..16])))
             .collect();
         if !parts.is_empty() {
@@ -326,46 +356,28 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
                 "\n# wave {}, its stages' parts first: {} part(s) of {}",
                 w + 1,
                 parts.len(),
-                nodes
-                    .iter()
-                    .filter(|n| n.config.parts() > 1)
-                    .map(|n| format!("{} {}", n.kind(), n.short()))
-                    .collect::<Vec<_>>()
-                    .join(", ")
+                names(&parted)
             )
             .expect("string");
-            writeln!(
-                s,
-                "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-wave{}-parts \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=\"$LOGS/softq-wave{}-part-%a.log\" \\\n  --wrap=\"set -- {}; shift \\$((2 * \\$SLURM_ARRAY_TASK_ID)); exec $SOFTQ --threads $CPUS {args} --stage \\$1 --part \\$2\")",
-                w + 1,
-                parts.len() - 1,
-                w + 1,
-                parts.join(" ")
-            )
-            .expect("string");
+            let name = format!("wave{}-parts", w + 1);
+            job_array(&mut s, &name, &parts, 2, "--stage \\$1 --part \\$2");
         }
-        let hashes: Vec<&str> = nodes.iter().map(|n| &n.hash[..16]).collect();
+        let hashes: Vec<String> = nodes.iter().map(|n| n.hash[..16].to_string()).collect();
         writeln!(
             s,
             "\n# wave {}: {} stage(s): {}",
             w + 1,
             nodes.len(),
-            nodes
-                .iter()
-                .map(|n| format!("{} {}", n.kind(), n.short()))
-                .collect::<Vec<_>>()
-                .join(", ")
+            names(nodes)
         )
         .expect("string");
-        writeln!(
-            s,
-            "prev=$(sbatch --parsable $SBATCH_ARGS ${{prev:+--dependency=afterok:$prev}} --job-name=softq-wave{} \\\n  --cpus-per-task=\"$CPUS\" --array=0-{} --output=\"$LOGS/softq-wave{}-%a.log\" \\\n  --wrap=\"set -- {}; shift \\$SLURM_ARRAY_TASK_ID; exec $SOFTQ --threads $CPUS {args} --stage \\$1\")",
-            w + 1,
-            nodes.len() - 1,
-            w + 1,
-            hashes.join(" ")
-        )
-        .expect("string");
+        job_array(
+            &mut s,
+            &format!("wave{}", w + 1),
+            &hashes,
+            1,
+            "--stage \\$1",
+        );
     }
     writeln!(
         s,

@@ -118,7 +118,13 @@ impl Adam {
             .collect();
         let run = |part: &mut [(&mut Param, &mut Vec<f32>, &mut Vec<f32>)]| {
             for (p, m, v) in part {
-                k.update(&mut p.value.data, &p.d.data, m, v, wd, flush);
+                let lanes = Lanes {
+                    w: &mut p.value.data,
+                    g: &p.d.data,
+                    m,
+                    v,
+                };
+                k.update(lanes, wd, flush);
             }
         };
         // Two halves of about equal size, on two threads when there are two (every element's
@@ -150,46 +156,41 @@ fn halfway(sizes: &[usize]) -> usize {
     mid.max(1).min(sizes.len())
 }
 
+/// One parameter's values, gradient and moments, element by element.
+struct Lanes<'a> {
+    w: &'a mut [f32],
+    g: &'a [f32],
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+}
+
 impl Scalars {
     /// One parameter's pass, with AVX where the CPU has it (the same IEEE operations in
     /// wider lanes: the same bits).
-    fn update(&self, w: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], wd: f32, flush: bool) {
+    fn update(&self, x: Lanes, wd: f32, flush: bool) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU has AVX, checked just above.
-            return unsafe { self.update_avx(w, g, m, v, wd, flush) };
+            return unsafe { self.update_avx(x, wd, flush) };
         }
-        self.update_lanes(w, g, m, v, wd, flush);
+        self.update_lanes(x, wd, flush);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn update_avx(
-        &self,
-        w: &mut [f32],
-        g: &[f32],
-        m: &mut [f32],
-        v: &mut [f32],
-        wd: f32,
-        flush: bool,
-    ) {
-        self.update_lanes(w, g, m, v, wd, flush);
+    unsafe fn update_avx(&self, x: Lanes, wd: f32, flush: bool) {
+        self.update_lanes(x, wd, flush);
     }
 
     /// Without bounds checks and with the weight-decay and flush branches outside the loop,
     /// so that it vectorises. The operations and their order are the scalar formula's (IEEE
     /// square root and division are exact in every lane; nothing is fused): same bits.
     #[inline(always)]
-    fn update_lanes(
-        &self,
-        w: &mut [f32],
-        g: &[f32],
-        m: &mut [f32],
-        v: &mut [f32],
-        wd: f32,
-        flush: bool,
-    ) {
-        let lanes = w.iter_mut().zip(g).zip(m.iter_mut().zip(v.iter_mut()));
+    fn update_lanes(&self, x: Lanes, wd: f32, flush: bool) {
+        let lanes =
+            x.w.iter_mut()
+                .zip(x.g)
+                .zip(x.m.iter_mut().zip(x.v.iter_mut()));
         match (wd != 0.0, flush) {
             (true, true) => {
                 for ((w, &g), (m, v)) in lanes {
