@@ -10,7 +10,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SOFTQ=${1:-${CARGO_TARGET_DIR:-target}/release/softq}
-SOFTQ=$(readlink -f "$SOFTQ")
+SOFTQ=$(readlink -f "$SOFTQ" || echo "$SOFTQ")
 
 # SOFTQ_STRICT=1 (set by .ci/run): a skip is a failure, so CI cannot pass without the check.
 skip() {
