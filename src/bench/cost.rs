@@ -2,6 +2,9 @@
 
 use super::*;
 
+/// Wall time over which an update's cost is measured.
+const MEASURE_S: f64 = 0.5;
+
 /// Measured costs behind a time estimate of training stages, on this machine now.
 #[derive(Default)]
 pub struct CostModel {
@@ -15,27 +18,35 @@ pub struct CostModel {
 }
 
 impl CostModel {
-    /// Mean ms per update of agents with `config` and these dimensions (measured once).
+    /// ms per update of agents with `config` and these dimensions (measured once): the median
+    /// over whole cycles of the actor's period, so its share is counted at its rate, timed for
+    /// half a second (a few updates read a machine's noise: 2 of them gave 5.7 to 9.9 h for the
+    /// same 48 stages on one quiet machine).
     pub fn update_ms(&mut self, config: &SacConfig, obs_dim: usize, act_dim: usize) -> f64 {
         let key = (obs_dim, act_dim, format!("{config:?}"));
         if let Some((_, ms)) = self.update_ms.iter().find(|(k, _)| *k == key) {
             return *ms;
         }
-        // Whole cycles of the actor's period, so its share is counted at its rate.
-        let n = 2 * config.policy_every.max(1);
-        let ms = update_times(*config, obs_dim, act_dim, n, 1).ms;
-        let mean = ms.iter().sum::<f64>() / n as f64;
-        self.update_ms.push((key, mean));
-        mean
+        let cycle = config.policy_every.max(1);
+        let ms = update_times(*config, obs_dim, act_dim, cycle, 1, MEASURE_S).ms;
+        let mut cycles: Vec<f64> = ms
+            .chunks_exact(cycle)
+            .map(|c| c.iter().sum::<f64>() / cycle as f64)
+            .collect();
+        cycles.sort_by(f64::total_cmp);
+        let median = cycles[cycles.len() / 2];
+        self.update_ms.push((key, median));
+        median
     }
 
-    /// ms per simulator control step of `robot` under the expert trot (measured once).
+    /// ms per simulator control step of `robot` under the expert trot (measured once: the
+    /// median of three runs of 2 simulated seconds).
     pub fn sim_step_ms(&mut self, robot: &Robot) -> f64 {
         let key = format!("{robot:?}");
         if let Some((_, ms)) = self.sim_step_ms.iter().find(|(k, _)| *k == key) {
             return *ms;
         }
-        let ms = robot.ts * 1e3 / sim_run(robot, 1.0, 1).real_time_factor;
+        let ms = robot.ts * 1e3 / sim_run(robot, 2.0, 3).real_time_factor;
         self.sim_step_ms.push((key, ms));
         ms
     }

@@ -63,7 +63,7 @@ pub fn shape_profile(batch: usize, updates: usize, peak: f64) -> Vec<ShapeRow> {
     };
     let (obs, act) = BENCH_SAC_DIMS;
     crate::tensor::flops::profile_products(true);
-    let t = update_times(config, obs, act, updates + 1, 1);
+    let t = update_times(config, obs, act, updates + 1, 1, 0.0);
     crate::tensor::flops::profile_products(false);
     // The profile also holds the untimed update and the replay's warm-up: count the calls
     // of the timed ones only, in proportion.
@@ -126,7 +126,7 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64,
         ..SacConfig::default()
     };
     let (obs, act) = BENCH_SAC_DIMS;
-    let t = update_times(config, obs, act, updates, threads);
+    let t = update_times(config, obs, act, updates, threads, 0.0);
     let mut sorted = t.ms.clone();
     sorted.sort_by(f64::total_cmp);
     (sorted[sorted.len() / 2], sorted[0], t.faults, t.flops)
@@ -134,13 +134,15 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64,
 
 /// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
 /// transitions, after one untimed update, the minor page faults and the products' FLOPs per
-/// update.
+/// update; then further rounds of `updates` while the timed updates add up to less than
+/// `min_seconds` (0: one round).
 pub(crate) fn update_times(
     config: SacConfig,
     obs_dim: usize,
     act_dim: usize,
     updates: usize,
     threads: usize,
+    min_seconds: f64,
 ) -> UpdateTimes {
     let before = crate::tensor::pool::threads();
     crate::tensor::pool::set_threads(threads);
@@ -164,12 +166,17 @@ pub(crate) fn update_times(
     let faults = minor_faults();
     let flops = crate::tensor::flops::so_far();
     let mut ms = Vec::with_capacity(updates);
-    for _ in 0..updates {
-        let start = Instant::now();
-        agent.update(&replay);
-        ms.push(start.elapsed().as_secs_f64() * 1e3);
+    loop {
+        for _ in 0..updates {
+            let start = Instant::now();
+            agent.update(&replay);
+            ms.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+        if ms.iter().sum::<f64>() >= min_seconds * 1e3 {
+            break;
+        }
     }
-    let per = |n: u64| n as f64 / updates as f64;
+    let per = |n: u64| n as f64 / ms.len() as f64;
     let flops = per(crate::tensor::flops::so_far() - flops);
     let faults = per(minor_faults() - faults);
     crate::tensor::pool::set_threads(before);

@@ -46,8 +46,10 @@ pub(super) fn plan(cli: &Cli, file: &Path, spec: &SpecArgs, jobs: Option<usize>)
         .filter(|n| !store.has(n))
         .filter_map(|n| TrainStageConfig::of(&n.config))
         .collect();
+    // One measurement of the costs behind every line, so that the lines agree.
+    let mut costs = CostModel::default();
     if !training.is_empty() {
-        print_training_estimate(&training);
+        print_training_estimate(&training, &mut costs);
     }
     // A fit and the collection it reads (`from`, always a collect stage of the plan).
     let fits: Vec<(&FitStageConfig, &CollectStageConfig)> = plan
@@ -61,10 +63,10 @@ pub(super) fn plan(cli: &Cli, file: &Path, spec: &SpecArgs, jobs: Option<usize>)
         })
         .collect();
     if !fits.is_empty() {
-        print_fit_estimate(&fits);
+        print_fit_estimate(&fits, &mut costs);
     }
     let jobs = jobs.unwrap_or_else(|| RunOptions::default().jobs);
-    let estimate = Estimate::of(&plan, |n| !store.has(n), &mut CostModel::default());
+    let estimate = Estimate::of(&plan, |n| !store.has(n), &mut costs);
     for line in estimate.lines(&plan, jobs) {
         println!("{line}");
     }
@@ -75,12 +77,14 @@ pub(super) fn plan(cli: &Cli, file: &Path, spec: &SpecArgs, jobs: Option<usize>)
 /// × its minibatches (the transitions of its training sequences, an upper bound: no
 /// sequence ends early) × a training step, plus the held-out forward passes, at costs
 /// measured now.
-pub(super) fn print_fit_estimate(fits: &[(&FitStageConfig, &CollectStageConfig)]) {
-    let mut costs = CostModel::default();
+pub(super) fn print_fit_estimate(
+    fits: &[(&FitStageConfig, &CollectStageConfig)],
+    costs: &mut CostModel,
+) {
     let (mut steps, mut seconds) = (0.0, 0.0);
     for (fit, data) in fits {
         steps += crate::plan::estimate::fit_steps(fit, data);
-        seconds += crate::plan::estimate::fit_seconds(fit, data, &mut costs);
+        seconds += crate::plan::estimate::fit_seconds(fit, data, costs);
     }
     let hours = seconds / 3600.0;
     let (spread, cores) = spread_over_cores(hours, fits.len());
@@ -390,8 +394,7 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
 
 /// The time the training stages still to run will take on this machine: their simulator
 /// steps and SAC updates (upper bounds: no episode ends early) times costs measured now.
-pub(super) fn print_training_estimate(stages: &[&TrainStageConfig]) {
-    let mut costs = CostModel::default();
+pub(super) fn print_training_estimate(stages: &[&TrainStageConfig], costs: &mut CostModel) {
     let (mut sim_steps, mut model_steps, mut updates) = (0.0, 0.0, 0.0);
     let (mut sim_s, mut update_s) = (0.0, 0.0);
     for t in stages {

@@ -395,10 +395,10 @@ fn run_and_render(
     let computed = summary.count(|o| matches!(o, Outcome::Computed { .. }));
     let cached = summary.count(|o| *o == Outcome::Cached);
     println!(
-        "{} stage(s): {computed} computed, {cached} cached; wall time {:.2} h (estimate {:.2} h)",
+        "{} stage(s): {computed} computed, {cached} cached; wall time {} (estimate {})",
         plan.nodes.len(),
-        start.elapsed().as_secs_f64() / 3600.0,
-        estimate.wall(&plan, opts.jobs) / 3600.0
+        crate::plan::estimate::duration(start.elapsed().as_secs_f64()),
+        crate::plan::estimate::duration(estimate.wall(&plan, opts.jobs))
     );
     let entries = render_all(cli, experiments, &plan, &store, false)?;
     if write_report {

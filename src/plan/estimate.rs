@@ -242,7 +242,7 @@ impl Estimate {
 
     /// The estimate as lines for `plan` and `reproduce`.
     pub fn lines(&self, plan: &Plan, jobs: usize) -> Vec<String> {
-        let h = |s: f64| format!("{:.2} h", s / 3600.0);
+        let h = duration;
         let mut out = Vec::new();
         for (kind, (n, s)) in &self.by_kind {
             out.push(format!(
@@ -267,6 +267,18 @@ impl Estimate {
             h(self.wall(plan, jobs))
         ));
         out
+    }
+}
+
+/// A duration for people: seconds below a minute and a half, minutes below an hour and a half,
+/// hours above (a small experiment's price is not "0.01 h").
+pub fn duration(seconds: f64) -> String {
+    if seconds < 90.0 {
+        format!("{seconds:.0} s")
+    } else if seconds < 5400.0 {
+        format!("{:.1} min", seconds / 60.0)
+    } else {
+        format!("{:.2} h", seconds / 3600.0)
     }
 }
 
@@ -319,6 +331,13 @@ mod tests {
             elastic: vec![false; 4],
         };
         assert_eq!(cached.wall_on(&plan, 2, 2), 9.0);
+    }
+
+    #[test]
+    fn durations_read_in_seconds_minutes_or_hours() {
+        assert_eq!(duration(39.4), "39 s");
+        assert_eq!(duration(488.0), "8.1 min");
+        assert_eq!(duration(7092.0), "1.97 h");
     }
 
     #[test]
