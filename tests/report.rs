@@ -89,6 +89,59 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(before == rendered(&results), "a second render differs");
 
+    // Without the cache (a fresh clone, another machine), REPORT.md is assembled from what
+    // the renders committed: the same claims, each section marked as committed.
+    let fresh = dir.join("fresh");
+    let clone = fresh.join("results");
+    copy_tables(&results, &clone);
+    let clone_arg = clone.to_str().unwrap();
+    let out = softq(&fresh, &["report", "--profile", "quick"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let assembled = std::fs::read_to_string(clone.join("REPORT.md")).unwrap();
+    assert_eq!(
+        claims_section(&assembled),
+        claims,
+        "claims from the committed files"
+    );
+    let experiments = std::fs::read_dir(repo().join("experiments"))
+        .unwrap()
+        .count();
+    assert_eq!(
+        assembled
+            .matches("*As committed by an earlier render (its stages are not in this cache; their hashes match this spec).*")
+            .count(),
+        experiments,
+        "{assembled}"
+    );
+    // Its tables are the committed files, untouched.
+    for (path, bytes) in rendered(&results)
+        .into_iter()
+        .filter(|(p, _)| p.ends_with(".md"))
+    {
+        let twin = path.replace(results.to_str().unwrap(), clone_arg);
+        if twin != path && !path.ends_with("REPORT.md") {
+            assert!(std::fs::read(&twin).unwrap() == bytes, "{twin} changed");
+        }
+    }
+    // A claims.csv that lost a claim no longer matches its summary: an error naming both.
+    let csv = clone.join("expert_walk/claims.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| !l.starts_with("expert_speed,"))
+        .collect();
+    assert!(kept.len() < text.lines().count());
+    std::fs::write(&csv, kept.join("\n") + "\n").unwrap();
+    let out = softq(&fresh, &["report", "--profile", "quick"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("expert_walk/summary.md")
+            && err.contains("claim `expert_speed` has no verdict in")
+            && err.contains("expert_walk/claims.csv"),
+        "{err}"
+    );
+
     // The run against a copy of itself: nothing differs, --check passes.
     let reference = dir.join("reference");
     copy_tables(&results, &reference);

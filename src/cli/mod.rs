@@ -452,9 +452,15 @@ fn render_all(
             }
             None => None,
         };
+        // Not in this cache: what an earlier render committed stands in REPORT.md, marked.
+        let committed = match rendered {
+            Some(_) => None,
+            None => report::committed(&exp, eplan, &cli.results)?,
+        };
         entries.push(ReportEntry {
             experiment: exp,
             rendered,
+            committed,
         });
     }
     Ok(entries)

@@ -210,7 +210,7 @@ impl Diff {
 }
 
 /// `(key columns) → row` of a CSV with a header.
-fn keyed(text: &str, key: &[&str]) -> BTreeMap<Vec<String>, BTreeMap<String, String>> {
+pub(super) fn keyed(text: &str, key: &[&str]) -> BTreeMap<Vec<String>, BTreeMap<String, String>> {
     let rows = parse_csv(text);
     let Some((header, body)) = rows.split_first() else {
         return BTreeMap::new();

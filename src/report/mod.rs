@@ -14,7 +14,7 @@ mod text;
 
 use series::*;
 use summary::*;
-pub use summary::{complete_part, write_report, ReportEntry};
+pub use summary::{committed, complete_part, write_report, Committed, ReportEntry};
 use tables::*;
 
 use std::collections::BTreeMap;

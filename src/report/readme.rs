@@ -16,7 +16,7 @@ pub const END: &str = "<!-- verdicts:end -->";
 /// The verdict of each claim in an experiment's `claims.csv` (`id,verdict,rests_on,...`; ids,
 /// verdicts and what they rest on hold no commas or quotes; files written before `rests_on`
 /// have none), in file order: (id, verdict, rests on).
-fn verdicts(results: &Path, experiment: &str) -> Result<Vec<(String, String, String)>> {
+pub(super) fn verdicts(results: &Path, experiment: &str) -> Result<Vec<(String, String, String)>> {
     let path = results.join(experiment).join("claims.csv");
     if !path.is_file() {
         return Ok(Vec::new());
