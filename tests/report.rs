@@ -123,6 +123,30 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
             assert!(std::fs::read(&twin).unwrap() == bytes, "{twin} changed");
         }
     }
+    // One experiment rerun alone: REPORT.md still covers them all, that one rendered anew.
+    let out = softq(
+        &fresh,
+        &[
+            "reproduce",
+            "--profile",
+            "quick",
+            "--experiment",
+            "expert_gait",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let assembled = std::fs::read_to_string(clone.join("REPORT.md")).unwrap();
+    assert_eq!(claims_section(&assembled), claims);
+    assert_eq!(
+        assembled
+            .matches("*As committed by an earlier render")
+            .count(),
+        experiments - 1,
+        "{assembled}"
+    );
+    assert!(assembled.contains(
+        "| `expert_gait` | Fig. expert | `quick` | [summary](expert_gait/summary.md) (stage hashes"
+    ));
     // A claims.csv that lost a claim no longer matches its summary: an error naming both.
     let csv = clone.join("expert_walk/claims.csv");
     let text = std::fs::read_to_string(&csv).unwrap();

@@ -137,8 +137,8 @@ pub enum Command {
         /// committed at REV.
         #[arg(long, default_value = "git:HEAD", value_name = "RUN")]
         reference: String,
-        /// Only this experiment (repeatable); REPORT.md then covers these only and the
-        /// README's verdicts are left alone.
+        /// Only this experiment (repeatable); REPORT.md still covers every experiment, the
+        /// others as their last render committed them (marked).
         #[arg(long = "experiment", value_name = "NAME")]
         only: Vec<String>,
         /// Only the experiments that reproduce a figure or table of the paper (their
@@ -286,7 +286,12 @@ fn load_all(files: &[PathBuf], profile: Profile, sets: &[String]) -> Result<Vec<
 
 /// The experiments `reproduce` runs: those named by `--experiment` (each must exist), or with
 /// `--paper` those that reproduce a paper artifact, or all.
-fn chosen(all: Vec<Experiment>, only: &[String], paper: bool) -> Result<Vec<Experiment>> {
+/// The experiments `--experiment` and `--paper` choose, and the others.
+fn chosen(
+    all: Vec<Experiment>,
+    only: &[String],
+    paper: bool,
+) -> Result<(Vec<Experiment>, Vec<Experiment>)> {
     for name in only {
         if !all.iter().any(|e| &e.name == name) {
             let names: Vec<&str> = all.iter().map(|e| e.name.as_str()).collect();
@@ -300,11 +305,9 @@ fn chosen(all: Vec<Experiment>, only: &[String], paper: bool) -> Result<Vec<Expe
             .into());
         }
     }
-    Ok(all
-        .into_iter()
-        .filter(|e| only.is_empty() || only.contains(&e.name))
-        .filter(|e| !paper || reproduces_the_paper(e))
-        .collect())
+    Ok(all.into_iter().partition(|e| {
+        (only.is_empty() || only.contains(&e.name)) && (!paper || reproduces_the_paper(e))
+    }))
 }
 
 /// Whether an experiment reproduces a figure or table of the paper (not a diagnosis or check).
@@ -374,7 +377,7 @@ fn run_and_render(
     cli: &Cli,
     experiments: Vec<Experiment>,
     exec: &ExecArgs,
-    write_report: bool,
+    report_with: Option<Vec<Experiment>>,
 ) -> Result<()> {
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
@@ -401,13 +404,35 @@ fn run_and_render(
         crate::plan::estimate::duration(estimate.wall(&plan, opts.jobs))
     );
     let entries = render_all(cli, experiments, &plan, &store, false)?;
-    if write_report {
+    if let Some(others) = report_with {
+        let entries = with_committed(cli, entries, others)?;
         write_report_and_readme(cli, &entries)?;
     }
     match summary.error {
         Some(e) => Err(e),
         None => Ok(()),
     }
+}
+
+/// `entries` and, for REPORT.md to cover every experiment, `others` (not run now) as their
+/// last render committed them, in the experiments folder's order.
+fn with_committed(
+    cli: &Cli,
+    mut entries: Vec<ReportEntry>,
+    others: Vec<Experiment>,
+) -> Result<Vec<ReportEntry>> {
+    let plan = Plan::build(&others);
+    for (exp, eplan) in others.into_iter().zip(&plan.experiments) {
+        let committed = report::committed(&exp, eplan, &cli.results)?;
+        entries.push(ReportEntry {
+            experiment: exp,
+            rendered: None,
+            committed,
+        });
+    }
+    // `spec_files` sorts by path.
+    entries.sort_by(|a, b| a.experiment.path.cmp(&b.experiment.path));
+    Ok(entries)
 }
 
 fn paths(cli: &Cli) -> Paths {
@@ -582,7 +607,7 @@ pub fn execute(cli: &Cli) -> Result<()> {
             ..
         } => {
             let experiments = load_all(files, spec.profile, &spec.sets)?;
-            run_and_render(cli, experiments, exec, false)
+            run_and_render(cli, experiments, exec, None)
         }
         Command::Reproduce {
             profile,
@@ -593,11 +618,11 @@ pub fn execute(cli: &Cli) -> Result<()> {
             paper,
         } => {
             let all = load_all(&spec_files(&cli.experiments)?, *profile, &[])?;
-            let experiments = chosen(all, only, *paper)?;
+            let (experiments, others) = chosen(all, only, *paper)?;
             // A run of some experiments is checked against those of the reference.
             let subset: Option<Vec<String>> = (!only.is_empty() || *paper)
                 .then(|| experiments.iter().map(|e| e.name.clone()).collect());
-            run_and_render(cli, experiments, exec, true)?;
+            run_and_render(cli, experiments, exec, Some(others))?;
             if *check {
                 let reference = Run::parse(reference, &cli.results);
                 let results = Run::Dir(cli.results.clone());
