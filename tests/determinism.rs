@@ -127,6 +127,40 @@ fn identical_stages_from_different_grid_points_are_one_node() {
     );
 }
 
+/// `plan` of several specs is the plan of the whole run: a stage two experiments share (the
+/// fair comparison reuses gait_training's agents) is one node, priced once.
+#[test]
+fn plan_of_several_specs_counts_shared_stages_once() {
+    let dir = scratch("det_plan_many");
+    let count = |files: &[&str]| -> (String, usize) {
+        let out = softq(&dir, &[&["plan"], files, &["--profile", "quick"]].concat());
+        assert!(out.status.success(), "{}", stderr(&out));
+        let head = common::stdout(&out).lines().next().unwrap().to_string();
+        let n = head
+            .split("): ")
+            .nth(1)
+            .and_then(|s| s.split(' ').next())
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("no stage count in {head:?}"));
+        (head, n)
+    };
+    let (gt, fc) = (
+        "experiments/gait_training.toml",
+        "experiments/fair_comparison.toml",
+    );
+    let (_, a) = count(&[gt]);
+    let (_, b) = count(&[fc]);
+    let (head, both) = count(&[gt, fc]);
+    assert!(
+        head.starts_with("gait_training, fair_comparison (profile quick)"),
+        "{head}"
+    );
+    assert!(
+        both > a.max(b) && both < a + b,
+        "{a} + {b} stages, together {both}"
+    );
+}
+
 /// A training run's weights do not depend on the thread count: products are split by output
 /// rows only (issue 12). Batch 1024 makes the products large enough to be split.
 #[test]

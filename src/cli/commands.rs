@@ -3,14 +3,20 @@
 
 use super::*;
 
-pub(super) fn plan(cli: &Cli, file: &Path, spec: &SpecArgs, jobs: Option<usize>) -> Result<()> {
-    let experiments = load_all(&[file.to_path_buf()], spec.profile, &spec.sets)?;
+pub(super) fn plan(
+    cli: &Cli,
+    files: &[PathBuf],
+    spec: &SpecArgs,
+    jobs: Option<usize>,
+) -> Result<()> {
+    let experiments = load_all(files, spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let to_run = plan.nodes.iter().filter(|n| !store.has(n)).count();
+    let names: Vec<&str> = experiments.iter().map(|e| e.name.as_str()).collect();
     println!(
         "{} (profile {}): {} stage(s), {to_run} to run, {} cached",
-        experiments[0].name,
+        names.join(", "),
         experiments[0].profile,
         plan.nodes.len(),
         plan.nodes.len() - to_run
@@ -280,8 +286,8 @@ pub(super) fn run_one_stage(
 /// collection's blocks) runs them as a job array of their own before its wave.
 ///
 /// [`Stage::parts`]: crate::stage::Stage::parts
-pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> {
-    let experiments = load_all(&[file.to_path_buf()], spec.profile, &spec.sets)?;
+pub(super) fn emit_slurm(cli: &Cli, files: &[PathBuf], spec: &SpecArgs) -> Result<()> {
+    let experiments = load_all(files, spec.profile, &spec.sets)?;
     let plan = Plan::build(&experiments);
     let store = Store::new(&cli.results);
     let waves = plan.waves(|n| !store.has(n));
@@ -292,10 +298,9 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
         "--figures".to_string(),
         quote(&cli.figures.display().to_string()),
         "run".to_string(),
-        quote(&file.display().to_string()),
-        "--profile".to_string(),
-        spec.profile.to_string(),
     ];
+    args.extend(files.iter().map(|f| quote(&f.display().to_string())));
+    args.extend(["--profile".to_string(), spec.profile.to_string()]);
     for set in &spec.sets {
         args.push("--set".to_string());
         args.push(quote(set));
@@ -336,7 +341,11 @@ pub(super) fn emit_slurm(cli: &Cli, file: &Path, spec: &SpecArgs) -> Result<()> 
          # binary, SBATCH_ARGS for partition, time and memory (e.g. \"--partition=cpu --time=24:00:00\"),\n\
          # CPUS for the threads of each stage (results do not depend on it), LOGS for job logs.\n\
          set -euo pipefail\nSOFTQ=${{SOFTQ:-softq}}\nCPUS=${{CPUS:-2}}\nSBATCH_ARGS=${{SBATCH_ARGS:-}}\nLOGS=${{LOGS:-.}}\nprev=\"\"",
-        file.display(),
+        files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" "),
         spec.profile,
         waves.iter().map(Vec::len).sum::<usize>(),
         waves.len()

@@ -90,9 +90,11 @@ pub enum Command {
         #[command(flatten)]
         spec: SpecArgs,
     },
-    /// Print the stage DAG of a spec: each stage, its hash prefix, cached or to run.
+    /// Print the stage DAG of one spec or several (`experiments/*.toml`: the whole run, its
+    /// shared stages once): each stage, its hash prefix, cached or to run, and the price.
     Plan {
-        file: PathBuf,
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
         #[command(flatten)]
         spec: SpecArgs,
         /// Instead, print a script that submits the stages to run to a cluster: `slurm` (one
@@ -581,13 +583,13 @@ pub fn execute(cli: &Cli) -> Result<()> {
             Ok(())
         }
         Command::Plan {
-            file,
+            files,
             spec,
             emit,
             jobs,
         } => match emit {
-            None => plan(cli, file, spec, *jobs),
-            Some(Scheduler::Slurm) => emit_slurm(cli, file, spec),
+            None => plan(cli, files, spec, *jobs),
+            Some(Scheduler::Slurm) => emit_slurm(cli, files, spec),
         },
         Command::Run {
             files,
