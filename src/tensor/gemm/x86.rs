@@ -535,12 +535,27 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
     let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 64;
     // SAFETY: forwarded from this function's contract (n is the const N in each arm).
     unsafe {
+        if g.n <= NARROW_N && g.m >= NARROW_MIN_M {
+            narrow_avx2(g, a, b, c, epi)
+        } else {
+            run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases))
+        }
+    }
+}
+
+/// [`narrow`] compiled for AVX2 and FMA, for [`avx512`]'s products of at most 4 columns.
+///
+/// # Safety
+/// As [`narrow`]'s, with `g.n ≤ NARROW_N`.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
+    // SAFETY: forwarded from this function's contract (n is the const N in each arm).
+    unsafe {
         match g.n {
-            1 if g.m >= NARROW_MIN_M => narrow::<1, 4>(g, a, b, c, epi),
-            2 if g.m >= NARROW_MIN_M => narrow::<2, 2>(g, a, b, c, epi),
-            3 if g.m >= NARROW_MIN_M => narrow::<3, 2>(g, a, b, c, epi),
-            4 if g.m >= NARROW_MIN_M => narrow::<4, 2>(g, a, b, c, epi),
-            _ => run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases)),
+            1 => narrow::<1, 4>(g, a, b, c, epi),
+            2 => narrow::<2, 2>(g, a, b, c, epi),
+            3 => narrow::<3, 2>(g, a, b, c, epi),
+            _ => narrow::<4, 2>(g, a, b, c, epi),
         }
     }
 }
@@ -558,6 +573,12 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
 pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
     // SAFETY: forwarded from this function's contract.
     unsafe {
+        if g.n <= NARROW_N && g.m >= NARROW_MIN_M {
+            // 1 to 4 columns across a 32-column tile leave 28 of its 32 lanes idle (3 % of
+            // the peak, `bench sac --shapes`): the AVX2 kernel's vectors down the rows
+            // instead. AVX-512F implies AVX2 and FMA (as Rust's `avx512f` feature does).
+            return narrow_avx2(g, a, b, c, epi);
+        }
         if g.rs_a == 1 {
             run::<V16, 6, 4, true>(g, a, b, c, epi, (128, false))
         } else if g.k < 32 {
