@@ -584,9 +584,11 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
         } else if g.k < 32 {
             run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false))
         } else {
-            // Rows of B 1 KB apart (or a multiple) fall into 4 of the 64 L1 sets; with
-            // enough rows of A to use each packed panel, packing pays.
-            let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(256) && g.m >= 512;
+            // Rows of B 256 B apart (or a multiple) fall into at most 16 of the 64 L1 sets
+            // (1 KB apart: 4), so a 32 KB panel read in place is streamed from L2 for every
+            // row tile; with enough rows of A to use each packed panel, packing pays
+            // (`bench sac --shapes`, Ice Lake-SP: 4096×256×128 8.9 -> 8.35 ms, B 512 B apart).
+            let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 512;
             run::<V16, 12, 2, true>(g, a, b, c, epi, (KC, aliases))
         }
     }
