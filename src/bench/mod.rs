@@ -70,9 +70,36 @@ mod tests {
             + actor + 2 * critic + 2 * action_dx + actor + (actor - obs * a1); // actor step
         let batch = 32;
         let expected = (2 * batch * per_sample) as f64;
+        let _lock = crate::tensor::pool::SETTING_LOCK.lock();
         for threads in [1, 2] {
             let (_, _, _, flops) = sac_update_ms(batch, 1, threads);
             assert_eq!(flops, expected, "{threads} thread(s)");
         }
+    }
+
+    /// Pricing a run measures updates and fits on set thread counts; afterwards the setting
+    /// is the one before, not the thread count in effect then. `reproduce` without
+    /// `--threads` once left it at 2 after its estimate, so that its two stages shared one
+    /// 2-thread pool for the whole run (MFRL 43 updates/s beside MBRL, 163 in `bench train`).
+    #[test]
+    fn pricing_a_run_leaves_the_thread_setting_as_it_found_it() {
+        use crate::tensor::pool::{set_threads, setting, threads, SETTING_LOCK};
+        let _lock = SETTING_LOCK.lock();
+        set_threads(0);
+        assert_eq!(threads(), crate::tensor::pool::cores_shared_now());
+        let mut costs = super::cost::CostModel::default();
+        let config = crate::rl::sac::SacConfig {
+            batch: 8,
+            ..Default::default()
+        };
+        assert!(costs.update_ms(&config, 6, 2) > 0.0);
+        assert_eq!(setting(), 0, "after an update's cost");
+        let (step, _) = costs.fit_step_ms(crate::surrogate::model::Arch::Dnn, 4);
+        assert!(step > 0.0);
+        assert_eq!(setting(), 0, "after a fit's cost");
+        set_threads(3);
+        costs.fit_step_ms(crate::surrogate::model::Arch::Dnn, 2);
+        assert_eq!(setting(), 3, "an explicit setting is kept too");
+        set_threads(0);
     }
 }

@@ -144,7 +144,7 @@ pub(crate) fn update_times(
     threads: usize,
     min_seconds: f64,
 ) -> UpdateTimes {
-    let before = crate::tensor::pool::threads();
+    let _keep = crate::tensor::pool::keep_setting();
     crate::tensor::pool::set_threads(threads);
     let mut agent = Sac::new(obs_dim, act_dim, config, 0);
     let mut replay = Replay::new(config.replay_capacity, obs_dim, act_dim);
@@ -179,7 +179,6 @@ pub(crate) fn update_times(
     let per = |n: u64| n as f64 / ms.len() as f64;
     let flops = per(crate::tensor::flops::so_far() - flops);
     let faults = per(minor_faults() - faults);
-    crate::tensor::pool::set_threads(before);
     UpdateTimes { ms, faults, flops }
 }
 

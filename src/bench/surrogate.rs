@@ -30,7 +30,7 @@ pub(crate) fn fit_step_ms(arch: Arch, batch: usize, threads: usize) -> (f64, f64
     use crate::nn::{zero_grad, Mode, Module, Param};
     use crate::surrogate::model::{Net, INPUT, STATE};
     use crate::tensor::Matrix;
-    let before = crate::tensor::pool::threads();
+    let _keep = crate::tensor::pool::keep_setting();
     crate::tensor::pool::set_threads(threads);
     let mut net = Net::new(arch, &mut Stream::new(0, "bench-init"));
     let mut data = Stream::new(0, "bench-data");
@@ -54,7 +54,6 @@ pub(crate) fn fit_step_ms(arch: Arch, batch: usize, threads: usize) -> (f64, f64
         net.forward(&xs, &mut Mode::Eval);
         1
     });
-    crate::tensor::pool::set_threads(before);
     (1e3 / train, 1e3 / eval)
 }
 

@@ -224,7 +224,7 @@ pub(crate) fn train_row(
 /// thread each, and one job of `jobs` threads, in this run: the two ways to use the cores.
 pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) -> Result<()> {
     let robot = Robot::load(robot_path)?;
-    let before = crate::tensor::pool::threads();
+    let _keep = crate::tensor::pool::keep_setting();
     let scratch = std::env::temp_dir().join(format!("softq-bench-train-{}", std::process::id()));
     let mut splits = vec![(1, 1)];
     if jobs > 1 {
@@ -283,7 +283,6 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
         }
     }
     let _ = std::fs::remove_dir_all(&scratch);
-    crate::tensor::pool::set_threads(before);
     let report = TrainBench {
         kernel: kernel.name(),
         fma_peak_gflops: peak,

@@ -871,6 +871,7 @@ fn adam_and_the_gradient_norm_have_the_same_bits_on_one_and_two_threads() {
         weight_decay: 2e-4,
         ..AdamConfig::default()
     };
+    let _lock = crate::tensor::pool::SETTING_LOCK.lock();
     let run = |threads: usize| {
         crate::tensor::pool::set_threads(threads);
         let mut params = start.clone();

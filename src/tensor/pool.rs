@@ -20,6 +20,35 @@ pub fn set_threads(n: usize) {
     THREADS.store(n, Ordering::Relaxed);
 }
 
+/// The thread count as set (0: the cores shared among the stages running), not [`threads`]'s
+/// value now.
+pub fn setting() -> usize {
+    THREADS.load(Ordering::Relaxed)
+}
+
+/// Puts the thread setting back as it was when [`keep_setting`] made it, when dropped.
+pub struct KeepSetting(usize);
+
+/// For code that sets the thread count for a while (the benchmarks `plan` prices with): the
+/// setting comes back when the guard drops, however the code returns. Restoring
+/// [`threads`]'s value instead would turn "share the cores" (0) into "every stage takes all
+/// of them" for the rest of the process: `reproduce` priced its run, then ran two stages on
+/// one pool of 2 threads, each product's halves waiting on the other stage's work (2 to 4
+/// times slower).
+pub fn keep_setting() -> KeepSetting {
+    KeepSetting(setting())
+}
+
+impl Drop for KeepSetting {
+    fn drop(&mut self) {
+        set_threads(self.0);
+    }
+}
+
+#[cfg(test)]
+/// Held by the tests that change the process-wide thread setting.
+pub static SETTING_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// Stages running now (kept by the runner); without an explicit thread count each gets its
 /// share of the cores.
 static RUNNING: AtomicUsize = AtomicUsize::new(0);
@@ -49,7 +78,7 @@ pub fn threads() -> usize {
         return 1;
     }
     match THREADS.load(Ordering::Relaxed) {
-        0 => (cores() / RUNNING.load(Ordering::Relaxed).max(1)).max(1),
+        0 => cores_shared_now(),
         n => n,
     }
 }
@@ -96,6 +125,11 @@ fn serially<R>(f: impl FnOnce() -> R) -> R {
     }
     let _restore = Restore(SERIAL.with(|s| s.replace(true)));
     f()
+}
+
+/// What [`threads`] gives with nothing set: the cores divided among the stages running now.
+pub fn cores_shared_now() -> usize {
+    (cores() / RUNNING.load(Ordering::Relaxed).max(1)).max(1)
 }
 
 /// The machine's cores, read once (`available_parallelism` reads cgroup files each call).
