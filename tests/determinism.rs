@@ -127,6 +127,37 @@ fn identical_stages_from_different_grid_points_are_one_node() {
     );
 }
 
+/// A run is priced stage by stage: `plan` puts each stage's price on its line, and the end of
+/// the run sets each kind's measured stage time beside its estimate.
+#[test]
+fn stages_are_priced_before_and_measured_after() {
+    let dir = scratch("det_priced");
+    let spec = "experiments/surrogate_dataset_size.toml";
+    let plan = softq(&dir, &["plan", spec, "--profile", "quick"]);
+    assert!(plan.status.success(), "{}", stderr(&plan));
+    let text = common::stdout(&plan);
+    let collect = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("collect"))
+        .unwrap_or_else(|| panic!("no collect line in {text}"));
+    let price = collect.split("to run").nth(1).unwrap_or("").trim_start();
+    assert!(
+        price
+            .split(' ')
+            .nth(1)
+            .is_some_and(|u| ["s", "min", "h"].contains(&u)),
+        "a price after `to run`: {collect}"
+    );
+    let run = softq(&dir, &["run", spec, "--profile", "quick"]);
+    assert!(run.status.success(), "{}", stderr(&run));
+    let text = common::stdout(&run);
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("collect") && l.contains("computed:"))
+        .unwrap_or_else(|| panic!("no measured collect line in {text}"));
+    assert!(line.contains("of stage time, estimate"), "{line}");
+}
+
 /// `plan` of several specs is the plan of the whole run: a stage two experiments share (the
 /// fair comparison reuses gait_training's agents) is one node, priced once.
 #[test]

@@ -21,8 +21,15 @@ pub(super) fn plan(
         plan.nodes.len(),
         plan.nodes.len() - to_run
     );
-    for node in &plan.nodes {
-        let state = if store.has(node) { "cached" } else { "to run" };
+    // One measurement of the costs behind every line, so that the lines agree.
+    let mut costs = CostModel::default();
+    let estimate = Estimate::of(&plan, |n| !store.has(n), &mut costs);
+    for (node, seconds) in plan.nodes.iter().zip(&estimate.seconds) {
+        let state = if store.has(node) {
+            "cached".to_string()
+        } else {
+            format!("to run {:>9}", crate::plan::estimate::duration(*seconds))
+        };
         let why = if store.has(node) {
             String::new()
         } else {
@@ -39,7 +46,7 @@ pub(super) fn plan(
             format!(" ← {}", inputs.join(", "))
         };
         println!(
-            "  {:<12} {}  {:<7} {}{inputs}{why}",
+            "  {:<12} {}  {:<16} {}{inputs}{why}",
             node.kind(),
             node.short(),
             state,
@@ -52,8 +59,6 @@ pub(super) fn plan(
         .filter(|n| !store.has(n))
         .filter_map(|n| TrainStageConfig::of(&n.config))
         .collect();
-    // One measurement of the costs behind every line, so that the lines agree.
-    let mut costs = CostModel::default();
     if !training.is_empty() {
         print_training_estimate(&training, &mut costs);
     }
@@ -72,7 +77,6 @@ pub(super) fn plan(
         print_fit_estimate(&fits, &mut costs);
     }
     let jobs = jobs.unwrap_or_else(|| RunOptions::default().jobs);
-    let estimate = Estimate::of(&plan, |n| !store.has(n), &mut costs);
     for line in estimate.lines(&plan, jobs) {
         println!("{line}");
     }
