@@ -6,7 +6,7 @@
 //! IEEE 754 defines fma exactly, so the hardware instruction (AVX2+FMA, AVX-512) and
 //! `libm::fmaf` in software give identical bits. The SIMD kernels vectorise across output
 //! columns j (each lane runs its own element's sum in that order) and tile rows and columns in
-//! registers; a product of at most 4 columns (AVX2) vectorises down the rows instead, each
+//! registers; a product of at most 4 columns (with AVX2 or AVX-512) vectorises down the rows instead, each
 //! lane again one element's sum; tiling changes speed, not bits. So the software reference and every hardware
 //! kernel agree bit for bit (tested), and run-time dispatch among them is safe. A CPU without
 //! FMA runs the software kernel: slow, identical.

@@ -560,7 +560,8 @@ unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue
     }
 }
 
-/// The product with AVX-512F vectors. The tile shape depends on the product (measured
+/// The product with AVX-512F vectors; products of 1 to 4 columns go to [`narrow_avx2`]. The
+/// tile shape depends on the product (measured
 /// with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a transposed left
 /// operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128; a short sum
 /// (k < 32, the first layers) 8 × 32, whose accumulators are loaded and stored less
@@ -573,10 +574,15 @@ unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue
 pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
     // SAFETY: forwarded from this function's contract.
     unsafe {
-        if g.n <= NARROW_N && g.m >= NARROW_MIN_M {
+        if g.n <= NARROW_N
+            && g.m >= NARROW_MIN_M
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
             // 1 to 4 columns across a 32-column tile leave 28 of its 32 lanes idle (3 % of
             // the peak, `bench sac --shapes`): the AVX2 kernel's vectors down the rows
-            // instead. AVX-512F implies AVX2 and FMA (as Rust's `avx512f` feature does).
+            // instead (every AVX-512F CPU has AVX2 and FMA; checked, since a VM may hide
+            // them).
             return narrow_avx2(g, a, b, c, epi);
         }
         if g.rs_a == 1 {
