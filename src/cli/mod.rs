@@ -419,41 +419,6 @@ fn run_and_render(
     }
 }
 
-/// Per stage kind, the stages computed now: their wall times summed beside their one-core
-/// estimate, so that a mispriced kind shows (a collection's wall time is on the threads it
-/// had, so its ratio reads below 1 on several cores).
-fn measured_beside_estimate(
-    plan: &Plan,
-    summary: &runner::RunSummary,
-    estimate: &Estimate,
-) -> Vec<String> {
-    let mut by_kind: std::collections::BTreeMap<&str, (usize, f64, f64)> = Default::default();
-    for (node, est) in plan.nodes.iter().zip(&estimate.seconds) {
-        if let Some(Outcome::Computed { wall_time_s }) = summary.outcomes.get(&node.hash) {
-            let k = by_kind.entry(node.kind()).or_default();
-            k.0 += 1;
-            k.1 += wall_time_s;
-            k.2 += est;
-        }
-    }
-    let h = crate::plan::estimate::duration;
-    by_kind
-        .into_iter()
-        .map(|(kind, (n, measured, est))| {
-            let ratio = if est > 0.0 {
-                format!(" ({:.2} of it)", measured / est)
-            } else {
-                String::new()
-            };
-            format!(
-                "  {kind:<12} {n:>4} computed: {} of stage time, estimate {}{ratio}",
-                h(measured),
-                h(est)
-            )
-        })
-        .collect()
-}
-
 /// `entries` and, for REPORT.md to cover every experiment, `others` (not run now) as their
 /// last render committed them, in the experiments folder's order.
 fn with_committed(
