@@ -116,7 +116,14 @@ fn quick_gait_diagnosis_probes_and_ablations() {
             }
         }
     }
-    for name in ["probe", "terms_pt", "ablations", "mbrl_batch", "transfer"] {
+    for name in [
+        "probe",
+        "terms_pt",
+        "ablations",
+        "mbrl_batch",
+        "mfrl_batch",
+        "transfer",
+    ] {
         let f = dir.join(format!("figures/gait_diagnosis/{name}.png"));
         assert!(f.is_file(), "{} missing", f.display());
     }
