@@ -2,8 +2,13 @@
 
 use super::*;
 
-/// Wall time over which an update's cost is measured.
+/// Wall time over which an update's cost is measured, unless [`MEASURE_CYCLES`] cycles of the
+/// actor's period take less.
 const MEASURE_S: f64 = 0.5;
+/// Enough cycles for a stable median of a fast update (the quick profile's networks take
+/// microseconds: half a second of them was a third of pricing its run); the paper's take
+/// milliseconds, where half a second binds first.
+const MEASURE_CYCLES: usize = 200;
 
 /// Measured costs behind a time estimate of training stages, on this machine now.
 #[derive(Default)]
@@ -20,15 +25,16 @@ pub struct CostModel {
 impl CostModel {
     /// ms per update of agents with `config` and these dimensions (measured once): the median
     /// over whole cycles of the actor's period, so its share is counted at its rate, timed for
-    /// half a second (a few updates read a machine's noise: 2 of them gave 5.7 to 9.9 h for the
-    /// same 48 stages on one quiet machine).
+    /// half a second or 200 cycles (a few updates read a machine's noise: 2 of them gave 5.7 to
+    /// 9.9 h for the same 48 stages on one quiet machine).
     pub fn update_ms(&mut self, config: &SacConfig, obs_dim: usize, act_dim: usize) -> f64 {
         let key = (obs_dim, act_dim, format!("{config:?}"));
         if let Some((_, ms)) = self.update_ms.iter().find(|(k, _)| *k == key) {
             return *ms;
         }
         let cycle = config.policy_every.max(1);
-        let ms = update_times(*config, obs_dim, act_dim, cycle, 1, MEASURE_S).ms;
+        let limits = (MEASURE_S, MEASURE_CYCLES * cycle);
+        let ms = update_times(*config, obs_dim, act_dim, cycle, 1, limits).ms;
         let mut cycles: Vec<f64> = ms
             .chunks_exact(cycle)
             .map(|c| c.iter().sum::<f64>() / cycle as f64)
@@ -40,9 +46,21 @@ impl CostModel {
     }
 
     /// ms per simulator control step of `robot` under the expert trot (measured once: the
-    /// median of three runs of 2 simulated seconds).
+    /// median of three runs of 2 simulated seconds). Measured once per control period, physics
+    /// settings, leg segment count and sensor set: what sets the work of a step (the bodies
+    /// and joints rapier solves, its substeps and iterations). Robots that differ only in
+    /// masses, gains or friction (the stand-in's deviations, the servo travel) share the
+    /// measurement: each would cost 0.4 s to price, 20 of them in the quick profile.
     pub fn sim_step_ms(&mut self, robot: &Robot) -> f64 {
-        let key = format!("{robot:?}");
+        let p = &robot.physics;
+        let key = format!(
+            "{} {} {} {} {}",
+            robot.ts,
+            p.substep,
+            p.solver_iterations,
+            robot.mech.segments,
+            robot.sensors.is_some()
+        );
         if let Some((_, ms)) = self.sim_step_ms.iter().find(|(k, _)| *k == key) {
             return *ms;
         }

@@ -63,7 +63,7 @@ pub fn shape_profile(batch: usize, updates: usize, peak: f64) -> Vec<ShapeRow> {
     };
     let (obs, act) = BENCH_SAC_DIMS;
     crate::tensor::flops::profile_products(true);
-    let t = update_times(config, obs, act, updates + 1, 1, 0.0);
+    let t = update_times(config, obs, act, updates + 1, 1, (0.0, 0));
     crate::tensor::flops::profile_products(false);
     // The profile also holds the untimed update and the replay's warm-up: count the calls
     // of the timed ones only, in proportion.
@@ -126,7 +126,7 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64,
         ..SacConfig::default()
     };
     let (obs, act) = BENCH_SAC_DIMS;
-    let t = update_times(config, obs, act, updates, threads, 0.0);
+    let t = update_times(config, obs, act, updates, threads, (0.0, 0));
     let mut sorted = t.ms.clone();
     sorted.sort_by(f64::total_cmp);
     (sorted[sorted.len() / 2], sorted[0], t.faults, t.flops)
@@ -135,14 +135,14 @@ pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64,
 /// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
 /// transitions, after one untimed update, the minor page faults and the products' FLOPs per
 /// update; then further rounds of `updates` while the timed updates add up to less than
-/// `min_seconds` (0: one round).
+/// `min_seconds` (0: one round) and number fewer than `max_updates`.
 pub(crate) fn update_times(
     config: SacConfig,
     obs_dim: usize,
     act_dim: usize,
     updates: usize,
     threads: usize,
-    min_seconds: f64,
+    (min_seconds, max_updates): (f64, usize),
 ) -> UpdateTimes {
     let _keep = crate::tensor::pool::keep_setting();
     crate::tensor::pool::set_threads(threads);
@@ -172,7 +172,7 @@ pub(crate) fn update_times(
             agent.update(&replay);
             ms.push(start.elapsed().as_secs_f64() * 1e3);
         }
-        if ms.iter().sum::<f64>() >= min_seconds * 1e3 {
+        if ms.iter().sum::<f64>() >= min_seconds * 1e3 || ms.len() >= max_updates {
             break;
         }
     }
