@@ -4,11 +4,12 @@
 # folder outside the repository, on the installed wheel alone — against the Rust `evaluate`
 # stage's quick expert trace; then the same from the sdist, compiled by pip in a second fresh
 # environment. Usage: scripts/python-test.sh path/to/softq
-# Prints why and passes when this machine cannot (no python3 with venv, no access to PyPI),
+# Prints why and passes when this machine cannot (no softq binary at the path given, no python3
+# with venv, no access to PyPI),
 # fails instead under SOFTQ_STRICT=1; once the packages are installed, any failure fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-softq="$1"
+softq="${1:?usage: scripts/python-test.sh path/to/softq}"
 work="$(mktemp -d /tmp/softq-python.XXXXXX)"
 trap 'rm -rf "$work"' EXIT
 # SOFTQ_STRICT=1 (set by .ci/run): a skip is a failure, so CI cannot pass without the check.
@@ -16,6 +17,7 @@ skip() {
   if [ "${SOFTQ_STRICT:-0}" = 1 ]; then echo "python binding: FAILED (strict mode, would skip): $*"; exit 1; fi
   echo "python binding: skipped: $*"; exit 0
 }
+[ -x "$softq" ] || skip "no softq binary at $softq"
 command -v python3 >/dev/null || skip "no python3"
 python3 -m venv "$work/venv" >/dev/null 2>&1 || skip "python3 cannot make a virtual environment"
 py="$work/venv/bin/python"
