@@ -52,6 +52,35 @@ pub struct Panel {
     pub lines: Vec<Line>,
 }
 
+impl Panel {
+    /// The y label, with what the fixed range cuts where it cuts a line or band: "episode
+    /// return (cut below -100)", so a reader knows that curves go on beyond the axis.
+    pub fn y_label_marked(&self) -> String {
+        let values = || {
+            self.lines
+                .iter()
+                .flat_map(|l| {
+                    let band = l.band.iter().flatten().flat_map(|&(_, lo, hi)| [lo, hi]);
+                    l.points.iter().map(|p| p.1).chain(band)
+                })
+                .filter(|v| v.is_finite())
+        };
+        let (lo, hi) = self.y_range;
+        let below = lo.filter(|&lo| values().any(|v| v < lo));
+        let above = hi.filter(|&hi| values().any(|v| v > hi));
+        let cut: Vec<String> = below
+            .map(|v| format!("cut below {}", crate::artifact::sig4(v)))
+            .into_iter()
+            .chain(above.map(|v| format!("cut above {}", crate::artifact::sig4(v))))
+            .collect();
+        if cut.is_empty() {
+            self.y_label.clone()
+        } else {
+            format!("{} ({})", self.y_label, cut.join(", "))
+        }
+    }
+}
+
 /// Panels of lines, in the order of the figure's panels.
 pub struct Panels {
     pub panels: Vec<Panel>,
@@ -235,10 +264,11 @@ where
 {
     let (x, y) = (chart.x_range(), chart.y_range());
     let (x_span, y_span) = (x.end - x.start, y.end - y.start);
+    let y_label = panel.y_label_marked();
     chart
         .configure_mesh()
         .x_desc(spec.x.label.as_str())
-        .y_desc(panel.y_label.as_str())
+        .y_desc(y_label.as_str())
         .x_label_formatter(&|x| tick(*x, x_span))
         .y_label_formatter(&|y| tick(*y, y_span))
         .label_style(("sans-serif", 13))
@@ -332,6 +362,46 @@ mod tests {
         // on a small axis kept.
         assert_eq!(tick(-6.88e-17, 0.3), "0");
         assert_eq!(tick(0.0005, 0.01), "0.0005");
+    }
+
+    #[test]
+    fn a_fixed_y_range_marks_what_it_cuts() {
+        let line = |points: Vec<(f64, f64)>, band| Line {
+            label: "MFRL".into(),
+            points,
+            style: LineStyle::Solid,
+            color: 0,
+            band,
+        };
+        let panel = |y_range, lines| Panel {
+            y_label: "(a) episode return".into(),
+            equal_aspect: false,
+            y_range,
+            lines,
+        };
+        // Fig. train (a): the first episodes near -1600 below y_min = -100.
+        let returns = vec![(0.0, -1600.0), (1.0, -80.0), (599.0, 65.0)];
+        let cut = panel((Some(-100.0), None), vec![line(returns.clone(), None)]);
+        assert_eq!(cut.y_label_marked(), "(a) episode return (cut below -100)");
+        // Nothing beyond the range (a NaN gap is not a value): the label as written.
+        let gap = vec![(0.0, f64::NAN), (1.0, -80.0)];
+        let inside = panel((Some(-100.0), Some(100.0)), vec![line(gap, None)]);
+        assert_eq!(inside.y_label_marked(), "(a) episode return");
+        // A band beyond the range is cut too, above and below.
+        let band = Some(vec![(0.0, -120.0, 230.0)]);
+        let both = panel(
+            (Some(-100.0), Some(220.0)),
+            vec![line(vec![(0.0, 0.0)], band)],
+        );
+        assert_eq!(
+            both.y_label_marked(),
+            "(a) episode return (cut below -100, cut above 220)"
+        );
+        // No fixed range: the axis holds everything.
+        assert_eq!(
+            panel((None, None), vec![line(returns, None)]).y_label_marked(),
+            "(a) episode return"
+        );
     }
 
     #[test]
