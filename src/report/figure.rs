@@ -66,13 +66,13 @@ impl Panel {
                 .filter(|v| v.is_finite())
         };
         let (lo, hi) = self.y_range;
-        let below = lo.filter(|&lo| values().any(|v| v < lo));
-        let above = hi.filter(|&hi| values().any(|v| v > hi));
-        let cut: Vec<String> = below
-            .map(|v| format!("cut below {}", crate::artifact::sig4(v)))
-            .into_iter()
-            .chain(above.map(|v| format!("cut above {}", crate::artifact::sig4(v))))
-            .collect();
+        let mut cut = Vec::new();
+        if let Some(lo) = lo.filter(|&lo| values().any(|v| v < lo)) {
+            cut.push(format!("cut below {}", crate::artifact::sig4(lo)));
+        }
+        if let Some(hi) = hi.filter(|&hi| values().any(|v| v > hi)) {
+            cut.push(format!("cut above {}", crate::artifact::sig4(hi)));
+        }
         if cut.is_empty() {
             self.y_label.clone()
         } else {
