@@ -53,6 +53,13 @@ fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products(
         (16, 5, 3),
         (40, 300, 4),
         (300, 64, 4),
+        // Aᵀ·B with 1 to 4 columns in 16-lane vectors (AVX-512): full tiles of 64 rows and
+        // the rows after them, three columns.
+        (130, 40, 3),
+        // Aᵀ·B with at most 32 columns in 12 × 32 tiles (AVX-512): exactly 32 over two k
+        // blocks and a partial row tile; fewer than 32 and one step.
+        (70, 300, 32),
+        (100, 1, 20),
         // Large enough to be split over threads (2·m·k·n above PARALLEL_MIN_FLOPS).
         (2100, 300, 4),
     ] {

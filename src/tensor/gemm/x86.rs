@@ -555,18 +555,115 @@ unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue
             1 => narrow::<1, 4>(g, a, b, c, epi),
             2 => narrow::<2, 2>(g, a, b, c, epi),
             3 => narrow::<3, 2>(g, a, b, c, epi),
-            _ => narrow::<4, 2>(g, a, b, c, epi),
+            // One vector of rows for 4 columns: with two, the 8 accumulators, 4 broadcasts
+            // and 2 rows outgrow AVX2's 16 registers and one accumulator went through the
+            // stack every step (Zen 4, 4096×128×4: 22 GFLOP/s with two, 38 with one).
+            _ => narrow::<4, 1>(g, a, b, c, epi),
         }
     }
 }
 
-/// The product with AVX-512F vectors; products of 1 to 4 columns go to [`narrow_avx2`]. The
-/// tile shape depends on the product (measured
-/// with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a transposed left
-/// operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128; a short sum
-/// (k < 32, the first layers) 8 × 32, whose accumulators are loaded and stored less
-/// often per row; otherwise 12 × 32 (24 accumulators, 14 loads per 24 fused
-/// multiply-adds), B packed when its rows alias in L1.
+/// Rows of C per vector of [`narrow_transposed`], and its vectors per tile.
+const NARROW_T_RV: usize = 4;
+
+/// A product with `N` ≤ 4 output columns whose left operand is transposed in place (Aᵀ·B,
+/// `rs_a == 1`: the weight gradients of the critics' Q and the actor's heads) on AVX-512F:
+/// vectors of 16 rows of C down the rows, `RV` of them a tile, so no lane idles. A step's
+/// 16·RV values of A are one contiguous run of A's row kk, loaded in place (no staging, no
+/// transpose); B's N values are broadcast. Each lane sums its own element from +0 in k
+/// order, one fused multiply-add a step: the bits of every other kernel. Rows past the last
+/// full tile go to [`narrow_avx2`]; the epilogue is the scalar one, applied once C is written.
+///
+/// # Safety
+/// AVX-512F, AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.rs_a == 1`, `g.n == N`,
+/// `g.k ≥ 1`, and `c` points to m·n writable f32 (they need not be initialised).
+#[inline(always)]
+// Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
+#[allow(clippy::needless_range_loop)]
+unsafe fn narrow_transposed<const N: usize, const RV: usize>(
+    g: &Gemm,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    epi: Epilogue,
+) {
+    debug_assert!(g.rs_a == 1 && g.n == N && N <= NARROW_N && g.k >= 1);
+    let rows = 16 * RV;
+    let full = g.m / rows * rows;
+    let (ap, bp) = (a.as_ptr(), b.as_ptr());
+    let mut out = [0.0f32; 16 * NARROW_T_RV * NARROW_N];
+    debug_assert!(RV <= NARROW_T_RV);
+    let mut i0 = 0;
+    // SAFETY (the whole body): AVX-512F by the caller. A's (i, kk) for i < full ≤ m and
+    // kk < k is at i + kk·cs_a and B's (kk, j), j < N = n, at kk·rs_b + j·cs_b, both inside
+    // their slices by `check`; C's rows i0..i0 + rows < m hold (i0 + r)·n + j < m·n.
+    unsafe {
+        while i0 < full {
+            let mut acc = [[V16::zero(); N]; RV];
+            for kk in 0..g.k {
+                let mut bv = [V16::zero(); N];
+                for j in 0..N {
+                    bv[j] = V16::splat(*bp.add(kk * g.rs_b + j * g.cs_b));
+                }
+                let run = ap.add(i0 + kk * g.cs_a);
+                for v in 0..RV {
+                    let av = V16::load(run.add(16 * v));
+                    for j in 0..N {
+                        acc[v][j] = av.fma(bv[j], acc[v][j]);
+                    }
+                }
+            }
+            for (v, acc) in acc.iter().enumerate() {
+                for (j, x) in acc.iter().enumerate() {
+                    x.store(out.as_mut_ptr().add((j * RV + v) * 16));
+                }
+            }
+            for r in 0..rows {
+                for j in 0..N {
+                    c.add((i0 + r) * g.n + j).write(out[j * rows + r]);
+                }
+            }
+            i0 += rows;
+        }
+        if full < g.m {
+            // Rows full.. of C are A's columns full..: the same sums on a shifted A, whose
+            // offsets stay those `check` proved.
+            let rest = Gemm {
+                m: g.m - full,
+                ..*g
+            };
+            narrow_avx2(&rest, &a[full..], b, c.add(full * g.n), Epilogue::NONE);
+        }
+        // SAFETY: every one of C's m·n elements was written above.
+        let c = std::slice::from_raw_parts_mut(c, g.m * g.n);
+        epi.apply(c, g.n);
+    }
+}
+
+/// [`narrow_transposed`] compiled for AVX-512F (with AVX2 and FMA for its edge rows).
+///
+/// # Safety
+/// As [`narrow_transposed`]'s, with `g.n ≤ NARROW_N`.
+#[target_feature(enable = "avx512f,avx2,fma")]
+unsafe fn narrow_transposed_512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
+    // SAFETY: forwarded from this function's contract (n is the const N in each arm).
+    unsafe {
+        match g.n {
+            1 => narrow_transposed::<1, NARROW_T_RV>(g, a, b, c, epi),
+            2 => narrow_transposed::<2, NARROW_T_RV>(g, a, b, c, epi),
+            3 => narrow_transposed::<3, NARROW_T_RV>(g, a, b, c, epi),
+            _ => narrow_transposed::<4, NARROW_T_RV>(g, a, b, c, epi),
+        }
+    }
+}
+
+/// The product with AVX-512F vectors; products of 1 to 4 columns go to [`narrow_avx2`] (or,
+/// with a transposed left operand, [`narrow_transposed_512`]). The tile shape depends on
+/// the product (measured with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a
+/// transposed left operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128
+/// (12 × 32 for at most 32 columns); a short sum (k < 32, the first layers) 8 × 32, whose
+/// accumulators are loaded and stored less often per row; otherwise 12 × 32 (24
+/// accumulators, 14 loads per 24 fused multiply-adds), B packed when its rows alias in L1.
 ///
 /// # Safety
 /// The CPU supports AVX-512F, and (a, b, c) are as [`run`] requires.
@@ -582,10 +679,18 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
             // 1 to 4 columns across a 32-column tile leave 28 of its 32 lanes idle (3 % of
             // the peak, `bench sac --shapes`): the AVX2 kernel's vectors down the rows
             // instead (every AVX-512F CPU has AVX2 and FMA; checked, since a VM may hide
-            // them).
+            // them). A transposed A is read in place with 16-lane vectors instead (`bench
+            // sac --shapes`, Zen 4: 128×4096×4 from 24 to 105 GFLOP/s, alone and warm).
+            if g.rs_a == 1 && g.m >= 16 * NARROW_T_RV {
+                return narrow_transposed_512(g, a, b, c, epi);
+            }
             return narrow_avx2(g, a, b, c, epi);
         }
-        if g.rs_a == 1 {
+        if g.rs_a == 1 && g.n <= 32 {
+            // 32 columns or fewer fill no 64-column tile: every tile was a partial one, its
+            // accumulators in memory (Zen 4, 256×4096×32: 53 GFLOP/s; 12 × 32: 109).
+            run::<V16, 12, 2, true>(g, a, b, c, epi, (128, false))
+        } else if g.rs_a == 1 {
             run::<V16, 6, 4, true>(g, a, b, c, epi, (128, false))
         } else if g.k < 32 {
             run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false))
