@@ -322,11 +322,18 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
     // The thread's packing buffer, taken out for the product and put back after (no
     // closure: the tiles must inline into this target-feature function).
     let mut packed = PACKED.take();
+    let avx2 = std::arch::is_x86_feature_detected!("avx2");
     let mut k0 = 0;
     while k0 < g.k {
         let kc = kc_max.min(g.k - k0);
         let last = (k0 + kc == g.k && !epi.is_none()).then_some(&epi);
-        pack_b(g, b, nr, k0, kc, full, &mut packed);
+        if g.rs_b == 1 && g.cs_b != 1 && nr.is_multiple_of(8) && avx2 {
+            // SAFETY: AVX2 checked once above; `check` passed for B, k0 + kc ≤ k, and
+            // `full` ≤ the panel count.
+            unsafe { pack_b_transposed(g, b, nr, (k0, kc), full, &mut packed) };
+        } else {
+            pack_b(g, b, nr, k0, kc, full, &mut packed);
+        }
         let mut i0 = 0;
         while i0 < g.m {
             let rows = MR.min(g.m - i0);
@@ -385,11 +392,77 @@ const NARROW_MIN_M: usize = 16;
 /// AVX2; the 64 elements are inside `a` (rows i..i + 8 < m, kk + 8 ≤ k).
 #[inline(always)]
 unsafe fn transposed8(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [__m256; 8] {
-    // SAFETY: the caller vouches for the rows and columns, and for AVX2.
+    // SAFETY: the caller vouches for the elements and for AVX2.
+    unsafe { transpose8x8(a.add(i * g.rs_a + kk), g.rs_a) }
+}
+
+/// [`super::pack_b`] for a transposed right operand (`rs_b == 1`, `cs_b > 1`: B stored
+/// n × k, as in A·Bᵀ), with 8 × 8 blocks transposed in registers instead of one element at
+/// a time: the same panels, the same values (they are moved, never computed).
+///
+/// # Safety
+/// AVX2, [`Gemm::check`] passed for B, `nr` a multiple of 8, `first` ≤ the panel count and
+/// k0 + kc ≤ k.
+#[target_feature(enable = "avx2")]
+unsafe fn pack_b_transposed(
+    g: &Gemm,
+    b: &[f32],
+    nr: usize,
+    (k0, kc): (usize, usize),
+    first: usize,
+    out: &mut Vec<f32>,
+) {
+    debug_assert!(g.rs_b == 1 && nr.is_multiple_of(8) && k0 + kc <= g.k);
+    let panels = g.n.div_ceil(nr);
+    // Every element of the first `len` is written below, as in `pack_b`.
+    let len = (panels - first) * kc * nr;
+    if out.len() < len {
+        out.resize(len, 0.0);
+    }
+    let (bp, full_k) = (b.as_ptr(), kc / 8 * 8);
+    for p in first..panels {
+        let panel = &mut out[(p - first) * kc * nr..(p - first + 1) * kc * nr];
+        let cols = nr.min(g.n - p * nr);
+        // B's (k0 + kk, p·nr + jj) is at (p·nr + jj)·cs_b + k0 + kk.
+        let at = |kk: usize, jj: usize| (p * nr + jj) * g.cs_b + k0 + kk;
+        for jj in (0..cols / 8 * 8).step_by(8) {
+            for kk in (0..full_k).step_by(8) {
+                // SAFETY: rows jj..jj + 8 < cols of the panel are columns < n of B, and
+                // k0 + kk + 8 ≤ k0 + kc ≤ k: inside B by `check`; AVX2 by the caller. The
+                // stores write panel rows kk..kk + 8 at columns jj..jj + 8 < nr.
+                unsafe {
+                    let t = transpose8x8(bp.add(at(kk, jj)), g.cs_b);
+                    for (q, v) in t.iter().enumerate() {
+                        _mm256_storeu_ps(panel.as_mut_ptr().add((kk + q) * nr + jj), *v);
+                    }
+                }
+            }
+            for kk in full_k..kc {
+                for x in jj..jj + 8 {
+                    panel[kk * nr + x] = b[at(kk, x)];
+                }
+            }
+        }
+        for jj in cols / 8 * 8..nr {
+            for kk in 0..kc {
+                panel[kk * nr + jj] = if jj < cols { b[at(kk, jj)] } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// Eight runs of 8 floats at `p`, `stride` apart, transposed: vector t holds element t of
+/// each run. Moves values only (unpack, shuffle, lane permute), so no bit changes.
+///
+/// # Safety
+/// AVX2; `p + q·stride .. + 8` readable for q < 8.
+#[inline(always)]
+unsafe fn transpose8x8(p: *const f32, stride: usize) -> [__m256; 8] {
+    // SAFETY: the caller vouches for the 64 elements and for AVX2.
     unsafe {
         let mut r = [_mm256_setzero_ps(); 8];
         for (q, row) in r.iter_mut().enumerate() {
-            *row = _mm256_loadu_ps(a.add((i + q) * g.rs_a + kk));
+            *row = _mm256_loadu_ps(p.add(q * stride));
         }
         let t0 = _mm256_unpacklo_ps(r[0], r[1]);
         let t1 = _mm256_unpackhi_ps(r[0], r[1]);
