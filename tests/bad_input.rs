@@ -236,16 +236,21 @@ fn a_locked_results_folder_is_refused() {
     drop(lock);
     // A flock belongs to the open file description: a child that another test thread forks
     // while the lock is held keeps a copy of it until its exec closes it, which under load can
-    // outlast the drop above. Wait (up to 5 s) until the lock is really free.
-    let probe = File::open(dir.join("results/.lock")).unwrap();
-    for _ in 0..100 {
-        if probe.try_lock().is_ok() {
+    // outlast the drop above (and a probe that takes the lock to see whether it is free is
+    // itself copied into such a child). So the run that follows may still find it locked for
+    // a moment: retry it (up to 5 s) while that is the only thing wrong.
+    for attempt in 0.. {
+        let out = softq(
+            &dir,
+            &["run", "experiments/expert_gait.toml", "--profile", "quick"],
+        );
+        if out.status.success() {
             break;
         }
+        let locked = stderr(&out).contains("results folder is locked");
+        assert!(locked && attempt < 100, "{}", stderr(&out));
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    drop(probe);
-    expert_run(&dir);
 }
 
 /// The first cached stage folder of `kind` under `dir`'s results.
