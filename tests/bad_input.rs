@@ -238,7 +238,7 @@ fn a_locked_results_folder_is_refused() {
     // while the lock is held keeps a copy of it until its exec closes it, which under load can
     // outlast the drop above (and a probe that takes the lock to see whether it is free is
     // itself copied into such a child). So the run that follows may still find it locked for
-    // a moment: retry it (up to 5 s) while that is the only thing wrong.
+    // a moment: retry it (up to 100 times, 50 ms apart) while that is the only thing wrong.
     for attempt in 0.. {
         let out = softq(
             &dir,
