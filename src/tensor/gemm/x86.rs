@@ -13,6 +13,9 @@ use std::arch::x86_64::*;
 
 use super::{pack_b, Epilogue, Gemm, KC, PACKED};
 
+mod narrow;
+use narrow::{narrow_avx2, narrow_transposed_512, NARROW_MIN_M, NARROW_N, NARROW_T_RV};
+
 /// The operations a kernel needs.
 ///
 /// # Safety
@@ -380,22 +383,6 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
     PACKED.set(packed);
 }
 
-/// Columns of C at most that [`narrow`] takes, and the rows a product needs for it.
-const NARROW_N: usize = 4;
-const NARROW_MIN_M: usize = 16;
-
-/// Rows `i..i + 8` of A at columns `kk..kk + 8`, transposed: vector t holds column kk + t
-/// of the 8 rows. A's rows are contiguous in k (`cs_a == 1`), and all 64 elements exist.
-/// Moves values only (unpack, shuffle, lane permute), so no bit changes.
-///
-/// # Safety
-/// AVX2; the 64 elements are inside `a` (rows i..i + 8 < m, kk + 8 ≤ k).
-#[inline(always)]
-unsafe fn transposed8(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [__m256; 8] {
-    // SAFETY: the caller vouches for the elements and for AVX2.
-    unsafe { transpose8x8(a.add(i * g.rs_a + kk), g.rs_a) }
-}
-
 /// [`super::pack_b`] for a transposed right operand (`rs_b == 1`, `cs_b > 1`: B stored
 /// n × k, as in A·Bᵀ), with 8 × 8 blocks transposed in registers instead of one element at
 /// a time: the same panels, the same values (they are moved, never computed).
@@ -495,107 +482,8 @@ unsafe fn transpose8x8(p: *const f32, stride: usize) -> [__m256; 8] {
     }
 }
 
-/// A product with `N` ≤ 4 output columns (the critics' Q, the actor's heads, their weight
-/// gradients) on AVX2: vectors run down the rows of C, `RV` vectors of 8 rows a tile, so no
-/// lane idles as it would across 1 to 4 columns. Each lane still sums its own element from
-/// +0 in k order, one fused multiply-add a step: the bits of every other kernel.
-///
-/// A step's 8 rows of A come from one load where A's rows sit side by side (`rs_a == 1`,
-/// Aᵀ·B), from an 8 × 8 transpose in registers where they are contiguous in k, and element
-/// by element (zero past m) at the edges; B's N values of a step are broadcast. The
-/// epilogue is the scalar one, applied once C is written.
-///
-/// # Safety
-/// AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.n == N`, `g.k ≥ 1`, and `c` points
-/// to m·n writable f32 (they need not be initialised).
-#[inline(always)]
-// Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
-#[allow(clippy::needless_range_loop)]
-unsafe fn narrow<const N: usize, const RV: usize>(
-    g: &Gemm,
-    a: &[f32],
-    b: &[f32],
-    c: *mut f32,
-    epi: Epilogue,
-) {
-    debug_assert!(g.n == N && N <= NARROW_N && g.k >= 1);
-    let ap = a.as_ptr();
-    let mut out = [0.0f32; 32 * NARROW_N];
-    debug_assert!(8 * RV <= 32);
-    let mut i0 = 0;
-    while i0 < g.m {
-        // SAFETY (the vector operations below): AVX2 and FMA by the caller.
-        let mut acc = [[V8(unsafe { _mm256_setzero_ps() }); N]; RV];
-        // Columns kk0..kk0 + kb of each row vector's 8 rows: filled a block of 8 steps at
-        // a time, then read back from L1 by the steps, whose loops over the RV vectors and
-        // N columns unroll and keep the accumulators in registers.
-        // SAFETY: AVX by the caller.
-        let mut blk = [[unsafe { _mm256_setzero_ps() }; 8]; RV];
-        let mut kk0 = 0;
-        while kk0 < g.k {
-            let kb = 8.min(g.k - kk0);
-            for (v, cols) in blk.iter_mut().enumerate() {
-                let i = i0 + 8 * v;
-                let full = i + 8 <= g.m;
-                // No closures here: they would not inherit this function's instruction set.
-                // SAFETY (the loads): rows i..i + 8 < m where `full`, columns < k; the
-                // transpose also needs kk0 + 8 ≤ k (kb == 8). Inside A by `check`.
-                if full && g.rs_a == 1 {
-                    for (t, col) in cols.iter_mut().enumerate().take(kb) {
-                        *col = unsafe { _mm256_loadu_ps(ap.add(i + (kk0 + t) * g.cs_a)) };
-                    }
-                } else if full && g.cs_a == 1 && kb == 8 {
-                    *cols = unsafe { transposed8(g, ap, i, kk0) };
-                } else {
-                    for (t, col) in cols.iter_mut().enumerate().take(kb) {
-                        let mut lanes = [0.0f32; 8];
-                        for (r, x) in lanes.iter_mut().enumerate() {
-                            if i + r < g.m {
-                                *x = a[(i + r) * g.rs_a + (kk0 + t) * g.cs_a];
-                            }
-                        }
-                        *col = unsafe { _mm256_loadu_ps(lanes.as_ptr()) };
-                    }
-                }
-            }
-            for t in 0..kb {
-                let row = (kk0 + t) * g.rs_b;
-                let mut bv = [unsafe { _mm256_setzero_ps() }; N];
-                for (j, x) in bv.iter_mut().enumerate() {
-                    // SAFETY: B's (kk, j), kk < k and j < N = n, is inside B by `check`.
-                    *x = unsafe { _mm256_set1_ps(*b.as_ptr().add(row + j * g.cs_b)) };
-                }
-                for v in 0..RV {
-                    let col = blk[v][t];
-                    for j in 0..N {
-                        // SAFETY: AVX2 and FMA by the caller.
-                        acc[v][j] = V8(unsafe { _mm256_fmadd_ps(col, bv[j], acc[v][j].0) });
-                    }
-                }
-            }
-            kk0 += kb;
-        }
-        for (v, acc) in acc.iter().enumerate() {
-            for (j, x) in acc.iter().enumerate() {
-                // SAFETY: (j·RV + v)·8 + 8 ≤ N·RV·8 ≤ out's length.
-                unsafe { _mm256_storeu_ps(out.as_mut_ptr().add((j * RV + v) * 8), x.0) };
-            }
-        }
-        for r in 0..(8 * RV).min(g.m - i0) {
-            for j in 0..N {
-                // SAFETY: (i0 + r)·n + j < m·n, inside C.
-                unsafe { c.add((i0 + r) * g.n + j).write(out[j * RV * 8 + r]) };
-            }
-        }
-        i0 += 8 * RV;
-    }
-    // SAFETY: every one of C's m·n elements was written above.
-    let c = unsafe { std::slice::from_raw_parts_mut(c, g.m * g.n) };
-    epi.apply(c, g.n);
-}
-
 /// The product with AVX2 vectors and FMA3: 6 × 16 tiles, B packed when its rows alias in L1;
-/// products of 1 to 4 columns with the vectors down the rows ([`narrow`]).
+/// products of 1 to 4 columns with the vectors down the rows ([`narrow_avx2`]).
 ///
 /// # Safety
 /// The CPU supports AVX2 and FMA, and (a, b, c) are as [`run`] requires.
@@ -612,120 +500,6 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
             narrow_avx2(g, a, b, c, epi)
         } else {
             run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases))
-        }
-    }
-}
-
-/// [`narrow`] compiled for AVX2 and FMA, for [`avx512`]'s products of at most 4 columns.
-///
-/// # Safety
-/// As [`narrow`]'s, with `g.n ≤ NARROW_N`.
-#[target_feature(enable = "avx2,fma")]
-unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
-    // SAFETY: forwarded from this function's contract (n is the const N in each arm).
-    unsafe {
-        match g.n {
-            1 => narrow::<1, 4>(g, a, b, c, epi),
-            2 => narrow::<2, 2>(g, a, b, c, epi),
-            3 => narrow::<3, 2>(g, a, b, c, epi),
-            // One vector of rows for 4 columns: with two, the 8 accumulators, 4 broadcasts
-            // and 2 rows outgrow AVX2's 16 registers and one accumulator went through the
-            // stack every step (Zen 4, 4096×128×4: 22 GFLOP/s with two, 38 with one).
-            _ => narrow::<4, 1>(g, a, b, c, epi),
-        }
-    }
-}
-
-/// Rows of C per vector of [`narrow_transposed`], and its vectors per tile.
-const NARROW_T_RV: usize = 4;
-
-/// A product with `N` ≤ 4 output columns whose left operand is transposed in place (Aᵀ·B,
-/// `rs_a == 1`: the weight gradients of the critics' Q and the actor's heads) on AVX-512F:
-/// vectors of 16 rows of C down the rows, `RV` of them a tile, so no lane idles. A step's
-/// 16·RV values of A are one contiguous run of A's row kk, loaded in place (no staging, no
-/// transpose); B's N values are broadcast. Each lane sums its own element from +0 in k
-/// order, one fused multiply-add a step: the bits of every other kernel. Rows past the last
-/// full tile go to [`narrow_avx2`]; the epilogue is the scalar one, applied once C is written.
-///
-/// # Safety
-/// AVX-512F, AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.rs_a == 1`, `g.n == N`,
-/// `g.k ≥ 1`, and `c` points to m·n writable f32 (they need not be initialised).
-#[inline(always)]
-// Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
-#[allow(clippy::needless_range_loop)]
-unsafe fn narrow_transposed<const N: usize, const RV: usize>(
-    g: &Gemm,
-    a: &[f32],
-    b: &[f32],
-    c: *mut f32,
-    epi: Epilogue,
-) {
-    debug_assert!(g.rs_a == 1 && g.n == N && N <= NARROW_N && g.k >= 1);
-    let rows = 16 * RV;
-    let full = g.m / rows * rows;
-    let (ap, bp) = (a.as_ptr(), b.as_ptr());
-    let mut out = [0.0f32; 16 * NARROW_T_RV * NARROW_N];
-    debug_assert!(RV <= NARROW_T_RV);
-    let mut i0 = 0;
-    // SAFETY (the whole body): AVX-512F by the caller. A's (i, kk) for i < full ≤ m and
-    // kk < k is at i + kk·cs_a and B's (kk, j), j < N = n, at kk·rs_b + j·cs_b, both inside
-    // their slices by `check`; C's rows i0..i0 + rows < m hold (i0 + r)·n + j < m·n.
-    unsafe {
-        while i0 < full {
-            let mut acc = [[V16::zero(); N]; RV];
-            for kk in 0..g.k {
-                let mut bv = [V16::zero(); N];
-                for j in 0..N {
-                    bv[j] = V16::splat(*bp.add(kk * g.rs_b + j * g.cs_b));
-                }
-                let run = ap.add(i0 + kk * g.cs_a);
-                for v in 0..RV {
-                    let av = V16::load(run.add(16 * v));
-                    for j in 0..N {
-                        acc[v][j] = av.fma(bv[j], acc[v][j]);
-                    }
-                }
-            }
-            for (v, acc) in acc.iter().enumerate() {
-                for (j, x) in acc.iter().enumerate() {
-                    x.store(out.as_mut_ptr().add((j * RV + v) * 16));
-                }
-            }
-            for r in 0..rows {
-                for j in 0..N {
-                    c.add((i0 + r) * g.n + j).write(out[j * rows + r]);
-                }
-            }
-            i0 += rows;
-        }
-        if full < g.m {
-            // Rows full.. of C are A's columns full..: the same sums on a shifted A, whose
-            // offsets stay those `check` proved.
-            let rest = Gemm {
-                m: g.m - full,
-                ..*g
-            };
-            narrow_avx2(&rest, &a[full..], b, c.add(full * g.n), Epilogue::NONE);
-        }
-        // SAFETY: every one of C's m·n elements was written above.
-        let c = std::slice::from_raw_parts_mut(c, g.m * g.n);
-        epi.apply(c, g.n);
-    }
-}
-
-/// [`narrow_transposed`] compiled for AVX-512F (with AVX2 and FMA for its edge rows).
-///
-/// # Safety
-/// As [`narrow_transposed`]'s, with `g.n ≤ NARROW_N`.
-#[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn narrow_transposed_512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
-    // SAFETY: forwarded from this function's contract (n is the const N in each arm).
-    unsafe {
-        match g.n {
-            1 => narrow_transposed::<1, NARROW_T_RV>(g, a, b, c, epi),
-            2 => narrow_transposed::<2, NARROW_T_RV>(g, a, b, c, epi),
-            3 => narrow_transposed::<3, NARROW_T_RV>(g, a, b, c, epi),
-            _ => narrow_transposed::<4, NARROW_T_RV>(g, a, b, c, epi),
         }
     }
 }
