@@ -74,14 +74,7 @@ pub fn stage_seconds(node: &Node, plan: &Plan, costs: &mut CostModel) -> f64 {
             return 0.0;
         };
         let per_sample_ms = costs.fit_step_ms(fit.arch, 512).1 / 512.0;
-        let (steps, stride) = (d.collect.steps as u64, v.stride.max(1));
-        let samples: u64 = v
-            .horizons
-            .iter()
-            .filter(|&&h| h <= steps)
-            .map(|&h| ((steps - h) / stride + 1) * h)
-            .sum();
-        return (samples * d.collect.sequences as u64) as f64 * per_sample_ms / 1e3;
+        return validate_samples(v, fit, d) * per_sample_ms / 1e3;
     }
     if let Some(t) = TransferConfig::of(c) {
         // The closed loop and the open loop on the simulator, at the collection's robot.
@@ -93,6 +86,35 @@ pub fn stage_seconds(node: &Node, plan: &Plan, costs: &mut CostModel) -> f64 {
     0.0
 }
 
+/// The predicted samples of a validation: for each horizon T, T per rollout, one rollout from
+/// every `stride`-th start with T steps after it, of every sequence; or, with `held_out`, from
+/// every `stride`-th of the transitions the fit held out (its `holdout` share of the sequences
+/// it used; priced at that share: pricing every start made the authors' D_val validations
+/// 4-7x their measured time).
+fn validate_samples(v: &ValidateStageConfig, fit: &FitStageConfig, d: &CollectStageConfig) -> f64 {
+    let (steps, stride) = (d.collect.steps as u64, v.stride.max(1));
+    let rollouts = |h: u64| -> f64 {
+        if v.held_out {
+            let transitions = fit_sequences(fit, d) as f64 * (steps - h + 1) as f64;
+            fit.fit.holdout * transitions / stride as f64
+        } else {
+            (((steps - h) / stride + 1) * d.collect.sequences as u64) as f64
+        }
+    };
+    v.horizons
+        .iter()
+        .filter(|&&h| h <= steps)
+        .map(|&h| rollouts(h) * h as f64)
+        .sum()
+}
+
+/// The sequences of its collection a fit uses (its `sequences`, at most all).
+fn fit_sequences(fit: &FitStageConfig, data: &CollectStageConfig) -> usize {
+    fit.sequences.map_or(data.collect.sequences, |n| {
+        (n as usize).min(data.collect.sequences)
+    })
+}
+
 /// Control steps a reset spends settling the robot.
 fn settle_steps(robot: &Robot) -> f64 {
     (robot.physics.settle_time / robot.ts).round()
@@ -101,9 +123,7 @@ fn settle_steps(robot: &Robot) -> f64 {
 /// A fit's minibatches per epoch on its training transitions and on its held-out ones (the
 /// transitions of whole sequences, an upper bound: no sequence ends early).
 fn fit_minibatches(fit: &FitStageConfig, data: &CollectStageConfig) -> (f64, f64) {
-    let sequences = fit.sequences.map_or(data.collect.sequences, |n| {
-        (n as usize).min(data.collect.sequences)
-    });
+    let sequences = fit_sequences(fit, data);
     let f = &fit.fit;
     // Whole sequences are held out, as `Samples::split` holds them out.
     let held_out =
@@ -299,6 +319,48 @@ mod tests {
                 .collect(),
             users: vec![format!("x/{hash}")],
         }
+    }
+
+    #[test]
+    fn a_validation_is_priced_at_the_samples_it_predicts() {
+        // 10 sequences of 100 steps, the fit on the first 8 holding out 15 % of their
+        // transitions; horizons 1 and 40 (and 200, longer than a sequence: no rollout).
+        let robot = crate::robot::Robot::nominal();
+        let data = CollectStageConfig {
+            collect: crate::surrogate::data::CollectConfig {
+                options: crate::sim::EnvOptions::training(&robot),
+                robot,
+                sequences: 10,
+                steps: 100,
+                expert_fraction: 0.02,
+                hold_min: 2,
+                hold_max: 10,
+            },
+            data_seed: None,
+        };
+        let fit = FitStageConfig {
+            arch: crate::surrogate::model::Arch::Dnn,
+            sequences: Some(8),
+            fit: crate::surrogate::FitConfig {
+                holdout: 0.15,
+                ..Default::default()
+            },
+        };
+        let every = |stride, held_out| ValidateStageConfig {
+            horizons: vec![1, 40, 200],
+            stride,
+            held_out,
+        };
+        // Every start with T steps after it: 100 and 61 per sequence, at stride 3 34 and 21.
+        let all = validate_samples(&every(1, false), &fit, &data);
+        assert_eq!(all, 10.0 * (100.0 * 1.0 + 61.0 * 40.0));
+        let strided = validate_samples(&every(3, false), &fit, &data);
+        assert_eq!(strided, 10.0 * (34.0 * 1.0 + 21.0 * 40.0));
+        // Held out: 15 % of the fit's 8 sequences' starts, every stride-th of them.
+        let held = validate_samples(&every(1, true), &fit, &data);
+        assert!((held - 0.15 * 8.0 * (100.0 * 1.0 + 61.0 * 40.0)).abs() < 1e-9);
+        let held3 = validate_samples(&every(3, true), &fit, &data);
+        assert!((held3 - held / 3.0).abs() < 1e-9);
     }
 
     #[test]
