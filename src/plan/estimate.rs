@@ -157,6 +157,8 @@ pub struct Estimate {
     /// collection reads its thread count every block of sequences, and its sequences split
     /// over threads nearly perfectly: 500 sequences 151.7 s on one thread, 79.5 s on two).
     pub elastic: Vec<bool>,
+    /// The one-thread FMA peak measured beside the costs, GFLOP/s (none if nothing was priced).
+    pub fma_peak: Option<f64>,
 }
 
 impl Estimate {
@@ -176,6 +178,7 @@ impl Estimate {
             e.elastic
                 .push(CollectStageConfig::of(&node.config).is_some());
         }
+        e.fma_peak = costs.fma_peak().filter(|p| p.is_finite());
         e
     }
 
@@ -279,10 +282,13 @@ impl Estimate {
         if !per.is_empty() {
             out.push(format!("  by experiment (one core): {}", per.join(", ")));
         }
+        let peak = self.fma_peak.map_or(String::new(), |p| {
+            format!(" at an FMA peak of {p:.0} GFLOP/s on one thread, lower on a busy host")
+        });
         out.push(format!(
             "estimate: {} on one core, about {} of wall time with {jobs} job(s) (costs measured \
-             now; upper bounds: no episode ends early, a stage alone is priced on one core, a \
-             collection on the cores it gets)",
+             now{peak}; upper bounds: no episode ends early, a stage alone is priced on one \
+             core, a collection on the cores it gets)",
             h(self.total()),
             h(self.wall(plan, jobs))
         ));
@@ -379,6 +385,7 @@ mod tests {
             seconds: vec![10.0, 4.0, 3.0, 5.0],
             by_kind: BTreeMap::new(),
             elastic: vec![false; 4],
+            fma_peak: None,
         };
         assert_eq!(e.total(), 22.0);
         // One worker: everything in a row.
@@ -391,6 +398,7 @@ mod tests {
             seconds: vec![0.0, 4.0, 3.0, 5.0],
             by_kind: BTreeMap::new(),
             elastic: vec![false; 4],
+            fma_peak: None,
         };
         assert_eq!(cached.wall_on(&plan, 2, 2), 9.0);
     }
@@ -415,6 +423,7 @@ mod tests {
             seconds: vec![12.0, 4.0, 3.0],
             by_kind: BTreeMap::new(),
             elastic: vec![true, false, false],
+            fma_peak: None,
         };
         assert_eq!(e.wall_on(&plan, 2, 2), 11.0);
         // On one worker: a alone with both cores (0–6), then b, then c: 13.
