@@ -20,23 +20,23 @@ pub struct CostModel {
     sim_step_ms: Vec<(String, f64)>,
     /// ms per surrogate training step and per held-out forward, by network and minibatch.
     fit_step_ms: Vec<((Arch, usize), (f64, f64))>,
-    /// The one-thread FMA peak, GFLOP/s, measured beside the first cost: on a busy host it is
-    /// lower and every price higher (`plan` prints it, so a price can be judged).
+    /// The one-thread FMA peak, GFLOP/s, measured once after the first cost: on a busy host it
+    /// is lower and every price higher (`plan` prints it, so a price can be judged).
     fma_peak: Option<f64>,
 }
 
 impl CostModel {
-    /// The FMA peak measured beside the costs, if any cost was measured.
-    pub fn fma_peak(&self) -> Option<f64> {
-        self.fma_peak
-    }
-
-    /// Measures the FMA peak once, when the first cost is measured.
-    fn note_peak(&mut self) {
-        if self.fma_peak.is_none() {
+    /// The one-thread FMA peak beside the costs (measured on the first call after a cost was;
+    /// none before any, or on a machine without FMA).
+    pub fn fma_peak(&mut self) -> Option<f64> {
+        let priced = !(self.update_ms.is_empty()
+            && self.sim_step_ms.is_empty()
+            && self.fit_step_ms.is_empty());
+        if priced && self.fma_peak.is_none() {
             let kernel = crate::tensor::gemm::Kernel::best();
             self.fma_peak = Some(crate::tensor::gemm::fma_peak_gflops(kernel, 1));
         }
+        self.fma_peak.filter(|p| p.is_finite())
     }
 
     /// ms per update of agents with `config` and these dimensions (measured once): the median
@@ -48,7 +48,6 @@ impl CostModel {
         if let Some((_, ms)) = self.update_ms.iter().find(|(k, _)| *k == key) {
             return *ms;
         }
-        self.note_peak();
         let cycle = config.policy_every.max(1);
         let limits = (MEASURE_S, MEASURE_CYCLES * cycle);
         let ms = update_times(*config, obs_dim, act_dim, cycle, 1, limits).ms;
@@ -81,7 +80,6 @@ impl CostModel {
         if let Some((_, ms)) = self.sim_step_ms.iter().find(|(k, _)| *k == key) {
             return *ms;
         }
-        self.note_peak();
         let ms = robot.ts * 1e3 / sim_run(robot, 2.0, 3).real_time_factor;
         self.sim_step_ms.push((key, ms));
         ms
@@ -93,7 +91,6 @@ impl CostModel {
         if let Some((_, ms)) = self.fit_step_ms.iter().find(|(k, _)| *k == (arch, batch)) {
             return *ms;
         }
-        self.note_peak();
         let ms = fit_step_ms(arch, batch, 1);
         self.fit_step_ms.push(((arch, batch), ms));
         ms

@@ -178,7 +178,7 @@ impl Estimate {
             e.elastic
                 .push(CollectStageConfig::of(&node.config).is_some());
         }
-        e.fma_peak = costs.fma_peak().filter(|p| p.is_finite());
+        e.fma_peak = costs.fma_peak();
         e
     }
 
@@ -401,6 +401,16 @@ mod tests {
             fma_peak: None,
         };
         assert_eq!(cached.wall_on(&plan, 2, 2), 9.0);
+        // The last line names the FMA peak the costs were measured at, when there is one; a
+        // cost model that priced nothing has none (and measures none).
+        let last = |e: &Estimate| e.lines(&plan, 2).pop().unwrap();
+        assert!(!last(&cached).contains("FMA peak"));
+        let measured = Estimate {
+            fma_peak: Some(117.4),
+            ..cached
+        };
+        assert!(last(&measured).contains("at an FMA peak of 117 GFLOP/s on one thread"));
+        assert_eq!(CostModel::default().fma_peak(), None);
     }
 
     #[test]
