@@ -8,6 +8,9 @@
 
 use super::Param;
 
+#[cfg(target_arch = "x86_64")]
+mod x86;
+
 /// Optimiser settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdamConfig {
@@ -165,21 +168,21 @@ struct Lanes<'a> {
 }
 
 impl Scalars {
-    /// One parameter's pass, with AVX where the CPU has it (the same IEEE operations in
-    /// wider lanes: the same bits).
+    /// One parameter's pass: the widest vectors the CPU has over as many elements as fill
+    /// them ([`x86`]), the scalar loop over the rest (the same IEEE operations: the same bits).
     fn update(&self, x: Lanes, wd: f32, flush: bool) {
+        let mut x = x;
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU has AVX, checked just above.
-            return unsafe { self.update_avx(x, wd, flush) };
-        }
-        self.update_lanes(x, wd, flush);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn update_avx(&self, x: Lanes, wd: f32, flush: bool) {
-        self.update_lanes(x, wd, flush);
+        let done = x86::update(self, &mut x, wd, flush);
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = 0;
+        let rest = Lanes {
+            w: &mut x.w[done..],
+            g: &x.g[done..],
+            m: &mut x.m[done..],
+            v: &mut x.v[done..],
+        };
+        self.update_lanes(rest, wd, flush);
     }
 
     /// Without bounds checks and with the weight-decay and flush branches outside the loop,

@@ -43,6 +43,11 @@ fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products(
         (19, 600, 40),
         (100, 300, 70),
         (257, 64, 129),
+        // Rows after the last full row tile in tiles of 8, 4, 2 and 1 rows over full panels
+        // (23 = 12 + 8 + 2 + 1, 3·6 + 4 + 1, 2·8 + 4 + 2 + 1 with a short sum).
+        (23, 40, 64),
+        (23, 40, 32),
+        (23, 20, 64),
         // Rows of B 1 KB apart with enough rows to pack every panel, a k block and a
         // remainder of the four-step loop.
         (520, 262, 256),

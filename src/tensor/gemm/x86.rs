@@ -339,7 +339,10 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
         }
         let mut i0 = 0;
         while i0 < g.m {
-            let rows = MR.min(g.m - i0);
+            // Tiles of MR rows, then the rows after them in tiles of 8, 4, 2 and 1 rows, so
+            // that every tile of a full panel has constant bounds (its accumulators in
+            // registers); which tile sums an element changes no operation of its sum.
+            let rows = row_step(MR, g.m - i0);
             // A's rows i0.. from column k0 on: element (r, kk) at r·rs_a + kk·cs_a.
             let apanel = (
                 a.as_ptr().wrapping_add(i0 * g.rs_a + k0 * g.cs_a),
@@ -355,19 +358,19 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
                 };
                 let (ri, cj) = ((i0, rows), (p * nr, cols));
                 let f = k0 == 0;
-                // SAFETY: rows = min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
+                // SAFETY: rows ≤ min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
                 // tile inside C; A's elements (i0 + r, k0 + kk), r < rows, kk < kc, are
                 // inside A by `check` (k0 + kc ≤ k); `src` is a panel as described above;
                 // the caller's instruction-set guarantee carries over.
                 unsafe {
-                    match (rows == MR && cols == nr, apanel.2 == 1) {
-                        (true, true) => tile::<V, MR, NV, true, true, UNROLL>(
+                    match (cols == nr, apanel.2 == 1) {
+                        (true, true) => full_tile::<V, MR, NV, true, UNROLL>(
                             g.n, apanel, src, ri, cj, kc, f, last, c,
                         ),
                         (false, true) => tile::<V, MR, NV, false, true, UNROLL>(
                             g.n, apanel, src, ri, cj, kc, f, last, c,
                         ),
-                        (true, false) => tile::<V, MR, NV, true, false, UNROLL>(
+                        (true, false) => full_tile::<V, MR, NV, false, UNROLL>(
                             g.n, apanel, src, ri, cj, kc, f, last, c,
                         ),
                         (false, false) => tile::<V, MR, NV, false, false, UNROLL>(
@@ -376,11 +379,62 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
                     }
                 }
             }
-            i0 += MR;
+            i0 += rows;
         }
         k0 += kc;
     }
     PACKED.set(packed);
+}
+
+/// Rows of the next row tile with `left` rows of C to go: MR while there are that many,
+/// then the largest of 8, 4, 2 and 1 that fits (and is below MR).
+fn row_step(mr: usize, left: usize) -> usize {
+    if left >= mr {
+        return mr;
+    }
+    [8, 4, 2, 1]
+        .into_iter()
+        .find(|&r| r < mr && r <= left)
+        .expect("1 fits")
+}
+
+/// A [`tile`] of a full panel with `rows` (from [`row_step`]) rows of constant bound.
+///
+/// # Safety
+/// As [`tile`] with `FULL`, for `rows` rows, which is MR or one of 8, 4, 2, 1 below MR.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+unsafe fn full_tile<
+    V: Vector,
+    const MR: usize,
+    const NV: usize,
+    const UNIT_RA: bool,
+    const UNROLL: bool,
+>(
+    n: usize,
+    ap: (*const f32, usize, usize),
+    bp: (*const f32, usize),
+    (i0, rows): (usize, usize),
+    cj: (usize, usize),
+    kc: usize,
+    first: bool,
+    epi: Option<&Epilogue>,
+    cp: *mut f32,
+) {
+    let ri = (i0, rows);
+    // SAFETY: forwarded; each arm's row count is `rows`.
+    unsafe {
+        match rows {
+            r if r == MR => {
+                tile::<V, MR, NV, true, UNIT_RA, UNROLL>(n, ap, bp, ri, cj, kc, first, epi, cp)
+            }
+            8 => tile::<V, 8, NV, true, UNIT_RA, UNROLL>(n, ap, bp, ri, cj, kc, first, epi, cp),
+            4 => tile::<V, 4, NV, true, UNIT_RA, UNROLL>(n, ap, bp, ri, cj, kc, first, epi, cp),
+            2 => tile::<V, 2, NV, true, UNIT_RA, UNROLL>(n, ap, bp, ri, cj, kc, first, epi, cp),
+            1 => tile::<V, 1, NV, true, UNIT_RA, UNROLL>(n, ap, bp, ri, cj, kc, first, epi, cp),
+            _ => unreachable!("row_step gives MR, 8, 4, 2 or 1"),
+        }
+    }
 }
 
 /// [`super::pack_b`] for a transposed right operand (`rs_b == 1`, `cs_b > 1`: B stored
