@@ -302,8 +302,6 @@ impl Module for Actor {
 /// flushed as [`super::flush_tiny`] does, in the same pass.
 pub fn polyak(target: &mut dyn Module, source: &mut dyn Module, tau: f32) {
     for ((_, t), (_, s)) in target.params().into_iter().zip(source.params()) {
-        for (a, b) in t.value.data.iter_mut().zip(&s.value.data) {
-            *a = super::flushed(tau * b + (1.0 - tau) * *a);
-        }
+        crate::tensor::wide::polyak(&mut t.value.data, &s.value.data, tau);
     }
 }

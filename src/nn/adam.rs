@@ -288,13 +288,25 @@ pub fn sums_of_squares(xs: &[&[f32]]) -> Vec<f32> {
         for group in open.chunks(CHAINS) {
             // The group's common stretch; the slices it leaves unfinished go on next round.
             let n = group.iter().map(|&i| xs[i].len() - at[i]).min().unwrap();
-            // A group of fewer than CHAINS slices repeats its first in the spare chains
-            // (computed and dropped).
+            // A group of fewer than CHAINS slices runs in as few chains as hold it (a
+            // lone slice, the largest's tail, in one: its additions are then bound by the
+            // adder's latency alone); spare chains repeat the group's first slice (computed
+            // and dropped).
             let lane = |j: usize| group[if j < group.len() { j } else { 0 }];
-            let new = chains::<CHAINS>(
-                std::array::from_fn(|j| &xs[lane(j)][at[lane(j)]..at[lane(j)] + n]),
-                std::array::from_fn(|j| sums[lane(j)]),
-            );
+            let slices = |j: usize| &xs[lane(j)][at[lane(j)]..at[lane(j)] + n];
+            let start = |j: usize| sums[lane(j)];
+            let new: [f32; CHAINS] = match group.len() {
+                1 => widen(chains::<1>([slices(0)], [start(0)])),
+                2 => widen(chains::<2>(
+                    std::array::from_fn(slices),
+                    std::array::from_fn(start),
+                )),
+                3 | 4 => widen(chains::<4>(
+                    std::array::from_fn(slices),
+                    std::array::from_fn(start),
+                )),
+                _ => chains::<CHAINS>(std::array::from_fn(slices), std::array::from_fn(start)),
+            };
             for (j, &i) in group.iter().enumerate() {
                 sums[i] = new[j];
                 at[i] += n;
@@ -315,6 +327,11 @@ fn chains<const K: usize>(x: [&[f32]; K], mut s: [f32; K]) -> [f32; K] {
         }
     }
     s
+}
+
+/// The first K of CHAINS sums (the rest unused).
+fn widen<const K: usize>(s: [f32; K]) -> [f32; CHAINS] {
+    std::array::from_fn(|j| if j < K { s[j] } else { 0.0 })
 }
 
 /// [`sums_of_squares`] of the two halves of `xs` (about equal in elements) on two threads

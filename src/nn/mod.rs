@@ -208,10 +208,7 @@ impl Linear {
     /// input gradient nobody needs.
     pub fn accumulate(&mut self, dy: &Matrix, x: &Matrix) {
         self.weight.d.add_assign(&x.t_matmul(dy));
-        let db = dy.column_sums();
-        for (d, g) in self.bias.d.data.iter_mut().zip(db) {
-            *d += g;
-        }
+        crate::tensor::wide::add_assign(&mut self.bias.d.data, &dy.column_sums());
     }
 }
 
@@ -361,7 +358,7 @@ impl Sequential {
                     // An input nothing else holds is overwritten by its ReLU; the output
                     // stands in for the input in the cache, as for a fused ReLU above.
                     let x = Arc::get_mut(&mut h).expect("checked in the guard");
-                    x.data.iter_mut().for_each(|v| *v = relu(*v));
+                    crate::tensor::wide::relu_in_place(&mut x.data);
                     (h.clone(), Cache::Act(h.clone(), h))
                 }
                 Layer::Act(a) => {

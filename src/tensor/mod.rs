@@ -5,6 +5,7 @@
 pub mod flops;
 pub mod gemm;
 pub mod pool;
+pub mod wide;
 
 use std::mem::MaybeUninit;
 
@@ -110,13 +111,7 @@ impl Matrix {
 
     /// Column sums, rows added top to bottom (the gradient of a bias).
     pub fn column_sums(&self) -> Vec<f32> {
-        let mut out = vec![0.0f32; self.cols];
-        for row in self.data.chunks_exact(self.cols) {
-            for (o, x) in out.iter_mut().zip(row) {
-                *o += x;
-            }
-        }
-        out
+        wide::column_sums(&self.data, self.cols)
     }
 
     /// Elementwise map.
@@ -154,9 +149,7 @@ impl Matrix {
             (other.rows, other.cols),
             "add shapes"
         );
-        for (a, b) in self.data.iter_mut().zip(&other.data) {
-            *a += b;
-        }
+        wide::add_assign(&mut self.data, &other.data);
     }
 
     /// Columns `[self | other]` side by side.
