@@ -302,7 +302,8 @@ mod tests {
             eps: 1e-8,
         };
         let n = 16 * 9 + 13;
-        let mut passes: Vec<(&str, fn(&Scalars, &mut Lanes, f32, bool) -> usize)> = Vec::new();
+        type Pass = fn(&Scalars, &mut Lanes, f32, bool) -> usize;
+        let mut passes: Vec<(&str, Pass)> = Vec::new();
         if std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F.
             passes.push(("avx512", |k, x, wd, f| unsafe { pass_avx512(k, x, wd, f) }));
