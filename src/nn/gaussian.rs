@@ -57,6 +57,17 @@ pub struct HeadCache {
     param: StdParam,
 }
 
+impl HeadCache {
+    /// The ε drawn for this sample (zeros in evaluation).
+    pub fn eps(&self) -> &Matrix {
+        &self.eps
+    }
+}
+
+/// Elements (rows × columns) from which [`sample`] splits its rows in two halves over the
+/// pool's threads (each row's values are its own: the same bits either way).
+const PARALLEL_ELEMENTS: usize = 4096;
+
 /// Samples actions for `mean` and std parameter `s` (batch × dim each). `rng = None` gives the
 /// deterministic action tanh(μ).
 pub fn sample(
@@ -66,39 +77,114 @@ pub fn sample(
     rng: Option<&mut Stream>,
 ) -> (Sample, HeadCache) {
     assert_eq!((mean.rows, mean.cols), (s.rows, s.cols), "head shapes");
+    let (rows, cols, n) = (mean.rows, mean.cols, mean.data.len());
     let eps = match rng {
-        Some(rng) => Matrix::from_vec(
-            mean.rows,
-            mean.cols,
-            (0..mean.data.len()).map(|_| rng.normal() as f32).collect(),
-        ),
-        None => Matrix::zeros(mean.rows, mean.cols),
+        Some(rng) => Matrix::from_vec(rows, cols, rng.normals_f32(n)),
+        None => Matrix::zeros(rows, cols),
     };
-    let sigma = s.map(|v| param.sigma(v));
-    let u = mean.zip(&sigma.zip(&eps, |sg, e| sg * e), |m, se| m + se);
-    let squashed = u.map(libm::tanhf);
-    let half_ln_2pi = 0.5 * libm::logf(2.0 * std::f32::consts::PI);
-    let mut logp = Vec::with_capacity(mean.rows);
-    for r in 0..mean.rows {
-        let mut sum = 0.0f32;
-        for c in 0..mean.cols {
-            let i = r * mean.cols + c;
-            let (e, sg, a) = (eps.data[i], sigma.data[i], squashed.data[i]);
-            sum += -0.5 * e * e - libm::logf(sg) - half_ln_2pi - libm::logf(1.0 - a * a + TANH_EPS);
-        }
-        logp.push(sum);
+    let head = Rows {
+        mean: &mean.data,
+        s: &s.data,
+        eps: &eps.data,
+        cols,
+        param,
+    };
+    let (mut sigma, mut squashed, mut action) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let mut logp = vec![0.0; rows];
+    let out = RowsOut {
+        sigma: &mut sigma,
+        squashed: &mut squashed,
+        action: &mut action,
+        logp: &mut logp,
+    };
+    if n >= PARALLEL_ELEMENTS && rows >= 2 && crate::tensor::pool::threads() >= 2 {
+        let half = rows / 2;
+        let (top, bottom) = out.split_at(half, cols);
+        crate::tensor::pool::join(|| head.fill(0, top), || head.fill(half, bottom));
+    } else {
+        head.fill(0, out);
     }
-    let action = squashed.map(|a| 0.5 * (a + 1.0));
+    let matrix = |data| Matrix::from_vec(rows, cols, data);
     (
-        Sample { action, logp },
+        Sample {
+            action: matrix(action),
+            logp,
+        },
         HeadCache {
             eps,
-            sigma,
-            squashed,
+            sigma: matrix(sigma),
+            squashed: matrix(squashed),
             s: s.clone(),
             param,
         },
     )
+}
+
+/// The inputs of [`sample`]'s element work, row-major with `cols` columns.
+struct Rows<'a> {
+    mean: &'a [f32],
+    s: &'a [f32],
+    eps: &'a [f32],
+    cols: usize,
+    param: StdParam,
+}
+
+/// Rows of [`sample`]'s outputs: σ, tanh(u), the [0, 1] action (row-major) and log π (one a row).
+struct RowsOut<'a> {
+    sigma: &'a mut [f32],
+    squashed: &'a mut [f32],
+    action: &'a mut [f32],
+    logp: &'a mut [f32],
+}
+
+impl<'a> RowsOut<'a> {
+    /// The first `rows` rows and the rest.
+    fn split_at(self, rows: usize, cols: usize) -> (RowsOut<'a>, RowsOut<'a>) {
+        let at = rows * cols;
+        let (s1, s2) = self.sigma.split_at_mut(at);
+        let (q1, q2) = self.squashed.split_at_mut(at);
+        let (a1, a2) = self.action.split_at_mut(at);
+        let (l1, l2) = self.logp.split_at_mut(rows);
+        (
+            RowsOut {
+                sigma: s1,
+                squashed: q1,
+                action: a1,
+                logp: l1,
+            },
+            RowsOut {
+                sigma: s2,
+                squashed: q2,
+                action: a2,
+                logp: l2,
+            },
+        )
+    }
+}
+
+impl Rows<'_> {
+    /// Fills `out`, which holds rows `first`.. of the outputs: σ = σ(s), u = μ + σ·ε,
+    /// a = tanh(u), log π = Σ_i [−ε_i²/2 − ln σ_i − ln(2π)/2 − ln(1 − a_i² + 10⁻⁶)] added
+    /// left to right, and the action (a + 1)/2.
+    fn fill(&self, first: usize, out: RowsOut) {
+        let half_ln_2pi = 0.5 * libm::logf(2.0 * std::f32::consts::PI);
+        for (r, logp) in out.logp.iter_mut().enumerate() {
+            let mut sum = 0.0f32;
+            for c in 0..self.cols {
+                let (o, i) = (r * self.cols + c, (first + r) * self.cols + c);
+                let (e, sg) = (self.eps[i], self.param.sigma(self.s[i]));
+                let a = libm::tanhf(self.mean[i] + sg * e);
+                sum += -0.5 * e * e
+                    - libm::logf(sg)
+                    - half_ln_2pi
+                    - libm::logf(1.0 - a * a + TANH_EPS);
+                out.sigma[o] = sg;
+                out.squashed[o] = a;
+                out.action[o] = 0.5 * (a + 1.0);
+            }
+            *logp = sum;
+        }
+    }
 }
 
 /// Gradients (d mean, d s) of a loss with gradient `d_action` (batch × dim, with respect to

@@ -447,6 +447,34 @@ fn the_last_step_alone_gives_the_bits_of_the_whole_sequence() {
 }
 
 #[test]
+fn the_gaussian_head_has_the_bits_of_n_normal_draws_on_one_and_two_threads() {
+    // Above both thresholds (the head's rows, the normals' transforms), an odd row count.
+    let (rows, cols) = (1101, 4);
+    assert!(rows * cols >= crate::rng::PARALLEL_NORMALS);
+    let mut rng = Stream::new(8, "test-head-threads");
+    let (mean, s) = (random(rows, cols, &mut rng), random(rows, cols, &mut rng));
+    // The head's ε are n calls of Stream::normal, each rounded to f32.
+    let mut draws = Stream::new(3, "policy");
+    let want: Vec<u32> = (0..rows * cols)
+        .map(|_| (draws.normal() as f32).to_bits())
+        .collect();
+    let _lock = crate::tensor::pool::SETTING_LOCK.lock();
+    let run = |threads: usize| {
+        crate::tensor::pool::set_threads(threads);
+        let mut eps = Stream::new(3, "policy");
+        let (out, cache) = gaussian::sample(&mean, &s, StdParam::Softplus, Some(&mut eps));
+        crate::tensor::pool::set_threads(0);
+        let mut all = out.action.data.clone();
+        all.extend(&out.logp);
+        all.extend(&cache.eps().data);
+        all.iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
+    };
+    let one = run(1);
+    assert_eq!(one, run(2));
+    assert_eq!(&one[one.len() - rows * cols..], &want[..]);
+}
+
+#[test]
 fn gaussian_head_log_probability_and_its_gradients() {
     let mut rng = Stream::new(5, "test-head");
     let mean = random(3, 4, &mut rng);
