@@ -62,9 +62,10 @@ mod tests {
         let critic = obs * c1 + c1 * c2 + act * ca + (c2 + ca) * ch + ch;
         let actor = obs * a1 + a1 * a2 + 2 * (a2 * br + br * act);
         // Input gradients the critic step needs (head, then the observation branch's second
-        // layer) and the actor step needs (head, then the action branch, towards the action).
+        // layer) and the actor step needs (head, towards the action's part of the join only,
+        // then the action branch).
         let critic_dx = ch + (c2 + ca) * ch + c1 * c2;
-        let action_dx = ch + (c2 + ca) * ch + act * ca;
+        let action_dx = ch + ca * ch + act * ca;
         let per_sample = (actor + 2 * critic) // targets: π(s'), two target critics
             + 2 * (critic + critic + critic_dx) // critic step: forward, weights, inputs
             + actor + 2 * critic + 2 * action_dx + actor + (actor - obs * a1); // actor step

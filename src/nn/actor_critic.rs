@@ -7,7 +7,7 @@
 use std::sync::Arc;
 
 use super::gaussian::{self, HeadCache, Sample, StdParam};
-use super::{prefixed, Activation, Cache, Grads, Layer, Mode, Module, Param, Sequential};
+use super::{prefixed, Activation, Cache, Grads, Layer, Linear, Mode, Module, Param, Sequential};
 use crate::rng::Stream;
 use crate::tensor::{pool, Matrix};
 
@@ -66,9 +66,16 @@ pub struct Critic {
 pub struct CriticCache {
     obs: Vec<Cache>,
     act: Vec<Cache>,
+    /// The head's caches: all of them when the paths are added; with a concatenation, from
+    /// [`HEAD_SPLIT`] on, its first two layers (the ReLU and the Linear over [o | a]) having run
+    /// over the two paths' ReLU'd outputs, kept in `parts`.
     head: Vec<Cache>,
-    obs_width: usize,
+    parts: Option<(Arc<Matrix>, Arc<Matrix>)>,
 }
+
+/// The first layer of a concatenating critic's head that runs as a [`Sequential`] layer: the
+/// two before it (ReLU, Linear) run over the paths' outputs without joining them.
+const HEAD_SPLIT: usize = 2;
 
 impl Critic {
     pub fn new(obs_dim: usize, act_dim: usize, join: Join, rng: &mut Stream) -> Critic {
@@ -110,40 +117,65 @@ impl Critic {
     }
 
     /// Q for each row (batch × 1).
+    ///
+    /// With a concatenation the joined matrix [o | a] is never built: the head's first ReLU
+    /// is folded into each path's last product (relu(o), relu(a)), and the head's first Linear
+    /// runs over the two parts ([`Linear::forward_parts`]): the bits of the joined forward.
     pub fn forward(&self, obs: &Matrix, act: &Matrix) -> (Matrix, CriticCache) {
-        let (o, obs_c) = self.obs.forward(obs, &mut Mode::Eval);
-        let (a, act_c) = self.act.forward(act, &mut Mode::Eval);
-        let joined = match self.join {
-            Join::Concat => o.hcat(&a),
-            Join::Add => o.zip(&a, |x, y| x + y),
+        let (q, cache) = match self.join {
+            Join::Concat => {
+                let path = |net: &Sequential, x: &Matrix| {
+                    net.forward_layers(0, Arc::new(x.clone()), &mut Mode::Eval, true)
+                };
+                let ((o, obs_c), (a, act_c)) = (path(&self.obs, obs), path(&self.act, act));
+                // The head's layers 0 (ReLU, folded above), 1 (Linear, with the ReLU of
+                // layer 2 folded in) and 2 (whose cache its output stands in for, as a
+                // fused ReLU's does).
+                let h = Arc::new(self.head_linear().forward_parts(&o, &a, true));
+                let (q, rest) =
+                    self.head
+                        .forward_layers(HEAD_SPLIT + 1, h.clone(), &mut Mode::Eval, false);
+                let mut head = vec![Cache::Act(h.clone(), h)];
+                head.extend(rest);
+                let cache = CriticCache {
+                    obs: obs_c,
+                    act: act_c,
+                    head,
+                    parts: Some((o, a)),
+                };
+                (q, cache)
+            }
+            Join::Add => {
+                let (o, obs_c) = self.obs.forward(obs, &mut Mode::Eval);
+                let (a, act_c) = self.act.forward(act, &mut Mode::Eval);
+                let joined = o.zip(&a, |x, y| x + y);
+                let (q, head) = self.head.forward_rc(Arc::new(joined), &mut Mode::Eval);
+                let cache = CriticCache {
+                    obs: obs_c,
+                    act: act_c,
+                    head,
+                    parts: None,
+                };
+                (q, cache)
+            }
         };
-        let (q, head_c) = self.head.forward_rc(Arc::new(joined), &mut Mode::Eval);
         let q = Arc::try_unwrap(q).unwrap_or_else(|shared| (*shared).clone());
-        (
-            q,
-            CriticCache {
-                obs: obs_c,
-                act: act_c,
-                head: head_c,
-                obs_width: o.cols,
-            },
-        )
+        (q, cache)
+    }
+
+    /// The head's Linear over [o | a] (its layer 1, after the ReLU).
+    fn head_linear(&self) -> &Linear {
+        match &self.head.layers[HEAD_SPLIT - 1] {
+            Layer::Linear(l) => l,
+            _ => unreachable!("a critic's head is ReLU, Linear, ReLU, Linear"),
+        }
     }
 
     /// dL/d act for dL/dQ = `dq`, without touching any parameter gradient (the actor's
     /// update needs only this; the observation path is skipped).
     pub fn action_gradient(&mut self, dq: &Matrix, cache: &CriticCache) -> Matrix {
-        let dj = self
-            .head
-            .backward_with(dq, &cache.head, Grads::Input)
-            .expect("input gradient");
-        let d_a = match self.join {
-            Join::Concat => dj.columns(cache.obs_width, dj.cols),
-            Join::Add => dj,
-        };
-        self.act
-            .backward_with(&d_a, &cache.act, Grads::Input)
-            .expect("input gradient")
+        let (_, d_act) = self.backward_with(dq, cache, Grads::Input);
+        d_act.expect("input gradient")
     }
 
     /// Adds the parameter gradients for dL/dQ = `dq`, without the input gradients (nothing
@@ -161,23 +193,39 @@ impl Critic {
         )
     }
 
-    /// Head, then both paths, computing what `want` asks for.
+    /// Head, then both paths, computing what `want` asks for ([`Grads::Input`]: only the
+    /// action's gradient, the observation path skipped).
     fn backward_with(
         &mut self,
         dq: &Matrix,
         cache: &CriticCache,
         want: Grads,
     ) -> (Option<Matrix>, Option<Matrix>) {
-        let dj = self.head.backward(dq, &cache.head);
-        let (d_o, d_a) = match self.join {
-            Join::Concat => (
-                dj.columns(0, cache.obs_width),
-                dj.columns(cache.obs_width, dj.cols),
-            ),
-            Join::Add => (dj.clone(), dj),
+        let need_obs = want != Grads::Input;
+        let (d_o, d_a) = match &cache.parts {
+            Some((o, a)) => {
+                // The head from layer 2 on, then its split Linear (the gates of layer 0's
+                // ReLU are the parts themselves).
+                let dh = self
+                    .head
+                    .backward_layers(HEAD_SPLIT, dq, &cache.head, want)
+                    .expect("the gradient at layer 2's input");
+                let Layer::Linear(first) = &mut self.head.layers[HEAD_SPLIT - 1] else {
+                    unreachable!("a critic's head is ReLU, Linear, ReLU, Linear")
+                };
+                let (d_o, d_a) = first.backward_parts(&dh, (o, a), need_obs, (need_obs, true));
+                (d_o, d_a.expect("asked for"))
+            }
+            None => {
+                let dj = self
+                    .head
+                    .backward_with(dq, &cache.head, want)
+                    .expect("input gradient");
+                (need_obs.then(|| dj.clone()), dj)
+            }
         };
         (
-            self.obs.backward_with(&d_o, &cache.obs, want),
+            d_o.and_then(|d| self.obs.backward_with(&d, &cache.obs, want)),
             self.act.backward_with(&d_a, &cache.act, want),
         )
     }

@@ -16,7 +16,8 @@ pub mod safetensors;
 use std::sync::Arc;
 
 use crate::rng::Stream;
-use crate::tensor::gemm::Epilogue;
+use crate::tensor::gemm::{Epilogue, Gemm, Kernel};
+use crate::tensor::pool::threads;
 use crate::tensor::{softplus, softplus_grad, Matrix};
 
 /// How PyTorch stores a parameter that we store as a `rows × cols` matrix.
@@ -204,6 +205,67 @@ impl Linear {
         dy.matmul_t_fused(&self.weight.value, epi)
     }
 
+    /// [`Linear::forward_relu`] of x = [x₁ | x₂] given as its two column blocks, without
+    /// building x: x₁·W₁, then x₂·W₂ continuing each element's sum ([`Gemm::continued`]; W₁
+    /// and W₂ the matching row blocks of W), then the bias and the ReLU: the bits of the
+    /// product over x.
+    pub fn forward_parts(&self, x1: &Matrix, x2: &Matrix, relu: bool) -> Matrix {
+        let (m, k1, n) = (x1.rows, x1.cols, self.outputs());
+        assert_eq!(x2.rows, m, "parts' rows");
+        assert_eq!(k1 + x2.cols, self.inputs(), "parts' widths");
+        let (w1, w2) = self.weight.value.data.split_at(k1 * n);
+        let mut y = Matrix::filled(m, n, |c| {
+            let g = Gemm::nn(m, k1, n);
+            g.run_into(Kernel::best(), threads(), &x1.data, w1, c, Epilogue::NONE)
+        });
+        let epi = Epilogue {
+            bias: Some(&self.bias.value.data),
+            relu,
+            gate: None,
+        };
+        Gemm::nn(m, x2.cols, n)
+            .continued()
+            .run_fused(&x2.data, w2, &mut y.data, epi);
+        y
+    }
+
+    /// The backward of [`Linear::forward_parts`] whose parts are ReLU outputs (a ReLU before
+    /// this layer, folded into the products that made them): with `params`, dW₁ += x₁ᵀ·dy,
+    /// dW₂ += x₂ᵀ·dy (the row blocks of dW) and db += Σ_rows dy; for each part asked for in
+    /// `inputs`, its gradient dy·Wᵢᵀ where the part is > 0, else 0 (the ReLU's backward;
+    /// relu(v) > 0 iff v > 0). The bits of the backward over x = [x₁ | x₂].
+    pub fn backward_parts(
+        &mut self,
+        dy: &Matrix,
+        (x1, x2): (&Matrix, &Matrix),
+        params: bool,
+        inputs: (bool, bool),
+    ) -> (Option<Matrix>, Option<Matrix>) {
+        let (k1, n) = (x1.cols, self.outputs());
+        if params {
+            let (d1, d2) = self.weight.d.data.split_at_mut(k1 * n);
+            crate::tensor::wide::add_assign(d1, &x1.t_matmul(dy).data);
+            crate::tensor::wide::add_assign(d2, &x2.t_matmul(dy).data);
+            crate::tensor::wide::add_assign(&mut self.bias.d.data, &dy.column_sums());
+        }
+        let (w1, w2) = self.weight.value.data.split_at(k1 * n);
+        let part = |x: &Matrix, w: &[f32]| {
+            assert_eq!(x.rows, dy.rows, "gate shape");
+            let epi = Epilogue {
+                gate: Some(&x.data),
+                ..Epilogue::NONE
+            };
+            let g = Gemm::nt(dy.rows, n, x.cols);
+            Matrix::filled(dy.rows, x.cols, |c| {
+                g.run_into(Kernel::best(), threads(), &dy.data, w, c, epi)
+            })
+        };
+        (
+            inputs.0.then(|| part(x1, w1)),
+            inputs.1.then(|| part(x2, w2)),
+        )
+    }
+
     /// Only the parameter gradients (dW += xᵀ·dy, db += Σ_rows dy), for a first layer whose
     /// input gradient nobody needs.
     pub fn accumulate(&mut self, dy: &Matrix, x: &Matrix) {
@@ -336,10 +398,28 @@ impl Sequential {
     /// cache keeps `x` itself and a last activation's cache its output itself, where
     /// `forward` copies them (a 4096 × 256 activation is 4 MB).
     pub fn forward_rc(&self, x: Arc<Matrix>, mode: &mut Mode) -> (Arc<Matrix>, Vec<Cache>) {
-        let mut caches = Vec::with_capacity(self.layers.len());
+        self.forward_layers(0, x, mode, false)
+    }
+
+    /// [`Sequential::forward_rc`] of the layers from `from` on (their caches, in order), with
+    /// a ReLU folded into the last layer's product if `relu_out` (it must be a Linear): the
+    /// output is then ReLU'd, and the caches are those of the layers without that ReLU.
+    pub fn forward_layers(
+        &self,
+        from: usize,
+        x: Arc<Matrix>,
+        mode: &mut Mode,
+        relu_out: bool,
+    ) -> (Arc<Matrix>, Vec<Cache>) {
+        let last = self.layers.len() - 1;
+        assert!(
+            !relu_out || matches!(self.layers[last], Layer::Linear(_)),
+            "a ReLU folds into a Linear"
+        );
+        let mut caches = Vec::with_capacity(self.layers.len() - from);
         let mut h = x;
         let mut fused_relu = false;
-        for (i, layer) in self.layers.iter().enumerate() {
+        for (i, layer) in self.layers.iter().enumerate().skip(from) {
             if fused_relu {
                 // This ReLU ran in the previous Linear's product. Its backward needs only
                 // where the input was > 0, which is where the output is > 0 (relu(x) > 0 iff
@@ -352,7 +432,8 @@ impl Sequential {
                 Layer::Linear(l) => {
                     fused_relu =
                         matches!(self.layers.get(i + 1), Some(Layer::Act(Activation::Relu)));
-                    (Arc::new(l.forward_relu(&h, fused_relu)), Cache::Linear(h))
+                    let relu = fused_relu || (relu_out && i == last);
+                    (Arc::new(l.forward_relu(&h, relu)), Cache::Linear(h))
                 }
                 Layer::Act(Activation::Relu) if Arc::get_mut(&mut h).is_some() => {
                     // An input nothing else holds is overwritten by its ReLU; the output
@@ -400,19 +481,34 @@ impl Sequential {
     /// gradient is skipped; returns `None`), or only the input gradient (no parameter gradient
     /// is touched — e.g. a critic's action gradient for the actor's update).
     pub fn backward_with(&mut self, dy: &Matrix, caches: &[Cache], want: Grads) -> Option<Matrix> {
+        self.backward_layers(0, dy, caches, want)
+    }
+
+    /// [`Sequential::backward_with`] of the layers from `from` on, with their `caches` (from
+    /// [`Sequential::forward_layers`] with the same `from`): returns the gradient at the
+    /// input of layer `from` (`None` only for [`Grads::Params`] from layer 0).
+    pub fn backward_layers(
+        &mut self,
+        from: usize,
+        dy: &Matrix,
+        caches: &[Cache],
+        want: Grads,
+    ) -> Option<Matrix> {
+        assert_eq!(caches.len(), self.layers.len() - from, "one cache a layer");
+        let layers = &mut self.layers[from..];
         // The gradient flowing down: `dy` itself until the first layer makes a new one (no copy
         // of `dy`).
         let mut owned: Option<Matrix> = None;
         // A ReLU right below a Linear runs its backward in that layer's dx product (its
         // input, the gate, is in its cache); element-wise layers otherwise overwrite a
         // gradient this pass owns instead of making a new one.
-        let relu_below = |i: usize| match i.checked_sub(1).map(|b| (&self.layers[b], &caches[b])) {
+        let relu_below = |i: usize| match i.checked_sub(1).map(|b| (&layers[b], &caches[b])) {
             Some((Layer::Act(Activation::Relu), Cache::Act(x, _))) => Some(x.clone()),
             _ => None,
         };
-        let gates: Vec<Option<Arc<Matrix>>> = (0..self.layers.len()).map(relu_below).collect();
+        let gates: Vec<Option<Arc<Matrix>>> = (0..layers.len()).map(relu_below).collect();
         let mut done_below = false;
-        for (i, (layer, cache)) in self.layers.iter_mut().zip(caches).enumerate().rev() {
+        for (i, (layer, cache)) in layers.iter_mut().zip(caches).enumerate().rev() {
             if std::mem::take(&mut done_below) {
                 continue;
             }
@@ -423,7 +519,7 @@ impl Sequential {
                     done_below = gate.is_some();
                     match want {
                         Grads::Input => l.input_gradient(d, gate),
-                        Grads::Params if i == 0 => {
+                        Grads::Params if i + from == 0 => {
                             l.accumulate(d, x);
                             return None;
                         }

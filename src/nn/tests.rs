@@ -539,6 +539,28 @@ fn paper_critic_and_actor_pass_a_finite_difference_check() {
             1e-2,
             "d obs",
         );
+        // The actor step's action gradient (the observation path skipped, no parameter
+        // touched) and the critic step's parameter gradients alone have the bits of the
+        // whole backward's.
+        let mut alone = critic.clone();
+        let (q, cache) = alone.forward(&obs, &act);
+        let bits = |m: &Matrix| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&alone.action_gradient(&weighted_grad(&q, &w), &cache)),
+            bits(&d_act)
+        );
+        assert!(alone
+            .params()
+            .iter()
+            .all(|(_, p)| p.d.data.iter().all(|&g| g == 0.0)));
+        alone.accumulate(&weighted_grad(&q, &w), &cache);
+        let grads = |c: &mut Critic| {
+            c.params()
+                .into_iter()
+                .flat_map(|(_, p)| bits(&p.d))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(grads(&mut alone), grads(&mut with_grads), "{join:?}");
     }
     let actor = Actor::paper(14, 4, &mut rng);
     let (wa, wl) = (weights(12, 9), weights(3, 10));

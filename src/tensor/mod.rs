@@ -44,7 +44,11 @@ impl Matrix {
 
     /// A new rows × cols matrix whose every element `fill` writes (a product's output),
     /// without zeroing it first.
-    fn filled(rows: usize, cols: usize, fill: impl FnOnce(&mut [MaybeUninit<f32>])) -> Matrix {
+    pub(crate) fn filled(
+        rows: usize,
+        cols: usize,
+        fill: impl FnOnce(&mut [MaybeUninit<f32>]),
+    ) -> Matrix {
         let len = rows * cols;
         let mut data = Vec::with_capacity(len);
         fill(&mut data.spare_capacity_mut()[..len]);

@@ -160,9 +160,19 @@ pub struct Gemm {
     cs_a: usize,
     rs_b: usize,
     cs_b: usize,
+    /// Each element's sum goes on from C's value instead of +0 ([`Gemm::continued`]).
+    cont: bool,
 }
 
 impl Gemm {
+    /// This product with each element's sum continued from the value C holds: the steps
+    /// c = fma(a_ik, b_kj, c) for this product's k, after those that made C (say A = [A₁ A₂]
+    /// and B = [B₁; B₂]: C = A₁·B₁, then A₂·B₂ continued, has the bits of A·B, as a k block
+    /// does). Runs only through [`Gemm::run_threads_with`] (C must hold values).
+    pub fn continued(self) -> Gemm {
+        Gemm { cont: true, ..self }
+    }
+
     pub fn m(&self) -> usize {
         self.m
     }
@@ -183,6 +193,7 @@ impl Gemm {
             cs_a: 1,
             rs_b: n,
             cs_b: 1,
+            cont: false,
         }
     }
 
@@ -196,6 +207,7 @@ impl Gemm {
             cs_a: m,
             rs_b: n,
             cs_b: 1,
+            cont: false,
         }
     }
 
@@ -209,6 +221,7 @@ impl Gemm {
             cs_a: 1,
             rs_b: 1,
             cs_b: k,
+            cont: false,
         }
     }
 
@@ -267,15 +280,30 @@ impl Gemm {
         epi: Epilogue,
     ) {
         // SAFETY: MaybeUninit<f32> has f32's layout, and the product writes only
-        // initialised values through this view, so `c` stays initialised.
+        // initialised values through this view, so `c` stays initialised (and a continued
+        // product reads the values it holds).
         let c = unsafe { &mut *(c as *mut [f32] as *mut [MaybeUninit<f32>]) };
-        self.run_into(kernel, threads, a, b, c, epi);
+        self.run_profiled(kernel, threads, a, b, c, epi);
     }
 
     /// The product and `epi` into an output that need not be initialised: on return every
     /// one of its m·n elements is written (the same bits as [`Gemm::run_threads_with`]). A
     /// new matrix is filled this way without first being zeroed.
     pub fn run_into(
+        &self,
+        kernel: Kernel,
+        threads: usize,
+        a: &[f32],
+        b: &[f32],
+        c: &mut [MaybeUninit<f32>],
+        epi: Epilogue,
+    ) {
+        assert!(!self.cont, "a continued product reads C: run_threads_with");
+        self.run_profiled(kernel, threads, a, b, c, epi);
+    }
+
+    /// [`Gemm::run_into`] without the check that C need not hold values.
+    fn run_profiled(
         &self,
         kernel: Kernel,
         threads: usize,
@@ -366,7 +394,8 @@ impl Gemm {
         #[cfg(not(target_arch = "x86_64"))]
         let _ = cp;
         match (kernel, self.k) {
-            // The reference; also every product with k = 0, whose sums are all +0.
+            // The reference; also every product with k = 0, whose sums are all +0 (or C's
+            // values, continued).
             (Kernel::SoftFma, _) | (_, 0) => {
                 soft_fma(self, a, b, c);
                 // SAFETY: `soft_fma` wrote every element.
@@ -406,11 +435,17 @@ impl Gemm {
     }
 }
 
-/// The reference: one element at a time, k ascending, each step `libm::fmaf`.
+/// The reference: one element at a time, k ascending, each step `libm::fmaf` (from +0, or from
+/// C's value when continued).
 fn soft_fma(g: &Gemm, a: &[f32], b: &[f32], c: &mut [MaybeUninit<f32>]) {
     for i in 0..g.m {
         for j in 0..g.n {
-            let mut acc = 0.0f32;
+            let mut acc = if g.cont {
+                // SAFETY: a continued product's C holds values (`run_into` refuses it).
+                unsafe { c[i * g.n + j].assume_init() }
+            } else {
+                0.0f32
+            };
             for kk in 0..g.k {
                 acc = libm::fmaf(
                     a[i * g.rs_a + kk * g.cs_a],

@@ -234,3 +234,88 @@ fn every_step_is_one_fused_multiply_add_in_k_order() {
         assert_eq!(c[0], 2f32.powi(-24), "{}", kernel.name());
     }
 }
+
+/// Columns side by side: [x | y] of two row-major matrices with `rows` rows.
+fn side_by_side(x: &[f32], y: &[f32], rows: usize) -> Vec<f32> {
+    let (cx, cy) = (x.len() / rows.max(1), y.len() / rows.max(1));
+    (0..rows)
+        .flat_map(|r| {
+            x[r * cx..(r + 1) * cx]
+                .iter()
+                .chain(&y[r * cy..(r + 1) * cy])
+        })
+        .copied()
+        .collect()
+}
+
+#[test]
+fn a_continued_product_has_the_bits_of_the_whole_sum() {
+    // A = [A₁ A₂], B = [B₁; B₂]: A₁·B₁, then A₂·B₂ continued from it (with the epilogue),
+    // against A·B in one product, for the three layouts, every kernel and thread count;
+    // with tiles, k blocks, the narrow shapes (which continued products leave) and an empty
+    // first or second part.
+    let mut rng = Stream::new(13, "test-gemm-continued");
+    for (m, k1, k2, n) in [
+        (256, 128, 128, 32),
+        (23, 5, 300, 64),
+        (70, 33, 1, 1),
+        (40, 0, 7, 4),
+        (17, 9, 0, 65),
+    ] {
+        let k = k1 + k2;
+        let (a1, a2) = (random(m * k1, &mut rng), random(m * k2, &mut rng));
+        let (b1, b2) = (random(k1 * n, &mut rng), random(k2 * n, &mut rng));
+        let bias = random(n, &mut rng);
+        let epi = Epilogue {
+            bias: Some(&bias),
+            relu: true,
+            gate: None,
+        };
+        // (layout of the whole, of each part, A, B, A₁, A₂, B₁, B₂) in each layout's storage.
+        let stacked = |x: &[f32], y: &[f32]| [x, y].concat();
+        let layouts = [
+            // nn: A m×k (parts side by side), B k×n (parts stacked).
+            (
+                Gemm::nn(m, k, n),
+                Gemm::nn(m, k1, n),
+                Gemm::nn(m, k2, n),
+                side_by_side(&a1, &a2, m),
+                stacked(&b1, &b2),
+            ),
+            // tn: A stored k×m (stacked), B k×n (stacked).
+            (
+                Gemm::tn(m, k, n),
+                Gemm::tn(m, k1, n),
+                Gemm::tn(m, k2, n),
+                stacked(&a1, &a2),
+                stacked(&b1, &b2),
+            ),
+            // nt: A m×k (side by side), B stored n×k (side by side).
+            (
+                Gemm::nt(m, k, n),
+                Gemm::nt(m, k1, n),
+                Gemm::nt(m, k2, n),
+                side_by_side(&a1, &a2, m),
+                side_by_side(&b1, &b2, n),
+            ),
+        ];
+        for (whole, first, second, a, b) in layouts {
+            let mut want = vec![0.0f32; m * n];
+            whole.run_threads_with(Kernel::SoftFma, 1, &a, &b, &mut want, epi);
+            for kernel in Kernel::available() {
+                for threads in [1, 2, 3] {
+                    let mut c = vec![f32::NAN; m * n];
+                    first.run_threads(kernel, threads, &a1, &b1, &mut c);
+                    second
+                        .continued()
+                        .run_threads_with(kernel, threads, &a2, &b2, &mut c, epi);
+                    assert!(
+                        same_bits(&c, &want),
+                        "{} with {threads} thread(s), {m}×({k1}+{k2})×{n} {whole:?}",
+                        kernel.name()
+                    );
+                }
+            }
+        }
+    }
+}

@@ -357,7 +357,7 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
                     (packed.as_ptr().wrapping_add((p - full) * kc * nr), nr)
                 };
                 let (ri, cj) = ((i0, rows), (p * nr, cols));
-                let f = k0 == 0;
+                let f = k0 == 0 && !g.cont;
                 // SAFETY: rows ≤ min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
                 // tile inside C; A's elements (i0 + r, k0 + kk), r < rows, kk < kc, are
                 // inside A by `check` (k0 + kc ≤ k); `src` is a panel as described above;
@@ -550,7 +550,7 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
     let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 64;
     // SAFETY: forwarded from this function's contract (n is the const N in each arm).
     unsafe {
-        if g.n <= NARROW_N && g.m >= NARROW_MIN_M {
+        if g.n <= NARROW_N && g.m >= NARROW_MIN_M && !g.cont {
             narrow_avx2(g, a, b, c, epi)
         } else {
             run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases))
@@ -572,8 +572,10 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
 pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
     // SAFETY: forwarded from this function's contract.
     unsafe {
+        // The narrow kernels start every sum at +0: a continued product takes the tiles.
         if g.n <= NARROW_N
             && g.m >= NARROW_MIN_M
+            && !g.cont
             && std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("fma")
         {
