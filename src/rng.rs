@@ -58,12 +58,9 @@ pub fn stream_key(seed: u64, name: &str) -> [u8; 32] {
     h.finalize().into()
 }
 
-/// Normals from which [`Stream::normals_f32`] splits its transforms over threads (about
-/// 20 ns each: 4096 of them are worth a wake-up).
-pub const PARALLEL_NORMALS: usize = 4096;
-
-/// Box–Muller's cosine branch: a standard normal from u1 ∈ (0, 1] and u2 ∈ [0, 1).
-fn box_muller(u1: f64, u2: f64) -> f64 {
+/// Box–Muller's cosine branch: a standard normal from u1 ∈ (0, 1] and u2 ∈ [0, 1)
+/// ([`Stream::normal`] draws u1 = 1 − uniform, then u2 = uniform).
+pub fn box_muller(u1: f64, u2: f64) -> f64 {
     libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(2.0 * std::f64::consts::PI * u2)
 }
 
@@ -108,31 +105,6 @@ impl Stream {
         let u1 = 1.0 - self.uniform(); // (0, 1]: ln is finite
         let u2 = self.uniform();
         box_muller(u1, u2)
-    }
-
-    /// `n` calls of [`Stream::normal`], each rounded to f32: the uniforms drawn on this
-    /// thread in the stream's order, their transforms (each its own) split over the pool's
-    /// threads when there are at least [`PARALLEL_NORMALS`]: the same values either way.
-    pub fn normals_f32(&mut self, n: usize) -> Vec<f32> {
-        let draws: Vec<(f64, f64)> = (0..n)
-            .map(|_| {
-                let u1 = 1.0 - self.uniform();
-                (u1, self.uniform())
-            })
-            .collect();
-        let mut out = vec![0.0f32; n];
-        let parts = if n >= PARALLEL_NORMALS {
-            crate::tensor::pool::threads()
-        } else {
-            1
-        };
-        let chunk = n.div_ceil(parts.max(1)).max(1);
-        crate::tensor::pool::for_chunks(&mut out, chunk, parts, |i, part| {
-            for (o, &(u1, u2)) in part.iter_mut().zip(&draws[i * chunk..]) {
-                *o = box_muller(u1, u2) as f32;
-            }
-        });
-        out
     }
 
     /// Uniform integer in [0, n) by rejection (no modulo bias).

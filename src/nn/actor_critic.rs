@@ -350,6 +350,20 @@ impl Module for Actor {
 /// flushed as [`super::flush_tiny`] does, in the same pass.
 pub fn polyak(target: &mut dyn Module, source: &mut dyn Module, tau: f32) {
     for ((_, t), (_, s)) in target.params().into_iter().zip(source.params()) {
-        crate::tensor::wide::polyak(&mut t.value.data, &s.value.data, tau);
+        polyak_pass(&mut t.value.data, &s.value.data, tau);
+    }
+}
+
+crate::tensor::wide::widest! {
+    /// One parameter of [`polyak`]: `t[i] = flushed(τ·s[i] + (1 − τ)·t[i])` (lengths must
+    /// match), at the CPU's widest vectors.
+    fn polyak_pass(t: &mut [f32], s: &[f32], tau: f32) = polyak_body
+}
+
+#[inline(always)]
+fn polyak_body(t: &mut [f32], s: &[f32], tau: f32) {
+    assert_eq!(t.len(), s.len(), "polyak lengths");
+    for (a, b) in t.iter_mut().zip(s) {
+        *a = super::flushed(tau * b + (1.0 - tau) * *a);
     }
 }

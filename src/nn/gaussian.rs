@@ -64,6 +64,35 @@ impl HeadCache {
     }
 }
 
+/// Normals from which [`normals`] splits its transforms over threads (about 20 ns each:
+/// 4096 of them are worth a wake-up).
+pub const PARALLEL_NORMALS: usize = 4096;
+
+/// `n` calls of [`Stream::normal`], each rounded to f32: the uniforms drawn on this thread in
+/// the stream's order, their transforms (each its own) split over the pool's threads from
+/// [`PARALLEL_NORMALS`] on: the same values either way.
+fn normals(rng: &mut Stream, n: usize) -> Vec<f32> {
+    let draws: Vec<(f64, f64)> = (0..n)
+        .map(|_| {
+            let u1 = 1.0 - rng.uniform();
+            (u1, rng.uniform())
+        })
+        .collect();
+    let mut out = vec![0.0f32; n];
+    let parts = if n >= PARALLEL_NORMALS {
+        crate::tensor::pool::threads()
+    } else {
+        1
+    };
+    let chunk = n.div_ceil(parts.max(1)).max(1);
+    crate::tensor::pool::for_chunks(&mut out, chunk, parts, |i, part| {
+        for (o, &(u1, u2)) in part.iter_mut().zip(&draws[i * chunk..]) {
+            *o = crate::rng::box_muller(u1, u2) as f32;
+        }
+    });
+    out
+}
+
 /// Elements (rows × columns) from which [`sample`] splits its rows in two halves over the
 /// pool's threads (each row's values are its own: the same bits either way).
 const PARALLEL_ELEMENTS: usize = 4096;
@@ -79,7 +108,7 @@ pub fn sample(
     assert_eq!((mean.rows, mean.cols), (s.rows, s.cols), "head shapes");
     let (rows, cols, n) = (mean.rows, mean.cols, mean.data.len());
     let eps = match rng {
-        Some(rng) => Matrix::from_vec(rows, cols, rng.normals_f32(n)),
+        Some(rng) => Matrix::from_vec(rows, cols, normals(rng, n)),
         None => Matrix::zeros(rows, cols),
     };
     let head = Rows {

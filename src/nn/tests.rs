@@ -450,7 +450,7 @@ fn the_last_step_alone_gives_the_bits_of_the_whole_sequence() {
 fn the_gaussian_head_has_the_bits_of_n_normal_draws_on_one_and_two_threads() {
     // Above both thresholds (the head's rows, the normals' transforms), an odd row count.
     let (rows, cols) = (1101, 4);
-    assert!(rows * cols >= crate::rng::PARALLEL_NORMALS);
+    assert!(rows * cols >= gaussian::PARALLEL_NORMALS);
     let mut rng = Stream::new(8, "test-head-threads");
     let (mean, s) = (random(rows, cols, &mut rng), random(rows, cols, &mut rng));
     // The head's ε are n calls of Stream::normal, each rounded to f32.
@@ -685,4 +685,44 @@ fn safetensors_round_trip_is_exact_and_bad_files_are_refused() {
         "{err}"
     );
     assert!(safetensors::parse(&[1, 2, 3], path).is_err());
+}
+
+#[test]
+fn polyak_averaging_has_the_bits_of_the_scalar_formula_with_its_flush() {
+    // θ_t ← flushed(τ·θ + (1 − τ)·θ_t) element by element, tiny results zeroed with their
+    // sign, at whatever vector width the CPU runs it.
+    let mut rng = Stream::new(9, "test-polyak");
+    let mut source = Critic::paper(14, 4, &mut rng);
+    let mut target = Critic::paper(14, 4, &mut rng);
+    // A tiny weight whose average flushes, a zero of each sign and a NaN.
+    let Layer::Linear(l) = &mut target.head.layers[1] else {
+        unreachable!()
+    };
+    l.weight.value.data[..4].copy_from_slice(&[1e-25, -0.0, 0.0, f32::NAN]);
+    let Layer::Linear(l) = &mut source.head.layers[1] else {
+        unreachable!()
+    };
+    l.weight.value.data[..4].copy_from_slice(&[-3e-22, -0.0, 0.0, 1.0]);
+    let tau = 1e-3f32;
+    let want: Vec<(String, Vec<u32>)> = target
+        .params()
+        .into_iter()
+        .zip(source.params())
+        .map(|((name, t), (_, s))| {
+            let bits = t.value.data.iter().zip(&s.value.data);
+            let bits = bits.map(|(&t, &s)| flushed(tau * s + (1.0 - tau) * t).to_bits());
+            (name, bits.collect())
+        })
+        .collect();
+    let head = &want.iter().find(|(n, _)| n == "head.1.weight").unwrap().1;
+    // The tiny average flushed to −0, the zeros kept, the NaN kept.
+    assert_eq!(head[..3], [(-0.0f32).to_bits(), (-0.0f32).to_bits(), 0]);
+    assert!(f32::from_bits(head[3]).is_nan());
+    super::actor_critic::polyak(&mut target, &mut source, tau);
+    let got: Vec<(String, Vec<u32>)> = target
+        .params()
+        .into_iter()
+        .map(|(n, p)| (n, p.value.data.iter().map(|v| v.to_bits()).collect()))
+        .collect();
+    assert_eq!(got, want);
 }

@@ -34,6 +34,7 @@ macro_rules! widest {
         }
     };
 }
+pub(crate) use widest;
 
 /// Columns per strip of [`column_sums`]: 64 sums stay in registers (4 AVX-512 vectors, 8
 /// AVX2, the 16 SSE2 registers) while the rows go by.
@@ -99,20 +100,6 @@ fn relu_in_place_body(x: &mut [f32]) {
     }
 }
 
-widest! {
-    /// Polyak averaging of one parameter: `t[i] = flushed(τ·s[i] + (1 − τ)·t[i])` with the
-    /// flush of [`crate::nn::flushed`] (lengths must match).
-    pub fn polyak(t: &mut [f32], s: &[f32], tau: f32) = polyak_body
-}
-
-#[inline(always)]
-fn polyak_body(t: &mut [f32], s: &[f32], tau: f32) {
-    assert_eq!(t.len(), s.len(), "polyak lengths");
-    for (a, b) in t.iter_mut().zip(s) {
-        *a = crate::nn::flushed(tau * b + (1.0 - tau) * *a);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -173,15 +160,5 @@ mod tests {
         relu_in_place(&mut r);
         let want: Vec<f32> = a0.iter().map(|&v| if v > 0.0 { v } else { 0.0 }).collect();
         assert_eq!(bits(&r), bits(&want));
-
-        let tau = 1e-3;
-        let mut t = a0.clone();
-        polyak(&mut t, &b, tau);
-        let want: Vec<f32> = a0
-            .iter()
-            .zip(&b)
-            .map(|(&t, &s)| crate::nn::flushed(tau * s + (1.0 - tau) * t))
-            .collect();
-        assert_eq!(bits(&t), bits(&want));
     }
 }
