@@ -100,6 +100,40 @@ fn relu_in_place_body(x: &mut [f32]) {
     }
 }
 
+/// Test values of every kind an element pass meets: ordinary ones with, every fifth, a zero
+/// of either sign, a tiny value about the flush threshold of `nn` (2⁻⁶⁴), a subnormal, the
+/// largest or smallest normal, an infinity or a NaN.
+#[cfg(test)]
+pub(crate) fn awkward_values(n: usize, seed: u32) -> Vec<f32> {
+    let special = [
+        0.0,
+        -0.0,
+        1e-30,
+        -1e-30,
+        5.421_011e-20,
+        -5.421_011e-20,
+        -4e-20,
+        f32::from_bits(1),
+        f32::from_bits(3),
+        -f32::from_bits(0x007f_ffff),
+        f32::MIN_POSITIVE,
+        3e38,
+        f32::INFINITY,
+        f32::NAN,
+    ];
+    let mut s = seed;
+    (0..n)
+        .map(|i| {
+            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            if i % 5 == 2 {
+                special[(s >> 8) as usize % special.len()]
+            } else {
+                ((s >> 8) as f32 / (1 << 24) as f32 - 0.5) * 8.0
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -108,35 +142,11 @@ mod tests {
         x.iter().map(|v| v.to_bits()).collect()
     }
 
-    /// Ordinary values with signed zeros, tiny and subnormal values, infinities and NaN.
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let special = [
-            0.0,
-            -0.0,
-            1e-30,
-            -4e-20,
-            f32::from_bits(3),
-            f32::INFINITY,
-            f32::NAN,
-        ];
-        let mut s = seed;
-        (0..n)
-            .map(|i| {
-                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                if i % 5 == 2 {
-                    special[(s >> 8) as usize % special.len()]
-                } else {
-                    ((s >> 8) as f32 / (1 << 24) as f32 - 0.5) * 8.0
-                }
-            })
-            .collect()
-    }
-
     #[test]
     fn every_variant_gives_the_bits_of_the_plain_loop() {
         // Widths around a strip (and none), rows of one and several.
         for (rows, cols) in [(1, 1), (3, 4), (7, 64), (5, 130), (256, 128), (2, 0)] {
-            let x = values(rows * cols, (rows * 31 + cols) as u32);
+            let x = awkward_values(rows * cols, (rows * 31 + cols) as u32);
             let mut want = vec![0.0f32; cols];
             for row in x
                 .chunks_exact(cols.max(1))
@@ -150,7 +160,7 @@ mod tests {
             assert_eq!(bits(&column_sums_body(&x, cols)), bits(&want));
         }
         let n = 1000 + 13;
-        let (a0, b) = (values(n, 1), values(n, 2));
+        let (a0, b) = (awkward_values(n, 1), awkward_values(n, 2));
         let mut a = a0.clone();
         add_assign(&mut a, &b);
         let want: Vec<f32> = a0.iter().zip(&b).map(|(x, y)| x + y).collect();

@@ -260,36 +260,7 @@ pub(super) fn update(k: &Scalars, x: &mut Lanes, wd: f32, flush: bool) -> usize 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    /// Values of every kind Adam meets: ordinary, tiny, subnormal, zeros of both signs,
-    /// infinities and NaN.
-    fn values(n: usize, seed: u32) -> Vec<f32> {
-        let special = [
-            0.0,
-            -0.0,
-            1e-30,
-            -1e-30,
-            TINY,
-            -TINY,
-            f32::from_bits(1),
-            -f32::from_bits(0x007f_ffff),
-            f32::MIN_POSITIVE,
-            f32::INFINITY,
-            f32::NAN,
-            3e38,
-        ];
-        let mut s = seed;
-        (0..n)
-            .map(|i| {
-                s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-                if i % 7 == 3 {
-                    special[(s >> 8) as usize % special.len()]
-                } else {
-                    ((s >> 8) as f32 / (1 << 24) as f32 - 0.5) * 4.0
-                }
-            })
-            .collect()
-    }
+    use crate::tensor::wide::awkward_values as values;
 
     #[test]
     fn the_vector_passes_give_the_bits_of_the_scalar_loop() {
