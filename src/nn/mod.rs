@@ -317,7 +317,10 @@ impl Activation {
             }
         }
         match self {
-            Activation::Relu => each(d, x, |d, v| if v > 0.0 { d } else { 0.0 }),
+            Activation::Relu => {
+                assert_eq!((d.rows, d.cols), (x.rows, x.cols), "activation shapes");
+                crate::tensor::wide::relu_backward(&mut d.data, &x.data)
+            }
             Activation::Tanh => each(d, y, |d, t| d * (1.0 - t * t)),
             Activation::Softplus => each(d, x, |d, v| d * softplus_grad(v)),
         }

@@ -40,26 +40,51 @@ pub(crate) use widest;
 /// AVX2, the 16 SSE2 registers) while the rows go by.
 const STRIP: usize = 64;
 
+/// Elements from which a pass splits its output over the pool's threads (each element's
+/// operations are its own, so the bits do not depend on the split).
+const PARALLEL_ELEMENTS: usize = 1 << 16;
+
+/// Parts and elements per part for a pass over `len` outputs touching `work` elements:
+/// one part below [`PARALLEL_ELEMENTS`] or on one thread; parts a multiple of `align` long.
+fn split(len: usize, work: usize, align: usize) -> (usize, usize) {
+    let threads = super::pool::threads();
+    if work < PARALLEL_ELEMENTS || threads < 2 || len == 0 {
+        return (1, len.max(1));
+    }
+    let chunk = len.div_ceil(threads).div_ceil(align) * align;
+    (len.div_ceil(chunk), chunk)
+}
+
+/// Σ over rows of each column of the row-major `data` with `cols` columns, rows added top to
+/// bottom from +0 (a bias's gradient); large ones split by columns over the pool's threads.
+pub fn column_sums(data: &[f32], cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; cols];
+    let (parts, chunk) = split(cols, data.len(), STRIP);
+    super::pool::for_chunks(&mut out, chunk, parts, |i, part| {
+        column_sums_into(data, cols, i * chunk, part)
+    });
+    out
+}
+
 widest! {
-    /// Σ over rows of each column of the row-major `data` with `cols` columns, rows added top
-    /// to bottom from +0 (a bias's gradient).
-    pub fn column_sums(data: &[f32], cols: usize) -> Vec<f32> = column_sums_body
+    /// [`column_sums`] of the columns `first..first + out.len()`, into `out` (zeros).
+    fn column_sums_into(data: &[f32], cols: usize, first: usize, out: &mut [f32]) = column_sums_body
 }
 
 #[inline(always)]
-fn column_sums_body(data: &[f32], cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; cols];
+fn column_sums_body(data: &[f32], cols: usize, first: usize, out: &mut [f32]) {
     if cols == 0 {
-        return out;
+        return;
     }
     // Strips of STRIP columns, each summed down every row in registers; then the columns
     // after the last strip, row by row in memory. Each column's additions are the same,
     // in the same order, either way.
-    let strips = cols / STRIP;
+    let strips = out.len() / STRIP;
     for s in 0..strips {
+        let (from, to) = (first + s * STRIP, first + (s + 1) * STRIP);
         let mut acc = [0.0f32; STRIP];
         for row in data.chunks_exact(cols) {
-            let row: &[f32; STRIP] = row[s * STRIP..(s + 1) * STRIP].try_into().expect("strip");
+            let row: &[f32; STRIP] = row[from..to].try_into().expect("strip");
             for (a, x) in acc.iter_mut().zip(row) {
                 *a += x;
             }
@@ -67,24 +92,52 @@ fn column_sums_body(data: &[f32], cols: usize) -> Vec<f32> {
         out[s * STRIP..(s + 1) * STRIP].copy_from_slice(&acc);
     }
     let rest = strips * STRIP;
+    let end = first + out.len();
     for row in data.chunks_exact(cols) {
-        for (o, x) in out[rest..].iter_mut().zip(&row[rest..]) {
+        for (o, x) in out[rest..].iter_mut().zip(&row[first + rest..end]) {
             *o += x;
         }
     }
-    out
+}
+
+/// `a[i] += b[i]` for every i (the lengths must match); large ones split over the pool.
+pub fn add_assign(a: &mut [f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len(), "add lengths");
+    let (parts, chunk) = split(a.len(), a.len(), STRIP);
+    super::pool::for_chunks(a, chunk, parts, |i, part| {
+        add_assign_pass(part, &b[i * chunk..i * chunk + part.len()])
+    });
 }
 
 widest! {
-    /// `a[i] += b[i]` for every i (the lengths must match).
-    pub fn add_assign(a: &mut [f32], b: &[f32]) = add_assign_body
+    fn add_assign_pass(a: &mut [f32], b: &[f32]) = add_assign_body
 }
 
 #[inline(always)]
 fn add_assign_body(a: &mut [f32], b: &[f32]) {
-    assert_eq!(a.len(), b.len(), "add lengths");
     for (a, b) in a.iter_mut().zip(b) {
         *a += b;
+    }
+}
+
+/// A ReLU's backward in place: `d[i]` where `x[i] > 0`, else +0 (NaN inputs too); large ones
+/// split over the pool.
+pub fn relu_backward(d: &mut [f32], x: &[f32]) {
+    assert_eq!(d.len(), x.len(), "relu backward lengths");
+    let (parts, chunk) = split(d.len(), d.len(), STRIP);
+    super::pool::for_chunks(d, chunk, parts, |i, part| {
+        relu_backward_pass(part, &x[i * chunk..i * chunk + part.len()])
+    });
+}
+
+widest! {
+    fn relu_backward_pass(d: &mut [f32], x: &[f32]) = relu_backward_body
+}
+
+#[inline(always)]
+fn relu_backward_body(d: &mut [f32], x: &[f32]) {
+    for (d, &v) in d.iter_mut().zip(x) {
+        *d = if v > 0.0 { *d } else { 0.0 };
     }
 }
 
@@ -157,7 +210,9 @@ mod tests {
                 }
             }
             assert_eq!(bits(&column_sums(&x, cols)), bits(&want), "{rows} × {cols}");
-            assert_eq!(bits(&column_sums_body(&x, cols)), bits(&want));
+            let mut plain = vec![0.0; cols];
+            column_sums_body(&x, cols, 0, &mut plain);
+            assert_eq!(bits(&plain), bits(&want));
         }
         let n = 1000 + 13;
         let (a0, b) = (awkward_values(n, 1), awkward_values(n, 2));
@@ -166,9 +221,41 @@ mod tests {
         let want: Vec<f32> = a0.iter().zip(&b).map(|(x, y)| x + y).collect();
         assert_eq!(bits(&a), bits(&want));
 
+        let mut d = a0.clone();
+        relu_backward(&mut d, &b);
+        let want: Vec<f32> = a0
+            .iter()
+            .zip(&b)
+            .map(|(&d, &v)| if v > 0.0 { d } else { 0.0 })
+            .collect();
+        assert_eq!(bits(&d), bits(&want));
+
         let mut r = a0.clone();
         relu_in_place(&mut r);
         let want: Vec<f32> = a0.iter().map(|&v| if v > 0.0 { v } else { 0.0 }).collect();
         assert_eq!(bits(&r), bits(&want));
+    }
+
+    #[test]
+    fn large_passes_split_over_threads_keep_their_bits() {
+        // 300 × 256 (above the split threshold) and 300 × 200 (a part shorter than the
+        // others, columns after the last strip), on one thread and on two and three.
+        let _lock = crate::tensor::pool::SETTING_LOCK.lock();
+        for cols in [256, 200] {
+            let n = 300 * cols;
+            let (x, y) = (awkward_values(n, 5), awkward_values(n, 6));
+            let run = |threads: usize| {
+                crate::tensor::pool::set_threads(threads);
+                let sums = column_sums(&x, cols);
+                let (mut a, mut d) = (x.clone(), x.clone());
+                add_assign(&mut a, &y);
+                relu_backward(&mut d, &y);
+                crate::tensor::pool::set_threads(0);
+                [bits(&sums), bits(&a), bits(&d)]
+            };
+            let one = run(1);
+            assert_eq!(one, run(2), "{cols} columns");
+            assert_eq!(one, run(3), "{cols} columns");
+        }
     }
 }
