@@ -25,7 +25,9 @@
 //! it changes the speed, never an element's order of operations.
 //!
 //! The output need not be initialised ([`Gemm::run_into`]): the first k block writes every
-//! element, so new matrices are not zeroed first. An [`Epilogue`] applied as each element is
+//! element, so new matrices are not zeroed first. A [`Gemm::continued`] product instead goes
+//! on from the sums C holds, as a later k block does: A₁·B₁ then A₂·B₂ continued has the bits
+//! of [A₁ A₂]·[B₁; B₂] (the critic's concatenation, without building it). An [`Epilogue`] applied as each element is
 //! stored folds a layer's bias and ReLU (forward) or a ReLU's backward (the gate) into the
 //! product, with the bits of the separate passes.
 
