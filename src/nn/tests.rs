@@ -718,11 +718,17 @@ fn polyak_averaging_has_the_bits_of_the_scalar_formula_with_its_flush() {
     // The tiny average flushed to −0, the zeros kept, the NaN kept.
     assert_eq!(head[..3], [(-0.0f32).to_bits(), (-0.0f32).to_bits(), 0]);
     assert!(f32::from_bits(head[3]).is_nan());
-    super::actor_critic::polyak(&mut target, &mut source, tau);
-    let got: Vec<(String, Vec<u32>)> = target
-        .params()
-        .into_iter()
-        .map(|(n, p)| (n, p.value.data.iter().map(|v| v.to_bits()).collect()))
-        .collect();
-    assert_eq!(got, want);
+    use crate::tensor::wide::{cap_width, Width};
+    for cap in [Width::Avx512, Width::Avx2, Width::Baseline] {
+        let mut averaged = target.clone();
+        cap_width(cap, || {
+            super::actor_critic::polyak(&mut averaged, &mut source, tau)
+        });
+        let got: Vec<(String, Vec<u32>)> = averaged
+            .params()
+            .into_iter()
+            .map(|(n, p)| (n, p.value.data.iter().map(|v| v.to_bits()).collect()))
+            .collect();
+        assert_eq!(got, want, "at most {cap:?}");
+    }
 }

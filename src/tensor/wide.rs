@@ -21,13 +21,12 @@ macro_rules! widest {
                 unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
                     $body($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has AVX-512F, checked just above.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has AVX2, checked just above.
-                    return unsafe { avx2($($arg),*) };
+                match $crate::tensor::wide::width() {
+                    // SAFETY: `width` names an instruction set only if the CPU has it.
+                    $crate::tensor::wide::Width::Avx512 => return unsafe { avx512($($arg),*) },
+                    // SAFETY: as above.
+                    $crate::tensor::wide::Width::Avx2 => return unsafe { avx2($($arg),*) },
+                    $crate::tensor::wide::Width::Baseline => {}
                 }
             }
             $body($($arg),*)
@@ -35,6 +34,46 @@ macro_rules! widest {
     };
 }
 pub(crate) use widest;
+
+/// The vector width a [`widest!`] function runs at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Width {
+    Baseline,
+    Avx2,
+    Avx512,
+}
+
+/// The widest of AVX-512F and AVX2 the CPU has (in tests, at most [`cap_width`]'s).
+pub fn width() -> Width {
+    #[cfg(target_arch = "x86_64")]
+    let have = if std::arch::is_x86_feature_detected!("avx512f") {
+        Width::Avx512
+    } else if std::arch::is_x86_feature_detected!("avx2") {
+        Width::Avx2
+    } else {
+        Width::Baseline
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let have = Width::Baseline;
+    #[cfg(test)]
+    let have = have.min(CAP.with(std::cell::Cell::get));
+    have
+}
+
+#[cfg(test)]
+thread_local! {
+    static CAP: std::cell::Cell<Width> = const { std::cell::Cell::new(Width::Avx512) };
+}
+
+/// Runs `f` with this thread's [`widest!`] functions at most `cap` wide (tests: every
+/// compiled variant on one machine).
+#[cfg(test)]
+pub(crate) fn cap_width<R>(cap: Width, f: impl FnOnce() -> R) -> R {
+    let before = CAP.with(|c| c.replace(cap));
+    let r = f();
+    CAP.with(|c| c.set(before));
+    r
+}
 
 /// Columns per strip of [`column_sums`]: 64 sums stay in registers (4 AVX-512 vectors, 8
 /// AVX2, the 16 SSE2 registers) while the rows go by.
@@ -197,6 +236,13 @@ mod tests {
 
     #[test]
     fn every_variant_gives_the_bits_of_the_plain_loop() {
+        for cap in [Width::Avx512, Width::Avx2, Width::Baseline] {
+            eprintln!("at most {cap:?}: runs at {:?}", cap_width(cap, width));
+            cap_width(cap, variants_match_the_plain_loop);
+        }
+    }
+
+    fn variants_match_the_plain_loop() {
         // Widths around a strip (and none), rows of one and several.
         for (rows, cols) in [(1, 1), (3, 4), (7, 64), (5, 130), (256, 128), (2, 0)] {
             let x = awkward_values(rows * cols, (rows * 31 + cols) as u32);
