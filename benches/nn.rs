@@ -146,7 +146,10 @@ fn main() {
         ("critic obs 1", 14, 128, 6, 2, 0),
         ("critic obs 2", 128, 128, 6, 2, 2),
         ("critic act", 4, 128, 6, 2, 2),
-        ("critic head 1", 256, 32, 6, 2, 4),
+        // Over [o | a] without building it: each half of the join a product of its own
+        // (the second continuing the first's sums), the actor step's input gradient only
+        // towards the action's half.
+        ("critic head 1 (each half)", 128, 32, 12, 4, 6),
         ("critic head 2", 32, 1, 6, 2, 4),
         ("actor body 1", 14, 256, 2, 1, 0),
         ("actor body 2", 256, 256, 2, 1, 1),
