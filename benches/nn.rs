@@ -10,6 +10,8 @@
 use std::time::Instant;
 
 use softq::nn::actor_critic::{Actor, Critic};
+use softq::nn::adam::{Adam, AdamConfig};
+use softq::nn::Module;
 use softq::rng::Stream;
 use softq::tensor::gemm::{fma_peak_gflops, Gemm, Kernel};
 use softq::tensor::Matrix;
@@ -204,6 +206,45 @@ fn main() {
     }
     softq::tensor::pool::set_threads(1);
 
+    // One Adam step of the critic pair's parameters as SAC takes it (L2 weight decay, tiny
+    // values flushed), one thread, everything in cache: ns per parameter. The divider sets
+    // the pace (a square root and two divisions each): on Zen 4 about 0.5 ns.
+    let mut init = Stream::new(3, "bench-adam");
+    let mut pair = [
+        Critic::paper(14, 4, &mut init),
+        Critic::paper(14, 4, &mut init),
+    ];
+    let mut adam = Adam::new(AdamConfig {
+        weight_decay: 2e-4,
+        ..AdamConfig::default()
+    });
+    let elements: usize = pair
+        .iter_mut()
+        .map(|c| {
+            c.params()
+                .iter()
+                .map(|(_, p)| p.value.data.len())
+                .sum::<usize>()
+        })
+        .sum();
+    for critic in pair.iter_mut() {
+        for (_, p) in critic.params() {
+            let n = p.d.data.len();
+            p.d.data = random(n, &mut rng);
+        }
+    }
+    let adam_s = time(|| {
+        let [a, b] = &mut pair;
+        let mut params: Vec<_> = a
+            .params()
+            .into_iter()
+            .chain(b.params())
+            .map(|(_, p)| p)
+            .collect();
+        adam.step_flushed(&mut params);
+    });
+    let adam_ns = adam_s.median / elements as f64 * 1e9;
+
     if json {
         let shapes: Vec<String> = shapes
             .iter()
@@ -242,7 +283,7 @@ fn main() {
             })
             .collect();
         println!(
-            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"sac_update_products\":[{}],\"networks\":[{}]}}",
+            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"sac_update_products\":[{}],\"networks\":[{}],\"adam_ns_per_parameter\":{adam_ns:.3}}}",
             kernel.name(),
             shapes.join(","),
             backward.join(","),
@@ -304,4 +345,8 @@ fn main() {
     for (t, b, c, a) in &nets {
         println!("| {t} | {b} | {:.3} | {:.3} |", c * 1e3, a * 1e3);
     }
+    println!(
+        "\nAdam step of the critic pair ({elements} parameters, L2, flushed, one thread, in \
+         cache): {adam_ns:.3} ns a parameter"
+    );
 }
