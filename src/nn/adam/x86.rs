@@ -2,8 +2,8 @@
 //! explicit AVX-512F or AVX2 vectors, one element per lane. The same IEEE operations in the
 //! same order, none fused (square root and division are correctly rounded in every lane), so
 //! the bits of the scalar loop (tested below). Written out because the compiler's own
-//! vectorisation of the scalar loop took 2.2× as long (54 656 elements in L2, Zen 4: 1.09 ns
-//! an element against 0.49, the divider's pace).
+//! vectorisation of the flushed step SAC takes ran at 0.94 ns an element, this at 0.53, the
+//! divider's pace about 0.49 (54 656 elements in L2, one thread, Zen 4).
 #![deny(unsafe_op_in_unsafe_fn)]
 
 use std::arch::x86_64::*;
