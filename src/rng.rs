@@ -59,7 +59,7 @@ pub fn stream_key(seed: u64, name: &str) -> [u8; 32] {
 }
 
 /// Box–Muller's cosine branch: a standard normal from u1 ∈ (0, 1] and u2 ∈ [0, 1)
-/// ([`Stream::normal`] draws u1 = 1 − uniform, then u2 = uniform).
+/// ([`Stream::box_muller_uniforms`]).
 pub fn box_muller(u1: f64, u2: f64) -> f64 {
     libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(2.0 * std::f64::consts::PI * u2)
 }
@@ -102,9 +102,15 @@ impl Stream {
 
     /// Standard normal (Box–Muller, cosine branch).
     pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform(); // (0, 1]: ln is finite
-        let u2 = self.uniform();
+        let (u1, u2) = self.box_muller_uniforms();
         box_muller(u1, u2)
+    }
+
+    /// The two uniforms one [`Stream::normal`] draws, in its order: u1 = 1 − uniform ∈ (0, 1]
+    /// (ln is finite), then u2 = uniform.
+    pub fn box_muller_uniforms(&mut self) -> (f64, f64) {
+        let u1 = 1.0 - self.uniform();
+        (u1, self.uniform())
     }
 
     /// Uniform integer in [0, n) by rejection (no modulo bias).

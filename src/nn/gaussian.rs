@@ -64,27 +64,22 @@ impl HeadCache {
     }
 }
 
-/// Normals from which [`normals`] splits its transforms over threads (about 20 ns each:
-/// 4096 of them are worth a wake-up).
-pub const PARALLEL_NORMALS: usize = 4096;
+/// Elements (rows × columns) from which [`sample`]'s element work — the normals' transforms
+/// and the rows' σ, tanh and log π, each its own — splits over the pool's threads (a normal
+/// alone is about 20 ns: 4096 of them are worth a wake-up). The same bits either way.
+pub const PARALLEL_ELEMENTS: usize = 4096;
 
-/// `n` calls of [`Stream::normal`], each rounded to f32: the uniforms drawn on this thread in
-/// the stream's order, their transforms (each its own) split over the pool's threads from
-/// [`PARALLEL_NORMALS`] on: the same values either way.
+/// `n` calls of [`Stream::normal`], each rounded to f32; from [`PARALLEL_ELEMENTS`] on, with
+/// more than one thread, the uniforms drawn on this thread in the stream's order and their
+/// transforms split over the pool.
 fn normals(rng: &mut Stream, n: usize) -> Vec<f32> {
-    let draws: Vec<(f64, f64)> = (0..n)
-        .map(|_| {
-            let u1 = 1.0 - rng.uniform();
-            (u1, rng.uniform())
-        })
-        .collect();
+    let parts = crate::tensor::pool::threads();
+    if n < PARALLEL_ELEMENTS || parts < 2 {
+        return (0..n).map(|_| rng.normal() as f32).collect();
+    }
+    let draws: Vec<(f64, f64)> = (0..n).map(|_| rng.box_muller_uniforms()).collect();
     let mut out = vec![0.0f32; n];
-    let parts = if n >= PARALLEL_NORMALS {
-        crate::tensor::pool::threads()
-    } else {
-        1
-    };
-    let chunk = n.div_ceil(parts.max(1)).max(1);
+    let chunk = n.div_ceil(parts);
     crate::tensor::pool::for_chunks(&mut out, chunk, parts, |i, part| {
         for (o, &(u1, u2)) in part.iter_mut().zip(&draws[i * chunk..]) {
             *o = crate::rng::box_muller(u1, u2) as f32;
@@ -92,10 +87,6 @@ fn normals(rng: &mut Stream, n: usize) -> Vec<f32> {
     });
     out
 }
-
-/// Elements (rows × columns) from which [`sample`] splits its rows in two halves over the
-/// pool's threads (each row's values are its own: the same bits either way).
-const PARALLEL_ELEMENTS: usize = 4096;
 
 /// Samples actions for `mean` and std parameter `s` (batch × dim each). `rng = None` gives the
 /// deterministic action tanh(μ).

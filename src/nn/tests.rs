@@ -450,7 +450,7 @@ fn the_last_step_alone_gives_the_bits_of_the_whole_sequence() {
 fn the_gaussian_head_has_the_bits_of_n_normal_draws_on_one_and_two_threads() {
     // Above both thresholds (the head's rows, the normals' transforms), an odd row count.
     let (rows, cols) = (1101, 4);
-    assert!(rows * cols >= gaussian::PARALLEL_NORMALS);
+    assert!(rows * cols >= gaussian::PARALLEL_ELEMENTS);
     let mut rng = Stream::new(8, "test-head-threads");
     let (mean, s) = (random(rows, cols, &mut rng), random(rows, cols, &mut rng));
     // The head's ε are n calls of Stream::normal, each rounded to f32.

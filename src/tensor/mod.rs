@@ -5,6 +5,8 @@
 pub mod flops;
 pub mod gemm;
 pub mod pool;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod simd;
 pub mod wide;
 
 use std::mem::MaybeUninit;

@@ -139,13 +139,19 @@ fn column_sums_body(data: &[f32], cols: usize, first: usize, out: &mut [f32]) {
     }
 }
 
-/// `a[i] += b[i]` for every i (the lengths must match); large ones split over the pool.
-pub fn add_assign(a: &mut [f32], b: &[f32]) {
-    assert_eq!(a.len(), b.len(), "add lengths");
+/// `pass(a, b)` over `a` and `b` (of one length), in parts over the pool when they are large:
+/// each part the matching stretch of both.
+fn split_pass(a: &mut [f32], b: &[f32], pass: fn(&mut [f32], &[f32])) {
+    assert_eq!(a.len(), b.len(), "pass lengths");
     let (parts, chunk) = split(a.len(), a.len(), STRIP);
     super::pool::for_chunks(a, chunk, parts, |i, part| {
-        add_assign_pass(part, &b[i * chunk..i * chunk + part.len()])
+        pass(part, &b[i * chunk..i * chunk + part.len()])
     });
+}
+
+/// `a[i] += b[i]` for every i (the lengths must match); large ones split over the pool.
+pub fn add_assign(a: &mut [f32], b: &[f32]) {
+    split_pass(a, b, add_assign_pass);
 }
 
 widest! {
@@ -162,11 +168,7 @@ fn add_assign_body(a: &mut [f32], b: &[f32]) {
 /// A ReLU's backward in place: `d[i]` where `x[i] > 0`, else +0 (NaN inputs too); large ones
 /// split over the pool.
 pub fn relu_backward(d: &mut [f32], x: &[f32]) {
-    assert_eq!(d.len(), x.len(), "relu backward lengths");
-    let (parts, chunk) = split(d.len(), d.len(), STRIP);
-    super::pool::for_chunks(d, chunk, parts, |i, part| {
-        relu_backward_pass(part, &x[i * chunk..i * chunk + part.len()])
-    });
+    split_pass(d, x, relu_backward_pass);
 }
 
 widest! {

@@ -1,5 +1,6 @@
 //! Adam's element pass ([`Scalars::apply`], then the flushes of [`super::flush_all`]) in
-//! explicit AVX-512F or AVX2 vectors, one element per lane. The same IEEE operations in the
+//! explicit AVX-512F or AVX2 vectors ([`crate::tensor::simd`]'s, shared with the products),
+//! one element per lane. The same IEEE operations in the
 //! same order, none fused (square root and division are correctly rounded in every lane), so
 //! the bits of the scalar loop (tested below). Written out because the compiler's own
 //! vectorisation of the flushed step SAC takes ran at 0.94 ns an element, this at 0.53, the
@@ -10,18 +11,14 @@ use std::arch::x86_64::*;
 
 use super::{Lanes, Scalars};
 use crate::nn::TINY;
+use crate::tensor::simd::{Vector, V16, V8};
 
-/// The operations of one Adam step on a vector of lanes.
+/// The operations of one Adam step beyond the shared ones ([`Vector`]'s splat, load, store,
+/// add), one IEEE operation per lane.
 ///
 /// # Safety
-/// Every method requires the CPU to support the vector's instruction set; `load` reads and
-/// `store` writes `N` consecutive f32 at `p` (no alignment needed).
-trait Lane: Copy {
-    const N: usize;
-    unsafe fn splat(x: f32) -> Self;
-    unsafe fn load(p: *const f32) -> Self;
-    unsafe fn store(self, p: *mut f32);
-    unsafe fn add(self, o: Self) -> Self;
+/// Every method requires the CPU to support the vector's instruction set.
+trait AdamOps: Vector {
     unsafe fn sub(self, o: Self) -> Self;
     unsafe fn mul(self, o: Self) -> Self;
     unsafe fn div(self, o: Self) -> Self;
@@ -32,11 +29,6 @@ trait Lane: Copy {
     unsafe fn zero_subnormal(self) -> Self;
 }
 
-#[derive(Clone, Copy)]
-struct L8(__m256);
-#[derive(Clone, Copy)]
-struct L16(__m512);
-
 /// The bits of |x| (sign cleared).
 const ABS: i32 = 0x7fff_ffff;
 /// The sign bit.
@@ -45,40 +37,23 @@ const SIGN: i32 = i32::MIN;
 const MIN_NORMAL_BITS: i32 = 0x0080_0000;
 
 // SAFETY (every method of both impls): the caller upholds the trait's contract (AVX2 for
-// L8, AVX-512F for L16; `N` valid f32 at `p` for loads and stores).
-impl Lane for L8 {
-    const N: usize = 8;
-    #[inline(always)]
-    unsafe fn splat(x: f32) -> Self {
-        unsafe { L8(_mm256_set1_ps(x)) }
-    }
-    #[inline(always)]
-    unsafe fn load(p: *const f32) -> Self {
-        unsafe { L8(_mm256_loadu_ps(p)) }
-    }
-    #[inline(always)]
-    unsafe fn store(self, p: *mut f32) {
-        unsafe { _mm256_storeu_ps(p, self.0) }
-    }
-    #[inline(always)]
-    unsafe fn add(self, o: Self) -> Self {
-        unsafe { L8(_mm256_add_ps(self.0, o.0)) }
-    }
+// V8, AVX-512F for V16).
+impl AdamOps for V8 {
     #[inline(always)]
     unsafe fn sub(self, o: Self) -> Self {
-        unsafe { L8(_mm256_sub_ps(self.0, o.0)) }
+        unsafe { V8(_mm256_sub_ps(self.0, o.0)) }
     }
     #[inline(always)]
     unsafe fn mul(self, o: Self) -> Self {
-        unsafe { L8(_mm256_mul_ps(self.0, o.0)) }
+        unsafe { V8(_mm256_mul_ps(self.0, o.0)) }
     }
     #[inline(always)]
     unsafe fn div(self, o: Self) -> Self {
-        unsafe { L8(_mm256_div_ps(self.0, o.0)) }
+        unsafe { V8(_mm256_div_ps(self.0, o.0)) }
     }
     #[inline(always)]
     unsafe fn sqrt(self) -> Self {
-        unsafe { L8(_mm256_sqrt_ps(self.0)) }
+        unsafe { V8(_mm256_sqrt_ps(self.0)) }
     }
     #[inline(always)]
     unsafe fn flush_tiny(self) -> Self {
@@ -88,7 +63,7 @@ impl Lane for L8 {
             // Ordered, quiet: false for NaN, which is kept.
             let tiny = _mm256_cmp_ps::<_CMP_LT_OQ>(abs, _mm256_set1_ps(TINY));
             let zero = _mm256_castsi256_ps(_mm256_and_si256(bits, _mm256_set1_epi32(SIGN)));
-            L8(_mm256_blendv_ps(self.0, zero, tiny))
+            V8(_mm256_blendv_ps(self.0, zero, tiny))
         }
     }
     #[inline(always)]
@@ -98,7 +73,7 @@ impl Lane for L8 {
             let nonzero = _mm256_cmpgt_epi32(abs, _mm256_setzero_si256());
             let below = _mm256_cmpgt_epi32(_mm256_set1_epi32(MIN_NORMAL_BITS), abs);
             let sub = _mm256_and_si256(nonzero, below);
-            L8(_mm256_castsi256_ps(_mm256_andnot_si256(
+            V8(_mm256_castsi256_ps(_mm256_andnot_si256(
                 sub,
                 _mm256_castps_si256(self.0),
             )))
@@ -106,39 +81,22 @@ impl Lane for L8 {
     }
 }
 
-impl Lane for L16 {
-    const N: usize = 16;
-    #[inline(always)]
-    unsafe fn splat(x: f32) -> Self {
-        unsafe { L16(_mm512_set1_ps(x)) }
-    }
-    #[inline(always)]
-    unsafe fn load(p: *const f32) -> Self {
-        unsafe { L16(_mm512_loadu_ps(p)) }
-    }
-    #[inline(always)]
-    unsafe fn store(self, p: *mut f32) {
-        unsafe { _mm512_storeu_ps(p, self.0) }
-    }
-    #[inline(always)]
-    unsafe fn add(self, o: Self) -> Self {
-        unsafe { L16(_mm512_add_ps(self.0, o.0)) }
-    }
+impl AdamOps for V16 {
     #[inline(always)]
     unsafe fn sub(self, o: Self) -> Self {
-        unsafe { L16(_mm512_sub_ps(self.0, o.0)) }
+        unsafe { V16(_mm512_sub_ps(self.0, o.0)) }
     }
     #[inline(always)]
     unsafe fn mul(self, o: Self) -> Self {
-        unsafe { L16(_mm512_mul_ps(self.0, o.0)) }
+        unsafe { V16(_mm512_mul_ps(self.0, o.0)) }
     }
     #[inline(always)]
     unsafe fn div(self, o: Self) -> Self {
-        unsafe { L16(_mm512_div_ps(self.0, o.0)) }
+        unsafe { V16(_mm512_div_ps(self.0, o.0)) }
     }
     #[inline(always)]
     unsafe fn sqrt(self) -> Self {
-        unsafe { L16(_mm512_sqrt_ps(self.0)) }
+        unsafe { V16(_mm512_sqrt_ps(self.0)) }
     }
     #[inline(always)]
     unsafe fn flush_tiny(self) -> Self {
@@ -147,7 +105,7 @@ impl Lane for L16 {
             let abs = _mm512_castsi512_ps(_mm512_and_si512(bits, _mm512_set1_epi32(ABS)));
             let tiny = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(abs, _mm512_set1_ps(TINY));
             let zero = _mm512_castsi512_ps(_mm512_and_si512(bits, _mm512_set1_epi32(SIGN)));
-            L16(_mm512_mask_mov_ps(self.0, tiny, zero))
+            V16(_mm512_mask_mov_ps(self.0, tiny, zero))
         }
     }
     #[inline(always)]
@@ -160,33 +118,33 @@ impl Lane for L16 {
                 _mm512_sub_epi32(abs, _mm512_set1_epi32(1)),
                 _mm512_set1_epi32(MIN_NORMAL_BITS - 1),
             );
-            L16(_mm512_maskz_mov_ps(!sub, self.0))
+            V16(_mm512_maskz_mov_ps(!sub, self.0))
         }
     }
 }
 
 /// The vector part of one parameter's pass: every element below the largest multiple of
-/// `L::N` of its length, updated as [`Scalars::apply`] (with `g + wd·w` when `WD`) and
+/// `L::LANES` of its length, updated as [`Scalars::apply`] (with `g + wd·w` when `WD`) and
 /// flushed as [`super::flush_all`] when `FLUSH`. Returns how many elements it did.
 ///
 /// # Safety
 /// The CPU supports `L`'s instruction set.
 #[inline(always)]
-unsafe fn pass<L: Lane, const WD: bool, const FLUSH: bool>(
+unsafe fn pass<L: AdamOps, const WD: bool, const FLUSH: bool>(
     k: &Scalars,
     x: &mut Lanes,
     wd: f32,
 ) -> usize {
     let len = x.w.len();
     assert!(x.g.len() == len && x.m.len() == len && x.v.len() == len);
-    let done = len / L::N * L::N;
+    let done = len / L::LANES * L::LANES;
     let (wp, gp, mp, vp) = (
         x.w.as_mut_ptr(),
         x.g.as_ptr(),
         x.m.as_mut_ptr(),
         x.v.as_mut_ptr(),
     );
-    // SAFETY: the instruction set by the caller; i + N ≤ done ≤ len, the length of all four
+    // SAFETY: the instruction set by the caller; i + LANES ≤ done ≤ len, the length of all four
     // slices (asserted), so every load and store is inside them.
     unsafe {
         let b1 = L::splat(k.b1);
@@ -196,7 +154,7 @@ unsafe fn pass<L: Lane, const WD: bool, const FLUSH: bool>(
         let minus_step = L::splat(-k.step_size);
         let eps = L::splat(k.eps);
         let wd = L::splat(wd);
-        for i in (0..done).step_by(L::N) {
+        for i in (0..done).step_by(L::LANES) {
             let mut w = L::load(wp.add(i));
             let mut g = L::load(gp.add(i));
             let mut m = L::load(mp.add(i));
@@ -240,17 +198,19 @@ macro_rules! entry {
         }
     };
 }
-entry!(pass_avx512, L16, "avx512f");
-entry!(pass_avx2, L8, "avx2");
+entry!(pass_avx512, V16, "avx512f");
+entry!(pass_avx2, V8, "avx2,fma");
 
 /// The widest vector pass this CPU has over the head of `x`; returns how many elements it
-/// updated (0 without AVX2), the rest being the scalar loop's.
+/// updated (0 without AVX2 and FMA), the rest being the scalar loop's.
 pub(super) fn update(k: &Scalars, x: &mut Lanes, wd: f32, flush: bool) -> usize {
     if std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU has AVX-512F, checked just above.
         unsafe { pass_avx512(k, x, wd, flush) }
-    } else if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2, checked just above.
+    } else if std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        // SAFETY: the CPU has AVX2 and FMA (V8's instruction set), checked just above.
         unsafe { pass_avx2(k, x, wd, flush) }
     } else {
         0
@@ -279,8 +239,9 @@ mod tests {
             // SAFETY: the CPU has AVX-512F.
             passes.push(("avx512", |k, x, wd, f| unsafe { pass_avx512(k, x, wd, f) }));
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2.
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA.
             passes.push(("avx2", |k, x, wd, f| unsafe { pass_avx2(k, x, wd, f) }));
         }
         for (name, pass) in passes {
