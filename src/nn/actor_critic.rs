@@ -7,7 +7,9 @@
 use std::sync::Arc;
 
 use super::gaussian::{self, HeadCache, Sample, StdParam};
-use super::{prefixed, Activation, Cache, Grads, Layer, Linear, Mode, Module, Param, Sequential};
+use super::{
+    prefixed, Activation, Cache, Grads, Layer, Linear, Mode, Module, Param, Sequential, Store,
+};
 use crate::rng::Stream;
 use crate::tensor::{pool, Matrix};
 
@@ -174,19 +176,19 @@ impl Critic {
     /// dL/d act for dL/dQ = `dq`, without touching any parameter gradient (the actor's
     /// update needs only this; the observation path is skipped).
     pub fn action_gradient(&mut self, dq: &Matrix, cache: &CriticCache) -> Matrix {
-        let (_, d_act) = self.backward_with(dq, cache, Grads::Input);
+        let (_, d_act) = self.backward_with(dq, cache, Grads::Input, Store::Add);
         d_act.expect("input gradient")
     }
 
-    /// Adds the parameter gradients for dL/dQ = `dq`, without the input gradients (nothing
-    /// upstream of a critic learns from them in SAC's critic step).
-    pub fn accumulate(&mut self, dq: &Matrix, cache: &CriticCache) {
-        self.backward_with(dq, cache, Grads::Params);
+    /// Stores the parameter gradients for dL/dQ = `dq` as `store` says, without the input
+    /// gradients (nothing upstream of a critic learns from them in SAC's critic step).
+    pub fn param_gradients(&mut self, dq: &Matrix, cache: &CriticCache, store: Store) {
+        self.backward_with(dq, cache, Grads::Params, store);
     }
 
     /// Adds the parameter gradients for dL/dQ = `dq`; returns (dL/d obs, dL/d act).
     pub fn backward(&mut self, dq: &Matrix, cache: &CriticCache) -> (Matrix, Matrix) {
-        let (d_obs, d_act) = self.backward_with(dq, cache, Grads::All);
+        let (d_obs, d_act) = self.backward_with(dq, cache, Grads::All, Store::Add);
         (
             d_obs.expect("input gradient"),
             d_act.expect("input gradient"),
@@ -200,6 +202,7 @@ impl Critic {
         dq: &Matrix,
         cache: &CriticCache,
         want: Grads,
+        store: Store,
     ) -> (Option<Matrix>, Option<Matrix>) {
         let need_obs = want != Grads::Input;
         let (d_o, d_a) = match &cache.parts {
@@ -208,25 +211,26 @@ impl Critic {
                 // ReLU are the parts themselves).
                 let dh = self
                     .head
-                    .backward_layers(HEAD_SPLIT, dq, &cache.head, want)
+                    .backward_layers(HEAD_SPLIT, dq, &cache.head, want, store)
                     .expect("the gradient at layer 2's input");
                 let Layer::Linear(first) = &mut self.head.layers[HEAD_SPLIT - 1] else {
                     unreachable!("a critic's head is ReLU, Linear, ReLU, Linear")
                 };
-                let (d_o, d_a) = first.backward_parts(&dh, (o, a), need_obs, (need_obs, true));
+                let params = need_obs.then_some(store);
+                let (d_o, d_a) = first.backward_parts(&dh, (o, a), params, (need_obs, true));
                 (d_o, d_a.expect("asked for"))
             }
             None => {
                 let dj = self
                     .head
-                    .backward_with(dq, &cache.head, want)
+                    .backward_layers(0, dq, &cache.head, want, store)
                     .expect("input gradient");
                 (need_obs.then(|| dj.clone()), dj)
             }
         };
         (
-            d_o.and_then(|d| self.obs.backward_with(&d, &cache.obs, want)),
-            self.act.backward_with(&d_a, &cache.act, want),
+            d_o.and_then(|d| self.obs.backward_layers(0, &d, &cache.obs, want, store)),
+            self.act.backward_layers(0, &d_a, &cache.act, want, store),
         )
     }
 }
@@ -236,6 +240,13 @@ impl Module for Critic {
         let mut out = prefixed("obs", self.obs.params());
         out.extend(prefixed("act", self.act.params()));
         out.extend(prefixed("head", self.head.params()));
+        out
+    }
+
+    fn param_refs(&mut self) -> Vec<&mut Param> {
+        let mut out = self.obs.param_refs();
+        out.extend(self.act.param_refs());
+        out.extend(self.head.param_refs());
         out
     }
 }
@@ -309,14 +320,22 @@ impl Actor {
 
     /// Adds the parameter gradients for dL/d action and dL/d log π; returns dL/d obs.
     pub fn backward(&mut self, d_action: &Matrix, d_logp: &[f32], cache: &ActorCache) -> Matrix {
-        let dh = self.branches_backward(d_action, d_logp, cache);
+        let dh = self.branches_backward(d_action, d_logp, cache, Store::Add);
         self.body.backward(&dh, &cache.body)
     }
 
-    /// Only the parameter gradients (the observation gradient is not computed).
-    pub fn accumulate(&mut self, d_action: &Matrix, d_logp: &[f32], cache: &ActorCache) {
-        let dh = self.branches_backward(d_action, d_logp, cache);
-        self.body.backward_with(&dh, &cache.body, Grads::Params);
+    /// Only the parameter gradients, stored as `store` says (the observation gradient is not
+    /// computed).
+    pub fn param_gradients(
+        &mut self,
+        d_action: &Matrix,
+        d_logp: &[f32],
+        cache: &ActorCache,
+        store: Store,
+    ) {
+        let dh = self.branches_backward(d_action, d_logp, cache, store);
+        self.body
+            .backward_layers(0, &dh, &cache.body, Grads::Params, store);
     }
 
     fn branches_backward(
@@ -324,12 +343,17 @@ impl Actor {
         d_action: &Matrix,
         d_logp: &[f32],
         cache: &ActorCache,
+        store: Store,
     ) -> Matrix {
         let (d_mu, d_s) = gaussian::backward(d_action, d_logp, &cache.head);
         let (mean, std) = (&mut self.mean, &mut self.std);
+        let branch = |net: &mut Sequential, d: &Matrix, caches: &[Cache]| {
+            net.backward_layers(0, d, caches, Grads::All, store)
+                .expect("asked for")
+        };
         let (mut dh, dh_std) = pool::join(
-            || mean.backward(&d_mu, &cache.mean),
-            || std.backward(&d_s, &cache.std),
+            || branch(mean, &d_mu, &cache.mean),
+            || branch(std, &d_s, &cache.std),
         );
         dh.add_assign(&dh_std);
         dh
@@ -343,13 +367,20 @@ impl Module for Actor {
         out.extend(prefixed("std", self.std.params()));
         out
     }
+
+    fn param_refs(&mut self) -> Vec<&mut Param> {
+        let mut out = self.body.param_refs();
+        out.extend(self.mean.param_refs());
+        out.extend(self.std.param_refs());
+        out
+    }
 }
 
 /// Copies `source`'s parameters into `target` scaled as Polyak averaging:
 /// θ_target ← τ·θ + (1 − τ)·θ_target (SAC's target critics), each new target weight then
 /// flushed as [`super::flush_tiny`] does, in the same pass.
 pub fn polyak(target: &mut dyn Module, source: &mut dyn Module, tau: f32) {
-    for ((_, t), (_, s)) in target.params().into_iter().zip(source.params()) {
+    for (t, s) in target.param_refs().into_iter().zip(source.param_refs()) {
         polyak_pass(&mut t.value.data, &s.value.data, tau);
     }
 }

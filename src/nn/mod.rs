@@ -4,7 +4,8 @@
 //!
 //! Each layer's `forward` returns its output and a cache; `backward(d_output, cache)` returns
 //! d_input and *adds* the parameter gradients into each [`Param`]'s `d` buffer (call
-//! [`zero_grad`] between steps). Parameters carry their PyTorch names and layouts, so a model
+//! [`zero_grad`] between steps), or, with [`Store::Set`], overwrites them (a step whose one
+//! backward pass gives every gradient, as SAC's do, then needs no [`zero_grad`]). Parameters carry their PyTorch names and layouts, so a model
 //! saved with [`safetensors`] loads into the equivalent PyTorch module and back.
 
 pub mod actor_critic;
@@ -111,11 +112,18 @@ impl Param {
 pub trait Module {
     /// Every parameter with its PyTorch name, in a fixed order.
     fn params(&mut self) -> Vec<(String, &mut Param)>;
+
+    /// The parameters of [`Module::params`], in its order, without building their names
+    /// (the training step's optimiser, gradient norm and Polyak averaging take them every
+    /// update).
+    fn param_refs(&mut self) -> Vec<&mut Param> {
+        self.params().into_iter().map(|(_, p)| p).collect()
+    }
 }
 
 /// Sets every gradient buffer of `module` to zero.
 pub fn zero_grad(module: &mut dyn Module) {
-    for (_, p) in module.params() {
+    for p in module.param_refs() {
         p.d.data.iter_mut().for_each(|x| *x = 0.0);
     }
 }
@@ -177,23 +185,13 @@ impl Linear {
     /// Gradients for input `x` (the forward's input): dW += xᵀ·dy, db += Σ_rows dy;
     /// returns dx = dy·Wᵀ.
     pub fn backward(&mut self, dy: &Matrix, x: &Matrix) -> Matrix {
-        self.backward_gated(dy, x, None)
-    }
-
-    /// [`Linear::backward`] with, if `relu_input` is given, the backward of a ReLU before
-    /// this layer applied as dx is stored: dx where that ReLU's input is > 0, else 0 (the
-    /// bits of the separate ReLU backward).
-    pub fn backward_gated(
-        &mut self,
-        dy: &Matrix,
-        x: &Matrix,
-        relu_input: Option<&Matrix>,
-    ) -> Matrix {
         self.accumulate(dy, x);
-        self.input_gradient(dy, relu_input)
+        self.input_gradient(dy, None)
     }
 
-    /// dx = dy·Wᵀ, gated by a preceding ReLU's input if given.
+    /// dx = dy·Wᵀ; if `relu_input` is given, the backward of a ReLU before this layer
+    /// applied as dx is stored: dx where that ReLU's input is > 0, else 0 (the bits of the
+    /// separate ReLU backward).
     fn input_gradient(&self, dy: &Matrix, relu_input: Option<&Matrix>) -> Matrix {
         let epi = Epilogue {
             gate: relu_input.map(|x| {
@@ -238,15 +236,15 @@ impl Linear {
         &mut self,
         dy: &Matrix,
         (x1, x2): (&Matrix, &Matrix),
-        params: bool,
+        params: Option<Store>,
         inputs: (bool, bool),
     ) -> (Option<Matrix>, Option<Matrix>) {
         let (k1, n) = (x1.cols, self.outputs());
-        if params {
+        if let Some(store) = params {
             let (d1, d2) = self.weight.d.data.split_at_mut(k1 * n);
-            crate::tensor::wide::add_assign(d1, &x1.t_matmul(dy).data);
-            crate::tensor::wide::add_assign(d2, &x2.t_matmul(dy).data);
-            crate::tensor::wide::add_assign(&mut self.bias.d.data, &dy.column_sums());
+            weight_gradient(d1, x1, dy, store);
+            weight_gradient(d2, x2, dy, store);
+            bias_gradient(&mut self.bias.d.data, dy, store);
         }
         let (w1, w2) = self.weight.value.data.split_at(k1 * n);
         let part = |x: &Matrix, w: &[f32]| {
@@ -269,8 +267,47 @@ impl Linear {
     /// Only the parameter gradients (dW += xᵀ·dy, db += Σ_rows dy), for a first layer whose
     /// input gradient nobody needs.
     pub fn accumulate(&mut self, dy: &Matrix, x: &Matrix) {
-        self.weight.d.add_assign(&x.t_matmul(dy));
-        crate::tensor::wide::add_assign(&mut self.bias.d.data, &dy.column_sums());
+        self.param_gradients(dy, x, Store::Add);
+    }
+
+    /// The parameter gradients xᵀ·dy and Σ_rows dy, stored as `store` says.
+    pub fn param_gradients(&mut self, dy: &Matrix, x: &Matrix, store: Store) {
+        assert_eq!(self.weight.d.rows, x.cols, "input width");
+        weight_gradient(&mut self.weight.d.data, x, dy, store);
+        bias_gradient(&mut self.bias.d.data, dy, store);
+    }
+}
+
+/// `d` (x.cols × dy.cols, row-major) += or = 0 + xᵀ·dy. Set: the product stored straight into
+/// `d` with +0 added to each element as it is stored (a bias of zeros: the bits of 0 + g).
+fn weight_gradient(d: &mut [f32], x: &Matrix, dy: &Matrix, store: Store) {
+    assert_eq!(x.rows, dy.rows, "one gradient row an input row");
+    match store {
+        Store::Add => crate::tensor::wide::add_assign(d, &x.t_matmul(dy).data),
+        Store::Set => {
+            let zeros = vec![0.0f32; dy.cols];
+            let epi = Epilogue {
+                bias: Some(&zeros),
+                ..Epilogue::NONE
+            };
+            Gemm::tn(x.cols, x.rows, dy.cols).run_threads_with(
+                Kernel::best(),
+                threads(),
+                &x.data,
+                &dy.data,
+                d,
+                epi,
+            );
+        }
+    }
+}
+
+/// `d` += or = 0 + Σ_rows dy. Set: the column sums written into `d` (a sum from +0 by
+/// additions is never −0, so it is its own 0 + g).
+fn bias_gradient(d: &mut [f32], dy: &Matrix, store: Store) {
+    match store {
+        Store::Add => crate::tensor::wide::add_assign(d, &dy.column_sums()),
+        Store::Set => crate::tensor::wide::column_sums_to(&dy.data, dy.cols, d),
     }
 }
 
@@ -348,6 +385,17 @@ pub enum Cache {
     Act(Arc<Matrix>, Arc<Matrix>),
     /// The mask times 1/(1 − p), or `None` in evaluation.
     Dropout(Option<Matrix>),
+}
+
+/// How a backward pass stores the parameter gradients it computes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Store {
+    /// d += g: passes add up in the buffers (zeroed by [`zero_grad`] before the first).
+    Add,
+    /// d = 0 + g, whatever d held: the bits of [`zero_grad`] then [`Store::Add`] (0 + g is g
+    /// but for g = −0, which becomes +0), without writing the buffers twice or making g in a
+    /// matrix of its own first.
+    Set,
 }
 
 /// Which gradients a backward pass computes.
@@ -484,18 +532,20 @@ impl Sequential {
     /// gradient is skipped; returns `None`), or only the input gradient (no parameter gradient
     /// is touched — e.g. a critic's action gradient for the actor's update).
     pub fn backward_with(&mut self, dy: &Matrix, caches: &[Cache], want: Grads) -> Option<Matrix> {
-        self.backward_layers(0, dy, caches, want)
+        self.backward_layers(0, dy, caches, want, Store::Add)
     }
 
     /// [`Sequential::backward_with`] of the layers from `from` on, with their `caches` (from
-    /// [`Sequential::forward_layers`] with the same `from`): returns the gradient at the
-    /// input of layer `from` (`None` only for [`Grads::Params`] from layer 0).
+    /// [`Sequential::forward_layers`] with the same `from`), storing the parameter gradients
+    /// as `store` says: returns the gradient at the input of layer `from` (`None` only for
+    /// [`Grads::Params`] from layer 0).
     pub fn backward_layers(
         &mut self,
         from: usize,
         dy: &Matrix,
         caches: &[Cache],
         want: Grads,
+        store: Store,
     ) -> Option<Matrix> {
         assert_eq!(caches.len(), self.layers.len() - from, "one cache a layer");
         let layers = &mut self.layers[from..];
@@ -520,14 +570,13 @@ impl Sequential {
                     let d = owned.as_ref().unwrap_or(dy);
                     let gate = gates[i].as_deref();
                     done_below = gate.is_some();
-                    match want {
-                        Grads::Input => l.input_gradient(d, gate),
-                        Grads::Params if i + from == 0 => {
-                            l.accumulate(d, x);
-                            return None;
-                        }
-                        _ => l.backward_gated(d, x, gate),
+                    if want != Grads::Input {
+                        l.param_gradients(d, x, store);
                     }
+                    if want == Grads::Params && i + from == 0 {
+                        return None;
+                    }
+                    l.input_gradient(d, gate)
                 }
                 (Layer::Act(a), Cache::Act(x, y)) => match owned.take() {
                     Some(mut d) => {
@@ -572,6 +621,17 @@ impl Module for Sequential {
             if let Layer::Linear(l) = layer {
                 out.push((format!("{i}.weight"), &mut l.weight));
                 out.push((format!("{i}.bias"), &mut l.bias));
+            }
+        }
+        out
+    }
+
+    fn param_refs(&mut self) -> Vec<&mut Param> {
+        let mut out = Vec::new();
+        for layer in &mut self.layers {
+            if let Layer::Linear(l) = layer {
+                out.push(&mut l.weight);
+                out.push(&mut l.bias);
             }
         }
         out

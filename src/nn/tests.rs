@@ -553,7 +553,7 @@ fn paper_critic_and_actor_pass_a_finite_difference_check() {
             .params()
             .iter()
             .all(|(_, p)| p.d.data.iter().all(|&g| g == 0.0)));
-        alone.accumulate(&weighted_grad(&q, &w), &cache);
+        alone.param_gradients(&weighted_grad(&q, &w), &cache, Store::Add);
         let grads = |c: &mut Critic| {
             c.params()
                 .into_iter()
@@ -731,4 +731,85 @@ fn polyak_averaging_has_the_bits_of_the_scalar_formula_with_its_flush() {
             .collect();
         assert_eq!(got, want, "at most {cap:?}");
     }
+}
+
+#[test]
+fn set_gradients_have_the_bits_of_zeroing_then_adding() {
+    // One layer whose weight gradient underflows to −0 (1e-30 · −1e-30 rounds to −0): zeroing
+    // then adding makes it 0 + (−0) = +0, and Set must store +0 too.
+    let mut rng = Stream::new(10, "test-set-grads");
+    let mut layer = Linear::new(1, 2, &mut rng);
+    let (x, dy) = (m(1, 1, &[1e-30]), m(1, 2, &[-1e-30, -0.0]));
+    assert_eq!(x.t_matmul(&dy).data[0].to_bits(), (-0.0f32).to_bits());
+    let bits = |l: &Linear| {
+        let d = l.weight.d.data.iter().chain(&l.bias.d.data);
+        d.map(|v| v.to_bits()).collect::<Vec<u32>>()
+    };
+    let mut added = layer.clone();
+    added.weight.d.data.fill(0.0);
+    added.bias.d.data.fill(0.0);
+    added.param_gradients(&dy, &x, Store::Add);
+    layer.weight.d.data.fill(f32::NAN);
+    layer.bias.d.data.fill(-7.0);
+    layer.param_gradients(&dy, &x, Store::Set);
+    assert_eq!(bits(&layer), bits(&added));
+    assert_eq!(layer.weight.d.data[0].to_bits(), 0, "+0");
+
+    // The SAC networks, whatever their buffers held, on one and two threads, with products
+    // and column sums large enough to split (520 rows × 128 columns ≥ 65 536 elements).
+    let rows = 520;
+    let (obs, act) = (random(rows, 14, &mut rng), random(rows, 4, &mut rng));
+    let garbage = |m: &mut dyn Module| {
+        for (i, (_, p)) in m.params().into_iter().enumerate() {
+            p.d.data.fill(if i % 2 == 0 { f32::NAN } else { -3.5 });
+        }
+    };
+    let critics = [Join::Concat, Join::Add].map(|j| Critic::new(14, 4, j, &mut rng));
+    let actor = Actor::paper(14, 4, &mut rng);
+    let (d_action, d_logp) = (random(rows, 4, &mut rng), random(rows, 1, &mut rng).data);
+    let _lock = crate::tensor::pool::SETTING_LOCK.lock();
+    for threads in [1, 2] {
+        crate::tensor::pool::set_threads(threads);
+        for critic in &critics {
+            let (q, cache) = critic.forward(&obs, &act);
+            let dq = q.map(|v| v / rows as f32);
+            let mut added = critic.clone();
+            zero_grad(&mut added);
+            added.param_gradients(&dq, &cache, Store::Add);
+            let mut set = critic.clone();
+            garbage(&mut set);
+            set.param_gradients(&dq, &cache, Store::Set);
+            assert_eq!(
+                grad_bits(&mut set),
+                grad_bits(&mut added),
+                "{:?}",
+                critic.join
+            );
+        }
+        let (_, cache) = actor.forward(&obs, &mut Stream::new(2, "policy"));
+        let mut added = actor.clone();
+        zero_grad(&mut added);
+        added.param_gradients(&d_action, &d_logp, &cache, Store::Add);
+        let mut set = actor.clone();
+        garbage(&mut set);
+        set.param_gradients(&d_action, &d_logp, &cache, Store::Set);
+        assert_eq!(grad_bits(&mut set), grad_bits(&mut added), "actor");
+    }
+    crate::tensor::pool::set_threads(0);
+}
+
+#[test]
+fn parameters_without_names_come_in_the_named_order() {
+    // The optimiser's moments and the saved files pair parameters by position.
+    let mut rng = Stream::new(11, "test-param-refs");
+    let same = |m: &mut dyn Module| {
+        let named: Vec<*const Param> = m.params().into_iter().map(|(_, p)| &*p as _).collect();
+        let bare: Vec<*const Param> = m.param_refs().into_iter().map(|p| &*p as _).collect();
+        assert!(!named.is_empty());
+        assert_eq!(named, bare);
+    };
+    same(&mut Critic::new(14, 4, Join::Concat, &mut rng));
+    same(&mut Critic::new(14, 4, Join::Add, &mut rng));
+    same(&mut Actor::paper(14, 4, &mut rng));
+    same(&mut Lstm::new(6, 5, true, &mut rng));
 }

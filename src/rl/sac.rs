@@ -27,7 +27,7 @@ use crate::error::Result;
 use crate::input::domain::{Domain, Key, MANY};
 use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
-use crate::nn::{safetensors, zero_grad, Module, Param, TorchLayout};
+use crate::nn::{safetensors, Module, Param, Store, TorchLayout};
 use crate::rng::{streams, Stream};
 use crate::tensor::{pool, Matrix};
 
@@ -229,6 +229,13 @@ impl Module for Pair<'_> {
         out.extend(crate::nn::prefixed("q2", b.params()));
         out
     }
+
+    fn param_refs(&mut self) -> Vec<&mut Param> {
+        let [a, b] = self.0;
+        let mut out = a.param_refs();
+        out.extend(b.param_refs());
+        out
+    }
 }
 
 fn mean(v: &[f32]) -> f64 {
@@ -418,13 +425,14 @@ impl Sac {
             .collect();
 
         // 2. Critics: J_Q = ½ Σ_j mean (Q_j − y)², so dJ/dQ_j = (Q_j − y)/B.
-        zero_grad(&mut Pair(&mut self.critics));
-        // Each critic's loss and gradients on its own (on two threads when there are two).
+        // Each critic's loss and gradients on its own (on two threads when there are two);
+        // one backward pass gives every gradient, so it overwrites them (Store::Set: the bits
+        // of zeroing them first and adding).
         let step = |critic: &mut Critic| {
             let (q, cache) = critic.forward(&batch.obs, &batch.act);
             let err: Vec<f32> = q.data.iter().zip(&y).map(|(q, y)| q - y).collect();
             let dq = Matrix::from_vec(c.batch, 1, err.iter().map(|e| e / b).collect());
-            critic.accumulate(&dq, &cache);
+            critic.param_gradients(&dq, &cache, Store::Set);
             0.5 * err.iter().map(|&e| (e as f64) * (e as f64)).sum::<f64>() / b as f64
         };
         let [c1, c2] = &mut self.critics;
@@ -434,7 +442,7 @@ impl Sac {
         critic_loss += loss2;
         {
             let mut pair = Pair(&mut self.critics);
-            let mut params: Vec<&mut Param> = pair.params().into_iter().map(|(_, p)| p).collect();
+            let mut params = pair.param_refs();
             if let Some(clip) = c.grad_clip {
                 clip_grad_norm(&mut params, clip as f32);
             }
@@ -472,9 +480,9 @@ impl Sac {
         );
         let d_action = da1.zip(&da2, |x, y| x + y);
         let d_logp = vec![alpha / b; c.batch];
-        zero_grad(&mut self.actor);
-        self.actor.accumulate(&d_action, &d_logp, &cache);
-        let mut params: Vec<&mut Param> = self.actor.params().into_iter().map(|(_, p)| p).collect();
+        self.actor
+            .param_gradients(&d_action, &d_logp, &cache, Store::Set);
+        let mut params = self.actor.param_refs();
         if let Some(clip) = c.grad_clip {
             clip_grad_norm(&mut params, clip as f32);
         }

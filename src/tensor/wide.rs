@@ -98,11 +98,18 @@ fn split(len: usize, work: usize, align: usize) -> (usize, usize) {
 /// bottom from +0 (a bias's gradient); large ones split by columns over the pool's threads.
 pub fn column_sums(data: &[f32], cols: usize) -> Vec<f32> {
     let mut out = vec![0.0f32; cols];
+    column_sums_to(data, cols, &mut out);
+    out
+}
+
+/// [`column_sums`] written into `out` (of `cols` values, whatever they held).
+pub fn column_sums_to(data: &[f32], cols: usize, out: &mut [f32]) {
+    assert_eq!(out.len(), cols, "one sum a column");
+    out.fill(0.0);
     let (parts, chunk) = split(cols, data.len(), STRIP);
-    super::pool::for_chunks(&mut out, chunk, parts, |i, part| {
+    super::pool::for_chunks(out, chunk, parts, |i, part| {
         column_sums_into(data, cols, i * chunk, part)
     });
-    out
 }
 
 widest! {
