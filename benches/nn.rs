@@ -10,7 +10,7 @@
 use std::time::Instant;
 
 use softq::nn::actor_critic::{Actor, Critic};
-use softq::nn::adam::{Adam, AdamConfig};
+use softq::nn::adam::{clip_grad_norm, Adam, AdamConfig};
 use softq::nn::Module;
 use softq::rng::Stream;
 use softq::tensor::gemm::{fma_peak_gflops, Gemm, Kernel};
@@ -245,6 +245,32 @@ fn main() {
     });
     let adam_ns = adam_s.median / elements as f64 * 1e9;
 
+    // The gradient norm (clip_grad_norm with a limit it never reaches) of the critic pair and
+    // of the actor, one thread: each slice's Σ g² is one chain of dependent additions, so the
+    // longest slice sets the floor (its length × the adder's latency, 3 cycles on Zen 4).
+    let mut actor = Actor::paper(14, 4, &mut init);
+    for (_, p) in actor.params() {
+        let n = p.d.data.len();
+        p.d.data = random(n, &mut rng);
+    }
+    let norm_critics = time(|| {
+        let [a, b] = &mut pair;
+        let mut params = a.param_refs();
+        params.extend(b.param_refs());
+        clip_grad_norm(&mut params, f32::MAX);
+    });
+    let norm_actor = time(|| {
+        clip_grad_norm(&mut actor.param_refs(), f32::MAX);
+    });
+    let longest = |m: &mut dyn Module| {
+        m.param_refs()
+            .iter()
+            .map(|p| p.d.data.len())
+            .max()
+            .unwrap_or(0)
+    };
+    let (long_c, long_a) = (longest(&mut pair[0]), longest(&mut actor));
+
     if json {
         let shapes: Vec<String> = shapes
             .iter()
@@ -283,12 +309,14 @@ fn main() {
             })
             .collect();
         println!(
-            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"sac_update_products\":[{}],\"networks\":[{}],\"adam_ns_per_parameter\":{adam_ns:.3}}}",
+            "{{\"kernel\":\"{}\",\"fma_peak_gflops\":{peak:.3},\"fma_peak_2_threads_gflops\":{peak_two:.3},\"shapes\":[{}],\"backward\":[{}],\"sac_update_products\":[{}],\"networks\":[{}],\"adam_ns_per_parameter\":{adam_ns:.3},\"norm_critics_us\":{:.2},\"norm_actor_us\":{:.2}}}",
             kernel.name(),
             shapes.join(","),
             backward.join(","),
             update.join(","),
-            nets.join(",")
+            nets.join(","),
+            norm_critics.median * 1e6,
+            norm_actor.median * 1e6
         );
         return;
     }
@@ -348,5 +376,11 @@ fn main() {
     println!(
         "\nAdam step of the critic pair ({elements} parameters, L2, flushed, one thread, in \
          cache): {adam_ns:.3} ns a parameter"
+    );
+    println!(
+        "Gradient norm, one thread: critic pair {:.1} µs (longest slice {long_c}), actor {:.1} µs \
+         (longest slice {long_a})",
+        norm_critics.median * 1e6,
+        norm_actor.median * 1e6
     );
 }

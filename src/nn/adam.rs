@@ -335,10 +335,13 @@ fn widen<const K: usize>(s: [f32; K]) -> [f32; CHAINS] {
 }
 
 /// [`sums_of_squares`] of the two halves of `xs` (about equal in elements) on two threads
-/// when there are two: each sum is still its slice's own chain, the same bits.
+/// when there are two: each sum is still its slice's own chain, the same bits. On one thread
+/// all of `xs` at once: the halves one after the other would run their longest chains one
+/// after the other too (the critic pair's two 16 384-element weights: 41 µs, against 24 µs
+/// side by side, a busy Zen 4).
 fn sums_of_squares_split(xs: &[&[f32]]) -> Vec<f32> {
     let sizes: Vec<usize> = xs.iter().map(|x| x.len()).collect();
-    if sizes.iter().sum::<usize>() < PARALLEL_ELEMENTS {
+    if sizes.iter().sum::<usize>() < PARALLEL_ELEMENTS || crate::tensor::pool::threads() < 2 {
         return sums_of_squares(xs);
     }
     let (a, b) = xs.split_at(halfway(&sizes));

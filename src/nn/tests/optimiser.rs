@@ -262,3 +262,46 @@ fn adam_and_the_gradient_norm_have_the_same_bits_on_one_and_two_threads() {
     };
     assert_eq!(run(1), run(2));
 }
+
+#[test]
+fn the_gradient_norm_has_the_bits_of_its_formula_on_one_and_two_threads() {
+    // Above the size from which two threads take a half each: ‖g‖ = √Σ_p (√Σ g²)², each Σ the
+    // in-order fold, and the clipped gradients g·max/(‖g‖ + 1e-6), on 1 and 2 threads.
+    let mut rng = Stream::new(4, "norm-threads");
+    let lengths = [16_384, 128, 16_384, 1792, 8192, 32, 1];
+    let grads: Vec<Vec<f32>> = lengths
+        .iter()
+        .map(|&n| (0..n).map(|_| rng.normal() as f32).collect())
+        .collect();
+    let mut total = 0.0f32;
+    for g in &grads {
+        let norm = libm::sqrtf(g.iter().fold(0.0f32, |s, v| s + v * v));
+        total += norm * norm;
+    }
+    let want = libm::sqrtf(total);
+    let coef = 1.0 / (want + 1e-6);
+    let _lock = crate::tensor::pool::SETTING_LOCK.lock();
+    for threads in [1, 2] {
+        crate::tensor::pool::set_threads(threads);
+        let mut params: Vec<Param> = grads
+            .iter()
+            .map(|g| {
+                let mut p = Param::new(Matrix::zeros(1, g.len()), TorchLayout::Vector);
+                p.d = Matrix::from_vec(1, g.len(), g.clone());
+                p
+            })
+            .collect();
+        let mut refs: Vec<&mut Param> = params.iter_mut().collect();
+        let norm = clip_grad_norm(&mut refs, 1.0);
+        crate::tensor::pool::set_threads(0);
+        assert_eq!(norm.to_bits(), want.to_bits(), "{threads} threads");
+        for (p, g) in params.iter().zip(&grads) {
+            assert!(p
+                .d
+                .data
+                .iter()
+                .zip(g)
+                .all(|(a, b)| a.to_bits() == (b * coef).to_bits()));
+        }
+    }
+}
