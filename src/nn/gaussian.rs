@@ -8,7 +8,7 @@
 //! convention of Stable-Baselines3; the constant of the [0, 1] rescaling is left out).
 
 use crate::rng::Stream;
-use crate::tensor::{softplus, softplus_grad, Matrix};
+use crate::tensor::Matrix;
 
 /// The tanh correction's ε, as Stable-Baselines3.
 const TANH_EPS: f32 = 1e-6;
@@ -20,22 +20,6 @@ pub enum StdParam {
     Softplus,
     /// σ = exp(s) — the usual log-std head.
     LogStd,
-}
-
-impl StdParam {
-    fn sigma(self, s: f32) -> f32 {
-        match self {
-            StdParam::Softplus => softplus(s),
-            StdParam::LogStd => libm::expf(s),
-        }
-    }
-
-    fn dsigma(self, s: f32, sigma: f32) -> f32 {
-        match self {
-            StdParam::Softplus => softplus_grad(s),
-            StdParam::LogStd => sigma,
-        }
-    }
 }
 
 /// A sampled batch of actions.
@@ -185,25 +169,88 @@ impl<'a> RowsOut<'a> {
 impl Rows<'_> {
     /// Fills `out`, which holds rows `first`.. of the outputs: σ = σ(s), u = μ + σ·ε,
     /// a = tanh(u), log π = Σ_i [−ε_i²/2 − ln σ_i − ln(2π)/2 − ln(1 − a_i² + 10⁻⁶)] added
-    /// left to right, and the action (a + 1)/2.
+    /// left to right, and the action (a + 1)/2. The element work runs in vectors
+    /// ([`crate::tensor::lanes`]: libm's bits), the sums by rows.
     fn fill(&self, first: usize, out: RowsOut) {
+        let (from, n) = (first * self.cols, out.sigma.len());
+        let (mean, s, eps) = (
+            &self.mean[from..from + n],
+            &self.s[from..from + n],
+            &self.eps[from..from + n],
+        );
+        match self.param {
+            StdParam::Softplus => softplus_pass(s, out.sigma),
+            StdParam::LogStd => exp_pass(s, out.sigma),
+        }
         let half_ln_2pi = 0.5 * libm::logf(2.0 * std::f32::consts::PI);
-        for (r, logp) in out.logp.iter_mut().enumerate() {
+        let mut terms = vec![0.0f32; n];
+        let elements = Elements {
+            mean,
+            eps,
+            sigma: out.sigma,
+            half_ln_2pi,
+        };
+        elements_pass(elements, out.squashed, out.action, &mut terms);
+        for (logp, row) in out.logp.iter_mut().zip(terms.chunks_exact(self.cols)) {
             let mut sum = 0.0f32;
-            for c in 0..self.cols {
-                let (o, i) = (r * self.cols + c, (first + r) * self.cols + c);
-                let (e, sg) = (self.eps[i], self.param.sigma(self.s[i]));
-                let a = libm::tanhf(self.mean[i] + sg * e);
-                sum += -0.5 * e * e
-                    - libm::logf(sg)
-                    - half_ln_2pi
-                    - libm::logf(1.0 - a * a + TANH_EPS);
-                out.sigma[o] = sg;
-                out.squashed[o] = a;
-                out.action[o] = 0.5 * (a + 1.0);
+            for &t in row {
+                sum += t;
             }
             *logp = sum;
         }
+    }
+}
+
+/// The inputs of one stretch of [`elements_pass`].
+struct Elements<'a> {
+    mean: &'a [f32],
+    eps: &'a [f32],
+    sigma: &'a [f32],
+    half_ln_2pi: f32,
+}
+
+crate::tensor::wide::widest! {
+    /// σ = softplus(s) for each element, at the CPU's widest vectors.
+    fn softplus_pass(s: &[f32], sigma: &mut [f32]) = softplus_body
+}
+
+#[inline(always)]
+fn softplus_body(s: &[f32], sigma: &mut [f32]) {
+    for (o, &v) in sigma.iter_mut().zip(s) {
+        *o = crate::tensor::lanes::softplus(v);
+    }
+}
+
+crate::tensor::wide::widest! {
+    /// σ = eˢ for each element, at the CPU's widest vectors.
+    fn exp_pass(s: &[f32], sigma: &mut [f32]) = exp_body
+}
+
+#[inline(always)]
+fn exp_body(s: &[f32], sigma: &mut [f32]) {
+    for (o, &v) in sigma.iter_mut().zip(s) {
+        *o = crate::tensor::lanes::expf(v);
+    }
+}
+
+crate::tensor::wide::widest! {
+    /// For each element a = tanh(μ + σ·ε), the action (a + 1)/2 and its term of log π,
+    /// −ε²/2 − ln σ − ln(2π)/2 − ln(1 − a² + 10⁻⁶), at the CPU's widest vectors.
+    fn elements_pass(x: Elements, squashed: &mut [f32], action: &mut [f32], terms: &mut [f32]) = elements_body
+}
+
+#[inline(always)]
+fn elements_body(x: Elements, squashed: &mut [f32], action: &mut [f32], terms: &mut [f32]) {
+    use crate::tensor::lanes::{logf, tanhf};
+    let n = terms.len();
+    let (mean, eps, sigma) = (&x.mean[..n], &x.eps[..n], &x.sigma[..n]);
+    let (squashed, action) = (&mut squashed[..n], &mut action[..n]);
+    for i in 0..n {
+        let (e, sg) = (eps[i], sigma[i]);
+        let a = tanhf(mean[i] + sg * e);
+        terms[i] = -0.5 * e * e - logf(sg) - x.half_ln_2pi - logf(1.0 - a * a + TANH_EPS);
+        squashed[i] = a;
+        action[i] = 0.5 * (a + 1.0);
     }
 }
 
@@ -221,18 +268,59 @@ pub fn backward(d_action: &Matrix, d_logp: &[f32], cache: &HeadCache) -> (Matrix
     assert_eq!(d_logp.len(), rows, "d_logp length");
     let mut d_mean = Matrix::zeros(rows, cols);
     let mut d_s = Matrix::zeros(rows, cols);
-    for (r, &dl) in d_logp.iter().enumerate() {
-        for c in 0..cols {
-            let i = r * cols + c;
-            let a = cache.squashed.data[i];
-            let one_minus = 1.0 - a * a;
-            let da = 0.5 * d_action.data[i];
-            let du = da * one_minus + dl * 2.0 * a * one_minus / (one_minus + TANH_EPS);
-            let sigma = cache.sigma.data[i];
-            let dsigma = du * cache.eps.data[i] - dl / sigma;
-            d_mean.data[i] = du;
-            d_s.data[i] = dsigma * cache.param.dsigma(cache.s.data[i], sigma);
-        }
-    }
+    // Each element's dL/dlog π (its row's), then the element work in vectors.
+    let dl: Vec<f32> = d_logp
+        .iter()
+        .flat_map(|&d| std::iter::repeat_n(d, cols))
+        .collect();
+    let x = HeadGrads {
+        squashed: &cache.squashed.data,
+        sigma: &cache.sigma.data,
+        eps: &cache.eps.data,
+        s: &cache.s.data,
+        d_action: &d_action.data,
+        dl: &dl,
+        softplus: cache.param == StdParam::Softplus,
+    };
+    backward_pass(x, &mut d_mean.data, &mut d_s.data);
     (d_mean, d_s)
+}
+
+/// The inputs of [`backward_pass`], one value an element.
+struct HeadGrads<'a> {
+    squashed: &'a [f32],
+    sigma: &'a [f32],
+    eps: &'a [f32],
+    s: &'a [f32],
+    d_action: &'a [f32],
+    dl: &'a [f32],
+    /// σ = softplus(s) (dσ/ds the sigmoid), else σ = eˢ (dσ/ds = σ).
+    softplus: bool,
+}
+
+crate::tensor::wide::widest! {
+    /// [`backward`]'s element work at the CPU's widest vectors.
+    fn backward_pass(x: HeadGrads, d_mean: &mut [f32], d_s: &mut [f32]) = backward_body
+}
+
+#[inline(always)]
+fn backward_body(x: HeadGrads, d_mean: &mut [f32], d_s: &mut [f32]) {
+    let n = d_mean.len();
+    let (squashed, sigma, eps, s) = (&x.squashed[..n], &x.sigma[..n], &x.eps[..n], &x.s[..n]);
+    let (d_action, dl, d_s) = (&x.d_action[..n], &x.dl[..n], &mut d_s[..n]);
+    for i in 0..n {
+        let (a, dl) = (squashed[i], dl[i]);
+        let one_minus = 1.0 - a * a;
+        let da = 0.5 * d_action[i];
+        let du = da * one_minus + dl * 2.0 * a * one_minus / (one_minus + TANH_EPS);
+        let sigma = sigma[i];
+        let dsigma = du * eps[i] - dl / sigma;
+        let ds = if x.softplus {
+            crate::tensor::lanes::softplus_grad(s[i])
+        } else {
+            sigma
+        };
+        d_mean[i] = du;
+        d_s[i] = dsigma * ds;
+    }
 }

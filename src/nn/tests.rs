@@ -13,6 +13,7 @@ use super::lstm::Lstm;
 use super::*;
 use crate::rng::Stream;
 
+mod head;
 mod optimiser;
 
 fn m(rows: usize, cols: usize, v: &[f64]) -> Matrix {
@@ -444,72 +445,6 @@ fn the_last_step_alone_gives_the_bits_of_the_whole_sequence() {
             assert_eq!(bits(a), bits(b), "dx[{t}] bi={bidirectional}");
         }
     }
-}
-
-#[test]
-fn the_gaussian_head_has_the_bits_of_n_normal_draws_on_one_and_two_threads() {
-    // Above both thresholds (the head's rows, the normals' transforms), an odd row count.
-    let (rows, cols) = (1101, 4);
-    assert!(rows * cols >= gaussian::PARALLEL_ELEMENTS);
-    let mut rng = Stream::new(8, "test-head-threads");
-    let (mean, s) = (random(rows, cols, &mut rng), random(rows, cols, &mut rng));
-    // The head's ε are n calls of Stream::normal, each rounded to f32.
-    let mut draws = Stream::new(3, "policy");
-    let want: Vec<u32> = (0..rows * cols)
-        .map(|_| (draws.normal() as f32).to_bits())
-        .collect();
-    let _lock = crate::tensor::pool::SETTING_LOCK.lock();
-    let run = |threads: usize| {
-        crate::tensor::pool::set_threads(threads);
-        let mut eps = Stream::new(3, "policy");
-        let (out, cache) = gaussian::sample(&mean, &s, StdParam::Softplus, Some(&mut eps));
-        crate::tensor::pool::set_threads(0);
-        let mut all = out.action.data.clone();
-        all.extend(&out.logp);
-        all.extend(&cache.eps().data);
-        all.iter().map(|v| v.to_bits()).collect::<Vec<u32>>()
-    };
-    let one = run(1);
-    assert_eq!(one, run(2));
-    assert_eq!(&one[one.len() - rows * cols..], &want[..]);
-}
-
-#[test]
-fn gaussian_head_log_probability_and_its_gradients() {
-    let mut rng = Stream::new(5, "test-head");
-    let mean = random(3, 4, &mut rng);
-    let s = random(3, 4, &mut rng);
-    let (wa, wl) = (weights(12, 6), weights(3, 7));
-    for param in [StdParam::Softplus, StdParam::LogStd] {
-        let loss = |mean: &Matrix, s: &Matrix| {
-            let mut eps = Stream::new(3, "policy");
-            let (out, _) = gaussian::sample(mean, s, param, Some(&mut eps));
-            sample_loss(&out, &wa, &wl)
-        };
-        let mut eps = Stream::new(3, "policy");
-        let (out, cache) = gaussian::sample(&mean, &s, param, Some(&mut eps));
-        let d_logp: Vec<f32> = wl.iter().map(|&w| w as f32).collect();
-        let (d_mean, d_s) = gaussian::backward(&weighted_grad(&out.action, &wa), &d_logp, &cache);
-        check_input(&mean, &d_mean, &|m| loss(m, &s), 1e-3, "d mean");
-        check_input(&s, &d_s, &|v| loss(&mean, v), 1e-3, "d s");
-        assert!(out.action.data.iter().all(|a| (0.0..=1.0).contains(a)));
-    }
-    // Hand computation of log π at μ = 0, σ = softplus(0) = ln 2, ε = 0 (evaluation):
-    // a = 0, log π = −ln(ln 2) − ln(2π)/2 − ln(1 + 1e-6) per dimension.
-    let (out, _) = gaussian::sample(
-        &Matrix::zeros(1, 2),
-        &Matrix::zeros(1, 2),
-        StdParam::Softplus,
-        None,
-    );
-    let want =
-        2.0 * (-(2f64.ln()).ln() - 0.5 * (2.0 * std::f64::consts::PI).ln() - (1.0f64 + 1e-6).ln());
-    assert!(
-        (out.logp[0] as f64 - want).abs() < 1e-5,
-        "{} vs {want}",
-        out.logp[0]
-    );
-    assert_eq!(out.action.data, vec![0.5, 0.5]);
 }
 
 #[test]

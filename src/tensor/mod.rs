@@ -4,6 +4,7 @@
 
 pub mod flops;
 pub mod gemm;
+pub mod lanes;
 pub mod pool;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod simd;
