@@ -49,27 +49,45 @@ impl HeadCache {
 }
 
 /// Elements (rows × columns) from which [`sample`]'s element work — the normals' transforms
-/// and the rows' σ, tanh and log π, each its own — splits over the pool's threads (a normal
-/// alone is about 20 ns: 4096 of them are worth a wake-up). The same bits either way.
+/// and the rows' σ, tanh and log π, each its own — splits over the pool's threads (measured
+/// when a normal took libm's scalar log and cos, about 20 ns). The same bits either way.
 pub const PARALLEL_ELEMENTS: usize = 4096;
 
-/// `n` calls of [`Stream::normal`], each rounded to f32; from [`PARALLEL_ELEMENTS`] on, with
-/// more than one thread, the uniforms drawn on this thread in the stream's order and their
-/// transforms split over the pool.
+/// `n` calls of [`Stream::normal`], each rounded to f32: the uniforms drawn in the stream's
+/// order, then their transforms in vectors ([`crate::tensor::lanes::double::box_muller`]:
+/// the same bits), split over the pool from [`PARALLEL_ELEMENTS`] on.
 fn normals(rng: &mut Stream, n: usize) -> Vec<f32> {
+    let (mut u1, mut u2) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for _ in 0..n {
+        let (a, b) = rng.box_muller_uniforms();
+        u1.push(a);
+        u2.push(b);
+    }
+    let mut out = vec![0.0f32; n];
     let parts = crate::tensor::pool::threads();
     if n < PARALLEL_ELEMENTS || parts < 2 {
-        return (0..n).map(|_| rng.normal() as f32).collect();
+        box_muller_pass(&u1, &u2, &mut out);
+        return out;
     }
-    let draws: Vec<(f64, f64)> = (0..n).map(|_| rng.box_muller_uniforms()).collect();
-    let mut out = vec![0.0f32; n];
     let chunk = n.div_ceil(parts);
     crate::tensor::pool::for_chunks(&mut out, chunk, parts, |i, part| {
-        for (o, &(u1, u2)) in part.iter_mut().zip(&draws[i * chunk..]) {
-            *o = crate::rng::box_muller(u1, u2) as f32;
-        }
+        box_muller_pass(&u1[i * chunk..], &u2[i * chunk..], part);
     });
     out
+}
+
+crate::tensor::wide::widest! {
+    /// Box–Muller's normal of each pair (u1, u2), rounded to f32, at the CPU's widest vectors.
+    fn box_muller_pass(u1: &[f64], u2: &[f64], out: &mut [f32]) = box_muller_body
+}
+
+#[inline(always)]
+fn box_muller_body(u1: &[f64], u2: &[f64], out: &mut [f32]) {
+    let n = out.len();
+    let (u1, u2) = (&u1[..n], &u2[..n]);
+    for i in 0..n {
+        out[i] = crate::tensor::lanes::double::box_muller(u1[i], u2[i]) as f32;
+    }
 }
 
 /// Samples actions for `mean` and std parameter `s` (batch × dim each). `rng = None` gives the

@@ -324,5 +324,7 @@ pub fn softplus_grad(x: f32) -> f32 {
     }
 }
 
+pub mod double;
+
 #[cfg(test)]
 mod tests;
