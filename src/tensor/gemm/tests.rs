@@ -61,6 +61,12 @@ fn every_kernel_and_thread_count_gives_the_soft_fma_bits_for_all_three_products(
         // Aᵀ·B with 1 to 4 columns in 16-lane vectors (AVX-512): full tiles of 64 rows and
         // the rows after them, three columns.
         (130, 40, 3),
+        // A's rows contiguous in k, 1 to 4 columns in 16-row vectors (AVX-512): full tiles
+        // of 128, 64 and 32 rows, the rows after them, a partial last block of 8 steps.
+        (150, 37, 1),
+        (97, 20, 2),
+        (70, 8, 3),
+        (33, 9, 4),
         // Aᵀ·B with at most 32 columns in 12 × 32 tiles (AVX-512): exactly 32 over two k
         // blocks and a partial row tile; fewer than 32 and one step.
         (70, 300, 32),

@@ -15,7 +15,9 @@ use super::{pack_b, Epilogue, Gemm, KC, PACKED};
 use crate::tensor::simd::{Vector, V16, V8};
 
 mod narrow;
-use narrow::{narrow_avx2, narrow_transposed_512, NARROW_MIN_M, NARROW_N, NARROW_T_RV};
+use narrow::{
+    narrow_avx2, narrow_rows_512, narrow_transposed_512, NARROW_MIN_M, NARROW_N, NARROW_T_RV,
+};
 
 /// A tile of `rows` ≤ `MR` rows × `NV` vectors of output over one k block of `kc` steps,
 /// its accumulators in registers: started at zero for the first block (`first`), else at
@@ -434,8 +436,9 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
     }
 }
 
-/// The product with AVX-512F vectors; products of 1 to 4 columns go to [`narrow_avx2`] (or,
-/// with a transposed left operand, [`narrow_transposed_512`]). The tile shape depends on
+/// The product with AVX-512F vectors; products of 1 to 4 columns go to [`narrow_rows_512`]
+/// (A's rows contiguous in k), [`narrow_transposed_512`] (a transposed A) or else
+/// [`narrow_avx2`]. The tile shape depends on
 /// the product (measured with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a
 /// transposed left operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128
 /// (12 × 32 for at most 32 columns); a short sum (k < 32, the first layers) 8 × 32, whose
@@ -462,6 +465,13 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
             // sac --shapes`, Zen 4: 128×4096×4 from 24 to 105 GFLOP/s, alone and warm).
             if g.rs_a == 1 && g.m >= 16 * NARROW_T_RV {
                 return narrow_transposed_512(g, a, b, c, epi);
+            }
+            // A's rows contiguous in k: 16-row vectors from in-register transposes, 8
+            // chains a tile where AVX2's 4 columns had 4 (Zen 5, alone and warm, best of
+            // 200: 256×128×4 from 47 to 62 GFLOP/s, 4096×128×4 45 to 50, 256×32×1 14 to 16;
+            // the transposes' shuffles bound it now).
+            if g.cs_a == 1 {
+                return narrow_rows_512(g, a, b, c, epi);
             }
             return narrow_avx2(g, a, b, c, epi);
         }

@@ -175,7 +175,11 @@ pub fn cos_medium(x: f64) -> f64 {
     let (c, s) = (k_cos(y0, y1), k_sin(y0, y1));
     // By n mod 4: c, −s, −c, s (two selects: a match is a switch, which does not vectorise).
     let value = if n & 1 == 0 { c } else { s };
-    let value = if n.wrapping_add(1) & 2 != 0 { -value } else { value };
+    let value = if n.wrapping_add(1) & 2 != 0 {
+        -value
+    } else {
+        value
+    };
     if ix < 0x3e46_a09e {
         // |x| < 2⁻²⁷·√2.
         1.0

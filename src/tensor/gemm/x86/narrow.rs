@@ -1,8 +1,8 @@
 //! Products with at most 4 output columns (the critics' Q, the actor's heads and their weight
 //! gradients): vectors run down the rows of C instead of across its few columns, each lane
 //! still one element's sum in k order. The AVX2 kernel ([`narrow_avx2`]) transposes A's rows
-//! in registers where they are contiguous in k; the AVX-512 one ([`narrow_transposed_512`])
-//! reads a transposed A in place. Safety rests on the caller's facts, as in the parent module.
+//! in registers where they are contiguous in k, as the AVX-512 [`narrow_rows_512`] does 16
+//! rows at a time; [`narrow_transposed_512`] reads a transposed A in place. Safety rests on the caller's facts, as in the parent module.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 use std::arch::x86_64::*;
@@ -141,6 +141,146 @@ pub(super) unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, ep
             // and 2 rows outgrow AVX2's 16 registers and one accumulator went through the
             // stack every step (Zen 4, 4096×128×4: 22 GFLOP/s with two, 38 with one).
             _ => narrow::<4, 1>(g, a, b, c, epi),
+        }
+    }
+}
+
+/// Rows `i..i + 16` of A at columns `kk..kk + 8`, transposed: vector t holds column kk + t
+/// of the 16 rows (two 8 × 8 transposes, side by side). Moves values only.
+///
+/// # Safety
+/// AVX-512F and AVX2; the 128 elements are inside `a` (rows i..i + 16 ≤ m, kk + 8 ≤ k, A's
+/// rows contiguous in k).
+#[inline(always)]
+unsafe fn transposed16(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [V16; 8] {
+    // SAFETY: the caller vouches for the elements and the instruction sets.
+    unsafe {
+        let lo = transposed8(g, a, i, kk);
+        let hi = transposed8(g, a, i + 8, kk);
+        std::array::from_fn(|t| {
+            let wide = _mm512_castpd256_pd512(_mm256_castps_pd(lo[t]));
+            V16(_mm512_castpd_ps(_mm512_insertf64x4::<1>(
+                wide,
+                _mm256_castps_pd(hi[t]),
+            )))
+        })
+    }
+}
+
+/// [`narrow`] at 16 lanes for A's rows contiguous in k (`cs_a == 1`: the heads' forward
+/// products, o·W with 1 to 4 columns): `RV` vectors of 16 rows a tile, so that 4 columns
+/// have 8 independent chains instead of AVX2's 4 (which wait on the fused multiply-add's
+/// latency). Each lane sums its own element from +0 in k order, one fused multiply-add a
+/// step: the bits of every other kernel. Rows past the last full tile go to [`narrow_avx2`];
+/// the epilogue is the scalar one, applied once C is written.
+///
+/// # Safety
+/// AVX-512F, AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.cs_a == 1`, `g.n == N`,
+/// `g.k ≥ 1`, and `c` points to m·n writable f32 (they need not be initialised).
+#[inline(always)]
+// Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
+#[allow(clippy::needless_range_loop)]
+unsafe fn narrow_rows<const N: usize, const RV: usize>(
+    g: &Gemm,
+    a: &[f32],
+    b: &[f32],
+    c: *mut f32,
+    epi: Epilogue,
+) {
+    debug_assert!(g.cs_a == 1 && g.n == N && N <= NARROW_N && g.k >= 1);
+    let rows = 16 * RV;
+    let full = g.m / rows * rows;
+    let (ap, bp) = (a.as_ptr(), b.as_ptr());
+    let mut out = [0.0f32; 16 * ROWS_CHAINS];
+    debug_assert!(RV * N <= ROWS_CHAINS);
+    let mut i0 = 0;
+    // SAFETY (the whole body): the instruction sets by the caller. A's (i, kk) for i < full
+    // ≤ m and kk < k is at i·rs_a + kk, B's (kk, j), j < N = n, at kk·rs_b + j·cs_b, both
+    // inside their slices by `check`; C's rows i0..i0 + rows ≤ full hold (i0 + r)·n + j.
+    unsafe {
+        while i0 < full {
+            let mut acc = [[V16::zero(); N]; RV];
+            let mut blk = [[V16::zero(); 8]; RV];
+            let mut kk0 = 0;
+            while kk0 < g.k {
+                let kb = 8.min(g.k - kk0);
+                for (v, cols) in blk.iter_mut().enumerate() {
+                    let i = i0 + 16 * v;
+                    if kb == 8 {
+                        *cols = transposed16(g, ap, i, kk0);
+                    } else {
+                        for (t, col) in cols.iter_mut().enumerate().take(kb) {
+                            let lanes: [f32; 16] =
+                                std::array::from_fn(|r| *ap.add((i + r) * g.rs_a + kk0 + t));
+                            *col = V16::load(lanes.as_ptr());
+                        }
+                    }
+                }
+                for t in 0..kb {
+                    let mut bv = [V16::zero(); N];
+                    for j in 0..N {
+                        bv[j] = V16::splat(*bp.add((kk0 + t) * g.rs_b + j * g.cs_b));
+                    }
+                    for v in 0..RV {
+                        let col = blk[v][t];
+                        for j in 0..N {
+                            acc[v][j] = col.fma(bv[j], acc[v][j]);
+                        }
+                    }
+                }
+                kk0 += kb;
+            }
+            for (v, acc) in acc.iter().enumerate() {
+                for (j, x) in acc.iter().enumerate() {
+                    x.store(out.as_mut_ptr().add((j * RV + v) * 16));
+                }
+            }
+            for r in 0..rows {
+                for j in 0..N {
+                    c.add((i0 + r) * g.n + j).write(out[j * rows + r]);
+                }
+            }
+            i0 += rows;
+        }
+        if full < g.m {
+            // Rows full.. of C are A's rows full..: the same sums on a shifted A, whose
+            // offsets stay those `check` proved.
+            let rest = Gemm {
+                m: g.m - full,
+                ..*g
+            };
+            narrow_avx2(
+                &rest,
+                &a[full * g.rs_a..],
+                b,
+                c.add(full * g.n),
+                Epilogue::NONE,
+            );
+        }
+        // SAFETY: every one of C's m·n elements was written above.
+        let c = std::slice::from_raw_parts_mut(c, g.m * g.n);
+        epi.apply(c, g.n);
+    }
+}
+
+/// Accumulators (RV · N vectors) of a tile of [`narrow_rows`] at most: two FMA pipes of
+/// 4-cycle latency (Zen 4 and 5) need 8 independent chains to stay busy.
+const ROWS_CHAINS: usize = 8;
+
+/// [`narrow_rows`] compiled for AVX-512F (with AVX2 and FMA for its transposes and edge rows).
+///
+/// # Safety
+/// As [`narrow_rows`]'s, with `g.n ≤ NARROW_N`.
+#[target_feature(enable = "avx512f,avx2,fma")]
+pub(super) unsafe fn narrow_rows_512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
+    // SAFETY: forwarded from this function's contract (n is the const N in each arm). RV · N
+    // ≤ ROWS_CHAINS accumulators, 8 or 6 of them.
+    unsafe {
+        match g.n {
+            1 => narrow_rows::<1, 8>(g, a, b, c, epi),
+            2 => narrow_rows::<2, 4>(g, a, b, c, epi),
+            3 => narrow_rows::<3, 2>(g, a, b, c, epi),
+            _ => narrow_rows::<4, 2>(g, a, b, c, epi),
         }
     }
 }
