@@ -377,8 +377,16 @@ impl Sac {
         )
     }
 
-    /// One SAC update from `replay` (steps 1–4 of the module doc).
+    /// One SAC update from `replay` (steps 1–4 of the module doc), on a worker of the pool
+    /// when it has more than one thread ([`crate::tensor::pool::on_worker`]: at batch 256 on
+    /// two threads, each split product's wake-up from outside the pool cost more than its
+    /// half saved).
     pub fn update(&mut self, replay: &Replay) -> UpdateStats {
+        crate::tensor::pool::on_worker(|| self.update_here(replay))
+    }
+
+    /// [`Sac::update`] on this thread.
+    fn update_here(&mut self, replay: &Replay) -> UpdateStats {
         let c = self.config;
         let alpha = self.alpha() as f32;
         let sampling = std::time::Instant::now();

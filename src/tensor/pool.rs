@@ -127,6 +127,24 @@ fn serially<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// Runs `f` on one of the pool's workers, so that the [`join`]s and split products inside it
+/// hand their other halves to a worker that is awake (rayon's join from a worker: the other
+/// side is stolen, or run here) instead of each waking the pool from outside and sleeping
+/// until it is done. Which thread runs `f` changes no result.
+pub fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if threads() < 2 {
+        return f();
+    }
+    // The products' count moves to this thread, as in `join`.
+    let (r, n) = pool().install(|| {
+        let before = flops::so_far();
+        let r = f();
+        (r, flops::take_since(before))
+    });
+    flops::add(n);
+    r
+}
+
 /// What [`threads`] gives with nothing set: the cores divided among the stages running now.
 pub fn cores_shared_now() -> usize {
     (cores() / RUNNING.load(Ordering::Relaxed).max(1)).max(1)
