@@ -145,6 +145,66 @@ pub(super) unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, ep
     }
 }
 
+/// Writes a 16-lane tile's accumulators (vector v of column j holds rows i0 + 16·v.. of
+/// column j) into C's rows i0..i0 + 16·RV, N columns wide, through a buffer.
+///
+/// # Safety
+/// AVX-512F; C (N columns) has rows i0..i0 + 16·RV.
+#[inline(always)]
+unsafe fn store_tile<const N: usize, const RV: usize>(
+    acc: &[[V16; N]; RV],
+    c: *mut f32,
+    i0: usize,
+) {
+    let rows = 16 * RV;
+    let mut out = [0.0f32; 16 * NARROW_T_RV * NARROW_N];
+    debug_assert!(RV * N <= NARROW_T_RV * NARROW_N);
+    // SAFETY: (j·RV + v)·16 + 16 ≤ 16·RV·N ≤ out's length; C's elements (i0 + r)·N + j
+    // with r < rows are inside C by the caller; AVX-512F by the caller.
+    unsafe {
+        for (v, acc) in acc.iter().enumerate() {
+            for (j, x) in acc.iter().enumerate() {
+                x.store(out.as_mut_ptr().add((j * RV + v) * 16));
+            }
+        }
+        for r in 0..rows {
+            for j in 0..N {
+                c.add((i0 + r) * N + j).write(out[j * rows + r]);
+            }
+        }
+    }
+}
+
+/// After the full 16-lane tiles (rows ..full of C): the rows full.. on [`narrow_avx2`], A
+/// shifted by `from` elements to its row full (the same sums, at offsets `check` proved),
+/// then the epilogue over all of C.
+///
+/// # Safety
+/// As the 16-lane kernels' (AVX2 and FMA), with rows ..full of C written.
+#[inline(always)]
+unsafe fn finish(
+    g: &Gemm,
+    (a, from): (&[f32], usize),
+    b: &[f32],
+    c: *mut f32,
+    full: usize,
+    epi: Epilogue,
+) {
+    // SAFETY: rows full.. of C start at full·n; A from `from` holds their rows; forwarded.
+    unsafe {
+        if full < g.m {
+            let rest = Gemm {
+                m: g.m - full,
+                ..*g
+            };
+            narrow_avx2(&rest, &a[from..], b, c.add(full * g.n), Epilogue::NONE);
+        }
+        // SAFETY: every one of C's m·n elements was written.
+        let c = std::slice::from_raw_parts_mut(c, g.m * g.n);
+        epi.apply(c, g.n);
+    }
+}
+
 /// Rows `i..i + 16` of A at columns `kk..kk + 8`, transposed: vector t holds column kk + t
 /// of the 16 rows (two 8 × 8 transposes, side by side). Moves values only.
 ///
@@ -191,7 +251,6 @@ unsafe fn narrow_rows<const N: usize, const RV: usize>(
     let rows = 16 * RV;
     let full = g.m / rows * rows;
     let (ap, bp) = (a.as_ptr(), b.as_ptr());
-    let mut out = [0.0f32; 16 * ROWS_CHAINS];
     debug_assert!(RV * N <= ROWS_CHAINS);
     let mut i0 = 0;
     // SAFETY (the whole body): the instruction sets by the caller. A's (i, kk) for i < full
@@ -230,36 +289,11 @@ unsafe fn narrow_rows<const N: usize, const RV: usize>(
                 }
                 kk0 += kb;
             }
-            for (v, acc) in acc.iter().enumerate() {
-                for (j, x) in acc.iter().enumerate() {
-                    x.store(out.as_mut_ptr().add((j * RV + v) * 16));
-                }
-            }
-            for r in 0..rows {
-                for j in 0..N {
-                    c.add((i0 + r) * g.n + j).write(out[j * rows + r]);
-                }
-            }
+            store_tile(&acc, c, i0);
             i0 += rows;
         }
-        if full < g.m {
-            // Rows full.. of C are A's rows full..: the same sums on a shifted A, whose
-            // offsets stay those `check` proved.
-            let rest = Gemm {
-                m: g.m - full,
-                ..*g
-            };
-            narrow_avx2(
-                &rest,
-                &a[full * g.rs_a..],
-                b,
-                c.add(full * g.n),
-                Epilogue::NONE,
-            );
-        }
-        // SAFETY: every one of C's m·n elements was written above.
-        let c = std::slice::from_raw_parts_mut(c, g.m * g.n);
-        epi.apply(c, g.n);
+        // Rows full.. of C are A's rows full...
+        finish(g, (a, full * g.rs_a), b, c, full, epi);
     }
 }
 
@@ -313,7 +347,6 @@ unsafe fn narrow_transposed<const N: usize, const RV: usize>(
     let rows = 16 * RV;
     let full = g.m / rows * rows;
     let (ap, bp) = (a.as_ptr(), b.as_ptr());
-    let mut out = [0.0f32; 16 * NARROW_T_RV * NARROW_N];
     debug_assert!(RV <= NARROW_T_RV);
     let mut i0 = 0;
     // SAFETY (the whole body): AVX-512F by the caller. A's (i, kk) for i < full ≤ m and
@@ -335,30 +368,11 @@ unsafe fn narrow_transposed<const N: usize, const RV: usize>(
                     }
                 }
             }
-            for (v, acc) in acc.iter().enumerate() {
-                for (j, x) in acc.iter().enumerate() {
-                    x.store(out.as_mut_ptr().add((j * RV + v) * 16));
-                }
-            }
-            for r in 0..rows {
-                for j in 0..N {
-                    c.add((i0 + r) * g.n + j).write(out[j * rows + r]);
-                }
-            }
+            store_tile(&acc, c, i0);
             i0 += rows;
         }
-        if full < g.m {
-            // Rows full.. of C are A's columns full..: the same sums on a shifted A, whose
-            // offsets stay those `check` proved.
-            let rest = Gemm {
-                m: g.m - full,
-                ..*g
-            };
-            narrow_avx2(&rest, &a[full..], b, c.add(full * g.n), Epilogue::NONE);
-        }
-        // SAFETY: every one of C's m·n elements was written above.
-        let c = std::slice::from_raw_parts_mut(c, g.m * g.n);
-        epi.apply(c, g.n);
+        // Rows full.. of C are A's columns full...
+        finish(g, (a, full), b, c, full, epi);
     }
 }
 
