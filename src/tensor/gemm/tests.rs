@@ -263,6 +263,8 @@ fn a_continued_product_has_the_bits_of_the_whole_sum() {
     let mut rng = Stream::new(13, "test-gemm-continued");
     for (m, k1, k2, n) in [
         (256, 128, 128, 32),
+        // B's rows 256 B apart with enough rows to pack its panels (Aᵀ·B: AVX-512).
+        (130, 100, 60, 64),
         (23, 5, 300, 64),
         (70, 33, 1, 1),
         (40, 0, 7, 4),

@@ -475,12 +475,19 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
             }
             return narrow_avx2(g, a, b, c, epi);
         }
+        // A transposed left operand (dW = xᵀ·dy) reads B (dy) in place unless its rows
+        // are a multiple of 256 B apart and there are enough row tiles to use a packed
+        // panel: such a panel maps onto a quarter of the L1 sets or fewer, so every tile
+        // streamed it from L2 (Zen 5, `bench sac --shapes` alternated in one binary:
+        // 256×4096×128 3.78 -> 3.43 ms, 256×4096×256 3.34 -> 3.25, median of 6).
+        // (With at most 32 columns B's rows are at most 128 B apart: in place.)
         if g.rs_a == 1 && g.n <= 32 {
             // 32 columns or fewer fill no 64-column tile: every tile was a partial one, its
             // accumulators in memory (Zen 4, 256×4096×32: 53 GFLOP/s; 12 × 32: 109).
             run::<V16, 12, 2, true>(g, a, b, c, epi, (128, false))
         } else if g.rs_a == 1 {
-            run::<V16, 6, 4, true>(g, a, b, c, epi, (128, false))
+            let aliases = g.m >= 128 && g.cs_b == 1 && g.rs_b.is_multiple_of(64);
+            run::<V16, 6, 4, true>(g, a, b, c, epi, (128, aliases))
         } else if g.k < 32 {
             run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false))
         } else {
