@@ -178,7 +178,10 @@ unsafe fn tile<
 
 /// The whole product (k ≥ 1) in k blocks of `kc`, tile by tile. B is read in place where
 /// its columns are contiguous, unless `pack_all` (then every panel is packed, which keeps
-/// a panel whose rows are a multiple of 1 KB apart from mapping onto a few L1 sets).
+/// a panel whose rows are a multiple of 1 KB apart from mapping onto a few L1 sets). Row
+/// tiles run in the outer loop (a tile's A stays in L1 while every panel of B passes from
+/// L2), or with `panel_outer` the panels do (a panel stays in L1 while every row tile's A
+/// passes: for a transposed A, whose row tile is a few floats of each of kc lines).
 ///
 /// # Safety
 /// The CPU supports `V`'s instruction set, [`Gemm::check`] passed for (a, b) and `c`
@@ -191,7 +194,7 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
     b: &[f32],
     c: *mut f32,
     epi: Epilogue,
-    (kc_max, pack_all): (usize, bool),
+    (kc_max, pack_all, panel_outer): (usize, bool, bool),
 ) {
     let nr = NV * V::LANES;
     debug_assert!(nr <= 64);
@@ -215,53 +218,103 @@ unsafe fn run<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
         } else {
             pack_b(g, b, nr, k0, kc, full, &mut packed);
         }
-        let mut i0 = 0;
-        while i0 < g.m {
-            // Tiles of MR rows, then the rows after them in tiles of 8, 4, 2 and 1 rows, so
-            // that every tile of a full panel has constant bounds (its accumulators in
-            // registers); which tile sums an element changes no operation of its sum.
-            let rows = row_step(MR, g.m - i0);
-            // A's rows i0.. from column k0 on: element (r, kk) at r·rs_a + kk·cs_a.
-            let apanel = (
-                a.as_ptr().wrapping_add(i0 * g.rs_a + k0 * g.cs_a),
-                g.cs_a,
-                g.rs_a,
-            );
+        let blk = Block {
+            k0,
+            kc,
+            full,
+            packed: packed.as_ptr(),
+            last,
+        };
+        // Tiles of MR rows, then the rows after them in tiles of 8, 4, 2 and 1 rows, so that
+        // every tile of a full panel has constant bounds (its accumulators in registers);
+        // which tile sums an element, and in which order the tiles run, changes no
+        // operation of its sum.
+        // SAFETY (both orders): each (row tile, panel) is one `block_tile` inside C, as it
+        // requires; the caller's guarantees carry over.
+        if panel_outer {
             for p in 0..panels {
-                let cols = nr.min(g.n - p * nr);
-                let src = if p < full {
-                    (b.as_ptr().wrapping_add(k0 * g.rs_b + p * nr), g.rs_b)
-                } else {
-                    (packed.as_ptr().wrapping_add((p - full) * kc * nr), nr)
-                };
-                let (ri, cj) = ((i0, rows), (p * nr, cols));
-                let f = k0 == 0 && !g.cont;
-                // SAFETY: rows ≤ min(MR, m − i0) and cols = min(nr, n − p·nr) keep the
-                // tile inside C; A's elements (i0 + r, k0 + kk), r < rows, kk < kc, are
-                // inside A by `check` (k0 + kc ≤ k); `src` is a panel as described above;
-                // the caller's instruction-set guarantee carries over.
-                unsafe {
-                    match (cols == nr, apanel.2 == 1) {
-                        (true, true) => full_tile::<V, MR, NV, true, UNROLL>(
-                            g.n, apanel, src, ri, cj, kc, f, last, c,
-                        ),
-                        (false, true) => tile::<V, MR, NV, false, true, UNROLL>(
-                            g.n, apanel, src, ri, cj, kc, f, last, c,
-                        ),
-                        (true, false) => full_tile::<V, MR, NV, false, UNROLL>(
-                            g.n, apanel, src, ri, cj, kc, f, last, c,
-                        ),
-                        (false, false) => tile::<V, MR, NV, false, false, UNROLL>(
-                            g.n, apanel, src, ri, cj, kc, f, last, c,
-                        ),
-                    }
+                let mut i0 = 0;
+                while i0 < g.m {
+                    let rows = row_step(MR, g.m - i0);
+                    unsafe { block_tile::<V, MR, NV, UNROLL>(g, a, b, &blk, (i0, rows), p, c) };
+                    i0 += rows;
                 }
             }
-            i0 += rows;
+        } else {
+            let mut i0 = 0;
+            while i0 < g.m {
+                let rows = row_step(MR, g.m - i0);
+                for p in 0..panels {
+                    unsafe { block_tile::<V, MR, NV, UNROLL>(g, a, b, &blk, (i0, rows), p, c) };
+                }
+                i0 += rows;
+            }
         }
         k0 += kc;
     }
     PACKED.set(packed);
+}
+
+/// One k block of [`run`]: rows k0..k0 + kc of B, whose panels from `full` on are packed
+/// at `packed` (the earlier ones read in place); `last` is the epilogue on the last block.
+struct Block<'e> {
+    k0: usize,
+    kc: usize,
+    full: usize,
+    packed: *const f32,
+    last: Option<&'e Epilogue<'e>>,
+}
+
+/// The tile of rows i0..i0 + rows (`rows` from [`row_step`]) and panel `p` over one k block.
+///
+/// # Safety
+/// As [`run`]'s, with `blk` a block of that product whose packed panels are in place, rows
+/// ≤ min(MR, m − i0) and p < the panel count.
+#[inline(always)]
+unsafe fn block_tile<V: Vector, const MR: usize, const NV: usize, const UNROLL: bool>(
+    g: &Gemm,
+    a: &[f32],
+    b: &[f32],
+    blk: &Block,
+    (i0, rows): (usize, usize),
+    p: usize,
+    c: *mut f32,
+) {
+    let (nr, (k0, kc, full)) = (NV * V::LANES, (blk.k0, blk.kc, blk.full));
+    // A's rows i0.. from column k0 on: element (r, kk) at r·rs_a + kk·cs_a.
+    let apanel = (
+        a.as_ptr().wrapping_add(i0 * g.rs_a + k0 * g.cs_a),
+        g.cs_a,
+        g.rs_a,
+    );
+    let cols = nr.min(g.n - p * nr);
+    let src = if p < full {
+        (b.as_ptr().wrapping_add(k0 * g.rs_b + p * nr), g.rs_b)
+    } else {
+        (blk.packed.wrapping_add((p - full) * kc * nr), nr)
+    };
+    let (ri, cj, last) = ((i0, rows), (p * nr, cols), blk.last);
+    let f = k0 == 0 && !g.cont;
+    // SAFETY: rows ≤ min(MR, m − i0) and cols = min(nr, n − p·nr) keep the tile inside C;
+    // A's elements (i0 + r, k0 + kk), r < rows, kk < kc, are inside A by `check` (k0 + kc ≤
+    // k); `src` is a panel as described at `Block`; the caller's instruction-set guarantee
+    // carries over.
+    unsafe {
+        match (cols == nr, apanel.2 == 1) {
+            (true, true) => {
+                full_tile::<V, MR, NV, true, UNROLL>(g.n, apanel, src, ri, cj, kc, f, last, c)
+            }
+            (false, true) => {
+                tile::<V, MR, NV, false, true, UNROLL>(g.n, apanel, src, ri, cj, kc, f, last, c)
+            }
+            (true, false) => {
+                full_tile::<V, MR, NV, false, UNROLL>(g.n, apanel, src, ri, cj, kc, f, last, c)
+            }
+            (false, false) => {
+                tile::<V, MR, NV, false, false, UNROLL>(g.n, apanel, src, ri, cj, kc, f, last, c)
+            }
+        }
+    }
 }
 
 /// Rows of the next row tile with `left` rows of C to go: MR while there are that many,
@@ -431,7 +484,7 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
         if g.n <= NARROW_N && g.m >= NARROW_MIN_M && !g.cont {
             narrow_avx2(g, a, b, c, epi)
         } else {
-            run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases))
+            run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases, false))
         }
     }
 }
@@ -484,19 +537,22 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
         if g.rs_a == 1 && g.n <= 32 {
             // 32 columns or fewer fill no 64-column tile: every tile was a partial one, its
             // accumulators in memory (Zen 4, 256×4096×32: 53 GFLOP/s; 12 × 32: 109).
-            run::<V16, 12, 2, true>(g, a, b, c, epi, (128, false))
+            run::<V16, 12, 2, true>(g, a, b, c, epi, (128, false, false))
         } else if g.rs_a == 1 {
+            // Panels in the outer loop: per step, one line of A passes from L2 instead of
+            // a 64-column row of B, four (256×4096×128 3.52 -> 3.19 ms, 256×4096×256 3.34 ->
+            // 3.15, 128×4096×128 1.89 -> 1.71, same run and binary, median of 6).
             let aliases = g.m >= 128 && g.cs_b == 1 && g.rs_b.is_multiple_of(64);
-            run::<V16, 6, 4, true>(g, a, b, c, epi, (128, aliases))
+            run::<V16, 6, 4, true>(g, a, b, c, epi, (128, aliases, true))
         } else if g.k < 32 {
-            run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false))
+            run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false, false))
         } else {
             // Rows of B 256 B apart (or a multiple) fall into at most 16 of the 64 L1 sets
             // (1 KB apart: 4), so a 32 KB panel read in place is streamed from L2 for every
             // row tile; with enough rows of A to use each packed panel, packing pays
             // (`bench sac --shapes`, Ice Lake-SP: 4096×256×128 8.9 -> 8.35 ms, B 512 B apart).
             let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 512;
-            run::<V16, 12, 2, true>(g, a, b, c, epi, (KC, aliases))
+            run::<V16, 12, 2, true>(g, a, b, c, epi, (KC, aliases, false))
         }
     }
 }
