@@ -493,8 +493,8 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
 /// (A's rows contiguous in k), [`narrow_transposed_512`] (a transposed A) or else
 /// [`narrow_avx2`]. The tile shape depends on
 /// the product (measured with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a
-/// transposed left operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128
-/// (12 × 32 for at most 32 columns); a short sum (k < 32, the first layers) 8 × 32, whose
+/// transposed left operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128,
+/// panel by panel, B packed when its rows alias in L1 (12 × 32 for at most 32 columns); a short sum (k < 32, the first layers) 8 × 32, whose
 /// accumulators are loaded and stored less often per row; otherwise 12 × 32 (24
 /// accumulators, 14 loads per 24 fused multiply-adds), B packed when its rows alias in L1.
 ///
