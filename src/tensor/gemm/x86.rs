@@ -494,9 +494,10 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
 /// [`narrow_avx2`]. The tile shape depends on
 /// the product (measured with `cargo bench --bench nn` on the SAC shapes, Skylake-SP): a
 /// transposed left operand (dW = xᵀ·dy, A's rows side by side) 6 × 64 in k blocks of 128,
-/// panel by panel, B packed when its rows alias in L1 (12 × 32 for at most 32 columns); a short sum (k < 32, the first layers) 8 × 32, whose
-/// accumulators are loaded and stored less often per row; otherwise 12 × 32 (24
-/// accumulators, 14 loads per 24 fused multiply-adds), B packed when its rows alias in L1.
+/// panel by panel, B packed when its rows alias in L1 (12 × 32 for at most 32 columns); a
+/// short sum (k < 32, the first layers) 8 × 32, whose accumulators are loaded and stored
+/// less often per row; otherwise 12 × 32 (24 accumulators, 14 loads per 24 fused
+/// multiply-adds), B packed when its rows alias in L1.
 ///
 /// # Safety
 /// The CPU supports AVX-512F, and (a, b, c) are as [`run`] requires.
@@ -539,9 +540,10 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
             // accumulators in memory (Zen 4, 256×4096×32: 53 GFLOP/s; 12 × 32: 109).
             run::<V16, 12, 2, true>(g, a, b, c, epi, (128, false, false))
         } else if g.rs_a == 1 {
-            // Panels in the outer loop: per step, one line of A passes from L2 instead of
-            // a 64-column row of B, four (256×4096×128 3.52 -> 3.19 ms, 256×4096×256 3.34 ->
-            // 3.15, 128×4096×128 1.89 -> 1.71, same run and binary, median of 6).
+            // Panels in the outer loop: each step of k brings one line of A from L2 where
+            // the row-tile order brought four, a 64-column row of B (Zen 5: 256×4096×128
+            // 3.52 -> 3.19 ms, 256×4096×256 3.34 -> 3.15, 128×4096×128 1.89 -> 1.71, one
+            // binary alternated with the other order, median of 6).
             let aliases = g.m >= 128 && g.cs_b == 1 && g.rs_b.is_multiple_of(64);
             run::<V16, 6, 4, true>(g, a, b, c, epi, (128, aliases, true))
         } else if g.k < 32 {
