@@ -110,8 +110,14 @@ pub fn join<RA: Send, RB: Send>(
 
 /// Runs `f` serially and takes the FLOPs of its products out of this thread's count.
 fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    counting(|| serially(f))
+}
+
+/// Runs `f` and takes the FLOPs of its products out of this thread's count (for the caller's
+/// thread to add: work moved to a worker keeps its count with the caller).
+fn counting<R>(f: impl FnOnce() -> R) -> (R, u64) {
     let before = flops::so_far();
-    let r = serially(f);
+    let r = f();
     (r, flops::take_since(before))
 }
 
@@ -136,11 +142,7 @@ pub fn on_worker<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         return f();
     }
     // The products' count moves to this thread, as in `join`.
-    let (r, n) = pool().install(|| {
-        let before = flops::so_far();
-        let r = f();
-        (r, flops::take_since(before))
-    });
+    let (r, n) = pool().install(|| counting(f));
     flops::add(n);
     r
 }

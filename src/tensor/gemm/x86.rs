@@ -467,6 +467,13 @@ unsafe fn transpose8x8(p: *const f32, stride: usize) -> [__m256; 8] {
     }
 }
 
+/// B's columns contiguous and its rows a multiple of 256 B apart: read in place, a panel's
+/// rows fall into at most 16 of the 64 L1 sets (whether packing repays it depends on how many
+/// row tiles reuse the panel: each kernel's caller decides).
+fn b_rows_alias(g: &Gemm) -> bool {
+    g.cs_b == 1 && g.rs_b.is_multiple_of(64)
+}
+
 /// The product with AVX2 vectors and FMA3: 6 × 16 tiles, B packed when its rows alias in L1;
 /// products of 1 to 4 columns with the vectors down the rows ([`narrow_avx2`]).
 ///
@@ -478,7 +485,7 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
     // a panel read in place is evicted before the next row tile reuses it; packed, it stays
     // (`bench sac`: 1.08x the whole update at batch 256 and 4096 on one thread). Packing
     // copies values: the bits are the same.
-    let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 64;
+    let aliases = b_rows_alias(g) && g.m >= 64;
     // SAFETY: forwarded from this function's contract (n is the const N in each arm).
     unsafe {
         if g.n <= NARROW_N && g.m >= NARROW_MIN_M && !g.cont {
@@ -544,7 +551,7 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
             // the row-tile order brought four, a 64-column row of B (Zen 5: 256×4096×128
             // 3.52 -> 3.19 ms, 256×4096×256 3.34 -> 3.15, 128×4096×128 1.89 -> 1.71, one
             // binary alternated with the other order, median of 6).
-            let aliases = g.m >= 128 && g.cs_b == 1 && g.rs_b.is_multiple_of(64);
+            let aliases = b_rows_alias(g) && g.m >= 128;
             run::<V16, 6, 4, true>(g, a, b, c, epi, (128, aliases, true))
         } else if g.k < 32 {
             run::<V16, 8, 2, false>(g, a, b, c, epi, (KC, false, false))
@@ -553,7 +560,7 @@ pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue)
             // (1 KB apart: 4), so a 32 KB panel read in place is streamed from L2 for every
             // row tile; with enough rows of A to use each packed panel, packing pays
             // (`bench sac --shapes`, Ice Lake-SP: 4096×256×128 8.9 -> 8.35 ms, B 512 B apart).
-            let aliases = g.cs_b == 1 && g.rs_b.is_multiple_of(64) && g.m >= 512;
+            let aliases = b_rows_alias(g) && g.m >= 512;
             run::<V16, 12, 2, true>(g, a, b, c, epi, (KC, aliases, false))
         }
     }

@@ -145,19 +145,23 @@ pub(super) unsafe fn narrow_avx2(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, ep
     }
 }
 
+/// A 16-lane tile's accumulators laid out by column, on their way to C.
+type TileBuf = [f32; 16 * NARROW_T_RV * NARROW_N];
+
 /// Writes a 16-lane tile's accumulators (vector v of column j holds rows i0 + 16·v.. of
-/// column j) into C's rows i0..i0 + 16·RV, N columns wide, through a buffer.
+/// column j) into C's rows i0..i0 + 16·RV, N columns wide, through the kernel's buffer `out`
+/// (made once a product, not once a tile).
 ///
 /// # Safety
 /// AVX-512F; C (N columns) has rows i0..i0 + 16·RV.
 #[inline(always)]
 unsafe fn store_tile<const N: usize, const RV: usize>(
     acc: &[[V16; N]; RV],
+    out: &mut TileBuf,
     c: *mut f32,
     i0: usize,
 ) {
     let rows = 16 * RV;
-    let mut out = [0.0f32; 16 * NARROW_T_RV * NARROW_N];
     debug_assert!(RV * N <= NARROW_T_RV * NARROW_N);
     // SAFETY: (j·RV + v)·16 + 16 ≤ 16·RV·N ≤ out's length; C's elements (i0 + r)·N + j
     // with r < rows are inside C by the caller; AVX-512F by the caller.
@@ -251,6 +255,7 @@ unsafe fn narrow_rows<const N: usize, const RV: usize>(
     let rows = 16 * RV;
     let full = g.m / rows * rows;
     let (ap, bp) = (a.as_ptr(), b.as_ptr());
+    let mut out: TileBuf = [0.0; 16 * NARROW_T_RV * NARROW_N];
     debug_assert!(RV * N <= ROWS_CHAINS);
     let mut i0 = 0;
     // SAFETY (the whole body): the instruction sets by the caller. A's (i, kk) for i < full
@@ -289,7 +294,7 @@ unsafe fn narrow_rows<const N: usize, const RV: usize>(
                 }
                 kk0 += kb;
             }
-            store_tile(&acc, c, i0);
+            store_tile(&acc, &mut out, c, i0);
             i0 += rows;
         }
         // Rows full.. of C are A's rows full...
@@ -347,6 +352,7 @@ unsafe fn narrow_transposed<const N: usize, const RV: usize>(
     let rows = 16 * RV;
     let full = g.m / rows * rows;
     let (ap, bp) = (a.as_ptr(), b.as_ptr());
+    let mut out: TileBuf = [0.0; 16 * NARROW_T_RV * NARROW_N];
     debug_assert!(RV <= NARROW_T_RV);
     let mut i0 = 0;
     // SAFETY (the whole body): AVX-512F by the caller. A's (i, kk) for i < full ≤ m and
@@ -368,7 +374,7 @@ unsafe fn narrow_transposed<const N: usize, const RV: usize>(
                     }
                 }
             }
-            store_tile(&acc, c, i0);
+            store_tile(&acc, &mut out, c, i0);
             i0 += rows;
         }
         // Rows full.. of C are A's columns full...
