@@ -28,9 +28,14 @@ pub struct TrainRow {
     /// The products' arithmetic of one step (the update's, acting's and a surrogate's),
     /// MFLOP.
     pub mflop_per_step: f64,
-    /// The least time a step can take here: its products at the FMA peak of one job's
-    /// threads, plus the simulator's measured step on the simulator (its time is rapier's,
-    /// not products), ms; and the steps per second that allows.
+    /// The FMA peak of one job's threads, GFLOP/s, measured just before this row (all the
+    /// row's threads at once, divided among its jobs): the host's load drifts over a run of
+    /// minutes, and a two-thread peak read once at the start (205 GFLOP/s beside 203 on one
+    /// thread: one core's worth) once priced a row at 133 % of its bound.
+    pub fma_peak_gflops: f64,
+    /// The least time a step can take here: its products at that FMA peak, plus the
+    /// simulator's measured step on the simulator (its time is rapier's, not products), ms;
+    /// and the steps per second that allows.
     pub floor_ms_per_step: f64,
     pub bound_steps_per_s: f64,
 }
@@ -39,7 +44,8 @@ pub struct TrainRow {
 pub struct TrainBench {
     pub kernel: &'static str,
     /// GFLOP/s of fused multiply-adds on registers only, one thread, and on all the
-    /// `--jobs` threads at once ([`crate::tensor::gemm::fma_peak_gflops`]).
+    /// `--jobs` threads at once ([`crate::tensor::gemm::fma_peak_gflops`]), at the start
+    /// (each row prices itself against its own, measured just before it).
     pub fma_peak_gflops: f64,
     pub fma_peak_gflops_jobs: f64,
     /// Timed episodes of 100 steps per regime and job, after 10 warm-up episodes.
@@ -215,6 +221,7 @@ pub(crate) fn train_row(
         ms_progress: per(t.progress),
         ms_bookkeeping: per(t.bookkeeping()),
         mflop_per_step: flops_per_step / 1e6,
+        fma_peak_gflops: peak,
         floor_ms_per_step: floor,
         bound_steps_per_s: 1e3 / floor,
     }
@@ -237,6 +244,8 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
     for regime in [Regime::Surrogate, Regime::Simulator] {
         for &(n, threads) in &splits {
             crate::tensor::pool::set_threads(threads);
+            // Each job has its share of the peak of all the row's threads at once, read now.
+            let job_peak = crate::tensor::gemm::fma_peak_gflops(kernel, n * threads) / n as f64;
             let times: Vec<Result<_>> = std::thread::scope(|s| {
                 let handles: Vec<_> = (0..n)
                     .map(|j| {
@@ -257,14 +266,6 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
                 .unzip();
             // Every job runs the same products (the count is each job's own).
             let flops_per_step = flops[0] as f64 / times[0].steps as f64;
-            // Each job has one core of the two-job peak; a job of all the threads has all.
-            let job_peak = if n == 1 && threads == 1 {
-                peak
-            } else if n > 1 {
-                peak_jobs / n as f64
-            } else {
-                peak_jobs
-            };
             rows.push(train_row(
                 regime,
                 n,
@@ -302,11 +303,11 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
         "FMA peak (registers only): {:.1} GFLOP/s on one thread, {:.1} on {jobs}\n",
         report.fma_peak_gflops, report.fma_peak_gflops_jobs
     );
-    println!("| regime | jobs × threads | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest | MFLOP/step | floor ms/step | bound steps/s |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| regime | jobs × threads | steps/s per job | ms/step | update | (sampling) | env | act | reward+replay | eval | checkpoint | progress | rest | MFLOP/step | peak GFLOP/s | floor ms/step | bound steps/s |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &report.rows {
         println!(
-            "| {} | {} × {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.2} | {:.0} |",
+            "| {} | {} × {} | {:.0} | {:.2} | {:.2} | {:.3} | {:.2} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.0} | {:.0} | {:.2} | {:.0} |",
             r.regime,
             r.jobs,
             r.threads,
@@ -322,12 +323,14 @@ pub fn bench_train(robot_path: &Path, episodes: usize, jobs: usize, json: bool) 
             r.ms_progress,
             r.ms_bookkeeping,
             r.mflop_per_step,
+            r.fma_peak_gflops,
             r.floor_ms_per_step,
             r.bound_steps_per_s
         );
     }
     println!(
-        "\nfloor: a step's products at the FMA peak of one job's cores, plus the simulator's \
+        "\npeak: one job's share of the FMA peak of the row's threads, measured just before \
+         the row; floor: a step's products at that peak, plus the simulator's \
          measured step on the simulator (rapier's, not products); no loop with these networks \
          and this simulator runs more steps per second here than the bound."
     );
