@@ -515,8 +515,8 @@ thread_local! {
 
 /// GFLOP/s of `kernel`'s fused multiply-adds on registers only (no memory traffic) on each
 /// of `threads` threads at once, summed: the most a product can do here. The fastest of
-/// seven samples of at least 20 ms (on a shared host the least disturbed one). NaN for the
-/// software kernel, which has no vector loop to measure.
+/// seven samples of at least 20 ms (on a shared host the least disturbed one), each thread
+/// on a CPU of its own. NaN for the software kernel, which has no vector loop to measure.
 pub fn fma_peak_gflops(kernel: Kernel, threads: usize) -> f64 {
     assert!(
         Kernel::available().contains(&kernel),
@@ -553,15 +553,64 @@ pub fn fma_peak_gflops(kernel: Kernel, threads: usize) -> f64 {
         let _ = (kernel, Instant::now());
         f64::NAN
     };
+    // Each probe thread on a CPU of its own (of those this process may use, in turn): left to
+    // the scheduler, both threads of a two-thread probe have shared one vCPU for the whole
+    // measurement and read one core's peak as two's.
+    let cpus = allowed_cpus();
     std::thread::scope(|s| {
-        let others: Vec<_> = (1..threads.max(1)).map(|_| s.spawn(one)).collect();
-        one()
-            + others
-                .into_iter()
-                .map(|h| h.join().expect("peak thread"))
-                .sum::<f64>()
+        let probes: Vec<_> = (0..threads.max(1))
+            .map(|i| {
+                let cpu = (!cpus.is_empty()).then(|| cpus[i % cpus.len()]);
+                s.spawn(move || {
+                    if let Some(cpu) = cpu {
+                        pin_to(cpu);
+                    }
+                    one()
+                })
+            })
+            .collect();
+        probes
+            .into_iter()
+            .map(|h| h.join().expect("peak thread"))
+            .sum::<f64>()
     })
 }
+
+/// The CPUs this thread may run on (empty where that cannot be read).
+#[cfg(target_os = "linux")]
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: cpu_set_t is a plain bit set, valid zeroed; sched_getaffinity writes at most
+    // the size it is given, and CPU_ISSET reads inside it for c < CPU_SETSIZE.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn allowed_cpus() -> Vec<usize> {
+    Vec::new()
+}
+
+/// Keeps this thread on `cpu` (a probe thread, which ends after its measurement); where that
+/// fails the scheduler places it.
+#[cfg(target_os = "linux")]
+fn pin_to(cpu: usize) {
+    // SAFETY: as in `allowed_cpus`, with cpu < CPU_SETSIZE (it came from there).
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set);
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn pin_to(_cpu: usize) {}
 
 #[cfg(target_arch = "x86_64")]
 mod x86;
