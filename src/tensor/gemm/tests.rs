@@ -327,3 +327,22 @@ fn a_continued_product_has_the_bits_of_the_whole_sum() {
         }
     }
 }
+
+/// The FMA peak probe's threads each run where they were pinned: every CPU this process may
+/// use is one the pin reaches.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_peak_probe_thread_runs_on_the_cpu_it_is_pinned_to() {
+    let cpus = allowed_cpus();
+    assert!(!cpus.is_empty(), "no CPU read from sched_getaffinity");
+    for &cpu in &cpus {
+        let ran_on = std::thread::spawn(move || {
+            pin_to(cpu);
+            // SAFETY: sched_getcpu takes nothing and returns the CPU (or −1).
+            unsafe { libc::sched_getcpu() }
+        })
+        .join()
+        .expect("probe thread");
+        assert_eq!(ran_on, cpu as i32, "pinned to CPU {cpu}");
+    }
+}
