@@ -247,6 +247,24 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
             text.contains("at git `HEAD`") && text.contains(" 0 differ."),
             "{text}"
         );
+        // A results folder outside the repository (a long run under /var/tmp) is compared
+        // with the repository's ./results as committed: run from the repository's root.
+        let outside = scratch("report-outside");
+        copy_tables(&results, &outside.join("results"));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_softq"))
+            .current_dir(&dir)
+            .arg("--results")
+            .arg(outside.join("results"))
+            .arg("diff")
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        let text = stdout(&out);
+        assert!(
+            text.contains("`results` at git `HEAD`") && text.contains(" 0 differ."),
+            "{text}"
+        );
+        let _ = std::fs::remove_dir_all(&outside);
     } else {
         eprintln!("git is not available: the git:HEAD reference is not tested here");
     }
@@ -297,6 +315,35 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
         stderr(&out).contains("reproduce --check"),
         "{}",
         stderr(&out)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `reproduce --check` with a reference it cannot read says so before any stage runs (exit 2,
+/// nothing computed), not after the run.
+#[test]
+fn an_unreadable_reference_stops_reproduce_check_before_it_runs() {
+    let dir = scratch("check-reference");
+    let out = softq(
+        &dir,
+        &[
+            "reproduce",
+            "--profile",
+            "quick",
+            "--check",
+            "--reference",
+            "git:no-such-revision",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("no-such-revision"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(
+        !dir.join("results/cache").exists(),
+        "a stage ran before the reference was read"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

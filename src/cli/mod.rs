@@ -136,7 +136,7 @@ pub enum Command {
         #[arg(long)]
         check: bool,
         /// The reference of `--check`: a results folder, or `git:REV` for the results folder as
-        /// committed at REV.
+        /// committed at REV (a results folder outside the repository: ./results as committed).
         #[arg(long, default_value = "git:HEAD", value_name = "RUN")]
         reference: String,
         /// Only this experiment (repeatable); REPORT.md still covers every experiment, the
@@ -627,9 +627,14 @@ pub fn execute(cli: &Cli) -> Result<()> {
             // A run of some experiments is checked against those of the reference.
             let subset: Option<Vec<String>> = (!only.is_empty() || *paper)
                 .then(|| experiments.iter().map(|e| e.name.clone()).collect());
+            // The reference is read before any stage runs: a run of hours should not end
+            // on a reference it cannot read.
+            let reference = Run::parse(reference, &cli.results);
+            if *check {
+                reference.readable()?;
+            }
             run_and_render(cli, experiments, exec, Some(others))?;
             if *check {
-                let reference = Run::parse(reference, &cli.results);
                 let results = Run::Dir(cli.results.clone());
                 let d = report::diff::diff(&reference, &results, subset.as_deref())?;
                 print!("{}", d.markdown);

@@ -15,7 +15,7 @@ use crate::error::{InputError, Result};
 #[derive(Debug, Clone)]
 pub enum Run {
     Dir(PathBuf),
-    /// The results folder `dir` as committed at `rev`.
+    /// The results folder `dir` as committed at `rev` (`dir` inside a git work tree).
     Git {
         dir: PathBuf,
         rev: String,
@@ -23,15 +23,28 @@ pub enum Run {
 }
 
 impl Run {
-    /// `git:REV` (the results folder `results` at that revision) or a folder.
+    /// `git:REV` or a folder. `git:REV` is the results folder `results` as committed at REV
+    /// when `results` is inside a git work tree; a results folder outside one (a long run
+    /// kept under /var/tmp, as the README suggests) is compared with the repository's own,
+    /// `./results` of the working directory, which is where the reference run is committed.
     pub fn parse(arg: &str, results: &Path) -> Run {
         match arg.strip_prefix("git:") {
             Some(rev) => Run::Git {
-                dir: results.to_path_buf(),
+                dir: if in_git_work_tree(results) {
+                    results.to_path_buf()
+                } else {
+                    PathBuf::from(COMMITTED_RESULTS)
+                },
                 rev: rev.to_string(),
             },
             None => Run::Dir(PathBuf::from(arg)),
         }
+    }
+
+    /// Fails, with the reason, when the run cannot be read: for `reproduce --check` to say so
+    /// before hours of stages rather than after.
+    pub fn readable(&self) -> Result<()> {
+        self.files().map(|_| ())
     }
 
     fn describe(&self) -> String {
@@ -153,6 +166,20 @@ fn read_listed(run: &Run, files: &[String], rel: &str) -> Result<String> {
     } else {
         Ok(String::new())
     }
+}
+
+/// Where the reference run is committed, relative to the repository's root (the default
+/// `--results`).
+const COMMITTED_RESULTS: &str = "results";
+
+/// Whether `dir` exists and is inside a git work tree.
+fn in_git_work_tree(dir: &Path) -> bool {
+    Command::new("git")
+        .arg("-C")
+        .arg(dir)
+        .args(["rev-parse", "--is-inside-work-tree"])
+        .output()
+        .is_ok_and(|o| o.status.success() && o.stdout.starts_with(b"true"))
 }
 
 fn git(dir: &Path, args: &[&str]) -> Result<String> {
