@@ -57,6 +57,21 @@ fn copy_tables(from: &Path, to: &Path) {
     }
 }
 
+/// `reproduce --profile quick --check --reference <reference>` with results inside `dir`.
+fn reproduce_quick_check(dir: &Path, reference: &str) -> std::process::Output {
+    softq(
+        dir,
+        &[
+            "reproduce",
+            "--profile",
+            "quick",
+            "--check",
+            "--reference",
+            reference,
+        ],
+    )
+}
+
 #[test]
 fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
     let dir = scratch("report");
@@ -208,17 +223,7 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
         text.contains(" 0 differ.") && text.contains("0 verdict(s) changed"),
         "{text}"
     );
-    let out = softq(
-        &dir,
-        &[
-            "reproduce",
-            "--profile",
-            "quick",
-            "--check",
-            "--reference",
-            reference_arg,
-        ],
-    );
+    let out = reproduce_quick_check(&dir, reference_arg);
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(stdout(&out).contains("identical to the reference"));
 
@@ -324,17 +329,7 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
 #[test]
 fn an_unreadable_reference_stops_reproduce_check_before_it_runs() {
     let dir = scratch("check-reference");
-    let out = softq(
-        &dir,
-        &[
-            "reproduce",
-            "--profile",
-            "quick",
-            "--check",
-            "--reference",
-            "git:no-such-revision",
-        ],
-    );
+    let out = reproduce_quick_check(&dir, "git:no-such-revision");
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(
         stderr(&out).contains("no-such-revision"),
