@@ -270,6 +270,28 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
             "{text}"
         );
         let _ = std::fs::remove_dir_all(&outside);
+        // A results folder inside the repository that does not exist yet: reproduce --check
+        // makes it and compares it with its committed self.
+        // (run from the scratch repository: its specs' robot paths lead to the real robots)
+        let kept = dir.join("results-kept");
+        std::fs::rename(&results, &kept).unwrap();
+        std::os::unix::fs::symlink(repo().join("robots"), dir.join("robots")).unwrap();
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_softq"))
+            .current_dir(&dir)
+            .arg("--experiments")
+            .arg(repo().join("experiments"))
+            .args(["--figures", "figures", "reproduce", "--profile", "quick"])
+            .args(["--experiment", "expert_walk", "--check"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(
+            stdout(&out).contains("identical to the reference"),
+            "{}",
+            stdout(&out)
+        );
+        std::fs::remove_dir_all(&results).unwrap();
+        std::fs::rename(&kept, &results).unwrap();
     } else {
         eprintln!("git is not available: the git:HEAD reference is not tested here");
     }

@@ -627,14 +627,20 @@ pub fn execute(cli: &Cli) -> Result<()> {
             // A run of some experiments is checked against those of the reference.
             let subset: Option<Vec<String>> = (!only.is_empty() || *paper)
                 .then(|| experiments.iter().map(|e| e.name.clone()).collect());
-            // The reference is read before any stage runs: a run of hours should not end
-            // on a reference it cannot read.
-            let reference = Run::parse(reference, &cli.results);
-            if *check {
+            // The reference is read before any stage runs (a run of hours should not end on
+            // a reference it cannot read), with the results folder made first, as the run
+            // would: a new folder inside the repository is compared with its committed self.
+            let reference = if *check {
+                std::fs::create_dir_all(&cli.results)
+                    .ctx(|| format!("creating {}", cli.results.display()))?;
+                let reference = Run::parse(reference, &cli.results);
                 reference.readable()?;
-            }
+                Some(reference)
+            } else {
+                None
+            };
             run_and_render(cli, experiments, exec, Some(others))?;
-            if *check {
+            if let Some(reference) = reference {
                 let results = Run::Dir(cli.results.clone());
                 let d = report::diff::diff(&reference, &results, subset.as_deref())?;
                 print!("{}", d.markdown);
