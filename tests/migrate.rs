@@ -110,8 +110,7 @@ fn an_uncached_stage_keeps_its_file_digest_and_is_compared_by_it() {
     .unwrap();
     let removed = stage_dirs(&results)[0].clone();
     std::fs::rename(&removed, dir.join("aside")).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_softq"))
-        .current_dir(common::repo())
+    let out = common::command_from(&common::repo())
         .args([
             "--results",
             reference.to_str().unwrap(),

@@ -5,7 +5,7 @@ mod common;
 
 use std::path::Path;
 
-use common::{repo, scratch, softq, stderr, stdout};
+use common::{command_from, repo, scratch, softq, stderr, stdout};
 
 /// REPORT.md's claims section: from `## Claims` to the experiments table.
 fn claims_section(report: &str) -> String {
@@ -256,8 +256,7 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
         // with the repository's ./results as committed: run from the repository's root.
         let outside = scratch("report-outside");
         copy_tables(&results, &outside.join("results"));
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_softq"))
-            .current_dir(&dir)
+        let out = command_from(&dir)
             .arg("--results")
             .arg(outside.join("results"))
             .arg("diff")
@@ -276,8 +275,7 @@ fn claims_are_decided_reproducibly_and_checked_against_a_reference() {
         let kept = dir.join("results-kept");
         std::fs::rename(&results, &kept).unwrap();
         std::os::unix::fs::symlink(repo().join("robots"), dir.join("robots")).unwrap();
-        let out = std::process::Command::new(env!("CARGO_BIN_EXE_softq"))
-            .current_dir(&dir)
+        let out = command_from(&dir)
             .arg("--experiments")
             .arg(repo().join("experiments"))
             .args(["--figures", "figures", "reproduce", "--profile", "quick"])

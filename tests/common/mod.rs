@@ -18,15 +18,20 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
+/// `softq` run from `cwd`, arguments to add (results and figures default to folders there).
+pub fn command_from(cwd: &Path) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
+    cmd.current_dir(cwd).env_remove("RUST_BACKTRACE");
+    cmd
+}
+
 /// `softq` from the repository root with results and figures inside `dir`, arguments to add.
 pub fn command(dir: &Path) -> Command {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_softq"));
-    cmd.current_dir(repo())
-        .arg("--results")
+    let mut cmd = command_from(&repo());
+    cmd.arg("--results")
         .arg(dir.join("results"))
         .arg("--figures")
-        .arg(dir.join("figures"))
-        .env_remove("RUST_BACKTRACE");
+        .arg(dir.join("figures"));
     cmd
 }
 
