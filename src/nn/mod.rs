@@ -279,35 +279,32 @@ impl Linear {
 }
 
 /// `d` (x.cols × dy.cols, row-major) += or = 0 + xᵀ·dy. Set: the product stored straight into
-/// `d` with +0 added to each element as it is stored (a bias of zeros: the bits of 0 + g).
+/// `d` with +0 added to each element as it is stored (a bias of zeros: the bits of 0 + g);
+/// Rows: the same, split over blocks of rows (continued sums; the +0 on the last block).
 fn weight_gradient(d: &mut [f32], x: &Matrix, dy: &Matrix, store: Store) {
     assert_eq!(x.rows, dy.rows, "one gradient row an input row");
-    match store {
-        Store::Add => crate::tensor::wide::add_assign(d, &x.t_matmul(dy).data),
-        Store::Set => {
-            let zeros = vec![0.0f32; dy.cols];
-            let epi = Epilogue {
-                bias: Some(&zeros),
-                ..Epilogue::NONE
-            };
-            Gemm::tn(x.cols, x.rows, dy.cols).run_threads_with(
-                Kernel::best(),
-                threads(),
-                &x.data,
-                &dy.data,
-                d,
-                epi,
-            );
-        }
-    }
+    let Some((first, last)) = store.rows() else {
+        crate::tensor::wide::add_assign(d, &x.t_matmul(dy).data);
+        return;
+    };
+    let zeros = vec![0.0f32; if last { dy.cols } else { 0 }];
+    let epi = Epilogue {
+        bias: last.then_some(&zeros[..]),
+        ..Epilogue::NONE
+    };
+    let g = Gemm::tn(x.cols, x.rows, dy.cols);
+    let g = if first { g } else { g.continued() };
+    g.run_threads_with(Kernel::best(), threads(), &x.data, &dy.data, d, epi);
 }
 
 /// `d` += or = 0 + Σ_rows dy. Set: the column sums written into `d` (a sum from +0 by
-/// additions is never −0, so it is its own 0 + g).
+/// additions is never −0, so it is its own 0 + g); Rows: a later block's rows go on adding
+/// to the sums d holds, top to bottom as over the whole batch.
 fn bias_gradient(d: &mut [f32], dy: &Matrix, store: Store) {
-    match store {
-        Store::Add => crate::tensor::wide::add_assign(d, &dy.column_sums()),
-        Store::Set => crate::tensor::wide::column_sums_to(&dy.data, dy.cols, d),
+    match store.rows() {
+        None => crate::tensor::wide::add_assign(d, &dy.column_sums()),
+        Some((true, _)) => crate::tensor::wide::column_sums_to(&dy.data, dy.cols, d),
+        Some((false, _)) => crate::tensor::wide::column_sums_on(&dy.data, dy.cols, d),
     }
 }
 
@@ -396,6 +393,23 @@ pub enum Store {
     /// but for g = −0, which becomes +0), without writing the buffers twice or making g in a
     /// matrix of its own first.
     Set,
+    /// One block of a batch's rows, the blocks run in order, whose gradient over the whole
+    /// batch is [`Store::Set`]: the first block starts each sum (from +0), the others go on
+    /// from the sums d holds (a weight gradient's sum over rows is k-ordered, and a later k
+    /// block continues it: [`Gemm::continued`]), and the last adds the +0. The blocks' sums
+    /// are the whole batch's, step for step, so the bits are Set's over all the rows at once.
+    Rows { first: bool, last: bool },
+}
+
+impl Store {
+    /// (starts the sums, ends them) for Set and Rows; `None` for Add.
+    fn rows(self) -> Option<(bool, bool)> {
+        match self {
+            Store::Add => None,
+            Store::Set => Some((true, true)),
+            Store::Rows { first, last } => Some((first, last)),
+        }
+    }
 }
 
 /// Which gradients a backward pass computes.

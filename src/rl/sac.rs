@@ -217,6 +217,33 @@ pub struct Sac {
     pub updates: u64,
     policy: Stream,
     replay: Stream,
+    /// Rows of the minibatch that go through the networks at a time ([`BLOCK_ROWS`]).
+    /// Changes the speed, never a bit.
+    block: usize,
+}
+
+/// Rows of a minibatch that go through the networks at a time: the update runs block by
+/// block, so that each block's activations stay in the core's caches instead of streaming
+/// 2–4 MB matrices through memory at the paper's batch of 4096, its weight gradients summed
+/// over the blocks in row order ([`Store::Rows`]). Every row's forward and input gradients are
+/// its own, the random draws go in row order as over the whole batch, and the sums over rows
+/// go on from block to block, so the bits are those of the whole batch at once (tested).
+/// Measured (`bench sac`, Zen 5, 4096 rows): one thread 72–74 % of the FMA peak in one block,
+/// 76–80 % in blocks of 128–1024; two threads 59–64 % in one block, 66 % in blocks of 2048,
+/// 68–75 % in 1024, and 256–512 no better than one block (each split product's halves too
+/// small again).
+pub const BLOCK_ROWS: usize = 1024;
+
+/// How block `i` of `n` stores its parameter gradients: together the Set of the whole batch.
+fn block_store(i: usize, n: usize) -> Store {
+    if n == 1 {
+        Store::Set
+    } else {
+        Store::Rows {
+            first: i == 0,
+            last: i + 1 == n,
+        }
+    }
 }
 
 /// The two critics as one module (one optimiser and one gradient norm, as Stable-Baselines3).
@@ -280,7 +307,23 @@ impl Sac {
             updates: 0,
             policy: Stream::new(seed, streams::POLICY),
             replay: Stream::new(seed, streams::REPLAY),
+            block: BLOCK_ROWS,
         }
+    }
+
+    /// Runs each update `rows` (≥ 1) rows of the minibatch at a time instead of
+    /// [`BLOCK_ROWS`]. The same bits for any.
+    pub fn set_block_rows(&mut self, rows: usize) {
+        assert!(rows > 0, "a block has rows");
+        self.block = rows;
+    }
+
+    /// The minibatch's blocks of rows, in order.
+    fn row_blocks(&self) -> Vec<std::ops::Range<usize>> {
+        let rows = self.config.batch;
+        (0..rows.div_ceil(self.block))
+            .map(|i| i * self.block..((i + 1) * self.block).min(rows))
+            .collect()
     }
 
     /// Gives the agent fresh random streams for a new run (e.g. post-training from a saved
@@ -415,33 +458,50 @@ impl Sac {
     }
 
     /// Steps 1 and 2: the soft target of every transition, then one Adam step of both
-    /// critics on their squared errors. Returns the critic loss J_Q.
+    /// critics on their squared errors, block of rows by block ([`BLOCK_ROWS`]). Returns the
+    /// critic loss J_Q.
     fn update_critics(&mut self, batch: &Batch, alpha: f32) -> f64 {
         let c = self.config;
         let b = c.batch as f32;
+        let blocks = self.row_blocks();
         // 1. Target y = r + γ(1 − d)(min_j Q'_j(s', ã') − α ln π(ã' | s')).
-        let (next, _) = self.actor.forward(&batch.next_obs, &mut self.policy);
-        let [t1, t2] = &self.targets;
-        let target = |t: &Critic| t.forward(&batch.next_obs, &next.action).0;
-        let (q1t, q2t) = pool::join(|| target(t1), || target(t2));
         let gamma = c.gamma as f32;
-        let y: Vec<f32> = (0..c.batch)
-            .map(|i| {
+        let mut y = Vec::with_capacity(c.batch);
+        for rows in &blocks {
+            let next_obs = batch.next_obs.rows(rows.clone());
+            let (next, _) = self.actor.forward(&next_obs, &mut self.policy);
+            let [t1, t2] = &self.targets;
+            let target = |t: &Critic| t.forward(&next_obs, &next.action).0;
+            let (q1t, q2t) = pool::join(|| target(t1), || target(t2));
+            y.extend(rows.clone().enumerate().map(|(i, row)| {
                 let soft = q1t.data[i].min(q2t.data[i]) - alpha * next.logp[i];
-                batch.reward[i] + gamma * (1.0 - batch.done[i]) * soft
-            })
-            .collect();
+                batch.reward[row] + gamma * (1.0 - batch.done[row]) * soft
+            }));
+        }
 
         // 2. Critics: J_Q = ½ Σ_j mean (Q_j − y)², so dJ/dQ_j = (Q_j − y)/B.
         // Each critic's loss and gradients on its own (on two threads when there are two);
-        // one backward pass gives every gradient, so it overwrites them (Store::Set: the bits
-        // of zeroing them first and adding).
+        // one backward pass gives every gradient, so it overwrites them (Store::Set over the
+        // whole batch: the bits of zeroing them first and adding).
         let step = |critic: &mut Critic| {
-            let (q, cache) = critic.forward(&batch.obs, &batch.act);
-            let err: Vec<f32> = q.data.iter().zip(&y).map(|(q, y)| q - y).collect();
-            let dq = Matrix::from_vec(c.batch, 1, err.iter().map(|e| e / b).collect());
-            critic.param_gradients(&dq, &cache, Store::Set);
-            0.5 * err.iter().map(|&e| (e as f64) * (e as f64)).sum::<f64>() / b as f64
+            let mut sum = 0.0f64;
+            for (i, rows) in blocks.iter().enumerate() {
+                let obs = batch.obs.rows(rows.clone());
+                let (q, cache) = critic.forward(&obs, &batch.act.rows(rows.clone()));
+                let err: Vec<f32> = q
+                    .data
+                    .iter()
+                    .zip(&y[rows.clone()])
+                    .map(|(q, y)| q - y)
+                    .collect();
+                let dq = Matrix::from_vec(rows.len(), 1, err.iter().map(|e| e / b).collect());
+                critic.param_gradients(&dq, &cache, block_store(i, blocks.len()));
+                // One running sum over the rows in order, as over the whole batch.
+                for &e in &err {
+                    sum += (e as f64) * (e as f64);
+                }
+            }
+            0.5 * sum / b as f64
         };
         let [c1, c2] = &mut self.critics;
         let (loss1, loss2) = pool::join(|| step(c1), || step(c2));
@@ -459,37 +519,44 @@ impl Sac {
         critic_loss
     }
 
-    /// Step 3: one Adam step of the actor on J_π through the updated critics, then one of the
-    /// temperature toward the target entropy. Returns (J_π, the batch's entropy estimate).
+    /// Step 3: one Adam step of the actor on J_π through the updated critics (block of rows
+    /// by block, as the critics'), then one of the temperature toward the target entropy.
+    /// Returns (J_π, the batch's entropy estimate).
     fn update_policy(&mut self, batch: &Batch, alpha: f32) -> (f64, f64) {
         let c = self.config;
         let b = c.batch as f32;
-        let (fresh, cache) = self.actor.forward(&batch.obs, &mut self.policy);
-        let [critic1, critic2] = &mut self.critics;
-        let q_of = |critic: &Critic| critic.forward(&batch.obs, &fresh.action);
-        let ((q1, c1), (q2, c2)) = pool::join(|| q_of(critic1), || q_of(critic2));
-        // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
-        let mut dq1 = Matrix::zeros(c.batch, 1);
-        let mut dq2 = Matrix::zeros(c.batch, 1);
+        let blocks = self.row_blocks();
+        let mut logp = Vec::with_capacity(c.batch);
         let mut actor_loss = 0.0f64;
-        for i in 0..c.batch {
-            let q = q1.data[i].min(q2.data[i]);
-            actor_loss += (alpha * fresh.logp[i] - q) as f64;
-            if q1.data[i] <= q2.data[i] {
-                dq1.data[i] = -1.0 / b;
-            } else {
-                dq2.data[i] = -1.0 / b;
+        for (i, rows) in blocks.iter().enumerate() {
+            let obs = batch.obs.rows(rows.clone());
+            let (fresh, cache) = self.actor.forward(&obs, &mut self.policy);
+            let [critic1, critic2] = &mut self.critics;
+            let q_of = |critic: &Critic| critic.forward(&obs, &fresh.action);
+            let ((q1, c1), (q2, c2)) = pool::join(|| q_of(critic1), || q_of(critic2));
+            // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
+            let mut dq1 = Matrix::zeros(rows.len(), 1);
+            let mut dq2 = Matrix::zeros(rows.len(), 1);
+            for r in 0..rows.len() {
+                let q = q1.data[r].min(q2.data[r]);
+                actor_loss += (alpha * fresh.logp[r] - q) as f64;
+                if q1.data[r] <= q2.data[r] {
+                    dq1.data[r] = -1.0 / b;
+                } else {
+                    dq2.data[r] = -1.0 / b;
+                }
             }
+            // Only the action gradient of the critics is needed here.
+            let (da1, da2) = pool::join(
+                || critic1.action_gradient(&dq1, &c1),
+                || critic2.action_gradient(&dq2, &c2),
+            );
+            let d_action = da1.zip(&da2, |x, y| x + y);
+            let d_logp = vec![alpha / b; rows.len()];
+            self.actor
+                .param_gradients(&d_action, &d_logp, &cache, block_store(i, blocks.len()));
+            logp.extend_from_slice(&fresh.logp);
         }
-        // Only the action gradient of the critics is needed here.
-        let (da1, da2) = pool::join(
-            || critic1.action_gradient(&dq1, &c1),
-            || critic2.action_gradient(&dq2, &c2),
-        );
-        let d_action = da1.zip(&da2, |x, y| x + y);
-        let d_logp = vec![alpha / b; c.batch];
-        self.actor
-            .param_gradients(&d_action, &d_logp, &cache, Store::Set);
         let mut params = self.actor.param_refs();
         if let Some(clip) = c.grad_clip {
             clip_grad_norm(&mut params, clip as f32);
@@ -498,10 +565,10 @@ impl Sac {
 
         // J(α) = −mean(ln α·(ln π + H')): dJ/d ln α = −mean(ln π + H').
         let h = self.target_entropy();
-        let grad = -(mean(&fresh.logp) + h);
+        let grad = -(mean(&logp) + h);
         self.log_alpha.d.data[0] = grad as f32;
         self.opt_alpha.step(&mut [&mut self.log_alpha]);
-        (actor_loss / c.batch as f64, -mean(&fresh.logp))
+        (actor_loss / c.batch as f64, -mean(&logp))
     }
 
     /// Saves the agent into `dir`: `actor.safetensors`, `critics.safetensors` (critics and

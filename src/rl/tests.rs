@@ -391,3 +391,38 @@ fn the_speed_after_a_step_is_the_mean_of_the_steps_from_it() {
     );
     assert!(eval(n, n).speed_after.is_nan());
 }
+
+#[test]
+fn an_update_block_by_block_has_the_bits_of_the_whole_batch() {
+    let (mut sac, _) = config();
+    sac.batch = 300;
+    sac.l2_critic = 1e-4;
+    sac.grad_clip = Some(1.0);
+    for join in [super::sac::JoinKind::Concat, super::sac::JoinKind::Add] {
+        sac.join = join;
+        let mut replay = Replay::new(1024, 3, 2);
+        for i in 0..700 {
+            let x = (i as f64 * 0.37).sin();
+            let obs = [x, -0.5 * x, (i % 7) as f64 / 7.0];
+            let act = [(x + 1.0) / 2.0, (i % 5) as f64 / 5.0];
+            let next = [x * x, x, 0.25];
+            replay.push(&obs, &act, x - 0.2, &next, i % 50 == 49);
+        }
+        // One block (the whole batch, Store::Set), uneven blocks, and blocks of one row.
+        let run = |block: usize| {
+            let mut agent = Sac::new(3, 2, sac, 5);
+            agent.set_block_rows(block);
+            let stats: Vec<_> = (0..4).map(|_| agent.update(&replay)).collect();
+            let bits: Vec<u64> = stats
+                .iter()
+                .flat_map(|s| [Some(s.critic_loss), s.actor_loss, s.entropy, Some(s.alpha)])
+                .map(|v| v.expect("the actor updates every time").to_bits())
+                .collect();
+            (bits, values(&mut agent))
+        };
+        let whole = run(300);
+        for block in [64, 1] {
+            assert_eq!(run(block), whole, "{join:?}, blocks of {block} rows");
+        }
+    }
+}

@@ -45,6 +45,12 @@ impl Matrix {
         &mut self.data[i * self.cols..(i + 1) * self.cols]
     }
 
+    /// A copy of the rows in `range`.
+    pub fn rows(&self, range: std::ops::Range<usize>) -> Matrix {
+        let data = self.data[range.start * self.cols..range.end * self.cols].to_vec();
+        Matrix::from_vec(range.len(), self.cols, data)
+    }
+
     /// A new rows × cols matrix whose every element `fill` writes (a product's output),
     /// without zeroing it first.
     pub(crate) fn filled(

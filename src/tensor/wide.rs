@@ -104,8 +104,14 @@ pub fn column_sums(data: &[f32], cols: usize) -> Vec<f32> {
 
 /// [`column_sums`] written into `out` (of `cols` values, whatever they held).
 pub fn column_sums_to(data: &[f32], cols: usize, out: &mut [f32]) {
-    assert_eq!(out.len(), cols, "one sum a column");
     out.fill(0.0);
+    column_sums_on(data, cols, out);
+}
+
+/// The rows of `data` added to the sums `out` holds, top to bottom (a later block of rows
+/// going on with [`column_sums`] of the rows above it: the bits of the sums over all of them).
+pub fn column_sums_on(data: &[f32], cols: usize, out: &mut [f32]) {
+    assert_eq!(out.len(), cols, "one sum a column");
     let (parts, chunk) = split(cols, data.len(), STRIP);
     super::pool::for_chunks(out, chunk, parts, |i, part| {
         column_sums_into(data, cols, i * chunk, part)
@@ -113,7 +119,7 @@ pub fn column_sums_to(data: &[f32], cols: usize, out: &mut [f32]) {
 }
 
 widest! {
-    /// [`column_sums`] of the columns `first..first + out.len()`, into `out` (zeros).
+    /// The rows of the columns `first..first + out.len()` added to the sums in `out`.
     fn column_sums_into(data: &[f32], cols: usize, first: usize, out: &mut [f32]) = column_sums_body
 }
 
@@ -128,7 +134,7 @@ fn column_sums_body(data: &[f32], cols: usize, first: usize, out: &mut [f32]) {
     let strips = out.len() / STRIP;
     for s in 0..strips {
         let (from, to) = (first + s * STRIP, first + (s + 1) * STRIP);
-        let mut acc = [0.0f32; STRIP];
+        let mut acc: [f32; STRIP] = out[s * STRIP..(s + 1) * STRIP].try_into().expect("strip");
         for row in data.chunks_exact(cols) {
             let row: &[f32; STRIP] = row[from..to].try_into().expect("strip");
             for (a, x) in acc.iter_mut().zip(row) {
