@@ -299,14 +299,8 @@ impl Actor {
 
     /// Sampled actions in [0, 1] and their log-probabilities; ε from `rng`.
     pub fn forward(&self, obs: &Matrix, rng: &mut Stream) -> (Sample, ActorCache) {
-        let eps = gaussian::draw_eps(rng, obs.rows, self.mean.outputs());
-        self.forward_with(obs, eps)
-    }
-
-    /// [`Actor::forward`] with ε given ([`gaussian::draw_eps`]: obs.rows × actions).
-    pub fn forward_with(&self, obs: &Matrix, eps: Matrix) -> (Sample, ActorCache) {
         let (mu, s, body, mean, std) = self.heads(obs);
-        let (sample, head) = gaussian::sample_with(&mu, &s, self.std_param, eps);
+        let (sample, head) = gaussian::sample(&mu, &s, self.std_param, Some(rng));
         (
             sample,
             ActorCache {

@@ -90,13 +90,6 @@ fn box_muller_body(u1: &[f64], u2: &[f64], out: &mut [f32]) {
     }
 }
 
-/// The ε of [`sample`] for a batch of `rows` × `cols` actions: the normals it draws from
-/// `rng`, row-major. Drawing a batch's ε at once gives the values its blocks of rows would
-/// draw one after the other, so blocks can then be sampled in any order ([`sample_with`]).
-pub fn draw_eps(rng: &mut Stream, rows: usize, cols: usize) -> Matrix {
-    Matrix::from_vec(rows, cols, normals(rng, rows * cols))
-}
-
 /// Samples actions for `mean` and std parameter `s` (batch × dim each). `rng = None` gives the
 /// deterministic action tanh(μ).
 pub fn sample(
@@ -105,18 +98,12 @@ pub fn sample(
     param: StdParam,
     rng: Option<&mut Stream>,
 ) -> (Sample, HeadCache) {
-    let eps = match rng {
-        Some(rng) => draw_eps(rng, mean.rows, mean.cols),
-        None => Matrix::zeros(mean.rows, mean.cols),
-    };
-    sample_with(mean, s, param, eps)
-}
-
-/// [`sample`] with its ε given (of the heads' shape).
-pub fn sample_with(mean: &Matrix, s: &Matrix, param: StdParam, eps: Matrix) -> (Sample, HeadCache) {
     assert_eq!((mean.rows, mean.cols), (s.rows, s.cols), "head shapes");
-    assert_eq!((eps.rows, eps.cols), (s.rows, s.cols), "ε shape");
     let (rows, cols, n) = (mean.rows, mean.cols, mean.data.len());
+    let eps = match rng {
+        Some(rng) => Matrix::from_vec(rows, cols, normals(rng, n)),
+        None => Matrix::zeros(rows, cols),
+    };
     let head = Rows {
         mean: &mean.data,
         s: &s.data,

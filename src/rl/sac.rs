@@ -27,7 +27,6 @@ use crate::error::Result;
 use crate::input::domain::{Domain, Key, MANY};
 use crate::nn::actor_critic::{polyak, Actor, Critic, Join, Widths};
 use crate::nn::adam::{clip_grad_norm, Adam, AdamConfig};
-use crate::nn::gaussian;
 use crate::nn::{safetensors, Module, Param, Store, TorchLayout};
 use crate::rng::{streams, Stream};
 use crate::tensor::{pool, Matrix};
@@ -233,7 +232,7 @@ pub struct Sac {
 /// 76–80 % in blocks of 128–1024; two threads 59–64 % in one block, 66 % in blocks of 2048,
 /// 68–75 % in 1024, and 256–512 no better than one block (each split product's halves too
 /// small again).
-pub const BLOCK_ROWS: usize = 512;
+pub const BLOCK_ROWS: usize = 1024;
 
 /// How block `i` of `n` stores its parameter gradients: together the Set of the whole batch.
 fn block_store(i: usize, n: usize) -> Store {
@@ -466,27 +465,19 @@ impl Sac {
         let b = c.batch as f32;
         let blocks = self.row_blocks();
         // 1. Target y = r + γ(1 − d)(min_j Q'_j(s', ã') − α ln π(ã' | s')).
-        // The blocks share nothing but the weights (ε drawn for the whole batch first, in
-        // the order the blocks would draw it), so they run at once on the pool's threads.
         let gamma = c.gamma as f32;
-        let eps = gaussian::draw_eps(&mut self.policy, c.batch, self.act_dim);
-        let (actor, [t1, t2]) = (&self.actor, &self.targets);
-        let y = pool::map_blocks(blocks.len(), |i| {
-            let rows = blocks[i].clone();
+        let mut y = Vec::with_capacity(c.batch);
+        for rows in &blocks {
             let next_obs = batch.next_obs.rows(rows.clone());
-            let (next, _) = actor.forward_with(&next_obs, eps.rows(rows.clone()));
+            let (next, _) = self.actor.forward(&next_obs, &mut self.policy);
+            let [t1, t2] = &self.targets;
             let target = |t: &Critic| t.forward(&next_obs, &next.action).0;
             let (q1t, q2t) = pool::join(|| target(t1), || target(t2));
-            let y: Vec<f32> = rows
-                .enumerate()
-                .map(|(i, row)| {
-                    let soft = q1t.data[i].min(q2t.data[i]) - alpha * next.logp[i];
-                    batch.reward[row] + gamma * (1.0 - batch.done[row]) * soft
-                })
-                .collect();
-            y
-        })
-        .concat();
+            y.extend(rows.clone().enumerate().map(|(i, row)| {
+                let soft = q1t.data[i].min(q2t.data[i]) - alpha * next.logp[i];
+                batch.reward[row] + gamma * (1.0 - batch.done[row]) * soft
+            }));
+        }
 
         // 2. Critics: J_Q = ½ Σ_j mean (Q_j − y)², so dJ/dQ_j = (Q_j − y)/B.
         // Each critic's loss and gradients on its own (on two threads when there are two);
@@ -535,54 +526,36 @@ impl Sac {
         let c = self.config;
         let b = c.batch as f32;
         let blocks = self.row_blocks();
-        let eps = gaussian::draw_eps(&mut self.policy, c.batch, self.act_dim);
         let mut logp = Vec::with_capacity(c.batch);
         let mut actor_loss = 0.0f64;
-        // As many blocks at once as there are threads: their forward passes share nothing
-        // (ε drawn for the whole batch first), each on a thread of its own; then their
-        // backward passes one after the other, in row order (the weight gradients' sums).
-        // (The thread count read once: it changes when a stage beside this one starts or
-        // ends, and the blocks' numbering must not.)
-        let at_once = pool::threads().max(1);
-        for (g, group) in blocks.chunks(at_once).enumerate() {
-            let (actor, critics) = (&self.actor, &self.critics);
-            let fronts = pool::map_blocks(group.len(), |i| {
-                let rows = group[i].clone();
-                let obs = batch.obs.rows(rows.clone());
-                let (fresh, cache) = actor.forward_with(&obs, eps.rows(rows));
-                let q_of = |critic: &Critic| critic.forward(&obs, &fresh.action);
-                let (q1, q2) = pool::join(|| q_of(&critics[0]), || q_of(&critics[1]));
-                (fresh, cache, q1, q2)
-            });
-            for (i, (fresh, cache, (q1, c1), (q2, c2))) in fronts.into_iter().enumerate() {
-                let block = g * at_once + i;
-                let n = fresh.logp.len();
-                // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the
-                // smaller Q.
-                let mut dq1 = Matrix::zeros(n, 1);
-                let mut dq2 = Matrix::zeros(n, 1);
-                for r in 0..n {
-                    let q = q1.data[r].min(q2.data[r]);
-                    actor_loss += (alpha * fresh.logp[r] - q) as f64;
-                    if q1.data[r] <= q2.data[r] {
-                        dq1.data[r] = -1.0 / b;
-                    } else {
-                        dq2.data[r] = -1.0 / b;
-                    }
+        for (i, rows) in blocks.iter().enumerate() {
+            let obs = batch.obs.rows(rows.clone());
+            let (fresh, cache) = self.actor.forward(&obs, &mut self.policy);
+            let [critic1, critic2] = &mut self.critics;
+            let q_of = |critic: &Critic| critic.forward(&obs, &fresh.action);
+            let ((q1, c1), (q2, c2)) = pool::join(|| q_of(critic1), || q_of(critic2));
+            // J_π = mean(α ln π − min_j Q_j): dJ/dln π = α/B, dJ/dQ = −1/B on the smaller Q.
+            let mut dq1 = Matrix::zeros(rows.len(), 1);
+            let mut dq2 = Matrix::zeros(rows.len(), 1);
+            for r in 0..rows.len() {
+                let q = q1.data[r].min(q2.data[r]);
+                actor_loss += (alpha * fresh.logp[r] - q) as f64;
+                if q1.data[r] <= q2.data[r] {
+                    dq1.data[r] = -1.0 / b;
+                } else {
+                    dq2.data[r] = -1.0 / b;
                 }
-                // Only the action gradient of the critics is needed here.
-                let [critic1, critic2] = &mut self.critics;
-                let (da1, da2) = pool::join(
-                    || critic1.action_gradient(&dq1, &c1),
-                    || critic2.action_gradient(&dq2, &c2),
-                );
-                let d_action = da1.zip(&da2, |x, y| x + y);
-                let d_logp = vec![alpha / b; n];
-                let store = block_store(block, blocks.len());
-                self.actor
-                    .param_gradients(&d_action, &d_logp, &cache, store);
-                logp.extend_from_slice(&fresh.logp);
             }
+            // Only the action gradient of the critics is needed here.
+            let (da1, da2) = pool::join(
+                || critic1.action_gradient(&dq1, &c1),
+                || critic2.action_gradient(&dq2, &c2),
+            );
+            let d_action = da1.zip(&da2, |x, y| x + y);
+            let d_logp = vec![alpha / b; rows.len()];
+            self.actor
+                .param_gradients(&d_action, &d_logp, &cache, block_store(i, blocks.len()));
+            logp.extend_from_slice(&fresh.logp);
         }
         let mut params = self.actor.param_refs();
         if let Some(clip) = c.grad_clip {

@@ -108,25 +108,6 @@ pub fn join<RA: Send, RB: Send>(
     (ra, rb)
 }
 
-/// `f(0), …, f(n − 1)` in order: at once over the pool's threads when [`threads`] gives at
-/// least 2, each call on one thread with its products on that thread (rayon hands the calls
-/// out as threads come free, so a faster or less loaded core takes more of them); else one
-/// after the other. For blocks of rows that share no output (the rows of a batch through a
-/// network's forward pass); no result depends on which thread ran which call.
-pub fn map_blocks<T: Send>(n: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
-    if threads() < 2 || n < 2 {
-        return (0..n).map(f).collect();
-    }
-    let done: Vec<(T, u64)> =
-        pool().install(|| (0..n).into_par_iter().map(|i| counted(|| f(i))).collect());
-    let mut out = Vec::with_capacity(n);
-    for (r, flops) in done {
-        flops::add(flops);
-        out.push(r);
-    }
-    out
-}
-
 /// Runs `f` serially and takes the FLOPs of its products out of this thread's count.
 fn counted<R>(f: impl FnOnce() -> R) -> (R, u64) {
     counting(|| serially(f))
