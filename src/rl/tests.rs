@@ -420,9 +420,23 @@ fn an_update_block_by_block_has_the_bits_of_the_whole_batch() {
                 .collect();
             (bits, values(&mut agent))
         };
+        // On one thread and on several (products split by rows, the critics and the actor's
+        // branches each on a thread); the thread count is the process's, so hold its lock.
+        let _lock = crate::tensor::pool::SETTING_LOCK
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let _keep = crate::tensor::pool::keep_setting();
+        crate::tensor::pool::set_threads(1);
         let whole = run(300);
-        for block in [64, 1] {
-            assert_eq!(run(block), whole, "{join:?}, blocks of {block} rows");
+        for threads in [1, 2, 3] {
+            crate::tensor::pool::set_threads(threads);
+            for block in [64, 1] {
+                assert_eq!(
+                    run(block),
+                    whole,
+                    "{join:?}, blocks of {block} rows, {threads} threads"
+                );
+            }
         }
     }
 }
