@@ -228,10 +228,11 @@ pub struct Sac {
 /// over the blocks in row order ([`Store::Rows`]). Every row's forward and input gradients are
 /// its own, the random draws go in row order as over the whole batch, and the sums over rows
 /// go on from block to block, so the bits are those of the whole batch at once (tested).
-/// Measured (`bench sac`, Zen 5, 4096 rows): one thread 72–74 % of the FMA peak in one block,
-/// 76–80 % in blocks of 128–1024; two threads 59–64 % in one block, 66 % in blocks of 2048,
-/// 68–75 % in 1024, and 256–512 no better than one block (each split product's halves too
-/// small again).
+/// Measured (`bench sac`, Zen 5, 4096 rows, one session): one thread 70–74 % of the FMA peak
+/// in one block, 76–80 % in blocks of 128–1024; two threads 59–64 % in one block, 62–66 % in
+/// blocks of 2048, 68–75 % in blocks of 1024 (512 and 256 no better than one block on that
+/// host; the halves of their split products are small again). Running the blocks' forward
+/// passes at once, a block a thread, measured no faster than this in a quiet window.
 pub const BLOCK_ROWS: usize = 1024;
 
 /// How block `i` of `n` stores its parameter gradients: together the Set of the whole batch.
