@@ -283,7 +283,7 @@ impl Linear {
 /// Rows: the same, split over blocks of rows (continued sums; the +0 on the last block).
 fn weight_gradient(d: &mut [f32], x: &Matrix, dy: &Matrix, store: Store) {
     assert_eq!(x.rows, dy.rows, "one gradient row an input row");
-    let Some((first, last)) = store.rows() else {
+    let Some((first, last)) = store.sum_ends() else {
         crate::tensor::wide::add_assign(d, &x.t_matmul(dy).data);
         return;
     };
@@ -301,7 +301,7 @@ fn weight_gradient(d: &mut [f32], x: &Matrix, dy: &Matrix, store: Store) {
 /// additions is never −0, so it is its own 0 + g); Rows: a later block's rows go on adding
 /// to the sums d holds, top to bottom as over the whole batch.
 fn bias_gradient(d: &mut [f32], dy: &Matrix, store: Store) {
-    match store.rows() {
+    match store.sum_ends() {
         None => crate::tensor::wide::add_assign(d, &dy.column_sums()),
         Some((true, _)) => crate::tensor::wide::column_sums_to(&dy.data, dy.cols, d),
         Some((false, _)) => crate::tensor::wide::column_sums_on(&dy.data, dy.cols, d),
@@ -403,7 +403,7 @@ pub enum Store {
 
 impl Store {
     /// (starts the sums, ends them) for Set and Rows; `None` for Add.
-    fn rows(self) -> Option<(bool, bool)> {
+    fn sum_ends(self) -> Option<(bool, bool)> {
         match self {
             Store::Add => None,
             Store::Set => Some((true, true)),

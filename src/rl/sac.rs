@@ -469,7 +469,7 @@ impl Sac {
         let gamma = c.gamma as f32;
         let mut y = Vec::with_capacity(c.batch);
         for rows in &blocks {
-            let next_obs = batch.next_obs.rows(rows.clone());
+            let next_obs = batch.next_obs.row_block(rows.clone());
             let (next, _) = self.actor.forward(&next_obs, &mut self.policy);
             let [t1, t2] = &self.targets;
             let target = |t: &Critic| t.forward(&next_obs, &next.action).0;
@@ -487,8 +487,8 @@ impl Sac {
         let step = |critic: &mut Critic| {
             let mut sum = 0.0f64;
             for (i, rows) in blocks.iter().enumerate() {
-                let obs = batch.obs.rows(rows.clone());
-                let (q, cache) = critic.forward(&obs, &batch.act.rows(rows.clone()));
+                let obs = batch.obs.row_block(rows.clone());
+                let (q, cache) = critic.forward(&obs, &batch.act.row_block(rows.clone()));
                 let err: Vec<f32> = q
                     .data
                     .iter()
@@ -530,7 +530,7 @@ impl Sac {
         let mut logp = Vec::with_capacity(c.batch);
         let mut actor_loss = 0.0f64;
         for (i, rows) in blocks.iter().enumerate() {
-            let obs = batch.obs.rows(rows.clone());
+            let obs = batch.obs.row_block(rows.clone());
             let (fresh, cache) = self.actor.forward(&obs, &mut self.policy);
             let [critic1, critic2] = &mut self.critics;
             let q_of = |critic: &Critic| critic.forward(&obs, &fresh.action);

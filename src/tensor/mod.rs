@@ -46,7 +46,7 @@ impl Matrix {
     }
 
     /// A copy of the rows in `range`.
-    pub fn rows(&self, range: std::ops::Range<usize>) -> Matrix {
+    pub fn row_block(&self, range: std::ops::Range<usize>) -> Matrix {
         let data = self.data[range.start * self.cols..range.end * self.cols].to_vec();
         Matrix::from_vec(range.len(), self.cols, data)
     }
