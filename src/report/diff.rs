@@ -174,12 +174,7 @@ const COMMITTED_RESULTS: &str = "results";
 
 /// Whether `dir` exists and is inside a git work tree.
 fn in_git_work_tree(dir: &Path) -> bool {
-    Command::new("git")
-        .arg("-C")
-        .arg(dir)
-        .args(["rev-parse", "--is-inside-work-tree"])
-        .output()
-        .is_ok_and(|o| o.status.success() && o.stdout.starts_with(b"true"))
+    git(dir, &["rev-parse", "--is-inside-work-tree"]).is_ok_and(|out| out.trim() == "true")
 }
 
 fn git(dir: &Path, args: &[&str]) -> Result<String> {

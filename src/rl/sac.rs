@@ -484,11 +484,20 @@ impl Sac {
         // Each critic's loss and gradients on its own (on two threads when there are two);
         // one backward pass gives every gradient, so it overwrites them (Store::Set over the
         // whole batch: the bits of zeroing them first and adding).
+        // Each block's rows of s and a, taken once for both critics.
+        let inputs: Vec<_> = blocks
+            .iter()
+            .map(|rows| {
+                (
+                    batch.obs.row_block(rows.clone()),
+                    batch.act.row_block(rows.clone()),
+                )
+            })
+            .collect();
         let step = |critic: &mut Critic| {
             let mut sum = 0.0f64;
-            for (i, rows) in blocks.iter().enumerate() {
-                let obs = batch.obs.row_block(rows.clone());
-                let (q, cache) = critic.forward(&obs, &batch.act.row_block(rows.clone()));
+            for (i, (rows, (obs, act))) in blocks.iter().zip(&inputs).enumerate() {
+                let (q, cache) = critic.forward(obs, act);
                 let err: Vec<f32> = q
                     .data
                     .iter()

@@ -45,10 +45,13 @@ impl Matrix {
         &mut self.data[i * self.cols..(i + 1) * self.cols]
     }
 
-    /// A copy of the rows in `range`.
-    pub fn row_block(&self, range: std::ops::Range<usize>) -> Matrix {
+    /// The rows in `range`: the matrix itself when that is all of them, else a copy.
+    pub fn row_block(&self, range: std::ops::Range<usize>) -> std::borrow::Cow<'_, Matrix> {
+        if range == (0..self.rows) {
+            return std::borrow::Cow::Borrowed(self);
+        }
         let data = self.data[range.start * self.cols..range.end * self.cols].to_vec();
-        Matrix::from_vec(range.len(), self.cols, data)
+        std::borrow::Cow::Owned(Matrix::from_vec(range.len(), self.cols, data))
     }
 
     /// A new rows × cols matrix whose every element `fill` writes (a product's output),
