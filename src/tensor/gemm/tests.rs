@@ -258,8 +258,8 @@ fn side_by_side(x: &[f32], y: &[f32], rows: usize) -> Vec<f32> {
 fn a_continued_product_has_the_bits_of_the_whole_sum() {
     // A = [A₁ A₂], B = [B₁; B₂]: A₁·B₁, then A₂·B₂ continued from it (with the epilogue),
     // against A·B in one product, for the three layouts, every kernel and thread count;
-    // with tiles, k blocks, the narrow shapes (which continued products leave) and an empty
-    // first or second part.
+    // with tiles, k blocks, the narrow shapes (each narrow kernel, full tiles and edge rows)
+    // and an empty first or second part.
     let mut rng = Stream::new(13, "test-gemm-continued");
     for (m, k1, k2, n) in [
         (256, 128, 128, 32),
@@ -268,6 +268,12 @@ fn a_continued_product_has_the_bits_of_the_whole_sum() {
         (23, 5, 300, 64),
         (70, 33, 1, 1),
         (40, 0, 7, 4),
+        // 1 to 4 columns past 64 rows: the 16-lane narrow kernels (Aᵀ·B in place, A's rows
+        // contiguous in k, with 8-step blocks and a short one), edge rows on AVX2's.
+        (150, 20, 13, 4),
+        (200, 8, 17, 1),
+        (131, 16, 5, 3),
+        (96, 3, 24, 2),
         (17, 9, 0, 65),
     ] {
         let k = k1 + k2;

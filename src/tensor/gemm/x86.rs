@@ -488,7 +488,7 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
     let aliases = b_rows_alias(g) && g.m >= 64;
     // SAFETY: forwarded from this function's contract (n is the const N in each arm).
     unsafe {
-        if g.n <= NARROW_N && g.m >= NARROW_MIN_M && !g.cont {
+        if g.n <= NARROW_N && g.m >= NARROW_MIN_M {
             narrow_avx2(g, a, b, c, epi)
         } else {
             run::<V8, 6, 2, true>(g, a, b, c, epi, (KC, aliases, false))
@@ -512,10 +512,8 @@ pub unsafe fn avx2_fma(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogu
 pub unsafe fn avx512(g: &Gemm, a: &[f32], b: &[f32], c: *mut f32, epi: Epilogue) {
     // SAFETY: forwarded from this function's contract.
     unsafe {
-        // The narrow kernels start every sum at +0: a continued product takes the tiles.
         if g.n <= NARROW_N
             && g.m >= NARROW_MIN_M
-            && !g.cont
             && std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("fma")
         {

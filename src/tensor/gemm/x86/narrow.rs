@@ -2,7 +2,9 @@
 //! gradients): vectors run down the rows of C instead of across its few columns, each lane
 //! still one element's sum in k order. The AVX2 kernel ([`narrow_avx2`]) transposes A's rows
 //! in registers where they are contiguous in k, as the AVX-512 [`narrow_rows_512`] does 16
-//! rows at a time; [`narrow_transposed_512`] reads a transposed A in place. Safety rests on the caller's facts, as in the parent module.
+//! rows at a time; [`narrow_transposed_512`] reads a transposed A in place. A continued
+//! product ([`Gemm::continued`]) starts each lane from C's element instead of +0. Safety
+//! rests on the caller's facts, as in the parent module.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 use std::arch::x86_64::*;
@@ -26,10 +28,49 @@ unsafe fn transposed8(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [__m256; 
     unsafe { transpose8x8(a.add(i * g.rs_a + kk), g.rs_a) }
 }
 
+/// The accumulators a tile of `RV` vectors of rows starts from, vector v of column j holding
+/// rows i0 + L·v.. of column j (L the vector's lanes): +0, or in a continued product
+/// (`g.cont`) C's values there, so that each lane's sum goes on from its element (lanes past
+/// C's last row start at +0 and are never stored). `buf` holds at least N·RV·L values.
+///
+/// # Safety
+/// The vector's instruction set; C (N = n columns) has rows i0..min(i0 + L·RV, m), and holds
+/// values there when `g.cont`.
+#[inline(always)]
+unsafe fn start_tile<V: Vector, const N: usize, const RV: usize>(
+    g: &Gemm,
+    c: *const f32,
+    i0: usize,
+    buf: &mut [f32],
+) -> [[V; N]; RV] {
+    let rows = V::LANES * RV;
+    // SAFETY: the caller vouches for the instruction set and for C's rows; buf's (j·RV +
+    // v)·L + L ≤ N·RV·L values are inside it (asserted).
+    unsafe {
+        if !g.cont {
+            return [[V::zero(); N]; RV];
+        }
+        assert!(buf.len() >= N * rows);
+        for r in 0..rows {
+            for j in 0..N {
+                buf[j * rows + r] = if i0 + r < g.m {
+                    *c.add((i0 + r) * g.n + j)
+                } else {
+                    0.0
+                };
+            }
+        }
+        std::array::from_fn(|v| {
+            std::array::from_fn(|j| V::load(buf.as_ptr().add((j * RV + v) * V::LANES)))
+        })
+    }
+}
+
 /// A product with `N` ≤ 4 output columns (the critics' Q, the actor's heads, their weight
 /// gradients) on AVX2: vectors run down the rows of C, `RV` vectors of 8 rows a tile, so no
 /// lane idles as it would across 1 to 4 columns. Each lane still sums its own element from
-/// +0 in k order, one fused multiply-add a step: the bits of every other kernel.
+/// +0 (C's value when continued) in k order, one fused multiply-add a step: the bits of
+/// every other kernel.
 ///
 /// A step's 8 rows of A come from one load where A's rows sit side by side (`rs_a == 1`,
 /// Aᵀ·B), from an 8 × 8 transpose in registers where they are contiguous in k, and element
@@ -38,7 +79,7 @@ unsafe fn transposed8(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [__m256; 
 ///
 /// # Safety
 /// AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.n == N`, `g.k ≥ 1`, and `c` points
-/// to m·n writable f32 (they need not be initialised).
+/// to m·n writable f32 (initialised when `g.cont`, else they need not be).
 #[inline(always)]
 // Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
 #[allow(clippy::needless_range_loop)]
@@ -55,8 +96,9 @@ unsafe fn narrow<const N: usize, const RV: usize>(
     debug_assert!(8 * RV <= 32);
     let mut i0 = 0;
     while i0 < g.m {
-        // SAFETY (the vector operations below): AVX2 and FMA by the caller.
-        let mut acc = [[V8(unsafe { _mm256_setzero_ps() }); N]; RV];
+        // SAFETY (the vector operations below): AVX2 and FMA by the caller; C's rows from
+        // i0 on are inside it (i0 < m).
+        let mut acc: [[V8; N]; RV] = unsafe { start_tile(g, c, i0, &mut out) };
         // Columns kk0..kk0 + kb of each row vector's 8 rows: filled a block of 8 steps at
         // a time, then read back from L1 by the steps, whose loops over the RV vectors and
         // N columns unroll and keep the accumulators in registers.
@@ -234,13 +276,14 @@ unsafe fn transposed16(g: &Gemm, a: *const f32, i: usize, kk: usize) -> [V16; 8]
 /// [`narrow`] at 16 lanes for A's rows contiguous in k (`cs_a == 1`: the heads' forward
 /// products, o·W with 1 to 4 columns): `RV` vectors of 16 rows a tile, so that 4 columns
 /// have 8 independent chains instead of AVX2's 4 (which wait on the fused multiply-add's
-/// latency). Each lane sums its own element from +0 in k order, one fused multiply-add a
-/// step: the bits of every other kernel. Rows past the last full tile go to [`narrow_avx2`];
-/// the epilogue is the scalar one, applied once C is written.
+/// latency). Each lane sums its own element from +0 (C's value when continued) in k order,
+/// one fused multiply-add a step: the bits of every other kernel. Rows past the last full
+/// tile go to [`narrow_avx2`]; the epilogue is the scalar one, applied once C is written.
 ///
 /// # Safety
 /// AVX-512F, AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.cs_a == 1`, `g.n == N`,
-/// `g.k ≥ 1`, and `c` points to m·n writable f32 (they need not be initialised).
+/// `g.k ≥ 1`, and `c` points to m·n writable f32 (initialised when `g.cont`, else they
+/// need not be).
 #[inline(always)]
 // Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
 #[allow(clippy::needless_range_loop)]
@@ -263,7 +306,7 @@ unsafe fn narrow_rows<const N: usize, const RV: usize>(
     // inside their slices by `check`; C's rows i0..i0 + rows ≤ full hold (i0 + r)·n + j.
     unsafe {
         while i0 < full {
-            let mut acc = [[V16::zero(); N]; RV];
+            let mut acc: [[V16; N]; RV] = start_tile(g, c, i0, &mut out);
             let mut blk = [[V16::zero(); 8]; RV];
             let mut kk0 = 0;
             while kk0 < g.k {
@@ -331,13 +374,15 @@ pub(super) const NARROW_T_RV: usize = 4;
 /// `rs_a == 1`: the weight gradients of the critics' Q and the actor's heads) on AVX-512F:
 /// vectors of 16 rows of C down the rows, `RV` of them a tile, so no lane idles. A step's
 /// 16·RV values of A are one contiguous run of A's row kk, loaded in place (no staging, no
-/// transpose); B's N values are broadcast. Each lane sums its own element from +0 in k
-/// order, one fused multiply-add a step: the bits of every other kernel. Rows past the last
-/// full tile go to [`narrow_avx2`]; the epilogue is the scalar one, applied once C is written.
+/// transpose); B's N values are broadcast. Each lane sums its own element from +0 (C's
+/// value when continued) in k order, one fused multiply-add a step: the bits of every other
+/// kernel. Rows past the last full tile go to [`narrow_avx2`]; the epilogue is the scalar
+/// one, applied once C is written.
 ///
 /// # Safety
 /// AVX-512F, AVX2 and FMA, [`Gemm::check`] passed for (a, b), `g.rs_a == 1`, `g.n == N`,
-/// `g.k ≥ 1`, and `c` points to m·n writable f32 (they need not be initialised).
+/// `g.k ≥ 1`, and `c` points to m·n writable f32 (initialised when `g.cont`, else they
+/// need not be).
 #[inline(always)]
 // Index loops over the const RV and N: they unroll, and the accumulators stay in registers.
 #[allow(clippy::needless_range_loop)]
@@ -360,7 +405,7 @@ unsafe fn narrow_transposed<const N: usize, const RV: usize>(
     // their slices by `check`; C's rows i0..i0 + rows < m hold (i0 + r)·n + j < m·n.
     unsafe {
         while i0 < full {
-            let mut acc = [[V16::zero(); N]; RV];
+            let mut acc: [[V16; N]; RV] = start_tile(g, c, i0, &mut out);
             for kk in 0..g.k {
                 let mut bv = [V16::zero(); N];
                 for j in 0..N {
