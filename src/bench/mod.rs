@@ -78,6 +78,28 @@ mod tests {
         }
     }
 
+    /// `bench sac --blocks` times every block size it is given on the thread count it is
+    /// given, the fastest update no slower than the median, and leaves the thread setting as
+    /// it was; its agents end with the same weights (it asserts that itself: blocks of 7 rows,
+    /// an uneven last block, of 16, and the whole batch).
+    #[test]
+    fn a_block_comparison_times_every_size_and_its_agents_agree() {
+        use crate::tensor::pool::{set_threads, setting, SETTING_LOCK};
+        let _lock = SETTING_LOCK.lock();
+        set_threads(0);
+        for threads in [1, 2] {
+            let rows = super::block_rows(48, &[7, 16, 48], threads, 3, 100.0);
+            let sizes: Vec<usize> = rows.iter().map(|r| r.block_rows).collect();
+            assert_eq!(sizes, [7, 16, 48]);
+            for r in &rows {
+                assert_eq!((r.batch, r.threads), (48, threads));
+                assert!(r.best_ms > 0.0 && r.best_ms <= r.ms_per_update, "{r:?}");
+                assert!(r.share_of_peak > 0.0, "{r:?}");
+            }
+            assert_eq!(setting(), 0);
+        }
+    }
+
     /// Pricing a run measures updates and fits on set thread counts; afterwards the setting
     /// is the one before, not the thread count in effect then. `reproduce` without
     /// `--threads` once left it at 2 after its estimate, so that its two stages shared one

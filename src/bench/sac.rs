@@ -37,6 +37,98 @@ pub struct SacBench {
     pub rows: Vec<SacRow>,
     /// With `--shapes`: each product shape's share of a one-thread update, per batch.
     pub shapes: Vec<ShapeRow>,
+    /// With `--blocks`: the update with each block of rows, per batch and thread count.
+    pub blocks: Vec<BlockRow>,
+}
+
+/// One block size's update in `bench sac --blocks`.
+#[derive(Debug, Clone, Serialize)]
+pub struct BlockRow {
+    pub batch: usize,
+    pub threads: usize,
+    /// Rows of the minibatch through the networks at a time ([`Sac::set_block_rows`]).
+    pub block_rows: usize,
+    /// Median and fastest of the timed updates, ms, and the median's share of the FMA peak.
+    pub ms_per_update: f64,
+    pub best_ms: f64,
+    pub share_of_peak: f64,
+}
+
+/// `bench sac --blocks`: agents alike but for their block of rows, on `threads`, one update
+/// of each in turn for `rounds` rounds (the order reversed every round), so that the drift
+/// of a busy host falls on every block size alike; then their weights are checked bit for
+/// bit equal (the blocks change the speed, never a bit).
+pub(crate) fn block_rows(
+    batch: usize,
+    blocks: &[usize],
+    threads: usize,
+    rounds: usize,
+    peak: f64,
+) -> Vec<BlockRow> {
+    let _keep = crate::tensor::pool::keep_setting();
+    crate::tensor::pool::set_threads(threads);
+    let config = bench_config(batch);
+    let (obs, act) = BENCH_SAC_DIMS;
+    let replay = bench_replay(&config, obs, act);
+    let mut agents: Vec<Sac> = blocks
+        .iter()
+        .map(|&rows| {
+            let mut agent = Sac::new(obs, act, config, 0);
+            agent.set_block_rows(rows);
+            agent.update(&replay);
+            agent
+        })
+        .collect();
+    let before = crate::tensor::flops::so_far();
+    let mut ms = vec![Vec::with_capacity(rounds); blocks.len()];
+    for round in 0..rounds {
+        for k in 0..agents.len() {
+            let i = if round % 2 == 0 {
+                k
+            } else {
+                agents.len() - 1 - k
+            };
+            let start = Instant::now();
+            agents[i].update(&replay);
+            ms[i].push(start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let flops = (crate::tensor::flops::so_far() - before) as f64 / (rounds * agents.len()) as f64;
+    let bits: Vec<Vec<u32>> = agents.iter_mut().map(weight_bits).collect();
+    assert!(
+        bits.iter().all(|b| *b == bits[0]),
+        "blocks of {blocks:?} rows gave different weights at batch {batch}"
+    );
+    blocks
+        .iter()
+        .zip(ms)
+        .map(|(&block_rows, mut ms)| {
+            ms.sort_by(f64::total_cmp);
+            let median = ms[ms.len() / 2];
+            BlockRow {
+                batch,
+                threads,
+                block_rows,
+                ms_per_update: median,
+                best_ms: ms[0],
+                share_of_peak: flops / median / 1e6 / peak,
+            }
+        })
+        .collect()
+}
+
+/// Every weight of an agent (actor, critics, targets, ln α), as bits.
+fn weight_bits(agent: &mut Sac) -> Vec<u32> {
+    use crate::nn::Module;
+    let mut params = agent.actor.param_refs();
+    for critic in agent.critics.iter_mut().chain(agent.targets.iter_mut()) {
+        params.extend(critic.param_refs());
+    }
+    params.push(&mut agent.log_alpha);
+    params
+        .iter()
+        .flat_map(|p| p.value.data.iter().map(|x| x.to_bits()))
+        .collect()
 }
 
 /// One product shape's time in a one-thread SAC update (`bench sac --shapes`).
@@ -120,16 +212,41 @@ pub const BENCH_SAC_DIMS: (usize, usize) = (14, 4);
 /// paper's networks ([`SacConfig::default`]) at `batch` on `threads` threads: (median ms,
 /// fastest ms, minor page faults per update, the products' FLOPs per update).
 pub fn sac_update_ms(batch: usize, updates: usize, threads: usize) -> (f64, f64, f64, f64) {
-    let config = SacConfig {
-        batch,
-        policy_every: 1,
-        ..SacConfig::default()
-    };
+    let config = bench_config(batch);
     let (obs, act) = BENCH_SAC_DIMS;
     let t = update_times(config, obs, act, updates, threads, (0.0, 0));
     let mut sorted = t.ms.clone();
     sorted.sort_by(f64::total_cmp);
     (sorted[sorted.len() / 2], sorted[0], t.faults, t.flops)
+}
+
+/// The `bench sac` update's settings at `batch`: the paper's networks, the actor every update.
+fn bench_config(batch: usize) -> SacConfig {
+    SacConfig {
+        batch,
+        policy_every: 1,
+        ..SacConfig::default()
+    }
+}
+
+/// A full replay buffer of random transitions (the update's speed does not depend on them).
+fn bench_replay(config: &SacConfig, obs_dim: usize, act_dim: usize) -> Replay {
+    let mut replay = Replay::new(config.replay_capacity, obs_dim, act_dim);
+    let mut rng = Stream::new(0, "bench-replay");
+    for _ in 0..config.replay_capacity {
+        let mut v = |n: usize| {
+            (0..n)
+                .map(|_| rng.uniform_in(-1.0, 1.0))
+                .collect::<Vec<_>>()
+        };
+        let (o, a, n) = (
+            v(obs_dim),
+            v(act_dim).iter().map(|x| x.abs()).collect::<Vec<_>>(),
+            v(obs_dim),
+        );
+        replay.push(&o, &a, 0.5, &n, false);
+    }
+    replay
 }
 
 /// Wall times (ms) of `updates` SAC updates of `config` on a full replay buffer of random
@@ -147,21 +264,7 @@ pub(crate) fn update_times(
     let _keep = crate::tensor::pool::keep_setting();
     crate::tensor::pool::set_threads(threads);
     let mut agent = Sac::new(obs_dim, act_dim, config, 0);
-    let mut replay = Replay::new(config.replay_capacity, obs_dim, act_dim);
-    let mut rng = Stream::new(0, "bench-replay");
-    for _ in 0..config.replay_capacity {
-        let mut v = |n: usize| {
-            (0..n)
-                .map(|_| rng.uniform_in(-1.0, 1.0))
-                .collect::<Vec<_>>()
-        };
-        let (o, a, n) = (
-            v(obs_dim),
-            v(act_dim).iter().map(|x| x.abs()).collect::<Vec<_>>(),
-            v(obs_dim),
-        );
-        replay.push(&o, &a, 0.5, &n, false);
-    }
+    let replay = bench_replay(&config, obs_dim, act_dim);
     agent.update(&replay);
     let faults = minor_faults();
     let flops = crate::tensor::flops::so_far();
@@ -185,7 +288,7 @@ pub(crate) fn update_times(
 /// `softq bench sac`: batch 256 and 4096, on one thread and on the `--threads` count (all
 /// cores by default), in this run. PyTorch's figures come from `benches/sac_torch.py`, which
 /// runs this command and times the same update in PyTorch beside it.
-pub fn bench_sac(json: bool, shapes: bool) -> Result<()> {
+pub fn bench_sac(json: bool, shapes: bool, blocks: &[usize]) -> Result<()> {
     let mut counts = vec![1, crate::tensor::pool::threads()];
     counts.dedup();
     let kernel = crate::tensor::gemm::Kernel::best();
@@ -219,12 +322,21 @@ pub fn bench_sac(json: bool, shapes: bool) -> Result<()> {
     } else {
         Vec::new()
     };
+    let mut block_table = Vec::new();
+    if !blocks.is_empty() {
+        for (&threads, &peak) in counts.iter().zip(&peaks) {
+            for (batch, rounds) in [(256, 101), (4096, 21)] {
+                block_table.extend(block_rows(batch, blocks, threads, rounds, peak));
+            }
+        }
+    }
     let report = SacBench {
         kernel: kernel.name(),
         fma_peak_gflops: peaks[0],
         fma_peak_gflops_threads: peaks[peaks.len() - 1],
         rows,
         shapes,
+        blocks: block_table,
     };
     if json {
         return print_json(&report);
@@ -280,6 +392,25 @@ pub fn bench_sac(json: bool, shapes: bool) -> Result<()> {
          counted)."
     );
     println!("PyTorch beside it: python3 benches/sac_torch.py --softq <path of this binary>");
+    if !report.blocks.is_empty() {
+        println!(
+            "\nBlocks of rows (each size's update in turn, update by update, median; the same \
+             bits for every size, checked):\n"
+        );
+        println!("| batch | threads | block rows | ms/update | fastest ms | of peak |");
+        println!("|---|---|---|---|---|---|");
+        for r in &report.blocks {
+            println!(
+                "| {} | {} | {} | {:.2} | {:.2} | {:.0} % |",
+                r.batch,
+                r.threads,
+                r.block_rows,
+                r.ms_per_update,
+                r.best_ms,
+                r.share_of_peak * 100.0
+            );
+        }
+    }
     if !report.shapes.is_empty() {
         println!(
             "\nThe products by shape, one thread (C m×n = A m×k · B k×n; nn A·B, tn Aᵀ·B, \

@@ -263,6 +263,11 @@ pub enum BenchCommand {
         /// goes, against the peak).
         #[arg(long)]
         shapes: bool,
+        /// Also time the update at batch 256 and 4096 with each of these blocks of rows
+        /// (comma-separated; the agents' updates taken in turn, so that a busy host's drift
+        /// falls on every size alike; their bits checked equal).
+        #[arg(long, value_delimiter = ',', value_parser = whole_in(flags::BLOCK_ROWS))]
+        blocks: Vec<usize>,
     },
 }
 
@@ -509,6 +514,7 @@ pub mod flags {
     pub const REPEATS: Domain = Domain::count(10_000);
     pub const EPISODES: Domain = Domain::count(MANY);
     pub const PART: Domain = Domain::whole(MANY);
+    pub const BLOCK_ROWS: Domain = Domain::count(MANY);
 
     /// Every flag's domain, by name (for the test that walks them).
     pub const ALL: &[(&str, Domain)] = &[
@@ -520,6 +526,7 @@ pub mod flags {
         ("bench sim --repeats", REPEATS),
         ("bench train --episodes", EPISODES),
         ("run --part", PART),
+        ("bench sac --blocks", BLOCK_ROWS),
     ];
 }
 
@@ -742,7 +749,11 @@ fn bench(what: &BenchCommand) -> Result<()> {
             }
             crate::bench::bench_sim(robot, *seconds, *repeats, *sweep, *json)
         }
-        BenchCommand::Sac { json, shapes } => crate::bench::bench_sac(*json, *shapes),
+        BenchCommand::Sac {
+            json,
+            shapes,
+            blocks,
+        } => crate::bench::bench_sac(*json, *shapes, blocks),
         BenchCommand::Surrogate { robot, json } => crate::bench::bench_surrogate(robot, *json),
         BenchCommand::Train {
             robot,

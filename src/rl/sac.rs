@@ -217,23 +217,31 @@ pub struct Sac {
     pub updates: u64,
     policy: Stream,
     replay: Stream,
-    /// Rows of the minibatch that go through the networks at a time ([`BLOCK_ROWS`]).
-    /// Changes the speed, never a bit.
-    block: usize,
+    /// Rows of the minibatch that go through the networks at a time, when set
+    /// ([`Sac::set_block_rows`]); else [`BLOCK_ROWS_PER_THREAD`] for each thread. Changes the
+    /// speed, never a bit.
+    block: Option<usize>,
 }
 
-/// Rows of a minibatch that go through the networks at a time: the update runs block by
-/// block, so that each block's activations stay in the core's caches instead of streaming
-/// 2–4 MB matrices through memory at the paper's batch of 4096, its weight gradients summed
-/// over the blocks in row order ([`Store::Rows`]). Every row's forward and input gradients are
-/// its own, the random draws go in row order as over the whole batch, and the sums over rows
-/// go on from block to block, so the bits are those of the whole batch at once (tested).
-/// Measured (`bench sac`, Zen 5, 4096 rows, one session): one thread 70–74 % of the FMA peak
-/// in one block, 76–80 % in blocks of 128–1024; two threads 59–64 % in one block, 62–66 % in
-/// blocks of 2048, 68–75 % in blocks of 1024 (512 and 256 no better than one block on that
-/// host; the halves of their split products are small again). Running the blocks' forward
-/// passes at once, a block a thread, measured no faster than this in a quiet window.
-pub const BLOCK_ROWS: usize = 1024;
+/// Rows of a minibatch that go through the networks at a time, for each thread the products
+/// split over: the update runs block by block, so that each block's activations stay in the
+/// core's caches instead of streaming 2–4 MB matrices through memory at the paper's batch of
+/// 4096, its weight gradients summed over the blocks in row order ([`Store::Rows`]). Every
+/// row's forward and input gradients are its own, the random draws go in row order as over
+/// the whole batch, and the sums over rows go on from block to block, so the bits are those
+/// of the whole batch at once, whatever the block (tested). At batch 256 on any thread count
+/// the minibatch is one block.
+///
+/// Measured with `bench sac --blocks` (every block size's update in turn, update by update,
+/// in one process, so that the host's drift falls on all alike; Zen 5, busy host, four runs
+/// of 25–40 rounds, median ms): at 4096 rows on one thread blocks of 256 took 54–64 ms
+/// against 58–66 for blocks of 1024 (6–9 % less in three runs, the same in one) and 72 for
+/// one block; blocks of 128 within 4 % of 256 either way. On two threads blocks of 512 (256
+/// rows a thread) took 40.4–44.9 ms against 40.9–44.8 for 1024, and blocks of 256 (128 a
+/// thread) 0–4 % more. Before the narrow kernels continued products, the later blocks'
+/// narrow weight gradients ran on the wide tiles at 2–3 % of the peak, so that more blocks
+/// paid more for them.
+pub const BLOCK_ROWS_PER_THREAD: usize = 256;
 
 /// How block `i` of `n` stores its parameter gradients: together the Set of the whole batch.
 fn block_store(i: usize, n: usize) -> Store {
@@ -308,22 +316,25 @@ impl Sac {
             updates: 0,
             policy: Stream::new(seed, streams::POLICY),
             replay: Stream::new(seed, streams::REPLAY),
-            block: BLOCK_ROWS,
+            block: None,
         }
     }
 
     /// Runs each update `rows` (≥ 1) rows of the minibatch at a time instead of
-    /// [`BLOCK_ROWS`]. The same bits for any.
+    /// [`BLOCK_ROWS_PER_THREAD`] a thread. The same bits for any.
     pub fn set_block_rows(&mut self, rows: usize) {
         assert!(rows > 0, "a block has rows");
-        self.block = rows;
+        self.block = Some(rows);
     }
 
     /// The minibatch's blocks of rows, in order.
     fn row_blocks(&self) -> Vec<std::ops::Range<usize>> {
         let rows = self.config.batch;
-        (0..rows.div_ceil(self.block))
-            .map(|i| i * self.block..((i + 1) * self.block).min(rows))
+        let block = self
+            .block
+            .unwrap_or(BLOCK_ROWS_PER_THREAD * pool::threads());
+        (0..rows.div_ceil(block))
+            .map(|i| i * block..((i + 1) * block).min(rows))
             .collect()
     }
 
@@ -459,7 +470,7 @@ impl Sac {
     }
 
     /// Steps 1 and 2: the soft target of every transition, then one Adam step of both
-    /// critics on their squared errors, block of rows by block ([`BLOCK_ROWS`]). Returns the
+    /// critics on their squared errors, block of rows by block ([`BLOCK_ROWS_PER_THREAD`]). Returns the
     /// critic loss J_Q.
     fn update_critics(&mut self, batch: &Batch, alpha: f32) -> f64 {
         let c = self.config;
