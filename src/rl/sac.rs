@@ -233,14 +233,14 @@ pub struct Sac {
 /// the minibatch is one block.
 ///
 /// Measured with `bench sac --blocks` (every block size's update in turn, update by update,
-/// in one process, so that the host's drift falls on all alike; Zen 5, busy host, four runs
-/// of 25–40 rounds, median ms): at 4096 rows on one thread blocks of 256 took 54–64 ms
-/// against 58–66 for blocks of 1024 (6–9 % less in three runs, the same in one) and 72 for
-/// one block; blocks of 128 within 4 % of 256 either way. On two threads blocks of 512 (256
-/// rows a thread) took 40.4–44.9 ms against 40.9–44.8 for 1024, and blocks of 256 (128 a
-/// thread) 0–4 % more. Before the narrow kernels continued products, the later blocks'
-/// narrow weight gradients ran on the wide tiles at 2–3 % of the peak, so that more blocks
-/// paid more for them.
+/// in one process, so that the host's drift falls on all alike; Zen 5, busy host, six runs
+/// of 21–40 rounds, median ms): at 4096 rows on one thread blocks of 256 took 45–72 ms
+/// against 46–74 for blocks of 1024 (3–9 % less in five runs, the same in one) and 72 for
+/// one block (one run); blocks of 128 within 4 % of 256 either way. On two threads blocks
+/// of 512 (256 rows a thread) took 38.4–44.9 ms against 38.2–44.8 for 1024, and blocks of
+/// 256 (128 a thread) 0–4 % more. Before the narrow kernels continued products, the later
+/// blocks' narrow weight gradients ran on the wide tiles at 2–3 % of the peak, so that more
+/// blocks paid more for them.
 pub const BLOCK_ROWS_PER_THREAD: usize = 256;
 
 /// How block `i` of `n` stores its parameter gradients: together the Set of the whole batch.
