@@ -470,8 +470,8 @@ impl Sac {
     }
 
     /// Steps 1 and 2: the soft target of every transition, then one Adam step of both
-    /// critics on their squared errors, block of rows by block ([`BLOCK_ROWS_PER_THREAD`]). Returns the
-    /// critic loss J_Q.
+    /// critics on their squared errors, block of rows by block ([`BLOCK_ROWS_PER_THREAD`]).
+    /// Returns the critic loss J_Q.
     fn update_critics(&mut self, batch: &Batch, alpha: f32) -> f64 {
         let c = self.config;
         let b = c.batch as f32;
