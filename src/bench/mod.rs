@@ -88,7 +88,7 @@ mod tests {
         let _lock = SETTING_LOCK.lock();
         set_threads(0);
         for threads in [1, 2] {
-            let rows = super::block_rows(48, &[7, 16, 48], threads, 3, 100.0);
+            let rows = super::block_comparison(48, &[7, 16, 48], threads, 3, 100.0);
             let sizes: Vec<usize> = rows.iter().map(|r| r.block_rows).collect();
             assert_eq!(sizes, [7, 16, 48]);
             for r in &rows {

@@ -58,7 +58,7 @@ pub struct BlockRow {
 /// of each in turn for `rounds` rounds (the order reversed every round), so that the drift
 /// of a busy host falls on every block size alike; then their weights are checked bit for
 /// bit equal (the blocks change the speed, never a bit).
-pub(crate) fn block_rows(
+pub(crate) fn block_comparison(
     batch: usize,
     blocks: &[usize],
     threads: usize,
@@ -94,7 +94,7 @@ pub(crate) fn block_rows(
         }
     }
     let flops = (crate::tensor::flops::so_far() - before) as f64 / (rounds * agents.len()) as f64;
-    let bits: Vec<Vec<u32>> = agents.iter_mut().map(weight_bits).collect();
+    let bits: Vec<Vec<u32>> = agents.iter_mut().map(Sac::weight_bits).collect();
     assert!(
         bits.iter().all(|b| *b == bits[0]),
         "blocks of {blocks:?} rows gave different weights at batch {batch}"
@@ -114,20 +114,6 @@ pub(crate) fn block_rows(
                 share_of_peak: flops / median / 1e6 / peak,
             }
         })
-        .collect()
-}
-
-/// Every weight of an agent (actor, critics, targets, ln α), as bits.
-fn weight_bits(agent: &mut Sac) -> Vec<u32> {
-    use crate::nn::Module;
-    let mut params = agent.actor.param_refs();
-    for critic in agent.critics.iter_mut().chain(agent.targets.iter_mut()) {
-        params.extend(critic.param_refs());
-    }
-    params.push(&mut agent.log_alpha);
-    params
-        .iter()
-        .flat_map(|p| p.value.data.iter().map(|x| x.to_bits()))
         .collect()
 }
 
@@ -326,7 +312,7 @@ pub fn bench_sac(json: bool, shapes: bool, blocks: &[usize]) -> Result<()> {
     if !blocks.is_empty() {
         for (&threads, &peak) in counts.iter().zip(&peaks) {
             for (batch, rounds) in [(256, 101), (4096, 21)] {
-                block_table.extend(block_rows(batch, blocks, threads, rounds, peak));
+                block_table.extend(block_comparison(batch, blocks, threads, rounds, peak));
             }
         }
     }

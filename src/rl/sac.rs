@@ -338,6 +338,28 @@ impl Sac {
             .collect()
     }
 
+    /// Every weight of the agent (temperature, actor, critics, targets) as bits, in that
+    /// order: what "the same bits" compares.
+    pub fn weight_bits(&mut self) -> Vec<u32> {
+        let mut out: Vec<u32> = self
+            .log_alpha
+            .value
+            .data
+            .iter()
+            .map(|v| v.to_bits())
+            .collect();
+        let mut nets: Vec<&mut dyn Module> = vec![&mut self.actor];
+        for c in self.critics.iter_mut().chain(self.targets.iter_mut()) {
+            nets.push(c);
+        }
+        for net in nets {
+            for p in net.param_refs() {
+                out.extend(p.value.data.iter().map(|v| v.to_bits()));
+            }
+        }
+        out
+    }
+
     /// Gives the agent fresh random streams for a new run (e.g. post-training from a saved
     /// agent), keeping its networks and optimiser state.
     pub fn reseed(&mut self, seed: u64) {

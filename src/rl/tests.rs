@@ -6,22 +6,6 @@ use super::replay::Replay;
 use super::sac::{Sac, SacConfig};
 use super::train::{steps_to_threshold, train, TrainConfig};
 use crate::nn::actor_critic::Widths;
-use crate::nn::Module;
-
-/// Every weight of an agent (actor, critics, targets, temperature) as bits.
-fn values(a: &mut Sac) -> Vec<u32> {
-    let mut out: Vec<u32> = a.log_alpha.value.data.iter().map(|v| v.to_bits()).collect();
-    let mut nets: Vec<&mut dyn Module> = vec![&mut a.actor];
-    for c in a.critics.iter_mut().chain(a.targets.iter_mut()) {
-        nets.push(c);
-    }
-    for net in nets {
-        for (_, p) in net.params() {
-            out.extend(p.value.data.iter().map(|v| v.to_bits()));
-        }
-    }
-    out
-}
 
 /// The test budget: the paper's structure at a quarter of its widths, batch 64, a start
 /// temperature of 0.2 (the task's rewards are of order 1 per step), so that seed 7 learns in
@@ -126,7 +110,7 @@ fn sac_learns_the_point_mass_task_bit_identically() {
 
     let (again, mut agent2) = run();
     assert!(
-        values(&mut agent) == values(&mut agent2),
+        agent.weight_bits() == agent2.weight_bits(),
         "final weights differ"
     );
     let returns = |r: &[super::train::EpisodeRecord]| -> Vec<u64> {
@@ -148,7 +132,7 @@ fn a_saved_agent_restores_exactly() {
     agent.save(&dir).unwrap();
     let mut loaded = Sac::load(&dir, 3).unwrap();
     assert!(
-        values(&mut loaded) == values(&mut agent),
+        loaded.weight_bits() == agent.weight_bits(),
         "restored weights differ"
     );
     // Continuing both from the same streams gives the same updates.
@@ -159,7 +143,7 @@ fn a_saved_agent_restores_exactly() {
         loaded.update(&replay);
     }
     assert!(
-        values(&mut loaded) == values(&mut agent),
+        loaded.weight_bits() == agent.weight_bits(),
         "continued training differs"
     );
 
@@ -176,7 +160,7 @@ fn a_saved_agent_restores_exactly() {
     post.update(&replay);
     same.update(&replay);
     assert!(
-        values(&mut post) != values(&mut same),
+        post.weight_bits() != same.weight_bits(),
         "rates had no effect"
     );
     std::fs::remove_dir_all(&dir).unwrap();
@@ -418,7 +402,7 @@ fn an_update_block_by_block_has_the_bits_of_the_whole_batch() {
                 .flat_map(|s| [Some(s.critic_loss), s.actor_loss, s.entropy, Some(s.alpha)])
                 .map(|v| v.expect("the actor updates every time").to_bits())
                 .collect();
-            (bits, values(&mut agent))
+            (bits, agent.weight_bits())
         };
         // On one thread and on several (products split by rows, the critics and the actor's
         // branches each on a thread); the thread count is the process's, so hold its lock.
